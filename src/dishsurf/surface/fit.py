@@ -1,0 +1,845 @@
+"""Best-fit paraboloids of measured reflector points, by every method of the seeds.
+
+Every method answers the same question, where the best-fit paraboloid is and how far
+each point lies from it, and returns a :class:`SurfaceFit`:
+
+``rigid``
+    Rigid-body fit (seeds/003 s1.3): the five pose parameters of a paraboloid of
+    revolution (two rotations, the vertex) and its focal length, minimising true
+    orthogonal distances (the paper's algebraic residual of its eq. 17 as an option).
+    It finds its own start from any pose.
+``fixed-focal``
+    The same with the focal length given (seeds/003 s1.4).
+``quadric``
+    The eigenvalue method (seeds/003 s1.2): an algebraic fit of a quadric with
+    eigenvalues (1, 1, 0), then completion of the square in the rotated frame. Its
+    vertex is reported in the measurement frame; the paper's rotated-frame translation
+    is kept in ``extra``.
+``linear``
+    Small-deformation normal-deviation fit (seeds/003 s1.1): one linear solve for the
+    rotations, vertex shift and focal change about the design paraboloid, valid only
+    for small motions, as the paper says.
+``zpoly``
+    The six-term polynomial ``z = c0 + c1 x + c2 y + c3 xy + c4 x^2 + c5 y^2``
+    (seeds/000 eq. 3), whose axis stays along the measurement z.
+
+Pose convention (:mod:`dishsurf.geometry.frames`): ``X_meas = R_y(beta) R_x(alpha)
+X_dish + T``, active rotations, ``T`` the vertex.
+
+Residuals are signed normal distances (m, positive toward the focus) of every input
+point, rejected ones included; RMS values are over the retained points. Parameter
+uncertainties are 1 sigma from the Jacobian and the residual variance.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from dishsurf.errors import DishsurfWarning, FitError, InputError
+from dishsurf.geometry.frames import DishPose, axis_angles, pose_matrix, pose_matrix_derivatives
+from dishsurf.geometry.paraboloid import normal_distance
+
+__all__ = ["METHODS", "SurfaceFit", "fit_paraboloid"]
+
+METHODS = ("rigid", "fixed-focal", "quadric", "linear", "zpoly")
+
+# Names of the geometric parameters every paraboloid result reports, in this order.
+_GEOMETRY = ("rotation_x", "rotation_y", "vertex_x", "vertex_y", "vertex_z", "focal_length")
+
+
+def _readonly(a):
+    a = np.array(a, dtype=float if np.asarray(a).dtype != bool else bool)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True)
+class SurfaceFit:
+    """The result of a best-fit paraboloid.
+
+    Attributes
+    ----------
+    method : str
+        One of :data:`METHODS`.
+    param_names : tuple of str
+        Names of the parameters the method itself solved for.
+    params, param_sigmas : ndarray
+        Their values and 1-sigma uncertainties (SI: m, rad).
+    covariance : ndarray
+        Their covariance matrix.
+    focal_length_m, focal_length_sigma_m : float
+        The fitted focal length (for ``zpoly``: of the mean curvature at the vertex;
+        for ``fixed-focal``: the given value, sigma 0).
+    rotation_x_rad, rotation_y_rad : float
+        alpha and beta of the pose convention.
+    rotation_sigma_rad : (2,) ndarray
+    vertex_m, vertex_sigma_m : (3,) ndarray
+        The vertex in the input frame, which is also the pose translation.
+    axis : (3,) ndarray
+        Unit vector from vertex to focus in the input frame.
+    residuals_m : (N,) ndarray
+        Signed normal residual of every input point (rejected ones included).
+    half_path_factors : (N,) ndarray
+        Per point, the factor that turns its normal residual into a half-path error.
+    inliers : (N,) bool ndarray
+        The points the fit retained.
+    rms_normal_m, rms_axial_m, rms_half_path_m : float
+        (Weighted) RMS of the retained residuals in each measure.
+    iterations : int
+    converged : bool
+    condition_number : float
+        Of the column-scaled Jacobian: large values mean nearly dependent parameters
+        (the rotation about the centre of curvature of a shallow dish).
+    message : str
+    extra : mapping
+        Method-specific values (e.g. the ``zpoly`` coefficients).
+    """
+
+    method: str
+    param_names: tuple
+    params: np.ndarray
+    param_sigmas: np.ndarray
+    covariance: np.ndarray
+    focal_length_m: float
+    focal_length_sigma_m: float
+    rotation_x_rad: float
+    rotation_y_rad: float
+    rotation_sigma_rad: np.ndarray
+    vertex_m: np.ndarray
+    vertex_sigma_m: np.ndarray
+    axis: np.ndarray
+    residuals_m: np.ndarray
+    half_path_factors: np.ndarray
+    inliers: np.ndarray
+    rms_normal_m: float
+    rms_axial_m: float
+    rms_half_path_m: float
+    iterations: int
+    converged: bool
+    condition_number: float
+    message: str
+    extra: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+
+    @property
+    def translation_m(self):
+        """The pose translation, which is the vertex (3,), m."""
+        return self.vertex_m
+
+    @property
+    def focus_m(self):
+        """The focus in the input frame (3,), m."""
+        return self.vertex_m + self.focal_length_m * self.axis
+
+    @property
+    def pose(self):
+        """The fitted :class:`~dishsurf.geometry.frames.DishPose`."""
+        return DishPose(self.rotation_x_rad, self.rotation_y_rad, self.vertex_m)
+
+    @property
+    def n_points(self):
+        """Number of points handed to the fit."""
+        return int(self.residuals_m.size)
+
+    @property
+    def n_rejected(self):
+        """Number of points the robust mode dropped."""
+        return int(self.inliers.size - np.count_nonzero(self.inliers))
+
+    @property
+    def rejected_indices(self):
+        """Indices (into the input) of the dropped points."""
+        return np.flatnonzero(~self.inliers)
+
+    def to_dish_frame(self, points):
+        """Input-frame points (N, 3) to the fitted dish frame (vertex origin, +z axis)."""
+        return self.pose.to_dish(points)
+
+
+# --------------------------------------------------------------------------------------
+# Surfaces: what a solution is, and the distance of points from it.
+
+
+@dataclass(frozen=True)
+class _Paraboloid:
+    alpha: float
+    beta: float
+    vertex: np.ndarray
+    focal_length: float
+
+    def distances(self, points):
+        """Signed normal distance (N,) and half-path factor (N,) of each point."""
+        pose = DishPose(self.alpha, self.beta, self.vertex)
+        dn, _, n = normal_distance(pose.to_dish(points), self.focal_length, return_foot=True)
+        return dn, n[:, 2]
+
+
+@dataclass(frozen=True)
+class _ZPolynomial:
+    coefficients: np.ndarray  # c0..c5
+
+    def distances(self, points):
+        c = self.coefficients
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        height = c[0] + c[1] * x + c[2] * y + c[3] * x * y + c[4] * x * x + c[5] * y * y
+        gx = c[1] + c[3] * y + 2.0 * c[4] * x
+        gy = c[2] + c[3] * x + 2.0 * c[5] * y
+        cos_tilt = 1.0 / np.sqrt(1.0 + gx * gx + gy * gy)
+        # Distance along the normal to first order in the height residual; the
+        # neglected term is ~ residual^2 * curvature, below 1e-9 m for mm residuals.
+        sign = np.sign(c[4] + c[5]) or 1.0
+        return sign * (z - height) * cos_tilt, cos_tilt
+
+
+@dataclass(frozen=True)
+class _Solution:
+    surface: object
+    param_names: tuple
+    params: np.ndarray
+    covariance: np.ndarray
+    geometry: np.ndarray  # the six _GEOMETRY values
+    geometry_covariance: np.ndarray
+    iterations: int
+    converged: bool
+    condition_number: float
+    message: str
+    extra: dict
+
+
+# --------------------------------------------------------------------------------------
+# Linear algebra shared by the methods.
+
+
+def _covariance(jac, residuals, n_dof):
+    """Parameter covariance ``s^2 (J^T J)^-1`` via the SVD, and the condition number.
+
+    ``jac`` and ``residuals`` are already weighted. The condition number is that of
+    the column-scaled Jacobian, so it does not depend on the units of the parameters.
+    """
+    norms = np.linalg.norm(jac, axis=0)
+    norms[norms == 0] = 1.0
+    _, s, vt = np.linalg.svd(jac / norms, full_matrices=False)
+    cond = float(s[0] / s[-1]) if s[-1] > 0 else np.inf
+    variance = float(residuals @ residuals) / n_dof if n_dof > 0 else np.nan
+    with np.errstate(divide="ignore"):
+        inv_s2 = np.where(s > s[0] * 1e-15, 1.0 / (s * s), np.inf)
+    cov = (vt.T * inv_s2) @ vt / np.outer(norms, norms) * variance
+    return cov, cond
+
+
+def _propagate(func, x, cov, *, rel_step=1e-7):
+    """Covariance of ``func(x)`` by first-order propagation (central differences)."""
+    x = np.asarray(x, dtype=float)
+    y0 = np.asarray(func(x), dtype=float)
+    jac = np.empty((y0.size, x.size))
+    for k in range(x.size):
+        h = rel_step * max(1.0, abs(x[k]))
+        up, down = x.copy(), x.copy()
+        up[k] += h
+        down[k] -= h
+        jac[:, k] = (np.asarray(func(up)) - np.asarray(func(down))) / (2.0 * h)
+    return jac @ cov @ jac.T
+
+
+def _pose_jacobian(points, alpha, beta, vertex, grad_dish, d_focal):
+    """Jacobian of a residual with respect to (alpha, beta, T, F).
+
+    The residual depends on the measured points only through their dish-frame
+    coordinates ``X_d = R^T (X - T)``; ``grad_dish`` (N, 3) is its gradient with
+    respect to ``X_d`` and ``d_focal`` (N,) its derivative with respect to F.
+    """
+    r = pose_matrix(alpha, beta)
+    dr_da, dr_db = pose_matrix_derivatives(alpha, beta)
+    rel = points - vertex
+    jac = np.empty((points.shape[0], 6))
+    jac[:, 0] = np.einsum("ij,ij->i", rel @ dr_da, grad_dish)
+    jac[:, 1] = np.einsum("ij,ij->i", rel @ dr_db, grad_dish)
+    jac[:, 2:5] = -grad_dish @ r.T
+    jac[:, 5] = d_focal
+    return jac
+
+
+def _orthogonal_model(points, alpha, beta, vertex, focal_length):
+    """Orthogonal distances and their Jacobian (the envelope theorem: the foot point
+    moves, but to first order only the normal component of a motion counts)."""
+    pose = DishPose(alpha, beta, vertex)
+    dn, foot, n = normal_distance(pose.to_dish(points), focal_length, return_foot=True)
+    rho2 = foot[:, 0] ** 2 + foot[:, 1] ** 2
+    d_focal = n[:, 2] * rho2 / (4.0 * focal_length**2)
+    return dn, _pose_jacobian(points, alpha, beta, vertex, n, d_focal)
+
+
+def _algebraic_model(points, alpha, beta, vertex, focal_length):
+    """The paper's residual of eq. 17, ``x^2 + y^2 - 4 F z`` in the dish frame."""
+    xd = DishPose(alpha, beta, vertex).to_dish(points)
+    v = xd[:, 0] ** 2 + xd[:, 1] ** 2 - 4.0 * focal_length * xd[:, 2]
+    grad = np.column_stack([2.0 * xd[:, 0], 2.0 * xd[:, 1], np.full(len(xd), -4.0 * focal_length)])
+    return v, _pose_jacobian(points, alpha, beta, vertex, grad, -4.0 * xd[:, 2])
+
+
+def _normalised_angles(alpha, beta):
+    """The same axis with alpha in [-pi/2, pi/2] and beta in (-pi, pi].
+
+    (alpha, beta) and (pi - alpha, beta + pi) give one axis (the rotation about it,
+    which a paraboloid of revolution ignores, differs by a half turn). Returns the
+    angles and whether alpha changed sign (for the covariance).
+    """
+    alpha = float(np.angle(np.exp(1j * alpha)))
+    flip = abs(alpha) > np.pi / 2
+    if flip:
+        alpha, beta = np.pi - alpha if alpha > 0 else -np.pi - alpha, beta + np.pi
+    return float(np.angle(np.exp(1j * alpha))), float(np.angle(np.exp(1j * beta))), flip
+
+
+# --------------------------------------------------------------------------------------
+# The start: a pose from the algebraic quadric, found from any orientation.
+
+
+def _general_quadric_axes(points):
+    """Candidate axis directions from an algebraic fit of a general quadric.
+
+    The quadratic part of a paraboloid of revolution is ``lambda (I - a a^T)``: the
+    axis ``a`` is the eigenvector of the (near-)zero eigenvalue. With noise or a small
+    patch that is not always the smallest, so all three are returned, with the
+    direction of least spread of the cloud as a fourth.
+    """
+    centre = points.mean(axis=0)
+    scale = np.sqrt(((points - centre) ** 2).sum(axis=1).mean())
+    x, y, z = ((points - centre) / scale).T
+    design = np.column_stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones_like(x)])
+    _, _, vt = np.linalg.svd(design, full_matrices=False)
+    q = vt[-1]
+    quad = np.array(
+        [[q[0], q[3] / 2, q[4] / 2], [q[3] / 2, q[1], q[5] / 2], [q[4] / 2, q[5] / 2, q[2]]]
+    )
+    _, vecs = np.linalg.eigh(quad)
+    _, _, pt = np.linalg.svd(points - centre, full_matrices=False)
+    return [vecs[:, 0], vecs[:, 1], vecs[:, 2], pt[2]]
+
+
+def _pose_along_axis(points, axis, weights):
+    """Vertex and focal length of the paraboloid with this axis direction.
+
+    In a frame whose z is the axis, a paraboloid of revolution is linear in its
+    unknowns: ``z = c (x^2 + y^2) + a x + b y + d``.
+    """
+    alpha, beta = axis_angles(axis)
+    xr = points @ pose_matrix(alpha, beta)
+    x, y, z = xr.T
+    design = np.column_stack([x * x + y * y, x, y, np.ones_like(x)])
+    sw = np.sqrt(weights)
+    (c, a, b, d), *_ = np.linalg.lstsq(design * sw[:, None], z * sw, rcond=None)
+    if not c > 0:
+        return None
+    x0, y0 = -a / (2 * c), -b / (2 * c)
+    vertex_rot = np.array([x0, y0, d - c * (x0 * x0 + y0 * y0)])
+    return alpha, beta, pose_matrix(alpha, beta) @ vertex_rot, 1.0 / (4.0 * c)
+
+
+def _initial_paraboloid(points, weights, focal_length=None):
+    """Best of the candidate starts, judged by the weighted RMS orthogonal distance."""
+    best, best_cost = None, np.inf
+    for axis in _general_quadric_axes(points):
+        for sign in (1.0, -1.0):
+            start = _pose_along_axis(points, sign * axis, weights)
+            if start is None:
+                continue
+            alpha, beta, vertex, f = start
+            if focal_length is not None:
+                f = focal_length
+            dn = normal_distance(DishPose(alpha, beta, vertex).to_dish(points), f)
+            cost = float(np.sum(weights * dn * dn))
+            if np.isfinite(cost) and cost < best_cost:
+                best, best_cost = (alpha, beta, vertex, f), cost
+    if best is None:
+        raise FitError(
+            "found no paraboloid start: the points do not curve like a dish in any "
+            "direction (a plane, a saddle or too few points?)"
+        )
+    return best
+
+
+# --------------------------------------------------------------------------------------
+# The methods. Each takes the retained points and weights and returns a _Solution.
+
+
+def _solve_rigid(
+    points, weights, *, focal_length, residual, start, max_iterations, loss="linear", f_scale=1.0
+):
+    fixed = focal_length is not None
+    if start is None:
+        alpha, beta, vertex, f0 = _initial_paraboloid(points, weights, focal_length)
+    else:
+        alpha, beta, vertex, f0 = start
+        f0 = focal_length if fixed else f0
+    model = _orthogonal_model if residual == "orthogonal" else _algebraic_model
+    sw = np.sqrt(weights)
+
+    def unpack(p):
+        return p[0], p[1], p[2:5], (focal_length if fixed else p[5])
+
+    def fun(p):
+        return sw * model(points, *unpack(p))[0]
+
+    def jac(p):
+        j = model(points, *unpack(p))[1]
+        return sw[:, None] * (j[:, :5] if fixed else j)
+
+    p0 = np.r_[alpha, beta, vertex, [] if fixed else [f0]]
+    sol = least_squares(
+        fun,
+        p0,
+        jac=jac,
+        method="lm" if loss == "linear" else "trf",
+        loss=loss,
+        f_scale=f_scale,
+        x_scale="jac",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=max_iterations,
+    )
+    p = sol.x
+    a, b, t, f = unpack(p)
+    a, b, _ = _normalised_angles(a, b)
+    p[:2] = a, b
+    if not f > 0:
+        raise FitError(f"the fit ended with a focal length of {f:.6g} m, which is not a dish")
+    # Uncertainties always from the orthogonal distances, whatever was minimised.
+    dn, j = _orthogonal_model(points, a, b, t, f)
+    j = j[:, :5] if fixed else j
+    cov, cond = _covariance(sw[:, None] * j, sw * dn, len(points) - p.size)
+    geometry = np.r_[a, b, t, f]
+    geometry_cov = np.zeros((6, 6))
+    geometry_cov[: p.size, : p.size] = cov
+    names = _GEOMETRY[:5] if fixed else _GEOMETRY
+    return _Solution(
+        surface=_Paraboloid(a, b, np.asarray(t, dtype=float), f),
+        param_names=names,
+        params=p,
+        covariance=cov,
+        geometry=geometry,
+        geometry_covariance=geometry_cov,
+        iterations=int(sol.nfev),
+        converged=bool(sol.status > 0),
+        condition_number=cond,
+        message=str(sol.message),
+        extra={"residual": residual},
+    )
+
+
+def _quadric_to_geometry(q):
+    """(alpha, beta, b1, b2, b3, c) of ``x_r^2 + y_r^2 + b.X_r + c = 0`` to the pose.
+
+    ``X_r = R^T X``. Completing the square gives the vertex in the rotated frame and
+    ``4 F = -b3``; a negative F means the axis points the other way (a half turn
+    about x, which flips y_r and z_r).
+    """
+    alpha, beta, b1, b2, b3, c = q
+    if b3 > 0:
+        alpha, b2, b3 = alpha + np.pi, -b2, -b3
+    f = -b3 / 4.0
+    x0, y0 = -b1 / 2.0, -b2 / 2.0
+    vertex_rot = np.array([x0, y0, -(c - x0 * x0 - y0 * y0) / b3])
+    vertex = pose_matrix(alpha, beta) @ vertex_rot
+    alpha, beta, _ = _normalised_angles(alpha, beta)
+    return np.r_[alpha, beta, vertex, f], vertex_rot
+
+
+def _solve_quadric(points, weights, *, max_iterations, **_):
+    alpha, beta, vertex, f = _initial_paraboloid(points, weights)
+    # The start's paraboloid written as a quadric in its rotated frame.
+    vr = pose_matrix(alpha, beta).T @ vertex
+    q0 = np.array(
+        [alpha, beta, -2 * vr[0], -2 * vr[1], -4 * f, vr[0] ** 2 + vr[1] ** 2 + 4 * f * vr[2]]
+    )
+    sw = np.sqrt(weights)
+
+    def fun(q):
+        xr = points @ pose_matrix(q[0], q[1])
+        return sw * (xr[:, 0] ** 2 + xr[:, 1] ** 2 + xr @ q[2:5] + q[5])
+
+    def jac(q):
+        xr = points @ pose_matrix(q[0], q[1])
+        dr_da, dr_db = pose_matrix_derivatives(q[0], q[1])
+        grad = np.column_stack([2 * xr[:, 0] + q[2], 2 * xr[:, 1] + q[3], np.full(len(xr), q[4])])
+        j = np.column_stack(
+            [
+                np.einsum("ij,ij->i", points @ dr_da, grad),
+                np.einsum("ij,ij->i", points @ dr_db, grad),
+                xr,
+                np.ones(len(xr)),
+            ]
+        )
+        return sw[:, None] * j
+
+    sol = least_squares(
+        fun,
+        q0,
+        jac=jac,
+        method="lm",
+        x_scale="jac",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=max_iterations,
+    )
+    q = sol.x
+    cov, cond = _covariance(sol.jac, sol.fun, len(points) - q.size)
+    geometry, vertex_rot = _quadric_to_geometry(q)
+    geometry_cov = _propagate(lambda v: _quadric_to_geometry(v)[0], q, cov)
+    a, b, t, f = geometry[0], geometry[1], geometry[2:5], geometry[5]
+    return _Solution(
+        surface=_Paraboloid(a, b, t, f),
+        param_names=("rotation_x", "rotation_y", "b1", "b2", "b3", "c"),
+        params=q,
+        covariance=cov,
+        geometry=geometry,
+        geometry_covariance=geometry_cov,
+        iterations=int(sol.nfev),
+        converged=bool(sol.status > 0),
+        condition_number=cond,
+        message=str(sol.message),
+        extra={"translation_rotated_frame_m": vertex_rot},
+    )
+
+
+def _solve_linear(points, weights, *, focal_length, **_):
+    if focal_length is None:
+        raise InputError("the linear method needs the design focal length (--focal-length)")
+    sw = np.sqrt(weights)
+    # One Gauss-Newton step from the design paraboloid in the input frame: the
+    # first-order model of seeds/003 eq. 5, written with exact normals.
+    dn0, j = _orthogonal_model(points, 0.0, 0.0, np.zeros(3), focal_length)
+    step, *_ = np.linalg.lstsq(sw[:, None] * j, -sw * dn0, rcond=None)
+    geometry = np.r_[step[:5], focal_length + step[5]]
+    predicted = dn0 + j @ step
+    cov, cond = _covariance(sw[:, None] * j, sw * predicted, len(points) - 6)
+    surface = _Paraboloid(geometry[0], geometry[1], geometry[2:5], geometry[5])
+    actual = surface.distances(points)[0]
+    return _Solution(
+        surface=surface,
+        param_names=_GEOMETRY,
+        params=geometry,
+        covariance=cov,
+        geometry=geometry,
+        geometry_covariance=cov,
+        iterations=1,
+        converged=True,
+        condition_number=cond,
+        message="linear solve",
+        extra={
+            "predicted_rms_m": float(np.sqrt(np.average(predicted**2, weights=weights))),
+            "linearisation_error_m": float(
+                np.sqrt(np.average((actual - predicted) ** 2, weights=weights))
+            ),
+        },
+    )
+
+
+def _zpoly_geometry(c):
+    """Vertex (the stationary point), focal length of the mean curvature, axis sign."""
+    hess = np.array([[2 * c[4], c[3]], [c[3], 2 * c[5]]])
+    xy = np.linalg.solve(hess, -np.asarray(c[1:3]))
+    x, y = xy
+    z = c[0] + c[1] * x + c[2] * y + c[3] * x * y + c[4] * x * x + c[5] * y * y
+    f = 1.0 / (2.0 * (c[4] + c[5]))
+    return np.array([x, y, z, abs(f)])
+
+
+def _solve_zpoly(points, weights, **_):
+    x, y, z = points.T
+    design = np.column_stack([np.ones_like(x), x, y, x * y, x * x, y * y])
+    sw = np.sqrt(weights)
+    # Scale the columns so that lstsq and the covariance see a well-conditioned matrix.
+    norms = np.linalg.norm(design * sw[:, None], axis=0)
+    sol, *_ = np.linalg.lstsq(design * sw[:, None] / norms, z * sw, rcond=None)
+    c = sol / norms
+    resid = sw * (z - design @ c)
+    cov, cond = _covariance(design * sw[:, None], resid, len(points) - 6)
+    if not abs(c[4] + c[5]) > 0 or abs(4 * c[4] * c[5] - c[3] ** 2) == 0:
+        raise FitError("the six-term polynomial has no vertex: the points are not dish-shaped")
+    vertex_f = _zpoly_geometry(c)
+    vcov = _propagate(_zpoly_geometry, c, cov)
+    axis_up = (c[4] + c[5]) > 0
+    geometry = np.r_[0.0 if axis_up else np.pi, 0.0, vertex_f]
+    geometry_cov = np.zeros((6, 6))
+    geometry_cov[2:, 2:] = vcov
+    return _Solution(
+        surface=_ZPolynomial(c),
+        param_names=("c0", "c1", "c2", "c3", "c4", "c5"),
+        params=c,
+        covariance=cov,
+        geometry=geometry,
+        geometry_covariance=geometry_cov,
+        iterations=1,
+        converged=True,
+        condition_number=cond,
+        message="linear solve",
+        extra={
+            "coefficients": c,
+            "astigmatism_per_m": float(np.hypot(c[4] - c[5], c[3])),
+        },
+    )
+
+
+_SOLVERS = {
+    "rigid": _solve_rigid,
+    "fixed-focal": _solve_rigid,
+    "quadric": _solve_quadric,
+    "linear": _solve_linear,
+    "zpoly": _solve_zpoly,
+}
+_N_PARAMS = {"rigid": 6, "fixed-focal": 5, "quadric": 6, "linear": 6, "zpoly": 6}
+
+
+# --------------------------------------------------------------------------------------
+# Validation at the boundary.
+
+
+def _validated_points(points):
+    pts = np.asarray(points, dtype=float) if not isinstance(points, np.ndarray) else points
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"points must be an (N, 3) array of x, y, z, got shape {pts.shape}")
+    if not np.issubdtype(pts.dtype, np.number):
+        raise InputError(f"points must be numeric, got dtype {pts.dtype}")
+    pts = pts.astype(float, copy=False)
+    if not np.isfinite(pts).all():
+        bad = int(np.count_nonzero(~np.isfinite(pts).all(axis=1)))
+        raise InputError(
+            f"{bad} of {len(pts)} points have NaN or inf coordinates; drop them first "
+            "(dishsurf.pointcloud.drop_nonfinite)"
+        )
+    return pts
+
+
+def _validated_weights(weights, n):
+    if weights is None:
+        return np.ones(n)
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (n,):
+        raise InputError(f"weights must have one value per point, shape ({n},), got {w.shape}")
+    if not (np.isfinite(w).all() and (w >= 0).all() and w.sum() > 0):
+        raise InputError("weights must be finite, >= 0 and not all zero")
+    return w
+
+
+def _check_shape(points, n_params):
+    n = len(points)
+    if n < n_params:
+        raise InputError(
+            f"{n} points cannot determine {n_params} parameters; need at least {n_params}"
+        )
+    centred = points - points.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    if s[0] == 0:
+        raise InputError("all points coincide: there is no surface to fit")
+    if s[1] <= 1e-9 * s[0]:
+        raise InputError("the points lie on a line: a paraboloid is not determined")
+    if s[2] <= 1e-9 * s[0]:
+        raise InputError(
+            "the points lie in one plane (a flat patch or a single ring): "
+            "a paraboloid is not determined"
+        )
+
+
+# --------------------------------------------------------------------------------------
+# The public entry point.
+
+
+def fit_paraboloid(
+    points,
+    *,
+    method="rigid",
+    focal_length=None,
+    weights=None,
+    robust=False,
+    rejection_sigma=4.0,
+    residual="orthogonal",
+    start=None,
+    max_iterations=200,
+    strict=True,
+):
+    """Fit the best paraboloid to measured points.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like, m
+        Measured points in any frame, all finite.
+    method : {"rigid", "fixed-focal", "quadric", "linear", "zpoly"}
+        See the module docstring.
+    focal_length : float, m, optional
+        Required for "fixed-focal" (the fixed value) and "linear" (the design value
+        about which it linearises); "rigid" with a focal length is "fixed-focal".
+    weights : (N,) array_like, optional
+        Relative weights, ~ 1 / sigma_i^2 (the residual variance sets the scale).
+    robust : bool
+        Reject outliers: iterate fit, robust scale (1.4826 MAD) and rejection of
+        points beyond ``rejection_sigma`` times it, until the retained set is stable.
+    rejection_sigma : float
+        Threshold of the robust mode, in robust standard deviations.
+    residual : {"orthogonal", "algebraic"}
+        What the rigid methods minimise: true orthogonal distances, or the paper's
+        algebraic residual of its eq. 17. Reported residuals are always orthogonal.
+    start : tuple (alpha, beta, vertex, focal_length), optional
+        Start of the rigid methods; by default found from the data.
+    max_iterations : int
+        Limit on function evaluations of the iterative methods.
+    strict : bool
+        Raise :class:`~dishsurf.errors.FitError` when the fit did not converge,
+        rather than return a result with ``converged=False``.
+
+    Returns
+    -------
+    SurfaceFit
+
+    Raises
+    ------
+    InputError
+        Bad points, weights or options; fewer points than parameters; a degenerate
+        cloud (line, plane, single ring).
+    FitError
+        No start found, no convergence (with ``strict``), a non-dish result.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> x, y = rng.uniform(-5, 5, (2, 200))
+    >>> pts = np.column_stack([x, y, (x**2 + y**2) / (4 * 4.0)])
+    >>> fit = fit_paraboloid(pts)
+    >>> round(fit.focal_length_m, 6), fit.rms_normal_m < 1e-9
+    (4.0, True)
+    """
+    if method not in _SOLVERS:
+        raise InputError(f"unknown fit method {method!r}; expected one of {', '.join(METHODS)}")
+    if residual not in ("orthogonal", "algebraic"):
+        raise InputError(f"residual must be 'orthogonal' or 'algebraic', got {residual!r}")
+    if method == "rigid" and focal_length is not None:
+        method = "fixed-focal"
+    if method == "fixed-focal" and focal_length is None:
+        raise InputError("the fixed-focal method needs a focal length (--focal-length)")
+    if focal_length is not None and not (np.isfinite(focal_length) and focal_length > 0):
+        raise InputError(f"focal length must be a positive number of metres, got {focal_length}")
+    if not rejection_sigma > 0:
+        raise InputError(f"rejection_sigma must be > 0, got {rejection_sigma}")
+    pts = _validated_points(points)
+    w = _validated_weights(weights, len(pts))
+    n_params = _N_PARAMS[method]
+    _check_shape(pts[w > 0], n_params)
+    options = {
+        "focal_length": focal_length if method in ("fixed-focal", "linear") else None,
+        "residual": residual,
+        "start": start,
+        "max_iterations": max_iterations,
+        "loss": "linear",
+    }
+    keep = w > 0
+    if robust:
+        solution, keep, rounds = _robust_solve(
+            method, pts, w, keep, n_params, rejection_sigma, options
+        )
+    else:
+        solution, rounds = _SOLVERS[method](pts[keep], w[keep], **options), 1
+    if not solution.converged and strict:
+        raise FitError(
+            f"the {method} fit did not converge within {max_iterations} evaluations "
+            f"({solution.message}); the result is not usable"
+        )
+    if not solution.converged:
+        warnings.warn(
+            f"the {method} fit did not converge: {solution.message}", DishsurfWarning, stacklevel=2
+        )
+    return _result(method, solution, pts, w, keep, rounds)
+
+
+def _robust_scale(r):
+    """1.4826 times the median absolute deviation: sigma for Gaussian inliers."""
+    return 1.4826 * float(np.median(np.abs(r - np.median(r))))
+
+
+def _start_of(solution):
+    s = solution.surface
+    return (s.alpha, s.beta, s.vertex, s.focal_length)
+
+
+def _robust_solve(method, pts, w, keep, n_params, k, options):
+    """Iterate fit -> robust scale -> rejection until the retained set is stable.
+
+    Rejection works on ``sqrt(w) * dn``, the residuals in units of each point's
+    sigma. For the iterative methods a first pass with a soft-L1 loss at the robust
+    scale keeps gross outliers from dragging the fit before any is rejected; the
+    answer is always a plain least-squares fit of the retained points.
+    """
+    solver = _SOLVERS[method]
+    sw = np.sqrt(w)
+    floor = 1e-12 * float(np.ptp(pts, axis=0).max())
+    solution = solver(pts[keep], w[keep], **options)
+    fitted_on = keep
+    if method in ("rigid", "fixed-focal"):
+        dn = solution.surface.distances(pts[keep])[0]
+        scale = max(_robust_scale(sw[keep] * dn), floor)
+        opts = dict(options, start=_start_of(solution), loss="soft_l1", f_scale=scale)
+        solution, fitted_on = solver(pts[keep], w[keep], **opts), None
+    for rounds in range(1, 21):
+        r = sw * solution.surface.distances(pts)[0]
+        centre = float(np.median(r[keep]))
+        scale = max(_robust_scale(r[keep]), floor)
+        new_keep = (np.abs(r - centre) <= k * scale) & (w > 0)
+        if np.count_nonzero(new_keep) < n_params:
+            raise FitError(
+                f"robust rejection left {np.count_nonzero(new_keep)} points, fewer than {n_params}"
+            )
+        if fitted_on is not None and np.array_equal(new_keep, fitted_on):
+            return solution, keep, rounds
+        keep = new_keep
+        opts = options
+        if method in ("rigid", "fixed-focal"):
+            opts = dict(options, start=_start_of(solution))
+        solution, fitted_on = solver(pts[keep], w[keep], **opts), keep
+    warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=3)
+    return solution, keep, rounds
+
+
+def _result(method, solution, pts, w, keep, rounds):
+    dn, factor = solution.surface.distances(pts)
+    wk = w[keep]
+
+    def wrms(v):
+        return float(np.sqrt(np.average(v[keep] ** 2, weights=wk)))
+
+    gsig = np.sqrt(np.clip(np.diag(solution.geometry_covariance), 0, None))
+    g = solution.geometry
+    extra = dict(solution.extra, robust_rounds=rounds)
+    if method == "fixed-focal":
+        gsig[5] = 0.0
+    return SurfaceFit(
+        method=method,
+        param_names=tuple(solution.param_names),
+        params=_readonly(solution.params),
+        param_sigmas=_readonly(np.sqrt(np.clip(np.diag(solution.covariance), 0, None))),
+        covariance=_readonly(solution.covariance),
+        focal_length_m=float(g[5]),
+        focal_length_sigma_m=float(gsig[5]),
+        rotation_x_rad=float(g[0]),
+        rotation_y_rad=float(g[1]),
+        rotation_sigma_rad=_readonly(gsig[:2]),
+        vertex_m=_readonly(g[2:5]),
+        vertex_sigma_m=_readonly(gsig[2:5]),
+        axis=_readonly(pose_matrix(g[0], g[1])[:, 2]),
+        residuals_m=_readonly(dn),
+        half_path_factors=_readonly(factor),
+        inliers=_readonly(keep),
+        rms_normal_m=wrms(dn),
+        rms_axial_m=wrms(dn / factor),
+        rms_half_path_m=wrms(dn * factor),
+        iterations=solution.iterations,
+        converged=solution.converged,
+        condition_number=solution.condition_number,
+        message=solution.message,
+        extra=MappingProxyType(extra),
+    )

@@ -1,0 +1,34 @@
+"""Shared synthetic truth: dishes with known shape, pose and errors."""
+
+import numpy as np
+import pytest
+
+from dishsurf.geometry.frames import DishPose
+from dishsurf.geometry.paraboloid import normals, sag
+
+
+def dish_points(rng, n, focal_length, diameter, *, error_m=0.0, centre=(0.0, 0.0)):
+    """``n`` points uniform over a circular aperture of a paraboloid, in the dish frame.
+
+    ``centre`` offsets the aperture (an off-axis section of the parent paraboloid);
+    ``error_m`` adds normal errors uniform in [-error_m, error_m]. Returns the points
+    and the true normal errors.
+    """
+    r = diameter / 2 * np.sqrt(rng.uniform(0, 1, n))
+    phi = rng.uniform(0, 2 * np.pi, n)
+    x = centre[0] + r * np.cos(phi)
+    y = centre[1] + r * np.sin(phi)
+    pts = np.column_stack([x, y, sag(x, y, focal_length)])
+    err = rng.uniform(-error_m, error_m, n) if error_m else np.zeros(n)
+    return pts + err[:, None] * normals(x, y, focal_length), err
+
+
+@pytest.fixture
+def paper_case():
+    """seeds/003 s3.1: F = 8.75 m, 30 deg about x then 45 deg about y (passive, so
+    -30 and -45 deg here), vertex at (1, 2, 3) m, errors up to 0.5 mm; 1000 points
+    over D = 25 m (the paper gives neither)."""
+    rng = np.random.default_rng(2010)
+    pts, err = dish_points(rng, 1000, 8.75, 25.0, error_m=0.5e-3)
+    pose = DishPose(np.radians(-30.0), np.radians(-45.0), np.array([1.0, 2.0, 3.0]))
+    return pose.from_dish(pts), pose, err
