@@ -4,23 +4,13 @@ import numpy as np
 import pytest
 
 from dishsurf.geometry.frames import DishPose
-from dishsurf.geometry.paraboloid import normals, sag
+from dishsurf.simulate.points import paraboloid_cloud
 
 
 def dish_points(rng, n, focal_length, diameter, *, error_m=0.0, centre=(0.0, 0.0)):
-    """``n`` points uniform over a circular aperture of a paraboloid, in the dish frame.
-
-    ``centre`` offsets the aperture (an off-axis section of the parent paraboloid);
-    ``error_m`` adds normal errors uniform in [-error_m, error_m]. Returns the points
-    and the true normal errors.
-    """
-    r = diameter / 2 * np.sqrt(rng.uniform(0, 1, n))
-    phi = rng.uniform(0, 2 * np.pi, n)
-    x = centre[0] + r * np.cos(phi)
-    y = centre[1] + r * np.sin(phi)
-    pts = np.column_stack([x, y, sag(x, y, focal_length)])
-    err = rng.uniform(-error_m, error_m, n) if error_m else np.zeros(n)
-    return pts + err[:, None] * normals(x, y, focal_length), err
+    """``n`` points over a circular aperture (dish frame) and their normal errors."""
+    cloud = paraboloid_cloud(n, focal_length, diameter, error_m=error_m, centre_m=centre, rng=rng)
+    return cloud.points_m, cloud.normal_errors_m
 
 
 @pytest.fixture

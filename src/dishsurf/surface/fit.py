@@ -367,10 +367,28 @@ def _initial_paraboloid(points, weights, focal_length=None):
 # The methods. Each takes the retained points and weights and returns a _Solution.
 
 
+_SUBSAMPLE = 20_000  # points used to find the start of a large cloud
+
+
 def _solve_rigid(
     points, weights, *, focal_length, residual, start, max_iterations, loss="linear", f_scale=1.0
 ):
     fixed = focal_length is not None
+    if start is None and len(points) > 2 * _SUBSAMPLE:
+        # A large cloud: converge on an even subsample first, so the full cloud
+        # needs only the last one or two iterations.
+        sub = slice(None, None, len(points) // _SUBSAMPLE)
+        pre = _solve_rigid(
+            points[sub],
+            weights[sub],
+            focal_length=focal_length,
+            residual=residual,
+            start=None,
+            max_iterations=max_iterations,
+            loss=loss,
+            f_scale=f_scale,
+        )
+        start = _start_of(pre)
     if start is None:
         alpha, beta, vertex, f0 = _initial_paraboloid(points, weights, focal_length)
     else:
@@ -382,18 +400,22 @@ def _solve_rigid(
     def unpack(p):
         return p[0], p[1], p[2:5], (focal_length if fixed else p[5])
 
-    def fun(p):
-        return sw * model(points, *unpack(p))[0]
+    cache = {}
 
-    def jac(p):
-        j = model(points, *unpack(p))[1]
-        return sw[:, None] * (j[:, :5] if fixed else j)
+    def evaluate(p):
+        # least_squares asks for fun and jac at the same p: compute both once.
+        key = p.tobytes()
+        if key not in cache:
+            cache.clear()
+            dn, j = model(points, *unpack(p))
+            cache[key] = (sw * dn, sw[:, None] * (j[:, :5] if fixed else j))
+        return cache[key]
 
     p0 = np.r_[alpha, beta, vertex, [] if fixed else [f0]]
     sol = least_squares(
-        fun,
+        lambda p: evaluate(p)[0],
         p0,
-        jac=jac,
+        jac=lambda p: evaluate(p)[1],
         method="lm" if loss == "linear" else "trf",
         loss=loss,
         f_scale=f_scale,

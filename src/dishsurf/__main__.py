@@ -1,0 +1,5 @@
+"""``python -m dishsurf``: the command line."""
+
+from dishsurf.cli.main import run
+
+run()

@@ -1,0 +1,1 @@
+"""Synthetic truth: simulated dishes, clouds, cameras and beams with known answers."""
