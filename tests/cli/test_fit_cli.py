@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from conftest import dish_points
 from dishsurf.cli.main import app
 
 REQUIRED = (
@@ -93,12 +94,24 @@ def test_millimetre_files(tmp_path, paper_case):
     assert code == 2 and "--units mm" in err
 
 
-def test_every_method_runs(cloud_csv):
-    for method in ("rigid", "fixed-focal", "quadric", "linear", "zpoly"):
+def test_every_method_runs(cloud_csv, tmp_path):
+    for method in ("rigid", "fixed-focal", "quadric", "zpoly"):
         extra = ["--focal-length", "8.75"] if method in ("fixed-focal", "linear") else []
         code, out, err = run("fit", cloud_csv, "--method", method, "--json", *extra)
         assert code == 0, err
         assert json.loads(out)["method"] == method
+    # The linear method: refused on the tilted cloud, fine near the design pose.
+    code, _, err = run("fit", cloud_csv, "--method", "linear", "--focal-length", "8.75")
+    assert code == 3 and "too large for the linear method" in err
+    rng = np.random.default_rng(4)
+    near, _ = dish_points(rng, 500, 8.75, 25.0, error_m=0.2e-3)
+    path = tmp_path / "near.csv"
+    np.savetxt(path, near + [1e-3, 0.0, -2e-3], delimiter=",")
+    code, out, err = run("fit", path, "--method", "linear", "--focal-length", "8.75", "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    error = np.abs(np.subtract(data["vertex_m"], [1e-3, 0.0, -2e-3]))
+    assert np.all(error < 3 * np.asarray(data["vertex_sigma_m"]))
 
 
 def test_nonfinite_rows_are_dropped_with_a_count_or_refused(tmp_path, paper_case):

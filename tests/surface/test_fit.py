@@ -137,7 +137,11 @@ def test_linear_method_agrees_for_small_motion_and_fails_for_large(paper_case):
     assert lin.rms_normal_m == pytest.approx(rig.rms_normal_m, rel=1e-3)
     # The paper's case (30 and 45 deg, 3.7 m): the linearisation breaks down.
     points, pose, _ = paper_case
-    bad = fit_paraboloid(points, method="linear", focal_length=8.75)
+    with pytest.raises(FitError, match="too large for the linear method"):
+        fit_paraboloid(points, method="linear", focal_length=8.75)
+    with pytest.warns(UserWarning, match="too large"):
+        bad = fit_paraboloid(points, method="linear", focal_length=8.75, strict=False)
+    assert not bad.converged
     assert np.linalg.norm(bad.vertex_m - pose.translation_m) > 0.5  # m
     assert bad.rms_normal_m > 100 * fit_paraboloid(points).rms_normal_m
     assert bad.extra["linearisation_error_m"] > 0.1

@@ -7,6 +7,7 @@ number of points nor the aperture; this uses 1000 points over D = 25 m.
 
 from __future__ import annotations
 
+import warnings
 from typing import Annotated
 
 import numpy as np
@@ -15,6 +16,7 @@ from rich.console import Console
 from rich.table import Table
 
 from dishsurf.cli.errors import friendly
+from dishsurf.errors import DishsurfWarning
 from dishsurf.geometry.frames import DishPose
 from dishsurf.simulate.points import paraboloid_cloud
 from dishsurf.surface.fit import fit_paraboloid
@@ -86,7 +88,7 @@ def demo_fit(
         "quadric": fit_paraboloid(pts, method="quadric"),
         "fixed-focal": fit_paraboloid(pts, method="fixed-focal", focal_length=8.75),
         "rigid, algebraic residual": fit_paraboloid(pts, residual="algebraic"),
-        "linear": fit_paraboloid(pts, method="linear", focal_length=8.75),
+        "linear": _quietly(fit_paraboloid, pts, method="linear", focal_length=8.75, strict=False),
         "zpoly": fit_paraboloid(pts, method="zpoly"),
     }
     set_rms = float(np.sqrt(np.mean(cloud.normal_errors_m**2)))
@@ -117,7 +119,7 @@ def demo_fit(
     )
     console.print(
         _table(
-            "Table 1 in dishsurf's convention (active R_y(beta) R_x(alpha)): alpha, beta < 0",
+            "Table 1, dishsurf convention (active R_y R_x): alpha, beta < 0",
             [
                 ("set", ours_set),
                 ("ours quadric", _values(q, paper_convention=False)),
@@ -151,6 +153,13 @@ def demo_fit(
     )
 
 
+def _quietly(func, *args, **kwargs):
+    """Call without warnings: the demo shows the failure in its table instead."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DishsurfWarning)
+        return func(*args, **kwargs)
+
+
 def _other_methods(console, fits, truth):
     t = Table(title="Every method against the set values (dishsurf convention)")
     for col in (
@@ -159,7 +168,7 @@ def _other_methods(console, fits, truth):
         "|vertex error| (mm)",
         "axis error (arcsec)",
         "RMS normal (mm)",
-        "converged",
+        "valid",
     ):
         t.add_column(col, justify="right")
     true_axis = DishPose(truth[5], truth[6], np.zeros(3)).axis
@@ -177,6 +186,8 @@ def _other_methods(console, fits, truth):
     console.print(t)
     console.print(
         "linear: one solve about the design paraboloid in the measurement frame, valid only "
-        "for small motions (seeds/003 s1.1), so it fails here as the paper says. zpoly keeps "
+        "for small motions (seeds/003 s1.1): here its first-order model is off by "
+        f"{fits['linear'].extra['linearisation_error_m']:.3g} m, so it fails as the paper says "
+        "(dishsurf fit refuses it). zpoly keeps "
         "its axis along the measurement z, so it cannot describe a tilted dish."
     )

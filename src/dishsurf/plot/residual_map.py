@@ -34,30 +34,30 @@ def plot_residual_map(path, points_m, fit, *, title=None):
     dish = fit.to_dish_frame(points_m)
     dn_mm = fit.residuals_m * 1e3
     keep = fit.inliers
-    limit = float(np.percentile(np.abs(dn_mm[keep]), 99)) or 1e-6
-    fig, ax = plt.subplots(figsize=(7.0, 6.0), layout="constrained")
-    size = max(2.0, min(30.0, 6000.0 / max(len(dish), 1)))
-    sc = ax.scatter(
-        dish[keep, 0],
-        dish[keep, 1],
-        c=dn_mm[keep],
-        s=size,
-        cmap="RdBu_r",
-        vmin=-limit,
-        vmax=limit,
-        linewidths=0,
+    limit = _nice_limit(float(np.percentile(np.abs(dn_mm[keep]), 99)))
+    fig, (ax, hist) = plt.subplots(
+        1, 2, figsize=(10.0, 6.0), layout="constrained", width_ratios=(3, 1)
     )
+    x, y, v = dish[keep, 0], dish[keep, 1], np.clip(dn_mm[keep], -limit, limit)
+    levels = np.linspace(-limit, limit, 21)
+    if np.count_nonzero(keep) >= 50:
+        # A filled map over the measured area (Delaunay triangles of the points), with
+        # the points on top: the map shows patterns, the dots where data really are.
+        filled = ax.tricontourf(x, y, v, levels=levels, cmap="RdBu_r")
+        ax.plot(x, y, ",", color="k", alpha=0.4)
+    else:
+        filled = ax.scatter(x, y, c=v, s=40, cmap="RdBu_r", vmin=-limit, vmax=limit)
     if (~keep).any():
         ax.scatter(
             dish[~keep, 0],
             dish[~keep, 1],
             marker="x",
-            s=20,
-            c="0.5",
+            s=25,
+            c="k",
             label=f"rejected ({np.count_nonzero(~keep)})",
         )
         ax.legend(loc="upper right")
-    fig.colorbar(sc, ax=ax, label="normal residual (mm), + toward focus")
+    fig.colorbar(filled, ax=ax, label="normal residual (mm), + toward focus", shrink=0.9)
     ax.set_aspect("equal")
     ax.set_xlabel("x dish (m)")
     ax.set_ylabel("y dish (m)")
@@ -68,5 +68,26 @@ def plot_residual_map(path, points_m, fit, *, title=None):
             f"RMS {fit.rms_normal_m * 1e3:.3f} mm normal"
         )
     )
+    hist.hist(
+        dn_mm[keep],
+        bins=min(60, max(10, int(np.sqrt(keep.sum())))),
+        color="0.4",
+        orientation="horizontal",
+    )
+    hist.set_ylim(-limit * 1.5, limit * 1.5)
+    hist.set_xlabel("points")
+    hist.set_ylabel("normal residual (mm)")
+    hist.set_title(f"{np.count_nonzero(keep)} retained")
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _nice_limit(value):
+    """Round a colour-scale limit up to 1, 1.5, 2, 3, 5 or 7.5 times a power of ten."""
+    if not value > 0:
+        return 1e-6
+    decade = 10.0 ** np.floor(np.log10(value))
+    for step in (1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0):
+        if value <= step * decade:
+            return step * decade
+    return 10.0 * decade

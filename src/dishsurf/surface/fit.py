@@ -543,6 +543,11 @@ def _solve_linear(points, weights, *, focal_length, **_):
     cov, cond = _covariance(sw[:, None] * j, sw * predicted, len(points) - 6)
     surface = _Paraboloid(geometry[0], geometry[1], geometry[2:5], geometry[5])
     actual = surface.distances(points)[0]
+    predicted_rms = float(np.sqrt(np.average(predicted**2, weights=weights)))
+    error = float(np.sqrt(np.average((actual - predicted) ** 2, weights=weights)))
+    # The linearisation holds when its neglected second-order terms are small
+    # against the residuals it predicts; otherwise the answer is not the best fit.
+    valid = error <= 0.1 * predicted_rms + 1e-7
     return _Solution(
         surface=surface,
         param_names=_GEOMETRY,
@@ -551,15 +556,16 @@ def _solve_linear(points, weights, *, focal_length, **_):
         geometry=geometry,
         geometry_covariance=cov,
         iterations=1,
-        converged=True,
+        converged=valid,
         condition_number=cond,
-        message="linear solve",
-        extra={
-            "predicted_rms_m": float(np.sqrt(np.average(predicted**2, weights=weights))),
-            "linearisation_error_m": float(
-                np.sqrt(np.average((actual - predicted) ** 2, weights=weights))
-            ),
-        },
+        message="linear solve"
+        if valid
+        else (
+            f"the first-order model is off by {error * 1e3:.3g} mm RMS against "
+            f"{predicted_rms * 1e3:.3g} mm of residual: the motion is too large for the "
+            "linear method; use the rigid method"
+        ),
+        extra={"predicted_rms_m": predicted_rms, "linearisation_error_m": error},
     )
 
 
@@ -768,6 +774,8 @@ def fit_paraboloid(
     else:
         solution, rounds = _SOLVERS[method](pts[keep], w[keep], **options), 1
     if not solution.converged and strict:
+        if method == "linear":
+            raise FitError(f"the linear fit is not valid here: {solution.message}")
         raise FitError(
             f"the {method} fit did not converge within {max_iterations} evaluations "
             f"({solution.message}); the result is not usable"
