@@ -2,4 +2,5 @@
 
 from dishsurf.cli.main import run
 
-run()
+if __name__ == "__main__":
+    run()

@@ -82,7 +82,7 @@ def ruze_efficiency(half_path_rms_m, wavelength_m):
     Examples
     --------
     >>> round(float(ruze_efficiency(0.2e-3, 3e-3)), 4)
-    0.4966
+    0.4957
     """
     lam = np.asarray(wavelength_m, dtype=float)
     if not (np.isfinite(half_path_rms_m) and half_path_rms_m >= 0):
