@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from dishsurf.cli import design, telescope
 from dishsurf.cli.demo import demo_fit
 from dishsurf.cli.fit import fit_command
 
@@ -21,6 +22,8 @@ app.command("fit")(fit_command)
 demo = typer.Typer(help="Run the main jobs on built-in simulated data.", no_args_is_help=True)
 demo.command("fit")(demo_fit)
 app.add_typer(demo, name="demo")
+app.add_typer(telescope.app, name="telescope")
+app.add_typer(design.app, name="design")
 
 
 def run():

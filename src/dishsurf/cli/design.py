@@ -1,0 +1,452 @@
+"""``dishsurf design``: the measurement-system design tools of seeds/000."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from dishsurf.cli.errors import friendly
+from dishsurf.design import paper
+from dishsurf.design.coverage import coverage as coverage_of
+from dishsurf.design.tables import design_tables
+from dishsurf.surface.metrics import ruze_efficiency
+from dishsurf.telescope import load_telescope
+
+__all__ = ["app"]
+
+app = typer.Typer(
+    help="Design tools: sensitivity tables, coverage, target count, Ruze.", no_args_is_help=True
+)
+
+TelescopeOpt = Annotated[str, typer.Option("--telescope", "-t", help="Preset name or TOML file.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
+
+
+def _wide_console():
+    return Console(width=max(Console().width, 130))
+
+
+@app.command("tables")
+@friendly
+def tables(
+    telescope: TelescopeOpt = "qtt-paper",
+    paper_compatible: Annotated[
+        bool,
+        typer.Option("--paper-compatible", help="The paper's normal (slope x/8F) and f_min rule."),
+    ] = False,
+    dl_mm: Annotated[float, typer.Option(help="Camera accuracy dL for Table 1, mm.")] = 0.05,
+    ds_mm: Annotated[float, typer.Option(help="Normal accuracy dS for Table 2, mm.")] = 0.05,
+    as_json: JsonOpt = False,
+):
+    """Tables 1-3 of seeds/000: normal sensitivity, camera accuracy, focal lengths."""
+    tel = load_telescope(telescope)
+    rows, cams = design_tables(tel, paper_compatible=paper_compatible)
+    if as_json:
+        print(
+            json.dumps(
+                {
+                    "telescope": tel.name,
+                    "paper_compatible": paper_compatible,
+                    "targets": [
+                        {
+                            "id": r.id,
+                            "radius_m": r.radius_m,
+                            "camera": r.camera,
+                            "alpha_deg": np.degrees(r.alpha_rad),
+                            "beta_deg": np.degrees(r.beta_rad),
+                            "depth_m": r.depth_m,
+                            "off_plane_deg": np.degrees(r.off_plane_rad),
+                            "dS_per_dL": r.ds_per_dl,
+                            "dS_per_dL_eq13": r.ds_per_dl_eq13,
+                        }
+                        for r in rows
+                    ],
+                    "cameras": [
+                        {
+                            "id": c.id,
+                            "f_mm": c.focal_length_m * 1e3,
+                            "f_min_mm": c.min_focal_length_m * 1e3,
+                            "dL_nearest_mm": c.dl_nearest_m * 1e3,
+                            "dL_farthest_mm": c.dl_farthest_m * 1e3,
+                        }
+                        for c in cams
+                    ],
+                }
+            )
+        )
+        return
+    console = _wide_console()
+    plane = [r for r in rows if r.in_plane and r.camera.startswith("U01")]
+    show_paper = paper_compatible and tel.name == "qtt-paper"
+    normal = "the paper's normal (slope x/8F)" if paper_compatible else "the true normal"
+    t1 = Table(
+        title=f"Table 1: normal motion read as dL = {dl_mm} mm, targets in unit 1's plane, {normal}"
+    )
+    for col in (
+        "target",
+        "r (m)",
+        "camera",
+        "alpha (deg)",
+        "beta (deg)",
+        "Z_c (m)",
+        "dS eq.13 (mm)",
+        "dS exact (mm)",
+    ) + (("paper alpha", "paper dS"),)[0] * show_paper:
+        t1.add_column(col, justify="right")
+    for r in plane:
+        extra = ()
+        key = f"T{r.id.split('T')[-1].lstrip('0')}"
+        if show_paper and key in paper.TABLE_1:
+            extra = (f"{paper.TABLE_1[key][1]:.3f}", f"{paper.TABLE_1[key][2]:.5f}")
+        t1.add_row(
+            r.id,
+            f"{r.radius_m:.3f}",
+            r.camera,
+            f"{np.degrees(r.alpha_rad):.3f}",
+            f"{np.degrees(r.beta_rad):.3f}",
+            f"{r.depth_m:.3f}",
+            f"{dl_mm * r.ds_per_dl_eq13:.5f}",
+            f"{dl_mm * r.ds_per_dl:.5f}",
+            *extra,
+        )
+    console.print(t1)
+    t2 = Table(title=f"Table 2: camera accuracy dL needed for dS = {ds_mm} mm")
+    for col in ("target", "camera", "dL eq.13 (mm)", "dL exact (mm)") + ("paper dL",) * show_paper:
+        t2.add_column(col, justify="right")
+    for r in plane:
+        key = f"T{r.id.split('T')[-1].lstrip('0')}"
+        extra = (f"{paper.TABLE_2[key]:.4f}",) if show_paper and key in paper.TABLE_2 else ()
+        t2.add_row(
+            r.id, r.camera, f"{ds_mm / r.ds_per_dl_eq13:.4f}", f"{ds_mm / r.ds_per_dl:.4f}", *extra
+        )
+    console.print(t2)
+    t3 = Table(
+        title="Table 3: lenses (dL = Z_c dl / f at the nearest and farthest target in the plane)"
+    )
+    for col in (
+        "camera",
+        "radii (m)",
+        "f (mm)",
+        "f_min eq.14 (mm)",
+        "dL farthest (mm)",
+        "dL nearest (mm)",
+    ) + ("paper f_min", "paper farthest", "paper nearest") * show_paper:
+        t3.add_column(col, justify="right")
+    for c in cams:
+        if not c.id.startswith("U01"):
+            continue
+        extra = ()
+        if show_paper and c.id[3:] in paper.TABLE_3:
+            p = paper.TABLE_3[c.id[3:]]
+            extra = (f"{p[5]:.1f}", f"{p[3]:.4f}", f"{p[4]:.4f}")
+        t3.add_row(
+            c.id,
+            f"{c.radius_range_m[0]:g}-{c.radius_range_m[1]:g}",
+            f"{c.focal_length_m * 1e3:g}",
+            f"{c.min_focal_length_m * 1e3:.1f}",
+            f"{c.dl_farthest_m * 1e3:.4f}",
+            f"{c.dl_nearest_m * 1e3:.4f}",
+            *extra,
+        )
+    console.print(t3)
+
+
+@app.command("coverage")
+@friendly
+def coverage(
+    telescope: TelescopeOpt = "qtt",
+    plot: Annotated[
+        str | None, typer.Option(help="Draw footprints and targets to this image.")
+    ] = None,
+    strict: Annotated[
+        bool, typer.Option("--strict", help="Exit 1 when the design fails a check.")
+    ] = False,
+    as_json: JsonOpt = False,
+):
+    """Where every target lands, at what incidence, and the per-epoch error that buys."""
+    tel = load_telescope(telescope)
+    cov = coverage_of(tel)
+    tt = tel.target_table
+    m = tel.measurement
+    checks = _checks(tel, cov)
+    if plot is not None:
+        from dishsurf.plot.coverage import plot_coverage
+
+        plot_coverage(plot, tel, cov)
+    if as_json:
+        print(
+            json.dumps(
+                {
+                    "telescope": tel.name,
+                    "cameras": [
+                        {
+                            "id": c.id,
+                            "n_targets": len(c.targets),
+                            "n_on_sensor": int(c.on_sensor.sum()),
+                            "fov_deg": np.degrees(c.fov_rad).tolist(),
+                            "fov_needed_deg": np.degrees(c.fov_needed_rad).tolist(),
+                            "off_sensor": [tt.ids[i] for i in c.targets[~c.on_sensor]],
+                            "max_incidence_deg": float(np.degrees(c.incidence_rad.max()))
+                            if len(c.targets)
+                            else None,
+                            "min_spacing_px": float(c.spacing_px.min())
+                            if c.spacing_px.size
+                            else None,
+                            "max_image_px": float(c.image_major_px.max())
+                            if len(c.targets)
+                            else None,
+                            "worst_sigma_normal_mm": float(c.sigma_normal_m.max() * 1e3)
+                            if len(c.targets)
+                            else None,
+                        }
+                        for c in cov.cameras
+                    ],
+                    "n_targets": len(tt),
+                    "n_unseen": len(cov.unseen),
+                    "unseen": [tt.ids[i] for i in cov.unseen],
+                    "n_seen_by_two_or_more": int(np.count_nonzero(cov.n_valid_cameras >= 2)),
+                    "predicted_rms_normal_mm": _finite_or_none(cov.predicted_rms_normal_m * 1e3),
+                    "predicted_rms_seen_mm": _finite_or_none(cov.predicted_rms_seen_m * 1e3),
+                    "budget_rms_normal_mm": m.normal_rms_budget_mm,
+                    "epoch_time_s": cov.epoch_time_s,
+                    "checks": {k: v for k, (v, _) in checks.items()},
+                }
+            )
+        )
+    else:
+        _print_coverage(tel, cov, checks)
+    if strict and not all(ok for ok, _ in checks.values()):
+        raise typer.Exit(1)
+
+
+def _finite_or_none(v):
+    return float(v) if np.isfinite(v) else None
+
+
+def _checks(tel, cov):
+    """The feasibility checks of a design, each (passed, explanation)."""
+    m = tel.measurement
+    max_inc = max(
+        (
+            float(np.degrees(c.incidence_rad[c.on_sensor].max()))
+            for c in cov.cameras
+            if c.on_sensor.any()
+        ),
+        default=0.0,
+    )
+    off = sum(int((~c.on_sensor).sum()) for c in cov.cameras)
+    rms = cov.predicted_rms_normal_m * 1e3
+    return {
+        "every_target_on_a_sensor": (
+            off == 0 and len(cov.unseen) == 0,
+            f"{off} assigned targets off their sensor or in its "
+            f"{m.edge_margin_px:g} px margin; {len(cov.unseen)} seen by no camera",
+        ),
+        "incidence_within_max": (
+            max_inc <= m.max_incidence_deg,
+            f"largest incidence {max_inc:.1f} deg (max {m.max_incidence_deg:g})",
+        ),
+        "predicted_rms_within_budget": (
+            bool(rms <= m.normal_rms_budget_mm),
+            f"predicted per-epoch normal error {rms:.4f} mm RMS "
+            f"(budget {m.normal_rms_budget_mm:g} mm)",
+        ),
+        "epoch_within_time": (
+            cov.epoch_time_s <= m.epoch_budget_s,
+            f"exposures take {cov.epoch_time_s:g} s (budget {m.epoch_budget_s:g} s)",
+        ),
+    }
+
+
+def _print_coverage(tel, cov, checks):
+    console = _wide_console()
+    tt = tel.target_table
+    t = Table(title=f"{tel.name}: coverage, unit 1 (every unit is the same)")
+    for col in (
+        "camera",
+        "targets",
+        "on sensor",
+        "FOV needed (deg)",
+        "FOV (deg)",
+        "max incidence (deg)",
+        "image (px)",
+        "min spacing (px)",
+        "sigma worst (mm)",
+        "off sensor",
+    ):
+        t.add_column(col, justify="right")
+    for c in cov.cameras:
+        if not c.id.startswith("U01") or not len(c.targets):
+            continue
+        off = [tt.ids[i] for i in c.targets[~c.on_sensor]]
+        t.add_row(
+            c.id,
+            str(len(c.targets)),
+            str(int(c.on_sensor.sum())),
+            "{:.1f} x {:.1f}".format(*np.degrees(c.fov_needed_rad)),
+            "{:.1f} x {:.1f}".format(*np.degrees(c.fov_rad)),
+            f"{np.degrees(c.incidence_rad.max()):.1f}",
+            f"{c.image_major_px.min():.0f}-{c.image_major_px.max():.0f}",
+            f"{c.spacing_px.min():.0f}" if c.spacing_px.size else "-",
+            f"{c.sigma_normal_m.max() * 1e3:.4f}",
+            " ".join(off[:6]) + (" ..." if len(off) > 6 else ""),
+        )
+    console.print(t)
+    n2 = int(np.count_nonzero(cov.n_valid_cameras >= 2))
+    console.print(
+        f"targets: {len(tt)}; seen validly by no camera {len(cov.unseen)}, by two or more {n2}"
+    )
+    console.print(
+        f"predicted per-epoch normal error: {cov.predicted_rms_normal_m * 1e3:.4f} mm RMS over all "
+        f"targets ({cov.predicted_rms_seen_m * 1e3:.4f} mm over those seen)"
+    )
+    for name, (ok, text) in checks.items():
+        console.print(f"{'PASS' if ok else 'FAIL'}  {name.replace('_', ' ')}: {text}")
+
+
+@app.command("ruze")
+@friendly
+def ruze(
+    wavelength_mm: Annotated[list[float] | None, typer.Option(help="Wavelength(s), mm.")] = None,
+    efficiency: Annotated[float, typer.Option(help="Efficiency the surface must keep.")] = 0.5,
+    as_json: JsonOpt = False,
+):
+    """Ruze's law (seeds/000 eq. 1): efficiency at lambda/20, /16, /10 and the RMS needed."""
+    from dishsurf.errors import InputError
+
+    waves = wavelength_mm or [3.0, 7.0, 13.0]
+    if not 0 < efficiency < 1:
+        raise InputError(f"--efficiency must be between 0 and 1, got {efficiency}")
+    if any(w <= 0 for w in waves):
+        raise InputError("--wavelength-mm values must be positive")
+    fractions = (20, 16, 15, 10)
+    table = {f"lambda/{k}": float(ruze_efficiency(1.0 / k, 1.0)) for k in fractions}
+    needed = [w * np.sqrt(-np.log(efficiency)) / (4 * np.pi) for w in waves]
+    if as_json:
+        print(
+            json.dumps(
+                {
+                    "efficiency_at_fraction": table,
+                    "efficiency": efficiency,
+                    "wavelength_mm": waves,
+                    "rms_needed_mm": needed,
+                }
+            )
+        )
+        return
+    console = Console()
+    for k, v in table.items():
+        console.print(f"RMS = {k:10s} -> efficiency {v * 100:.1f} %")
+    for w, s in zip(waves, needed, strict=True):
+        console.print(
+            f"{efficiency * 100:g} % at {w:g} mm needs a half-path RMS of {s:.4f} mm "
+            f"(lambda/{w / s:.1f})"
+        )
+
+
+@app.command("target-count")
+@friendly
+def target_count(
+    telescope: TelescopeOpt = "qtt-paper",
+    trials: Annotated[int, typer.Option(min=1, help="Monte Carlo trials per count.")] = 1000,
+    noise_mm: Annotated[
+        float, typer.Option(help="Normal noise of each target, 1 sigma, mm.")
+    ] = 0.05,
+    method: Annotated[str, typer.Option(help="zpoly (the paper's six terms) or rigid.")] = "zpoly",
+    per_unit: Annotated[bool, typer.Option("--per-unit", help="A separate fit per unit.")] = False,
+    counts: Annotated[
+        list[int] | None, typer.Option("--count", help="Target counts to try.")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
+    plot: Annotated[str | None, typer.Option(help="Draw RMS against count to this image.")] = None,
+    as_json: JsonOpt = False,
+):
+    """Fig. 3 of seeds/000: fitted-surface error at the panel corners against target count."""
+    from dishsurf.design.target_count import DEFAULT_COUNTS, target_count_study
+
+    tel = load_telescope(telescope)
+    study = target_count_study(
+        tel.layout,
+        tel.focal_length_m,
+        counts=tuple(counts or DEFAULT_COUNTS),
+        trials=trials,
+        noise_m=noise_mm * 1e-3,
+        method=method,
+        per_unit=per_unit,
+        n_units=tel.units.count,
+        unit_offset_rad=np.radians(tel.units.azimuth_offset_deg),
+        rng=np.random.default_rng(seed),
+    )
+    if plot is not None:
+        from dishsurf.plot.target_count import plot_target_count
+
+        # The other variants beside the asked one, so the figure answers the question.
+        others = [
+            target_count_study(
+                tel.layout,
+                tel.focal_length_m,
+                counts=study.counts,
+                trials=trials,
+                noise_m=noise_mm * 1e-3,
+                method=m,
+                per_unit=p,
+                n_units=tel.units.count,
+                unit_offset_rad=np.radians(tel.units.azimuth_offset_deg),
+                rng=np.random.default_rng(seed),
+            )
+            for m, p in (("zpoly", False), ("zpoly", True), ("rigid", False))
+            if (m, p) != (method, per_unit)
+        ]
+        plot_target_count(plot, [study, *others])
+    mm = [_finite_or_none(v * 1e3) for v in study.rms_corners_m]
+    if as_json:
+        print(
+            json.dumps(
+                {
+                    "telescope": tel.name,
+                    "method": method,
+                    "per_unit": per_unit,
+                    "trials": trials,
+                    "noise_mm": noise_mm,
+                    "counts": list(study.counts),
+                    "rms_corners_mm": mm,
+                    "rms_actuators_mm": [_finite_or_none(v * 1e3) for v in study.rms_actuators_m],
+                    "rms_corners_axial_mm": [
+                        _finite_or_none(v * 1e3) for v in study.rms_corners_axial_m
+                    ],
+                }
+            )
+        )
+        return
+    console = Console()
+    t = Table(title=f"{tel.name}: {study.label}, {trials} trials, {noise_mm} mm normal noise")
+    for col in (
+        "targets",
+        "RMS at panel corners (mm)",
+        "5-95 % of trials (mm)",
+        "RMS at actuators (mm)",
+        "corners along z (mm)",
+    ):
+        t.add_column(col, justify="right")
+    for k, n in enumerate(study.counts):
+        lo, hi = study.band_corners_m[k] * 1e3
+        t.add_row(
+            str(n),
+            _fmt(study.rms_corners_m[k] * 1e3),
+            f"{_fmt(lo)}-{_fmt(hi)}",
+            _fmt(study.rms_actuators_m[k] * 1e3),
+            _fmt(study.rms_corners_axial_m[k] * 1e3),
+        )
+    console.print(t)
+    console.print(
+        "The paper (seeds/000 Fig. 3) claims the error falls below 0.1 mm above 320 targets."
+    )
+
+
+def _fmt(v):
+    return f"{v:.4f}" if np.isfinite(v) else "n/a"

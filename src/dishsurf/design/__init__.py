@@ -1,0 +1,1 @@
+"""Design tools for a measurement system: sensitivity, coverage, target count, budgets."""

@@ -1,0 +1,187 @@
+"""Panels, their corners (the actuators) and targets on the dish.
+
+The reflector is tiled by rings of panels between boundary radii. Ring ``i`` lies
+between ``boundaries[i]`` and ``boundaries[i + 1]`` and holds ``panels[i]`` panels of
+equal azimuth width, starting at the layout's azimuth offset. Neighbouring panels
+share their corners and each shared corner carries one actuator, so on boundary
+``j`` there is one actuator at every azimuth where a panel of either adjacent ring
+has a corner: ``max(panels[j - 1], panels[j])`` of them when the counts divide one
+another (QTT: 4 x 32 + 4 x 64 + 13 x 128 = 2048).
+
+Each panel's "upper-left" adjustment point (seeds/000 s3.2) is its corner on the
+outer boundary at its start azimuth: the corner points at which the paper evaluates a
+fitted surface, one per panel.
+
+Azimuth ``phi`` is measured from +x toward +y (DESIGN.md s3); angles are radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from dishsurf.errors import InputError
+from dishsurf.geometry.paraboloid import sag
+
+__all__ = ["ActuatorPoints", "PanelLayout", "Panels"]
+
+
+@dataclass(frozen=True)
+class Panels:
+    """One row per panel.
+
+    Attributes
+    ----------
+    ring : (P,) int ndarray
+    index_in_ring : (P,) int ndarray
+    r_inner_m, r_outer_m : (P,) ndarray
+    phi_start_rad, phi_end_rad : (P,) ndarray
+        Azimuth span (end = start + width; may exceed 2 pi).
+    corners : (P, 4) int ndarray
+        Actuator indices of the corners: inner-start, inner-end, outer-end, outer-start.
+    """
+
+    ring: np.ndarray
+    index_in_ring: np.ndarray
+    r_inner_m: np.ndarray
+    r_outer_m: np.ndarray
+    phi_start_rad: np.ndarray
+    phi_end_rad: np.ndarray
+    corners: np.ndarray
+
+    def __len__(self):
+        return len(self.ring)
+
+
+@dataclass(frozen=True)
+class ActuatorPoints:
+    """One row per actuator (shared panel corner).
+
+    Attributes
+    ----------
+    boundary : (A,) int ndarray
+        Index of the ring boundary it sits on (0 = innermost).
+    radius_m, azimuth_rad : (A,) ndarray
+    """
+
+    boundary: np.ndarray
+    radius_m: np.ndarray
+    azimuth_rad: np.ndarray
+
+    def __len__(self):
+        return len(self.boundary)
+
+    def xyz(self, focal_length_m):
+        """Positions on the design surface, (A, 3) m."""
+        x = self.radius_m * np.cos(self.azimuth_rad)
+        y = self.radius_m * np.sin(self.azimuth_rad)
+        return np.column_stack([x, y, sag(x, y, focal_length_m)])
+
+
+@dataclass(frozen=True)
+class PanelLayout:
+    """Rings of panels.
+
+    Parameters
+    ----------
+    boundaries_m : sequence of float
+        R + 1 increasing boundary radii, m.
+    panels_per_ring : sequence of int
+        R panel counts; adjacent counts must divide one another so that corners are
+        shared.
+    azimuth_offset_rad : float
+        Start azimuth of the first panel of every ring.
+    """
+
+    boundaries_m: tuple
+    panels_per_ring: tuple
+    azimuth_offset_rad: float = 0.0
+
+    def __post_init__(self):
+        b = np.asarray(self.boundaries_m, dtype=float)
+        n = np.asarray(self.panels_per_ring)
+        if b.ndim != 1 or len(b) < 2 or not np.all(np.diff(b) > 0) or b[0] < 0:
+            raise InputError(
+                f"panel boundaries must be at least two increasing radii >= 0 m, got {list(b)}"
+            )
+        if len(n) != len(b) - 1:
+            raise InputError(
+                f"{len(b)} panel boundaries need {len(b) - 1} panel counts, got {len(n)}"
+            )
+        if not all(int(k) == k and k >= 1 for k in n):
+            raise InputError(f"panel counts must be whole numbers >= 1, got {list(n)}")
+        for i in range(len(n) - 1):
+            lo, hi = sorted((int(n[i]), int(n[i + 1])))
+            if hi % lo:
+                raise InputError(
+                    f"rings {i} and {i + 1} have {n[i]} and {n[i + 1]} panels: one count must "
+                    "divide the other so that panels share their corners"
+                )
+
+    @property
+    def n_rings(self):
+        """Number of rings."""
+        return len(self.panels_per_ring)
+
+    @cached_property
+    def actuators(self):
+        """The shared panel corners, boundary by boundary, in azimuth order."""
+        counts = self._corners_per_boundary()
+        boundary = np.repeat(np.arange(len(counts)), counts)
+        k = np.concatenate([np.arange(c) for c in counts])
+        azimuth = self.azimuth_offset_rad + 2 * np.pi * k / np.repeat(counts, counts)
+        radius = np.asarray(self.boundaries_m, dtype=float)[boundary]
+        return ActuatorPoints(boundary, radius, np.mod(azimuth, 2 * np.pi))
+
+    def _corners_per_boundary(self):
+        n = list(self.panels_per_ring)
+        return np.array([max(n[max(j - 1, 0)], n[min(j, len(n) - 1)]) for j in range(len(n) + 1)])
+
+    @cached_property
+    def panels(self):
+        """Every panel with its span and its four corner actuators."""
+        counts = self._corners_per_boundary()
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        rows = []
+        for ring, n in enumerate(self.panels_per_ring):
+            k = np.arange(n)
+            inner_step = counts[ring] // n
+            outer_step = counts[ring + 1] // n
+            corners = np.column_stack(
+                [
+                    first[ring] + (k * inner_step) % counts[ring],
+                    first[ring] + ((k + 1) * inner_step) % counts[ring],
+                    first[ring + 1] + ((k + 1) * outer_step) % counts[ring + 1],
+                    first[ring + 1] + (k * outer_step) % counts[ring + 1],
+                ]
+            )
+            width = 2 * np.pi / n
+            rows.append((np.full(n, ring), k, corners, self.azimuth_offset_rad + k * width, width))
+        b = np.asarray(self.boundaries_m, dtype=float)
+        ring = np.concatenate([r[0] for r in rows])
+        start = np.concatenate([r[3] for r in rows])
+        widths = np.concatenate([np.full(len(r[1]), r[4]) for r in rows])
+        return Panels(
+            ring=ring,
+            index_in_ring=np.concatenate([r[1] for r in rows]),
+            r_inner_m=b[ring],
+            r_outer_m=b[ring + 1],
+            phi_start_rad=start,
+            phi_end_rad=start + widths,
+            corners=np.concatenate([r[2] for r in rows]),
+        )
+
+    def corner_points(self, focal_length_m):
+        """Each panel's upper-left adjustment point (outer boundary, start azimuth).
+
+        Returns
+        -------
+        (P, 3) ndarray, m
+            On the design surface, one per panel (seeds/000 s3.2).
+        """
+        p = self.panels
+        x = p.r_outer_m * np.cos(p.phi_start_rad)
+        y = p.r_outer_m * np.sin(p.phi_start_rad)
+        return np.column_stack([x, y, sag(x, y, focal_length_m)])
