@@ -115,6 +115,16 @@ def tables(
             *extra,
         )
     console.print(t1)
+    off = [r for r in rows if not r.in_plane]
+    if off:
+        gap = np.array([r.ds_per_dl_eq13 / r.ds_per_dl - 1 for r in off])
+        worst = off[int(np.argmax(np.abs(gap)))]
+        console.print(
+            f"Off the cameras' planes ({len(off)} target-camera pairs), eq. 13 differs from exact "
+            f"projection by up to {gap[np.argmax(np.abs(gap))] * 100:+.1f} % ({worst.id} from "
+            f"{worst.camera}, {np.degrees(worst.off_plane_rad):+.2f} deg off the plane); "
+            "--json lists every pair."
+        )
     t2 = Table(title=f"Table 2: camera accuracy dL needed for dS = {ds_mm} mm")
     for col in ("target", "camera", "dL eq.13 (mm)", "dL exact (mm)") + ("paper dL",) * show_paper:
         t2.add_column(col, justify="right")
