@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
 import numpy as np
 
@@ -20,15 +18,7 @@ from dishsurf.geometry.frames import DishPose
 from dishsurf.geometry.paraboloid import normal_distance
 from dishsurf.simulate.points import paraboloid_cloud
 from dishsurf.surface.fit import fit_paraboloid
-
-
-def _median_time(func, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        func()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), min(times)
+from timing import median_time
 
 
 def _cloud(n, seed):
@@ -50,7 +40,7 @@ def main():
     ):
         pts = _cloud(n, 1)
         fit = fit_paraboloid(pts)  # warm-up and a check that it is right
-        median, best = _median_time(lambda pts=pts: fit_paraboloid(pts), repeats)
+        median, best = median_time(lambda pts=pts: fit_paraboloid(pts), repeats)
         out[f"rigid_fit_{n}_points"] = {
             "median_s": median,
             "min_s": best,
@@ -61,7 +51,7 @@ def main():
             "focal_length_error_m": abs(fit.focal_length_m - 36.3),
         }
     pts = _cloud(10**7, 2)
-    median, best = _median_time(lambda: normal_distance(pts, 36.3), 3 if not args.quick else 1)
+    median, best = median_time(lambda: normal_distance(pts, 36.3), 3 if not args.quick else 1)
     out["normal_distance_1e7_points"] = {"median_s": median, "min_s": best}
     print(json.dumps(out, indent=2))
 

@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
 from dishsurf.design.target_count import DEFAULT_COUNTS, target_count_study
 from dishsurf.geometry.layout import PanelLayout
+from timing import median_time
 
 FOCAL_LENGTH_M = 36.3
 QTT = PanelLayout(
@@ -25,15 +24,6 @@ QTT = PanelLayout(
     (32,) * 4 + (64,) * 4 + (128,) * 12,
 )
 GOAL_S = 0.5
-
-
-def _median_time(func, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        func()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), min(times)
 
 
 def main():
@@ -51,7 +41,7 @@ def main():
                 )
 
             study = run()  # warm-up
-            median, best = _median_time(run, repeats)
+            median, best = median_time(run, repeats)
             k = study.counts.index(320)
             out[f"{method}_{'per_unit' if per_unit else 'whole_dish'}"] = {
                 "median_s": median,

@@ -380,38 +380,28 @@ def target_count(
     from dishsurf.design.target_count import DEFAULT_COUNTS, target_count_study
 
     tel = load_telescope(telescope)
-    study = target_count_study(
-        tel.layout,
-        tel.focal_length_m,
-        counts=tuple(counts or DEFAULT_COUNTS),
-        trials=trials,
-        noise_m=noise_mm * 1e-3,
-        method=method,
-        per_unit=per_unit,
-        n_units=tel.units.count,
-        unit_offset_rad=np.radians(tel.units.azimuth_offset_deg),
-        rng=np.random.default_rng(seed),
-    )
+
+    def study_of(method, per_unit):
+        return target_count_study(
+            tel.layout,
+            tel.focal_length_m,
+            counts=tuple(counts or DEFAULT_COUNTS),
+            trials=trials,
+            noise_m=noise_mm * 1e-3,
+            method=method,
+            per_unit=per_unit,
+            n_units=tel.units.count,
+            unit_offset_rad=np.radians(tel.units.azimuth_offset_deg),
+            rng=np.random.default_rng(seed),
+        )
+
+    study = study_of(method, per_unit)
     if plot is not None:
         from dishsurf.plot.target_count import plot_target_count
 
         # The other variants beside the asked one, so the figure answers the question.
-        others = [
-            target_count_study(
-                tel.layout,
-                tel.focal_length_m,
-                counts=study.counts,
-                trials=trials,
-                noise_m=noise_mm * 1e-3,
-                method=m,
-                per_unit=p,
-                n_units=tel.units.count,
-                unit_offset_rad=np.radians(tel.units.azimuth_offset_deg),
-                rng=np.random.default_rng(seed),
-            )
-            for m, p in (("zpoly", False), ("zpoly", True), ("rigid", False))
-            if (m, p) != (method, per_unit)
-        ]
+        variants = (("zpoly", False), ("zpoly", True), ("rigid", False))
+        others = [study_of(m, p) for m, p in variants if (m, p) != (method, per_unit)]
         plot_target_count(plot, [study, *others])
     mm = [_finite_or_none(v * 1e3) for v in study.rms_corners_m]
     if as_json:
