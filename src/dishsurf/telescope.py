@@ -43,6 +43,7 @@ __all__ = [
     "PRESETS",
     "CameraSpec",
     "MountedCamera",
+    "ReferenceTable",
     "TargetTable",
     "Telescope",
     "load_telescope",
@@ -230,6 +231,11 @@ class CameraSpec:
     read_noise_e: NonNegative = 5.0
     full_well_e: Positive = 10_000.0
     exposures: Annotated[int, Field(ge=1)] = 1
+    # Reference targets on the hub structure in this camera's view, for its drift:
+    # where they appear (fractions of the sensor width and height) and how far away.
+    reference_targets_uv: tuple[tuple[float, float], ...] = ()
+    reference_distance_m: Positive = 8.0
+    reference_diameter_m: Positive = 0.02
 
     @model_validator(mode="after")
     def _one_pointing(self):
@@ -253,6 +259,8 @@ class CameraSpec:
             raise ValueError("radius_range_m must be [inner, outer] with inner < outer")
         if self.sector_deg is not None and not self.sector_deg[0] <= self.sector_deg[1]:
             raise ValueError("sector_deg must be [start, end] with start <= end")
+        if any(not (0 <= a <= 1 and 0 <= b <= 1) for a, b in self.reference_targets_uv):
+            raise ValueError("reference_targets_uv are fractions of the sensor, within 0-1")
         return self
 
 
@@ -320,6 +328,27 @@ class TargetTable:
             return self.ids.index(target_id)
         except ValueError:
             raise InputError(f"no target {target_id!r}") from None
+
+
+@std_dataclass(frozen=True)
+class ReferenceTable:
+    """Reference targets on stable structure (dish frame), for camera drift.
+
+    Attributes
+    ----------
+    ids : tuple of str
+    xyz_m : (R, 3) ndarray
+    facing : (R, 3) ndarray
+    diameter_m : (R,) ndarray
+    """
+
+    ids: tuple
+    xyz_m: np.ndarray
+    facing: np.ndarray
+    diameter_m: np.ndarray
+
+    def __len__(self):
+        return len(self.ids)
 
 
 @std_dataclass(frozen=True)
@@ -491,6 +520,47 @@ class Telescope:
             Camera(intrinsics, pose, id=camera_id),
             self._assigned(spec, unit),
         )
+
+    @cached_property
+    def reference_table(self):
+        """Reference targets: the file's explicit ones, then each camera's own.
+
+        A camera's own reference targets sit where its ``reference_targets_uv`` say, at
+        ``reference_distance_m`` along those rays, facing the camera.
+        """
+        ids, xyz, diameter, facing = [], [], [], []
+        for ref in self.reference_targets:
+            ids.append(ref.id)
+            xyz.append(np.asarray(ref.position_m, dtype=float))
+            diameter.append(ref.diameter_m)
+            facing.append(np.array([0.0, 0.0, 1.0]))
+        for mc in self.cameras_mounted:
+            spec, cam = mc.spec, mc.camera
+            if not spec.reference_targets_uv:
+                continue
+            w, h = cam.intrinsics.width_px, cam.intrinsics.height_px
+            uv = np.array([(a * (w - 1), b * (h - 1)) for a, b in spec.reference_targets_uv])
+            for k, ray in enumerate(cam.unproject(uv)):
+                ids.append(f"{mc.id}R{k + 1}")
+                xyz.append(cam.pose.centre_m + spec.reference_distance_m * ray)
+                diameter.append(spec.reference_diameter_m)
+                facing.append(-ray)
+        n = len(ids)
+        return ReferenceTable(
+            tuple(ids),
+            np.array(xyz, dtype=float).reshape(n, 3),
+            np.array(facing, dtype=float).reshape(n, 3),
+            np.array(diameter, dtype=float),
+        )
+
+    def references_seen(self, mounted):
+        """Rows of the reference table that land on this camera's sensor (with margin)."""
+        table = self.reference_table
+        if not len(table):
+            return np.zeros(0, dtype=int)
+        uv = mounted.camera.project(table.xyz_m)
+        margin = self.measurement.edge_margin_px
+        return np.flatnonzero(mounted.camera.in_sensor(uv, margin_px=margin))
 
     def _assigned(self, spec, unit):
         """Targets in the camera's radius range and azimuth sector (edges included)."""

@@ -1,0 +1,1 @@
+"""Rapid photogrammetry: frames -> centroids -> image offsets -> normal displacements."""
