@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import typer
 
-from dishsurf.cli import design, telescope
+from dishsurf.cli import design, simulate, telescope
 from dishsurf.cli.demo import demo_fit
 from dishsurf.cli.fit import fit_command
+from dishsurf.cli.targets import targets_command
 
 __all__ = ["app", "run"]
 
@@ -24,6 +25,8 @@ demo.command("fit")(demo_fit)
 app.add_typer(demo, name="demo")
 app.add_typer(telescope.app, name="telescope")
 app.add_typer(design.app, name="design")
+app.add_typer(simulate.app, name="simulate")
+app.command("targets")(targets_command)
 
 
 def run():

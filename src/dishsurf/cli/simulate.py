@@ -1,0 +1,298 @@
+"""``dishsurf simulate``: synthetic measurement data with known truth."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from dishsurf.camera.drift import ARCSEC, CameraDrift
+from dishsurf.cli.errors import friendly
+from dishsurf.errors import InputError
+from dishsurf.geometry.paraboloid import normals
+from dishsurf.io.epoch import read_epoch, write_epoch
+from dishsurf.simulate import frames as sim
+from dishsurf.telescope import PRESETS, load_telescope
+
+__all__ = ["app", "random_drift", "truth_document"]
+
+app = typer.Typer(help="Simulate measurement data with known truth.", no_args_is_help=True)
+
+# Frames are held in memory until written: refuse epochs that would not fit.
+_MAX_FRAME_BYTES = 4 * 2**30
+
+
+def random_drift(camera_ids, *, rotation_arcsec, scale_ppm, rng):
+    """One random drift per camera.
+
+    Each rotation-vector component (camera x, y, z) is ``N(0, rotation_arcsec)`` and
+    the scale change is ``scale_ppm * N(0, 1)`` ppm, drawn camera by camera in order.
+
+    Parameters
+    ----------
+    camera_ids : sequence of str
+        The cameras, in order.
+    rotation_arcsec : float
+        RMS of each rotation component, arcsec.
+    scale_ppm : float
+        RMS of the scale change, ppm.
+    rng : numpy.random.Generator
+        Source of the draws.
+
+    Returns
+    -------
+    dict
+        Camera id -> :class:`~dishsurf.camera.drift.CameraDrift`.
+    """
+    for name, v in (("--drift-rot-arcsec", rotation_arcsec), ("--drift-scale-ppm", scale_ppm)):
+        if not (math.isfinite(v) and v >= 0):
+            raise InputError(f"{name} = {v!r}: expected a number >= 0")
+    out = {}
+    for cam in camera_ids:
+        rot = rng.standard_normal(3) * rotation_arcsec * ARCSEC
+        scale = float(rng.standard_normal()) * scale_ppm * 1e-6
+        out[cam] = CameraDrift(tuple(float(x) for x in rot), scale)
+    return out
+
+
+def _points_truth(xyz, disp, n):
+    dn = np.einsum("ij,ij->i", n, disp)
+    return {
+        "position_m": xyz,
+        "displacement_m": disp,
+        "displacement_mm": disp * 1e3,
+        "normal_displacement_m": dn,
+        "normal_displacement_mm": dn * 1e3,
+    }
+
+
+def truth_document(tel, *, field, specs, drift, render, reference):
+    """The ``truth.json`` of a simulated epoch.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The telescope.
+    field : DeformationField
+        The deformation since the reference.
+    specs : list of str
+        The deformation specs as given.
+    drift : dict
+        Camera id -> CameraDrift (cameras without one did not drift).
+    render : dishsurf.simulate.frames.EpochRender
+        The rendered epoch.
+    reference : bool
+        Whether this is a reference epoch.
+
+    Returns
+    -------
+    dict
+        Displacements of targets and actuator points (3-D and along the design
+        normal, m and mm), per-camera drift and exposure scale, per-image truth.
+    """
+    from dishsurf.simulate.deformation import describe
+
+    f = tel.focal_length_m
+    tt = tel.target_table
+    acts = tel.layout.actuators
+    a_xyz = acts.xyz(f)
+    a_n = normals(a_xyz[:, 0], a_xyz[:, 1], f)
+    drifts = {}
+    for mc in tel.cameras_mounted:
+        d = drift.get(mc.id, CameraDrift())
+        drifts[mc.id] = {
+            "rotation_rad": list(d.rotation_rad),
+            "rotation_arcsec": d.rotation_arcsec,
+            "scale": d.scale,
+            "scale_ppm": d.scale_ppm,
+        }
+    return {
+        "format": "dishsurf-truth/1",
+        "telescope": tel.name,
+        "reference": reference,
+        "note": (
+            "displacements are since the reference epoch, dish frame; normal components "
+            "along the design surface normal, positive toward the focus side"
+        ),
+        "deformation": {"specs": list(specs), "description": describe(field)},
+        "targets": {
+            "ids": list(tt.ids),
+            **_points_truth(tt.xyz_m, field.displacement(tt.xyz_m), tt.normals),
+        },
+        "actuators": {
+            "boundary": acts.boundary,
+            **_points_truth(a_xyz, field.displacement(a_xyz), a_n),
+        },
+        "reference_targets": {
+            "ids": list(tel.reference_table.ids),
+            "position_m": tel.reference_table.xyz_m.tolist(),
+            "displacement_mm": [[0.0, 0.0, 0.0] for _ in tel.reference_table.ids],
+        },
+        "drift": drifts,
+        "exposure_scale_dn_m2": {k: p.exposure_scale_dn_m2 for k, p in render.plan.items()},
+        "images": [t.as_dict() for t in render.images],
+    }
+
+
+def _frame_bytes(tel, plan_roi, roi, exposures):
+    total = 0
+    for mc in tel.cameras_mounted:
+        w, h = mc.spec.sensor_px
+        kind = plan_roi.get(mc.id)
+        full = (
+            (not kind)
+            if kind is not None
+            else not (roi if roi is not None else sim.use_roi_by_default(w, h))
+        )
+        if full:
+            total += 2 * w * h * (mc.spec.exposures if exposures is None else exposures)
+    return total
+
+
+@app.command("epoch")
+@friendly
+def epoch(
+    telescope: Annotated[
+        str,
+        typer.Option("--telescope", "-t", help=f"A preset ({', '.join(PRESETS)}) or a TOML file."),
+    ],
+    elevation_deg: Annotated[float, typer.Option(help="Elevation of the epoch, deg (0-90).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Epoch directory to write.")],
+    reference: Annotated[
+        bool, typer.Option("--reference", help="The reference epoch: no deformation, no drift.")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="Seed of the deformation, drift and noise.")] = 0,
+    deformation: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--deformation",
+            help="Deformation since the reference, e.g. normal:rms_mm=0.3,corr_m=15 or "
+            "rigid:dz_mm=1; repeat to add.",
+        ),
+    ] = None,
+    drift_rot_arcsec: Annotated[
+        float, typer.Option(help="Camera drift: RMS of each rotation component, arcsec.")
+    ] = 0.0,
+    drift_scale_ppm: Annotated[
+        float, typer.Option(help="Camera drift: RMS of the scale change (P x N(0, 1)), ppm.")
+    ] = 0.0,
+    exposures: Annotated[
+        int | None, typer.Option(min=1, help="Exposures per camera (default: the camera's).")
+    ] = None,
+    roi: Annotated[
+        bool | None,
+        typer.Option(
+            "--roi/--full-frames",
+            help="ROI readout or full frames (default: full frames up to 4 Mpx sensors).",
+        ),
+    ] = None,
+    reference_dir: Annotated[
+        Path | None,
+        typer.Option(help="Reference epoch whose ROI origins and exposure scales to reuse."),
+    ] = None,
+    temperature_c: Annotated[
+        float | None, typer.Option(help="Air temperature to record, deg C.")
+    ] = None,
+):
+    """Render one epoch of every camera's frames, with its truth, into a directory."""
+    tel = load_telescope(telescope)
+    if not (math.isfinite(elevation_deg) and 0.0 <= elevation_deg <= 90.0):
+        raise InputError(f"--elevation-deg {elevation_deg}: expected 0 to 90")
+    specs = [s for s in (deformation or []) if s.strip().lower() != "none"]
+    if reference and (specs or drift_rot_arcsec or drift_scale_ppm or reference_dir):
+        raise InputError(
+            "a reference epoch is the undeformed dish seen by undrifted cameras: drop "
+            "--deformation, --drift-* and --reference-dir, or --reference"
+        )
+    from dishsurf.simulate.deformation import parse_deformation
+
+    deform_ss, drift_ss, noise_ss = np.random.SeedSequence(seed).spawn(3)
+    field = parse_deformation(
+        specs,
+        focal_length_m=tel.focal_length_m,
+        radius_m=tel.optics.diameter_m / 2.0,
+        rng=np.random.default_rng(deform_ss),
+    )
+    ids = [mc.id for mc in tel.cameras_mounted]
+    drift = {}
+    if drift_rot_arcsec or drift_scale_ppm:
+        drift = random_drift(
+            ids,
+            rotation_arcsec=drift_rot_arcsec,
+            scale_ppm=drift_scale_ppm,
+            rng=np.random.default_rng(drift_ss),
+        )
+
+    plan = {}
+    if reference_dir is not None:
+        ref = read_epoch(reference_dir, telescope=tel)
+        if not ref.reference:
+            raise InputError(f"{reference_dir}: not a reference epoch (epoch.json reference false)")
+        plan = sim.plan_from_epoch(ref)
+        for why in ref.failed.values():
+            print(f"note: reference {why}; its readout comes from the geometry", file=sys.stderr)
+        if roi is not None:
+            clash = [c for c, p in plan.items() if p.roi != roi]
+            if clash:
+                kind = "full frames" if roi is False else "ROIs"
+                raise InputError(
+                    f"the reference does not read camera {clash[0]} as {kind}: drop "
+                    "--roi/--full-frames to follow the reference"
+                )
+    need = _frame_bytes(tel, {c: p.roi for c, p in plan.items()}, roi, exposures)
+    if need > _MAX_FRAME_BYTES:
+        raise InputError(f"full frames of this epoch would take {need / 2**30:.0f} GiB: use --roi")
+
+    render = sim.render_epoch(
+        tel,
+        displacement_m=field.displacement(tel.target_table.xyz_m),
+        drift=drift,
+        plan=plan,
+        roi=roi,
+        exposures=exposures,
+        rng=np.random.default_rng(noise_ss),
+    )
+    n_exp = {
+        f.shape[0] if isinstance(f, np.ndarray) else f.n_exposures for f in render.frames.values()
+    }
+    meta = {
+        "elevation_deg": elevation_deg,
+        "temperature_c": temperature_c,
+        "reference": reference,
+        "exposures": n_exp.pop() if len(n_exp) == 1 else None,
+        "seed": seed,
+        "simulated": True,
+        "deformation": specs,
+        "drift_rot_arcsec": drift_rot_arcsec,
+        "drift_scale_ppm": drift_scale_ppm,
+        "reference_dir": None if reference_dir is None else str(reference_dir),
+        "peak_dn": sim.DEFAULT_PEAK_DN,
+        "background_dn": sim.DEFAULT_BACKGROUND_DN,
+        "psf_sigma_px": sim.DEFAULT_PSF_SIGMA_PX,
+    }
+    if meta["exposures"] is None:
+        raise InputError("cameras with different exposure counts: give --exposures")
+    truth = truth_document(
+        tel, field=field, specs=specs, drift=drift, render=render, reference=reference
+    )
+    camera_meta = {
+        cam: {"exposure_scale_dn_m2": p.exposure_scale_dn_m2} for cam, p in render.plan.items()
+    }
+    write_epoch(
+        out,
+        telescope_name=tel.name,
+        meta=meta,
+        frames=render.frames,
+        truth=truth,
+        camera_meta=camera_meta,
+    )
+    n_roi = sum(1 for p in render.plan.values() if p.roi)
+    seen = sum(1 for t in render.images if t.on_sensor and t.peak_dn > 0)
+    print(
+        f"wrote {out}: {len(render.frames)} cameras ({n_roi} as ROIs), {meta['exposures']} "
+        f"exposures each, {seen} of {len(render.images)} target images on the sensors"
+    )

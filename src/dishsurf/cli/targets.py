@@ -1,0 +1,149 @@
+"""``dishsurf targets``: an epoch against its reference -> every target's displacement."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from dishsurf.cli.errors import friendly
+
+__all__ = ["targets_command", "write_targets_csv"]
+
+
+def _json_number(v, scale=1.0):
+    v = float(v) * scale
+    return v if np.isfinite(v) else None
+
+
+def write_targets_csv(path, result):
+    """One row per (target, camera): id, camera, du_px, dv_px, dn_mm, sigma_mm, perp_px, flags."""
+    lines = ["id,camera,du_px,dv_px,dn_mm,sigma_mm,perp_px,flags"]
+    for r in result.rows:
+        lines.append(
+            f"{r.id},{r.camera},{r.offset_px[0]:.5f},{r.offset_px[1]:.5f},{r.dn_m * 1e3:.5f},"
+            f"{r.sigma_m * 1e3:.5f},{r.perp_px:.5f},{'|'.join(r.flags)}"
+        )
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _summary(result):
+    return {
+        "targets": [
+            {
+                "id": r.id,
+                "camera": r.camera,
+                "du_px": _json_number(r.offset_px[0]),
+                "dv_px": _json_number(r.offset_px[1]),
+                "dn_mm": _json_number(r.dn_m, 1e3),
+                "sigma_mm": _json_number(r.sigma_m, 1e3),
+                "perp_px": _json_number(r.perp_px),
+                "flags": list(r.flags),
+            }
+            for r in result.rows
+        ],
+        "cameras": [
+            {
+                "id": c.id,
+                "ok": c.ok,
+                "reason": c.reason,
+                "drift_rot_arcsec": [_json_number(v) for v in c.drift_rot_arcsec],
+                "drift_scale_ppm": _json_number(c.drift_scale_ppm),
+                "n_references": c.n_references,
+            }
+            for c in result.cameras
+        ],
+        "three_d": {
+            k: {
+                "displacement_mm": [_json_number(v, 1e3) for v in s.displacement_m],
+                "dn_mm": _json_number(s.dn_m, 1e3),
+                "sigma_dn_mm": _json_number(s.sigma_dn_m, 1e3),
+            }
+            for k, s in result.three_d.items()
+        },
+        "timings_s": result.timings_s,
+    }
+
+
+@friendly
+def targets_command(
+    reference_dir: Annotated[Path, typer.Argument(help="The reference epoch's folder.")],
+    epoch_dir: Annotated[Path, typer.Argument(help="The epoch's folder.")],
+    telescope: Annotated[
+        str | None, typer.Option("--telescope", "-t", help="Preset or file; default: the epoch's.")
+    ] = None,
+    method: Annotated[
+        str, typer.Option(help="exact (least squares, true normal) or paper.")
+    ] = "exact",
+    paper_compatible: Annotated[
+        bool, typer.Option("--paper-compatible", help="Paper method with the paper's normal.")
+    ] = False,
+    no_drift: Annotated[
+        bool, typer.Option("--no-drift", help="Do not remove camera drift.")
+    ] = False,
+    out: Annotated[Path | None, typer.Option(help="Write the readings to this CSV.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+):
+    """Measure every target of an epoch against the reference epoch."""
+    from dishsurf.errors import InputError
+    from dishsurf.io.epoch import read_epoch
+    from dishsurf.photogrammetry.epoch import target_displacements
+    from dishsurf.telescope import load_telescope
+
+    if method not in ("exact", "paper"):
+        raise InputError(f"--method must be 'exact' or 'paper', got {method!r}")
+    t0 = time.perf_counter()
+    probe = read_epoch(epoch_dir)
+    tel = load_telescope(telescope or probe.meta["telescope"])
+    reference = read_epoch(reference_dir, telescope=tel)
+    epoch = read_epoch(epoch_dir, telescope=tel)
+    t1 = time.perf_counter()
+    result = target_displacements(
+        tel, reference, epoch, method=method, paper_compatible=paper_compatible, drift=not no_drift
+    )
+    timings = {"read_s": t1 - t0, **result.timings_s, "total_s": time.perf_counter() - t0}
+    if out is not None:
+        write_targets_csv(out, result)
+    if as_json:
+        data = _summary(result)
+        data["timings_s"] = timings
+        print(json.dumps(data))
+        return
+    _print(result, timings)
+
+
+def _print(result, timings):
+    console = Console()
+    good = [r for r in result.rows if r.ok]
+    flagged = [r for r in result.rows if not r.ok]
+    dn = np.array([r.dn_m for r in good]) * 1e3
+    failed = [c for c in result.cameras if not c.ok]
+    console.print(
+        f"{len(result.rows)} readings of {len(result.by_target())} targets by "
+        f"{len(result.cameras) - len(failed)} cameras; {len(flagged)} flagged; "
+        f"{len(failed)} cameras failed"
+    )
+    if dn.size:
+        sig = np.array([r.sigma_m for r in good]) * 1e3
+        console.print(
+            f"normal displacement: RMS {np.sqrt(np.mean(dn**2)):.4f} mm, range "
+            f"{dn.min():+.4f} to {dn.max():+.4f} mm; median sigma {np.median(sig):.4f} mm"
+        )
+    for c in failed:
+        console.print(f"camera {c.id} failed: {c.reason}")
+    if flagged:
+        t = Table(title="flagged readings (not used)")
+        for col in ("target", "camera", "dn (mm)", "perp (px)", "flags"):
+            t.add_column(col)
+        for r in flagged[:40]:
+            t.add_row(
+                r.id, r.camera, f"{r.dn_m * 1e3:+.4f}", f"{r.perp_px:+.3f}", ", ".join(r.flags)
+            )
+        console.print(t)
+    console.print("timings: " + ", ".join(f"{k} {v:.3f}" for k, v in timings.items()))

@@ -1,0 +1,339 @@
+"""One epoch against its reference: every camera's targets -> normal displacements.
+
+For each camera: find the targets of the reference epoch near their designed
+images and measure them (this gives each blob its target id); measure the epoch in
+windows around the reference positions (only those windows are read); fit the
+camera's drift to its reference targets and remove it; turn each offset into a
+normal displacement (:mod:`dishsurf.photogrammetry.displacement`). Targets seen by two
+cameras are checked against each other, and solved in 3-D where the cameras see
+them from different points. A camera whose frames are missing or unreadable is
+marked failed and the epoch goes on; a flagged target is reported, never silently
+used.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dishsurf.errors import InputError
+from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
+from dishsurf.photogrammetry.displacement import read_normal, solve_3d
+from dishsurf.photogrammetry.drift import correct_offsets, estimate_drift
+
+__all__ = ["CameraResult", "EpochTargets", "TargetRow", "check_pair", "target_displacements"]
+
+# A perpendicular residual beyond this many sigma says the motion was not along the normal.
+NOT_NORMAL_SIGMA = 5.0
+# Two cameras' readings of one target disagreeing by more than this many sigma.
+INCONSISTENT_SIGMA = 5.0
+
+
+@dataclass(frozen=True)
+class TargetRow:
+    """One (target, camera) reading; SI units.
+
+    Attributes
+    ----------
+    id, camera : str
+    offset_px : (2,) ndarray
+        ``du, dv`` after drift removal.
+    dn_m, sigma_m : float
+    perp_px : float
+    flags : tuple of str
+        Empty when the reading is good.
+    """
+
+    id: str
+    camera: str
+    offset_px: np.ndarray
+    dn_m: float
+    sigma_m: float
+    perp_px: float
+    flags: tuple
+
+    @property
+    def ok(self):
+        """No flags."""
+        return not self.flags
+
+
+@dataclass(frozen=True)
+class CameraResult:
+    """What happened to one camera this epoch."""
+
+    id: str
+    ok: bool
+    reason: str = ""
+    drift_rot_arcsec: tuple = (np.nan, np.nan, np.nan)
+    drift_scale_ppm: float = np.nan
+    n_references: int = 0
+    drift_residual_px: float = np.nan
+
+
+@dataclass(frozen=True)
+class EpochTargets:
+    """Every target reading of an epoch.
+
+    Attributes
+    ----------
+    rows : tuple of TargetRow
+    cameras : tuple of CameraResult
+    three_d : dict
+        Target id -> ThreeDReading, for targets seen by cameras at different points.
+    timings_s : dict
+        Seconds per stage, summed over cameras.
+    camera_times_s : dict
+        Seconds per camera.
+    """
+
+    rows: tuple
+    cameras: tuple
+    three_d: dict = field(default_factory=dict)
+    timings_s: dict = field(default_factory=dict)
+    camera_times_s: dict = field(default_factory=dict)
+
+    def by_target(self):
+        """Target id -> list of its rows."""
+        out = {}
+        for r in self.rows:
+            out.setdefault(r.id, []).append(r)
+        return out
+
+
+def check_pair(tel, reference, epoch):
+    """Refuse a reference and an epoch that do not belong together.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description both must be of.
+    reference, epoch : dishsurf.io.epoch.Epoch
+        The two epochs as read.
+    """
+    for name, e in (("reference", reference), ("epoch", epoch)):
+        if e.meta.get("telescope") != tel.name:
+            raise InputError(
+                f"the {name} epoch is of telescope {e.meta.get('telescope')!r}, "
+                f"expected {tel.name!r}"
+            )
+    ids_r = {c["id"] for c in reference.meta["cameras"]}
+    ids_e = {c["id"] for c in epoch.meta["cameras"]}
+    if ids_r != ids_e:
+        only = sorted(ids_r ^ ids_e)
+        raise InputError(
+            f"the reference and the epoch have different cameras ({', '.join(only[:5])} "
+            "in only one): they do not belong together"
+        )
+
+
+# Flags that make a reading unusable; DROPPED_EXPOSURES only says fewer were averaged.
+_FATAL = ~int(TargetFlag.DROPPED_EXPOSURES)
+
+
+def _flag_names(flags):
+    return tuple(f.name.lower() for f in TargetFlag if f and f in TargetFlag(int(flags)))
+
+
+def _window_px(tel, mc, rows, xyz):
+    """A window twice the largest image of the camera's targets, at least 16 px."""
+    cam = mc.camera
+    rng = np.linalg.norm(xyz - cam.pose.centre_m, axis=1)
+    size = (
+        cam.intrinsics.focal_length_m * tel.targets.diameter_m / (cam.intrinsics.pixel_size_m * rng)
+    )
+    return int(max(16, 2 * np.ceil(size.max()) + 8)) if len(rows) else 16
+
+
+def _measure_camera(tel, mc, ref_src, ep_src, *, method, paper_compatible, drift, options, clock):
+    tt = tel.target_table
+    refs = tel.references_seen(mc) if drift else np.zeros(0, dtype=int)
+    rt = tel.reference_table
+    xyz = np.vstack([tt.xyz_m[mc.targets], rt.xyz_m[refs]])
+    n_t = len(mc.targets)
+    cam = mc.camera
+    window = _window_px(tel, mc, mc.targets, tt.xyz_m[mc.targets]) if n_t else 16
+    opts = {
+        "saturation_dn": min(65535.0, mc.spec.full_well_e / mc.spec.gain_e_per_dn),
+        "gain_e_per_dn": mc.spec.gain_e_per_dn,
+        "read_noise_e": mc.spec.read_noise_e,
+        **options,
+    }
+    # Reference epoch: the designed images, in a window wide enough for the pose error.
+    t = time.perf_counter()
+    ref = measure_targets(ref_src, cam.project(xyz), window_px=window, **opts)
+    ref_uv = np.column_stack([ref.u_px, ref.v_px])
+    t = clock("reference_centroids_s", t)
+    ep = measure_targets(
+        ep_src, np.where(np.isfinite(ref_uv), ref_uv, cam.project(xyz)), window_px=window, **opts
+    )
+    t = clock("epoch_centroids_s", t)
+    du = np.column_stack([ep.u_px, ep.v_px]) - ref_uv
+    sig = np.hypot(
+        np.column_stack([ref.sigma_u_px, ref.sigma_v_px]),
+        np.column_stack([ep.sigma_u_px, ep.sigma_v_px]),
+    )
+    flags = (np.asarray(ref.flags, dtype=int) | np.asarray(ep.flags, dtype=int)) & _FATAL
+    result = CameraResult(mc.id, True, n_references=0)
+    if drift and len(refs):
+        good = flags[n_t:] == 0
+        est = estimate_drift(cam, xyz[n_t:][good], du[n_t:][good], sig[n_t:][good])
+        if est.ok:
+            du[:n_t] = correct_offsets(cam, est.drift, xyz[:n_t], du[:n_t])
+        result = CameraResult(
+            mc.id,
+            True,
+            "" if est.ok else f"drift not determined ({est.n_references} good references)",
+            tuple(float(v) for v in est.drift.rotation_arcsec),
+            float(est.drift.scale_ppm),
+            est.n_references,
+            est.residual_rms_px,
+        )
+    t = clock("drift_s", t)
+    reading = read_normal(
+        cam,
+        xyz[:n_t],
+        tt.normals[mc.targets],
+        du[:n_t],
+        sig[:n_t],
+        method=method,
+        focal_length_m=tel.focal_length_m,
+        paper_compatible=paper_compatible,
+    )
+    clock("displacement_s", t)
+    rows = []
+    for k, i in enumerate(mc.targets):
+        names = list(_flag_names(flags[k]))
+        if abs(reading.perp_px[k]) > NOT_NORMAL_SIGMA * reading.perp_sigma_px[k]:
+            names.append("not-normal")
+        if drift and result.reason:
+            names.append("no-drift")
+        rows.append(
+            TargetRow(
+                tt.ids[i],
+                mc.id,
+                du[k].copy(),
+                float(reading.dn_m[k]),
+                float(reading.sigma_m[k]),
+                float(reading.perp_px[k]),
+                tuple(names),
+            )
+        )
+    return rows, result, {"du": du[:n_t], "sig": sig[:n_t]}
+
+
+def target_displacements(
+    tel,
+    reference,
+    epoch,
+    *,
+    method="exact",
+    paper_compatible=False,
+    drift=True,
+    progress=None,
+    **options,
+):
+    """Normal displacement of every target between a reference epoch and an epoch.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description the epochs were taken with.
+    reference, epoch : dishsurf.io.epoch.Epoch
+        As read by :func:`dishsurf.io.epoch.read_epoch`.
+    method : {"exact", "paper"}
+        How offsets become normal displacements.
+    paper_compatible : bool
+        With the paper method, its normal too.
+    drift : bool
+        Estimate and remove each camera's drift from its reference targets.
+    progress : callable, optional
+        Called with (done, total) after each camera.
+    **options
+        Passed to the centroiding (``threshold_sigma``, ``min_snr``, ...).
+
+    Returns
+    -------
+    EpochTargets
+    """
+    t0 = time.perf_counter()
+    check_pair(tel, reference, epoch)
+    rows, cams, offsets, per_camera = [], [], {}, {}
+    stages = dict.fromkeys(
+        ("reference_centroids_s", "epoch_centroids_s", "drift_s", "displacement_s"), 0.0
+    )
+
+    def clock(stage, since):
+        now = time.perf_counter()
+        stages[stage] += now - since
+        return now
+
+    total = len(tel.cameras_mounted)
+    for n, mc in enumerate(tel.cameras_mounted, 1):
+        tc = time.perf_counter()
+        reason = reference.failed.get(mc.id) or epoch.failed.get(mc.id)
+        if reason:
+            cams.append(CameraResult(mc.id, False, reason))
+            continue
+        r, c, off = _measure_camera(
+            tel,
+            mc,
+            reference.sources[mc.id],
+            epoch.sources[mc.id],
+            method=method,
+            paper_compatible=paper_compatible,
+            drift=drift,
+            options=options,
+            clock=clock,
+        )
+        per_camera[mc.id] = time.perf_counter() - tc
+        rows.extend(r)
+        cams.append(c)
+        offsets[mc.id] = off
+        if progress is not None:
+            progress(n, total)
+    t1 = time.perf_counter()
+    rows, three_d = _cross_check(tel, rows, offsets)
+    t2 = time.perf_counter()
+    timings = {**stages, "measure_s": t1 - t0, "cross_check_s": t2 - t1}
+    return EpochTargets(tuple(rows), tuple(cams), three_d, timings, per_camera)
+
+
+def _cross_check(tel, rows, offsets):
+    """Flag two readings of one target that disagree; solve in 3-D where possible."""
+    by_id = {}
+    for k, r in enumerate(rows):
+        if r.ok:
+            by_id.setdefault(r.id, []).append(k)
+    tt = tel.target_table
+    three_d = {}
+    rows = list(rows)
+    for target_id, ks in by_id.items():
+        if len(ks) < 2:
+            continue
+        a, b = rows[ks[0]], rows[ks[1]]
+        if abs(a.dn_m - b.dn_m) > INCONSISTENT_SIGMA * np.hypot(a.sigma_m, b.sigma_m):
+            for k in ks:
+                r = rows[k]
+                rows[k] = TargetRow(
+                    r.id,
+                    r.camera,
+                    r.offset_px,
+                    r.dn_m,
+                    r.sigma_m,
+                    r.perp_px,
+                    (*r.flags, "inconsistent"),
+                )
+        i = tt.index(target_id)
+        cams = [tel.camera(rows[k].camera).camera for k in ks]
+        sig = []
+        for k in ks:
+            mc = tel.camera(rows[k].camera)
+            j = int(np.flatnonzero(mc.targets == i)[0])
+            sig.append(offsets[mc.id]["sig"][j])
+        sol = solve_3d(cams, tt.xyz_m[i], tt.normals[i], [rows[k].offset_px for k in ks], sig)
+        if sol.determined:
+            three_d[target_id] = sol
+    return rows, three_d
