@@ -68,7 +68,7 @@ def test_truncated_missing_and_corrupt_files_fail_only_their_camera(tmp_path):
     c2 = tmp_path / "C2.tif"
     c2.write_bytes(c2.read_bytes()[:40])  # cut inside the header
     (tmp_path / "C3.tif").unlink()
-    r0 = tmp_path / "R0.roi.npz"
+    r0 = tmp_path / "R0.roi.npy"
     r0.write_bytes(r0.read_bytes()[:100])
     ep = read_epoch(tmp_path)
     assert set(ep.sources) == {"C0"}
@@ -76,7 +76,7 @@ def test_truncated_missing_and_corrupt_files_fail_only_their_camera(tmp_path):
     assert "truncated" in ep.failed["C1"]
     assert "C2" in ep.failed["C2"] and "truncated" in ep.failed["C2"]
     assert "no frame file C3.tif" in ep.failed["C3"]
-    assert "cannot read R0.roi.npz" in ep.failed["R0"]
+    assert "cannot read R0.roi.npy" in ep.failed["R0"]
     assert all("\n" not in why for why in ep.failed.values())
 
 

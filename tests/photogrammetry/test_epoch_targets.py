@@ -81,6 +81,11 @@ def test_normal_motion_within_the_predicted_error_generic(small, capsys):
     field = _normal_field(small, 0.5, 3.0, 1)
     ref, ep, truth = epoch_pair(small, field, seed=10)
     result = target_displacements(small, ref, ep)
+    # Centroiding each exposure and averaging agrees with centroiding their mean.
+    slow = target_displacements(small, ref, ep, average_exposures=False)
+    d = np.array([a.dn_m - b.dn_m for a, b in zip(result.rows, slow.rows, strict=True)])
+    # (within the noise: the two estimators threshold differently)
+    assert np.sqrt(np.mean(d**2)) < np.median([r.sigma_m for r in result.rows])
     err, sig, good = _errors(small, result, truth)
     predicted = predicted_sigma_m(small, result)[[r.ok for r in result.rows]]
     rms, rms_pred = np.sqrt(np.mean(err**2)), np.sqrt(np.mean(predicted**2))

@@ -87,6 +87,13 @@ def targets_command(
     no_drift: Annotated[
         bool, typer.Option("--no-drift", help="Do not remove camera drift.")
     ] = False,
+    per_exposure: Annotated[
+        bool,
+        typer.Option(
+            "--per-exposure",
+            help="Centroid every exposure and average the good ones (slower; drops bad ones).",
+        ),
+    ] = False,
     out: Annotated[Path | None, typer.Option(help="Write the readings to this CSV.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ):
@@ -105,7 +112,13 @@ def targets_command(
     epoch = read_epoch(epoch_dir, telescope=tel)
     t1 = time.perf_counter()
     result = target_displacements(
-        tel, reference, epoch, method=method, paper_compatible=paper_compatible, drift=not no_drift
+        tel,
+        reference,
+        epoch,
+        method=method,
+        paper_compatible=paper_compatible,
+        drift=not no_drift,
+        average_exposures=not per_exposure,
     )
     timings = {"read_s": t1 - t0, **result.timings_s, "total_s": time.perf_counter() - t0}
     if out is not None:

@@ -7,7 +7,8 @@ Layout::
                       {"id", "file", "kind": "full" | "roi", "width_px", "height_px", ...}
     <id>.tif          full frames: one uncompressed, contiguous (memory-mappable) TIFF,
                       shape (n, H, W) uint16
-    <id>.roi.npz      ROI readout: origins (K, 2) int (u0, v0), windows (K, n, h, w) uint16
+    <id>.roi.npy      ROI readout: windows (K, n, h, w) uint16 (memory-mapped on reading)
+    <id>.origins.npy  their origins (K, 2) int (u0, v0)
     truth.json        optional: what a simulator knows (never read by the measurement)
 
 ``epoch.json`` is written last, so a directory without it is an unfinished epoch.
@@ -30,7 +31,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import zipfile
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -150,7 +150,8 @@ def write_epoch(out_dir, *, telescope_name, meta, frames, truth=None, camera_met
             n = windows.shape[1]
             entry = {
                 "id": cam,
-                "file": f"{cam}.roi.npz",
+                "file": f"{cam}.roi.npy",
+                "origins_file": f"{cam}.origins.npy",
                 "kind": "roi",
                 "width_px": int(data.width_px),
                 "height_px": int(data.height_px),
@@ -196,8 +197,9 @@ def write_epoch(out_dir, *, telescope_name, meta, frames, truth=None, camera_met
             # minisblack: tifffile would take an (n, H, W) stack with n = 3 or 4 for RGB.
             tifffile.imwrite(path, payload[1], contiguous=True, photometric="minisblack")
         else:
-            with open(path, "wb") as fh:
-                np.savez(fh, origins=payload[1], windows=payload[2])
+            # Plain .npy, memory-mapped on reading: only the windows measured are read.
+            np.save(path, payload[2])
+            np.save(out / entry["origins_file"], payload[1])
     if truth is not None:
         _write_json(out / TRUTH_JSON, truth)
     doc = {
@@ -332,13 +334,13 @@ def _open_roi(directory, entry, size, n):
     path = directory / entry["file"]
     if not path.is_file():
         raise InputError(f"camera {cam}: no ROI file {entry['file']}")
+    origins_file = entry.get("origins_file")
+    if not origins_file or not (directory / origins_file).is_file():
+        raise InputError(f"camera {cam}: no ROI origins file {origins_file}")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            origins = np.asarray(npz["origins"])
-            windows = np.asarray(npz["windows"])
-    except KeyError as exc:
-        raise InputError(f"camera {cam}: {entry['file']} lacks {exc.args[0]}") from None
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        origins = np.load(directory / origins_file, allow_pickle=False)
+        windows = np.load(path, mmap_mode="r", allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
         raise InputError(f"camera {cam}: cannot read {entry['file']} ({exc})") from None
     if windows.dtype != np.uint16 or windows.ndim != 4:
         raise InputError(

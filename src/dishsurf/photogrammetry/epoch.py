@@ -22,6 +22,7 @@ from dishsurf.errors import InputError
 from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
 from dishsurf.photogrammetry.displacement import read_normal, solve_3d
 from dishsurf.photogrammetry.drift import correct_offsets, estimate_drift
+from dishsurf.photogrammetry.frames import MeanFrames
 
 __all__ = ["CameraResult", "EpochTargets", "TargetRow", "check_pair", "target_displacements"]
 
@@ -147,7 +148,20 @@ def _window_px(tel, mc, rows, xyz):
     return int(max(16, 2 * np.ceil(size.max()) + 8)) if len(rows) else 16
 
 
-def _measure_camera(tel, mc, ref_src, ep_src, *, method, paper_compatible, drift, options, clock):
+def _noise(opts, n):
+    """Centroid options for the mean of n exposures (see MeanFrames)."""
+    if n == 1:
+        return opts
+    return {
+        **opts,
+        "gain_e_per_dn": opts["gain_e_per_dn"] * n,
+        "read_noise_e": opts["read_noise_e"] * np.sqrt(n),
+    }
+
+
+def _measure_camera(
+    tel, mc, ref_src, ep_src, *, method, paper_compatible, drift, average, options, clock
+):
     tt = tel.target_table
     refs = tel.references_seen(mc) if drift else np.zeros(0, dtype=int)
     rt = tel.reference_table
@@ -161,13 +175,23 @@ def _measure_camera(tel, mc, ref_src, ep_src, *, method, paper_compatible, drift
         "read_noise_e": mc.spec.read_noise_e,
         **options,
     }
+    if average:
+        # One centroid of the mean exposure; its noise is that of n-fold gain and
+        # sqrt(n)-fold read noise (MeanFrames). The two epochs may differ in n.
+        n_ref, n_ep = ref_src.n_exposures, ep_src.n_exposures
+        ref_src, ep_src = MeanFrames(mc.id, ref_src), MeanFrames(mc.id, ep_src)
+    else:
+        n_ref = n_ep = 1
     # Reference epoch: the designed images, in a window wide enough for the pose error.
     t = time.perf_counter()
-    ref = measure_targets(ref_src, cam.project(xyz), window_px=window, **opts)
+    ref = measure_targets(ref_src, cam.project(xyz), window_px=window, **_noise(opts, n_ref))
     ref_uv = np.column_stack([ref.u_px, ref.v_px])
     t = clock("reference_centroids_s", t)
     ep = measure_targets(
-        ep_src, np.where(np.isfinite(ref_uv), ref_uv, cam.project(xyz)), window_px=window, **opts
+        ep_src,
+        np.where(np.isfinite(ref_uv), ref_uv, cam.project(xyz)),
+        window_px=window,
+        **_noise(opts, n_ep),
     )
     t = clock("epoch_centroids_s", t)
     du = np.column_stack([ep.u_px, ep.v_px]) - ref_uv
@@ -232,6 +256,7 @@ def target_displacements(
     method="exact",
     paper_compatible=False,
     drift=True,
+    average_exposures=True,
     progress=None,
     **options,
 ):
@@ -249,6 +274,10 @@ def target_displacements(
         With the paper method, its normal too.
     drift : bool
         Estimate and remove each camera's drift from its reference targets.
+    average_exposures : bool
+        Centroid the mean of each window's exposures once (the default: fast, and as
+        precise), rather than each exposure and then the mean of the good centroids
+        (slower by the number of exposures, but it drops a single bad exposure).
     progress : callable, optional
         Called with (done, total) after each camera.
     **options
@@ -285,6 +314,7 @@ def target_displacements(
             method=method,
             paper_compatible=paper_compatible,
             drift=drift,
+            average=average_exposures,
             options=options,
             clock=clock,
         )

@@ -20,7 +20,7 @@ import numpy as np
 
 from dishsurf.errors import InputError
 
-__all__ = ["ArrayFrames", "FrameSource", "MissingWindow", "RoiFrames", "TiffFrames"]
+__all__ = ["ArrayFrames", "FrameSource", "MeanFrames", "MissingWindow", "RoiFrames", "TiffFrames"]
 
 
 class MissingWindow(LookupError):
@@ -176,3 +176,25 @@ class RoiFrames(FrameSource):
         k = int(np.flatnonzero(inside)[0])
         du, dv = u0 - o[k, 0], v0 - o[k, 1]
         return self.windows[k, :, dv : dv + height, du : du + width]
+
+
+@dataclass(frozen=True)
+class MeanFrames(FrameSource):
+    """The mean of another source's exposures, as one exposure (float).
+
+    Averaging the pixels before centroiding costs one centroid instead of ``n``; its
+    noise is that of one exposure taken with ``n`` times the gain (e-/DN) and
+    ``sqrt(n)`` times the read noise (e-), which is how callers should describe it.
+    """
+
+    camera_id: str
+    source: FrameSource
+
+    @property
+    def shape(self):
+        """``(1, height_px, width_px)``."""
+        return (1, *self.source.shape[1:])
+
+    def window(self, u0, v0, width, height):
+        """See :meth:`FrameSource.window`: the exposures' mean, ``(1, h, w)`` float."""
+        return self.source.window(u0, v0, width, height).mean(axis=0, dtype=np.float64)[None]
