@@ -37,6 +37,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dishsurf.errors import InputError
+from dishsurf.validate import finite_float as _finite_float
+from dishsurf.validate import positive_float as _positive_float
+from dishsurf.validate import positive_int as _positive_int
+from dishsurf.validate import vector3 as _vector3
 
 __all__ = [
     "Camera",
@@ -70,48 +74,6 @@ _DPDT = slice(3, 6)
 # --------------------------------------------------------------------------------------
 # Validation helpers
 # --------------------------------------------------------------------------------------
-
-
-def _positive_float(value, name):
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} = {value!r}: expected a positive number") from None
-    if not (math.isfinite(x) and x > 0.0):
-        raise InputError(f"{name} = {value!r}: expected a positive finite number")
-    return x
-
-
-def _finite_float(value, name):
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} = {value!r}: expected a finite number") from None
-    if not math.isfinite(x):
-        raise InputError(f"{name} = {value!r}: expected a finite number")
-    return x
-
-
-def _positive_int(value, name):
-    if isinstance(value, bool):
-        raise InputError(f"{name} = {value!r}: expected a positive integer")
-    try:
-        ok = float(value) == int(value)
-    except (TypeError, ValueError, OverflowError):
-        ok = False
-    if not ok or int(value) <= 0:
-        raise InputError(f"{name} = {value!r}: expected a positive integer")
-    return int(value)
-
-
-def _vector3(value, name):
-    try:
-        v = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected 3 numbers, got {value!r}") from None
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise InputError(f"{name}: expected 3 finite numbers, got {value!r}")
-    return v
 
 
 def _points(value, name, ncols):

@@ -44,6 +44,7 @@ from dishsurf.photogrammetry.centroid import (
     measure_targets,
 )
 from dishsurf.photogrammetry.frames import ArrayFrames, FrameSource
+from dishsurf.validate import positive_float
 
 __all__ = ["Blobs", "detect_blobs", "detect_in_window"]
 
@@ -174,12 +175,7 @@ def detect_blobs(
         When ``image`` is not a finite 2-D array or an option is out of range.
     """
     img = _image(image)
-    try:
-        thr_sigma = float(threshold_sigma)
-    except (TypeError, ValueError):
-        raise InputError(f"threshold_sigma = {threshold_sigma!r}: expected a number") from None
-    if not (math.isfinite(thr_sigma) and thr_sigma > 0):
-        raise InputError(f"threshold_sigma = {threshold_sigma!r}: expected a positive number")
+    thr_sigma = positive_float(threshold_sigma, "threshold_sigma")
     min_area = _area(min_area_px, "min_area_px")
     max_area = _area(max_area_px, "max_area_px", allow_none=True)
     if max_area is not None and max_area < min_area:

@@ -30,13 +30,13 @@ Examples
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from dishsurf.errors import InputError
+from dishsurf.validate import positive_float
 
 __all__ = ["MatchStatus", "TargetMatch", "match_targets"]
 
@@ -133,12 +133,7 @@ def match_targets(detected_uv, predicted_uv, *, max_distance_px):
     """
     det = _uv(detected_uv, "detected_uv")
     pred = _uv(predicted_uv, "predicted_uv")
-    try:
-        radius = float(max_distance_px)
-    except (TypeError, ValueError):
-        raise InputError(f"max_distance_px = {max_distance_px!r}: expected a number") from None
-    if not (math.isfinite(radius) and radius > 0):
-        raise InputError(f"max_distance_px = {max_distance_px!r}: expected a positive number")
+    radius = positive_float(max_distance_px, "max_distance_px")
 
     det_ok = np.flatnonzero(np.isfinite(det).all(axis=1))
     pred_ok = np.flatnonzero(np.isfinite(pred).all(axis=1))
