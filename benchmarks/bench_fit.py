@@ -1,6 +1,7 @@
 """Speed of the rigid best-fit paraboloid, own start included; prints JSON.
 
-Goals on the 2-core reference machine: 320 points <= 10 ms, 10^6 points <= 3 s.
+Goals on the 2-core reference machine: 320 points <= 10 ms, 10^6 points <= 3 s; 56,000
+points beside the 0.8 s a GBT scan analysis takes with a given start.
 Also times the exact normal distance of 10^7 points. Medians of repeated runs,
 since the machine is shared.
 
@@ -36,6 +37,8 @@ def main():
     out = {}
     for n, repeats, goal in (
         (320, 51 if not args.quick else 11, 0.010),
+        # The size of a GBT laser scan; its own analysis code takes 0.8 s given a start.
+        (56_000, 11 if not args.quick else 3, 0.8),
         (10**6, 5 if not args.quick else 2, 3.0),
     ):
         pts = _cloud(n, 1)
