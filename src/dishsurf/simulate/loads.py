@@ -1,0 +1,960 @@
+"""Load cases of a large dish: gravity against elevation, temperature and wind.
+
+Each load returns a deformation field (:mod:`dishsurf.simulate.deformation`): anything
+with ``displacement(xyz_m) -> (N, 3)``, dish frame, m, built from that module's
+normal, tangential and rigid fields plus :class:`FocalChange` (points moved along the
+design normal onto a paraboloid of another focal length). :func:`load_case` sums the
+loads of one observing condition for a :class:`~dishsurf.telescope.Telescope`;
+:func:`perturbed` jitters every coefficient of a field, for truth fields that lie
+outside the basis a correction fits.
+
+Gravity
+    The dish frame has +x along the elevation axis, so gravity acts in the y-z plane:
+    ``g = g (cos el) y_hat - g (sin el) z_hat`` when a right-handed turn about +x
+    raises the elevation (``-y`` is "up" at the horizon). Linear elasticity gives
+    ``d(el) = (cos el - cos el0) A + (sin el - sin el0) B`` relative to the rigging
+    elevation ``el0``, where the panels were set: ``A`` is the response to a unit side
+    load along +y, ``B`` to a unit axial load along -z. Both fields are mirror
+    symmetric about the y-z plane, ``d(-x, y, z) = M d(x, y, z)`` with
+    ``M = diag(-1, 1, 1)``, because the structure and the load are. In terms of the
+    azimuth ``theta`` from +x, ``theta -> pi - theta`` under that mirror, so a symmetric
+    scalar (the normal component, the radial-in-surface component) holds
+    ``cos(m theta)`` for even ``m`` and ``sin(m theta)`` for odd ``m`` (Zernike (n, m)
+    with even ``m >= 0`` or odd ``m < 0``); the azimuthal-in-surface component, whose
+    unit vector flips under the mirror, holds the opposite set; a rigid part holds
+    only a translation in y-z and a rotation about x.
+
+    Each of ``A`` and ``B`` is, after von Hoerner's homology principle that the
+    Effelsberg 100 m and the GBT were designed by: a best-fit-paraboloid change
+    (focal length, vertex shift in y-z, axis tilt about x) carrying most of the
+    normal deviation; a smaller residual of symmetric low-order Zernike terms
+    (astigmatism ``cos 2 theta`` from the elevation bearings on the x axis, coma
+    ``sin theta`` from the side load, trefoil, spherical) and a smooth random part,
+    made symmetric by averaging a random pattern with its mirror image; and an
+    in-surface part. Published behaviour of 64-110 m dishes without active-surface
+    correction (Effelsberg 100 m, Hachenberg et al. 1973 and later holography; GBT
+    100 m, Prestage et al. 2009 and Hunter et al. 2011, whose finite-element gravity
+    model is the bulk of the active-surface look-up table; Tianma 65 m and SRT 64 m,
+    whose active surfaces were built to remove the gravity deformation) is of order
+    1 mm RMS away from the rigging elevation, most of it removed by refocusing (a
+    best-fit paraboloid), leaving a few tenths of a mm. These are order-of-magnitude
+    figures, not a quotation of any one paper; the defaults give, for a dish like the
+    QTT 110 m (F = 36.3 m, D = 110 m, hub 6 m, rigging 45 deg), 1.47 mm RMS of
+    normal deviation at the horizon and 1.18 mm at the zenith, 0.36 and 0.32 mm after
+    a best-fit paraboloid (0.73 and 0.23 mm at 15 deg; see
+    :meth:`GravityLoad.deviation_rms_m`). Every amplitude is a parameter.
+
+Temperature
+    A uniform change ``dT`` scales a steel structure by ``alpha dT`` (``alpha = 1.2e-5
+    / K``), so the reflector stays a paraboloid of focal length ``F (1 + alpha dT)``
+    (:class:`FocalChange`), the vertex moving by ``alpha dT`` times its height above the
+    point the structure grows from (zero by default: the hub, where the cameras are,
+    is the reference). A linear gradient across the aperture (K/m, in x and y) makes
+    the warmer side's focal length longer: coma and secondary coma along the gradient
+    (a refit absorbs most of the plain coma), of a stated normal RMS per kelvin of
+    difference across the diameter; a front-to-back difference (K) bends the backup
+    structure: defocus with some spherical aberration. Measured thermal surface
+    errors of large dishes in sunshine are of order 0.1-0.3 mm for a few kelvin (GBT,
+    Effelsberg): the defaults, 0.08 mm per K across the aperture (0.24 mm RMS, 0.20 mm
+    after a best fit, for 3 K) and 0.1 mm per K front to back (0.06 mm after a best
+    fit), are order-of-magnitude choices.
+
+Wind
+    A deformation proportional to the dynamic pressure, ``v**2``, of fixed low-order
+    shape in the frame of the wind (tilt, defocus, astigmatism and coma along the
+    wind, the windward edge pushed in most), of normal RMS ``rms_per_speed2_m v**2``
+    over the disc. The default, 1e-6 m / (m/s)**2, gives 0.1 mm at 10 m/s (0.05 mm
+    after a best fit), an order-of-magnitude choice for 100 m class dishes.
+
+Examples
+--------
+>>> load = GravityLoad(36.3, 55.0, 45.0, hub_radius_m=6.0)
+>>> load.deviation_rms_m(45.0)
+0.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import KW_ONLY, dataclass
+from functools import cached_property
+
+import numpy as np
+
+from dishsurf.errors import InputError
+from dishsurf.geometry.paraboloid import normals, sag
+from dishsurf.simulate import deformation as _deformation
+from dishsurf.simulate.deformation import (
+    ConstantPattern,
+    NormalField,
+    RandomSmoothPattern,
+    RigidMotion,
+    ScaledField,
+    SumField,
+    TangentialField,
+    ZernikePattern,
+    normal_component,
+    normalisation_sample,
+)
+
+__all__ = [
+    "STEEL_EXPANSION_PER_K",
+    "FocalChange",
+    "GravityLoad",
+    "ThermalLoad",
+    "WindLoad",
+    "describe",
+    "field_rms_m",
+    "from_description",
+    "load_case",
+    "perturbed",
+]
+
+STEEL_EXPANSION_PER_K = 1.2e-5
+
+# Shapes of the gravity responses. Paraboloid parts: share of the normal RMS of each
+# of focal change, rotation about x, y and z translation, with the signs of a dish
+# sagging under its load (side load along +y: it sags toward +y; axial load along -z:
+# the vertex sinks and the rim sags more, a flatter dish of longer focal length).
+_A_PARABOLOID = {"focal": 0.35, "rot_x": 0.6, "ty": 0.55, "tz": -0.3}
+_B_PARABOLOID = {"focal": 0.8, "rot_x": 0.15, "ty": 0.1, "tz": -0.55}
+# Symmetric Zernike residuals (n, m): even m >= 0 (cos) or odd m < 0 (sin).
+_A_ZERNIKE = {(2, 2): 0.6, (3, -1): 0.5, (3, -3): 0.3, (4, 2): 0.25, (5, -1): 0.2}
+_B_ZERNIKE = {(2, 2): 0.5, (4, 0): 0.5, (4, 4): 0.3, (3, -1): 0.15, (6, 0): 0.2}
+# In-surface parts: (radial pattern, azimuthal pattern), the radial one symmetric and
+# the azimuthal one antisymmetric; A's pair is a sideways sag growing with radius.
+_A_TANGENTIAL = ((1, -1), (1, 1))
+_B_TANGENTIAL = ((2, 2), (2, -2))
+# Wind shape in the wind frame: (n, m>=0) -> weight (normalised to unit RMS).
+_WIND_SHAPE = {(1, 1): 0.5, (2, 0): 0.35, (2, 2): 0.45, (3, 1): 0.55, (3, 3): 0.2}
+_FRONT_TO_BACK = {(2, 0): 0.8, (4, 0): 0.6}
+# Side-to-side gradient along +x (turned to +y by m -> -m): coma and secondary coma;
+# a paraboloid refit absorbs most of the plain coma (a lateral shift and tilt).
+_GRADIENT = {(3, 1): 0.6, (5, 1): 0.8}
+# Points of the aperture sample for RMS normalisation and the deviation helpers.
+_SAMPLE_POINTS = 4_000
+_RANDOM_MODES = 100
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _finite(name, value):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise InputError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def _positive(name, value):
+    v = _finite(name, value)
+    if not v > 0:
+        raise InputError(f"{name} must be positive, got {value!r}")
+    return v
+
+
+def _non_negative(name, value):
+    v = _finite(name, value)
+    if v < 0:
+        raise InputError(f"{name} must be non-negative, got {value!r}")
+    return v
+
+
+def _elevation(value):
+    v = _finite("elevation_deg", value)
+    if not 0.0 <= v <= 90.0:
+        raise InputError(f"elevation_deg must be within 0-90, got {value!r}")
+    return v
+
+
+def _pair(name, value):
+    try:
+        v = tuple(float(c) for c in value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be two numbers (x, y), got {value!r}") from None
+    if len(v) != 2 or not all(math.isfinite(c) for c in v):
+        raise InputError(f"{name} must be two finite numbers (x, y), got {value!r}")
+    return v
+
+
+def _aperture_points(focal_length_m, radius_m, hub_radius_m, n=_SAMPLE_POINTS):
+    x, y = normalisation_sample(radius_m, inner_radius_m=hub_radius_m, n=n)
+    return np.column_stack([x, y, sag(x, y, focal_length_m)])
+
+
+def _rms(values):
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+def _mirrored_random(rng, parity, *, correlation_length_m, radius_m, hub_radius_m):
+    """A random smooth pattern made (anti)symmetric in x, unit RMS on the aperture.
+
+    The mirror image of ``cos(k . p + phi)`` is ``cos(Mk . p + phi)``, so averaging a
+    draw with its mirror is again a random-feature pattern, with the mirrored
+    wavevectors appended (and phases shifted by pi for the antisymmetric one).
+    """
+    base = RandomSmoothPattern.draw(
+        rng,
+        correlation_length_m=correlation_length_m,
+        radius_m=radius_m,
+        n_modes=_RANDOM_MODES,
+        inner_radius_m=hub_radius_m,
+    )
+    k = base.wavevectors_per_m
+    shift = 0.0 if parity > 0 else math.pi
+    wavevectors = np.concatenate([k, k * np.array([-1.0, 1.0])])
+    phases = np.concatenate([base.phases_rad, base.phases_rad + shift])
+    raw = RandomSmoothPattern(wavevectors, phases, 1.0, correlation_length_m)
+    x, y = normalisation_sample(radius_m, inner_radius_m=hub_radius_m)
+    return RandomSmoothPattern(
+        wavevectors, phases, 1.0 / _rms(raw.values(x, y)), correlation_length_m
+    )
+
+
+# ---------------------------------------------------------------------- focal change
+
+
+@dataclass(frozen=True)
+class FocalChange:
+    """Surface points moved along the design normal onto the paraboloid of ``F + dF``.
+
+    Exact, not linearised: each design point ``p`` moves by ``t n`` with ``t`` the root
+    near zero of ``|p + t n|_xy**2 = 4 (F + dF) (z + t n_z)``, so displaced points lie
+    on the new paraboloid to rounding and a fit finds ``F + dF``. The normal
+    displacement is about ``-dF r**2 / (4 F**2)`` times the half-path factor.
+
+    Parameters
+    ----------
+    delta_f_m : float, m
+        Focal-length change ``dF``; ``F + dF`` must stay positive.
+    focal_length_m : float, m
+        Design focal length ``F`` (keyword-only).
+
+    Examples
+    --------
+    >>> f = FocalChange(1e-3, focal_length_m=10.0)
+    >>> bool(abs(f.displacement([[0.0, 0.0, 0.0]])).max() == 0.0)
+    True
+    """
+
+    delta_f_m: float
+    _: KW_ONLY
+    focal_length_m: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "delta_f_m", _finite("delta_f_m", self.delta_f_m))
+        f = _positive("focal_length_m", self.focal_length_m)
+        object.__setattr__(self, "focal_length_m", f)
+        if not f + self.delta_f_m > 0:
+            raise InputError(
+                f"focal_length_m + delta_f_m must be positive, got {f + self.delta_f_m}"
+            )
+
+    def displacement(self, xyz_m):
+        """Displacement of surface points.
+
+        Parameters
+        ----------
+        xyz_m : (N, 3) array_like, m
+            Points on the design surface (dish frame); only ``x, y`` are used.
+
+        Returns
+        -------
+        (N, 3) ndarray, m
+        """
+        pts = np.asarray(xyz_m, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
+            raise InputError(f"surface points must be a finite (N, 3) array, got {pts.shape}")
+        f, g = self.focal_length_m, self.focal_length_m + self.delta_f_m
+        x, y = pts[:, 0], pts[:, 1]
+        n = normals(x, y, f)
+        a = n[:, 0] ** 2 + n[:, 1] ** 2
+        b = 2.0 * (x * n[:, 0] + y * n[:, 1]) - 4.0 * g * n[:, 2]  # < 0 everywhere
+        c = 4.0 * sag(x, y, f) * (f - g)  # x^2 + y^2 - 4 g z on the design surface
+        # The root near zero in the cancellation-free form c / q (b < 0).
+        q = 0.5 * (np.sqrt(b * b - 4.0 * a * c) - b)
+        return (c / q)[:, None] * n
+
+
+# --------------------------------------------------------------------------- gravity
+
+
+def _zernike_part(shape, amplitude_m, focal_length_m, radius_m):
+    norm = math.sqrt(sum(w * w for w in shape.values()))
+    return [
+        NormalField(
+            amplitude_m * w / norm, ZernikePattern(n, m, radius_m), focal_length_m=focal_length_m
+        )
+        for (n, m), w in shape.items()
+    ]
+
+
+@dataclass(frozen=True)
+class GravityLoad:
+    """Gravity deformation against elevation, zero at the rigging elevation.
+
+    ``d(el) = (cos el - cos el0) A + (sin el - sin el0) B`` (module docstring), with
+    ``A`` (side load) and ``B`` (axial load) mirror symmetric about the y-z plane and
+    built deterministically from ``seed``.
+
+    Parameters
+    ----------
+    focal_length_m : float, m
+        Design focal length.
+    radius_m : float, m
+        Aperture radius (the Zernike disc and the RMS normalisation).
+    rigging_elevation_deg : float, deg
+        Elevation ``el0`` at which the panels were set, 0-90.
+    hub_radius_m : float, m
+        Inner radius of the surface the RMS values are taken over.
+    paraboloid_rms_m : float, m
+        Normal RMS of the best-fit-paraboloid part of each of ``A`` and ``B``.
+    residual_rms_m : float, m
+        Normal RMS of the residual (Zernike plus random) of each of ``A`` and ``B``.
+    random_share : float
+        Fraction (0-1) of the residual's mean square that is random.
+    tangential_rms_m : float, m
+        RMS of the in-surface displacement magnitude of each of ``A`` and ``B``, half
+        of its mean square low-order and half random.
+    correlation_length_m : float, m, optional
+        Correlation length of the random parts; ``radius_m / 4`` by default.
+    seed : int
+        Seed of the random parts.
+    x_axis_raises_elevation : bool
+        True when a right-handed turn about +x raises the elevation (gravity along +y
+        at the horizon); False mirrors the fields in y.
+
+    Examples
+    --------
+    >>> g = GravityLoad(36.3, 55.0, 45.0)
+    >>> round(g.factors(90.0)[0], 6), round(g.factors(90.0)[1], 6)
+    (-0.707107, 0.292893)
+    """
+
+    focal_length_m: float
+    radius_m: float
+    rigging_elevation_deg: float
+    _: KW_ONLY
+    hub_radius_m: float = 0.0
+    paraboloid_rms_m: float = 2.8e-3
+    residual_rms_m: float = 0.55e-3
+    random_share: float = 0.5
+    tangential_rms_m: float = 0.5e-3
+    correlation_length_m: float | None = None
+    seed: int = 0
+    x_axis_raises_elevation: bool = True
+
+    def __post_init__(self):
+        for name in ("focal_length_m", "radius_m"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        object.__setattr__(self, "rigging_elevation_deg", _elevation(self.rigging_elevation_deg))
+        for name in ("hub_radius_m", "paraboloid_rms_m", "residual_rms_m", "tangential_rms_m"):
+            object.__setattr__(self, name, _non_negative(name, getattr(self, name)))
+        if not self.hub_radius_m < self.radius_m:
+            raise InputError(f"hub_radius_m must be below radius_m, got {self.hub_radius_m}")
+        share = _non_negative("random_share", self.random_share)
+        if share > 1:
+            raise InputError(f"random_share must be within 0-1, got {self.random_share!r}")
+        object.__setattr__(self, "random_share", share)
+        length = self.correlation_length_m
+        length = (
+            self.radius_m / 4.0 if length is None else _positive("correlation_length_m", length)
+        )
+        object.__setattr__(self, "correlation_length_m", length)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
+            raise InputError(f"seed must be an integer, got {self.seed!r}")
+        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "x_axis_raises_elevation", bool(self.x_axis_raises_elevation))
+
+    def factors(self, elevation_deg):
+        """The weights ``(cos el - cos el0, sin el - sin el0)`` of ``A`` and ``B``.
+
+        Parameters
+        ----------
+        elevation_deg : float, deg
+            Elevation, 0-90.
+
+        Returns
+        -------
+        tuple of float
+        """
+        el, el0 = math.radians(_elevation(elevation_deg)), math.radians(self.rigging_elevation_deg)
+        return math.cos(el) - math.cos(el0), math.sin(el) - math.sin(el0)
+
+    @cached_property
+    def components(self):
+        """The fields ``(A, B)``: responses to unit side and axial loads.
+
+        Returns
+        -------
+        tuple of SumField
+        """
+        rng = np.random.default_rng(self.seed)
+        pts = _aperture_points(self.focal_length_m, self.radius_m, self.hub_radius_m)
+        fields = (
+            self._response(rng, pts, _A_PARABOLOID, _A_ZERNIKE, _A_TANGENTIAL),
+            self._response(rng, pts, _B_PARABOLOID, _B_ZERNIKE, _B_TANGENTIAL),
+        )
+        if not self.x_axis_raises_elevation:
+            fields = tuple(_flip_y(f) for f in fields)
+        return fields
+
+    def _response(self, rng, pts, parabola, zernike, tangential):
+        f, r, hub = self.focal_length_m, self.radius_m, self.hub_radius_m
+        # Unit-coefficient parts, scaled so each has its share of the normal RMS, then
+        # the whole paraboloid part rescaled (the parts are not orthogonal).
+        units = {
+            "focal": FocalChange(1e-3, focal_length_m=f),
+            "rot_x": RigidMotion(rotation_rad=(1e-5, 0.0, 0.0)),
+            "ty": RigidMotion((0.0, 1e-3, 0.0)),
+            "tz": RigidMotion((0.0, 0.0, 1e-3)),
+        }
+        norm = math.sqrt(sum(w * w for w in parabola.values()))
+        coef = {k: parabola[k] / norm / _rms(normal_component(units[k], pts, f)) for k in units}
+        trial = self._paraboloid(coef)
+        rescale = self.paraboloid_rms_m / max(_rms(normal_component(trial, pts, f)), 1e-300)
+        parts = [self._paraboloid({k: v * rescale for k, v in coef.items()})]
+        low = self.residual_rms_m * math.sqrt(1.0 - self.random_share)
+        parts += _zernike_part(zernike, low, f, r)
+        random_kw = {"correlation_length_m": self.correlation_length_m, "radius_m": r}
+        parts.append(
+            NormalField(
+                self.residual_rms_m * math.sqrt(self.random_share),
+                _mirrored_random(rng, +1, hub_radius_m=hub, **random_kw),
+                focal_length_m=f,
+            )
+        )
+        half = self.tangential_rms_m / 2.0  # four equal quarters of the mean square
+        (nr, mr), (na, ma) = tangential
+        parts.append(
+            TangentialField(
+                half, ZernikePattern(nr, mr, r), half, ZernikePattern(na, ma, r), focal_length_m=f
+            )
+        )
+        parts.append(
+            TangentialField(
+                half,
+                _mirrored_random(rng, +1, hub_radius_m=hub, **random_kw),
+                half,
+                _mirrored_random(rng, -1, hub_radius_m=hub, **random_kw),
+                focal_length_m=f,
+            )
+        )
+        return SumField(tuple(parts))
+
+    def _paraboloid(self, coef):
+        return SumField(
+            (
+                FocalChange(coef["focal"] * 1e-3, focal_length_m=self.focal_length_m),
+                RigidMotion(
+                    (0.0, coef["ty"] * 1e-3, coef["tz"] * 1e-3),
+                    (coef["rot_x"] * 1e-5, 0.0, 0.0),
+                ),
+            )
+        )
+
+    def at(self, elevation_deg):
+        """The deformation at an elevation, relative to the rigging elevation.
+
+        Parameters
+        ----------
+        elevation_deg : float, deg
+            Elevation, 0-90.
+
+        Returns
+        -------
+        SumField
+            ``ScaledField(A, cos el - cos el0) + ScaledField(B, sin el - sin el0)``.
+        """
+        ca, sb = self.factors(elevation_deg)
+        a, b = self.components
+        return SumField((ScaledField(a, ca), ScaledField(b, sb)))
+
+    def deviation_rms_m(self, elevation_deg, *, best_fit=False, n_points=_SAMPLE_POINTS):
+        """RMS normal deviation at an elevation, before or after a best-fit paraboloid.
+
+        Parameters
+        ----------
+        elevation_deg : float, deg
+            Elevation, 0-90.
+        best_fit : bool
+            False: RMS of the normal component of the displacement (about zero).
+            True: RMS normal residual of a rigid best-fit paraboloid
+            (:func:`dishsurf.surface.fit.fit_paraboloid`, method "rigid") of the
+            displaced points.
+        n_points : int
+            Points of the equal-area aperture sample (hub excluded).
+
+        Returns
+        -------
+        float, m
+        """
+        return field_rms_m(
+            self.at(elevation_deg),
+            focal_length_m=self.focal_length_m,
+            radius_m=self.radius_m,
+            hub_radius_m=self.hub_radius_m,
+            best_fit=best_fit,
+            n_points=n_points,
+        )
+
+
+def field_rms_m(
+    field, *, focal_length_m, radius_m, hub_radius_m=0.0, best_fit=False, n_points=_SAMPLE_POINTS
+):
+    """RMS normal deviation of a field over the aperture, before or after a best fit.
+
+    Parameters
+    ----------
+    field : DeformationField
+        The deformation.
+    focal_length_m : float, m
+        Design focal length.
+    radius_m : float, m
+        Aperture radius.
+    hub_radius_m : float, m
+        Inner radius of the surface.
+    best_fit : bool
+        Whether to take the residual of a rigid best-fit paraboloid of the displaced
+        points instead of the raw normal component.
+    n_points : int
+        Points of the equal-area aperture sample.
+
+    Returns
+    -------
+    float, m
+    """
+    pts = _aperture_points(focal_length_m, radius_m, hub_radius_m, n=n_points)
+    if not best_fit:
+        return _rms(normal_component(field, pts, focal_length_m))
+    from dishsurf.surface.fit import fit_paraboloid  # the fit is needed only here
+
+    d = field.displacement(pts)
+    if not np.any(d):  # nothing moved: a fit would only return rounding
+        return 0.0
+    return fit_paraboloid(pts + d, method="rigid").rms_normal_m
+
+
+# --------------------------------------------------------------------------- thermal
+
+
+@dataclass(frozen=True)
+class ThermalLoad:
+    """Uniform temperature change and linear gradients of the structure.
+
+    Parameters
+    ----------
+    focal_length_m : float, m
+        Design focal length.
+    radius_m : float, m
+        Aperture radius.
+    expansion_per_k : float, 1/K
+        Linear expansion coefficient of the structure (steel by default).
+    support_offset_m : float, m
+        Height of the vertex above the point the structure grows from (its vertex
+        shift is ``alpha dT`` times this); 0 keeps the vertex on the hub.
+    gradient_rms_per_k_m : float, m/K
+        Normal RMS over the disc per kelvin of temperature difference across the
+        diameter (``|gradient| * 2 radius``).
+    front_to_back_rms_per_k_m : float, m/K
+        Normal RMS over the disc per kelvin of front-to-back difference.
+
+    Examples
+    --------
+    >>> t = ThermalLoad(36.3, 55.0)
+    >>> round(t.focal_change_m(10.0), 9)
+    0.004356
+    """
+
+    focal_length_m: float
+    radius_m: float
+    _: KW_ONLY
+    expansion_per_k: float = STEEL_EXPANSION_PER_K
+    support_offset_m: float = 0.0
+    gradient_rms_per_k_m: float = 0.08e-3
+    front_to_back_rms_per_k_m: float = 0.1e-3
+
+    def __post_init__(self):
+        for name in ("focal_length_m", "radius_m"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        for name in ("expansion_per_k", "gradient_rms_per_k_m", "front_to_back_rms_per_k_m"):
+            object.__setattr__(self, name, _non_negative(name, getattr(self, name)))
+        object.__setattr__(
+            self, "support_offset_m", _finite("support_offset_m", self.support_offset_m)
+        )
+
+    def focal_change_m(self, delta_t_k):
+        """Focal-length change ``alpha dT F`` of a uniform temperature change.
+
+        Parameters
+        ----------
+        delta_t_k : float, K
+            Temperature change.
+
+        Returns
+        -------
+        float, m
+        """
+        return self.expansion_per_k * _finite("delta_t_k", delta_t_k) * self.focal_length_m
+
+    def at(self, delta_t_k, *, gradient_k_per_m=(0.0, 0.0), front_to_back_k=0.0):
+        """The thermal deformation.
+
+        Parameters
+        ----------
+        delta_t_k : float, K
+            Uniform temperature change from the rigging state.
+        gradient_k_per_m : (2,) float, K/m
+            Linear temperature gradient across the aperture, ``(dT/dx, dT/dy)``.
+        front_to_back_k : float, K
+            Front (reflector) minus back temperature of the backup structure.
+
+        Returns
+        -------
+        SumField
+            Focal change, vertex shift, gradient coma and front-to-back bending.
+        """
+        gx, gy = _pair("gradient_k_per_m", gradient_k_per_m)
+        dt = _finite("delta_t_k", delta_t_k)
+        ftb = _finite("front_to_back_k", front_to_back_k)
+        f, r = self.focal_length_m, self.radius_m
+        strain = self.expansion_per_k * dt
+        # Across-diameter difference times the RMS per kelvin; the warmer side grows,
+        # its focal length lengthens and its surface sinks: negative coma toward it.
+        per = -self.gradient_rms_per_k_m * 2.0 * r
+        parts = [
+            FocalChange(strain * f, focal_length_m=f),
+            RigidMotion((0.0, 0.0, strain * self.support_offset_m)),
+        ]
+        parts += _zernike_part(_GRADIENT, per * gx, f, r)
+        parts += _zernike_part({(n, -m): w for (n, m), w in _GRADIENT.items()}, per * gy, f, r)
+        parts += _zernike_part(_FRONT_TO_BACK, self.front_to_back_rms_per_k_m * ftb, f, r)
+        return SumField(tuple(parts))
+
+
+# ------------------------------------------------------------------------------ wind
+
+
+@dataclass(frozen=True)
+class WindLoad:
+    """Wind deformation ``~ v**2`` of fixed low-order shape along the wind.
+
+    Parameters
+    ----------
+    focal_length_m : float, m
+        Design focal length.
+    radius_m : float, m
+        Aperture radius (Zernike disc).
+    rms_per_speed2_m : float, m / (m/s)**2
+        Normal RMS over the disc per squared wind speed.
+
+    Examples
+    --------
+    >>> w = WindLoad(36.3, 55.0)
+    >>> round(w.rms_m(10.0), 9)
+    0.0001
+    """
+
+    focal_length_m: float
+    radius_m: float
+    _: KW_ONLY
+    rms_per_speed2_m: float = 1.0e-6
+
+    def __post_init__(self):
+        for name in ("focal_length_m", "radius_m"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+        object.__setattr__(
+            self, "rms_per_speed2_m", _non_negative("rms_per_speed2_m", self.rms_per_speed2_m)
+        )
+
+    def rms_m(self, speed_m_s):
+        """Normal RMS over the disc at a wind speed.
+
+        Parameters
+        ----------
+        speed_m_s : float, m/s
+            Wind speed.
+
+        Returns
+        -------
+        float, m
+        """
+        return self.rms_per_speed2_m * _finite("speed_m_s", speed_m_s) ** 2
+
+    def at(self, speed_m_s, azimuth_deg):
+        """The wind deformation.
+
+        Parameters
+        ----------
+        speed_m_s : float, m/s
+            Wind speed.
+        azimuth_deg : float, deg
+            Azimuth in the aperture plane (from +x toward +y) of the windward edge,
+            which is pushed in the most.
+
+        Returns
+        -------
+        SumField
+            Normal Zernike terms, each ``(n, m)`` shape turned to the wind as
+            ``cos(m psi) Z(n, m) + sin(m psi) Z(n, -m)``.
+        """
+        psi = math.radians(_finite("azimuth_deg", azimuth_deg))
+        amplitude = -self.rms_m(speed_m_s)  # pushed in: away from the focus
+        norm = math.sqrt(sum(w * w for w in _WIND_SHAPE.values()))
+        f, r = self.focal_length_m, self.radius_m
+        parts = []
+        for (n, m), w in _WIND_SHAPE.items():
+            a = amplitude * w / norm
+            parts.append(
+                NormalField(a * math.cos(m * psi), ZernikePattern(n, m, r), focal_length_m=f)
+            )
+            if m:
+                parts.append(
+                    NormalField(a * math.sin(m * psi), ZernikePattern(n, -m, r), focal_length_m=f)
+                )
+        return SumField(tuple(parts))
+
+
+# ------------------------------------------------------------------------- load case
+
+
+def load_case(
+    tel,
+    *,
+    elevation_deg,
+    delta_t_k=0.0,
+    gradient_k_per_m=(0.0, 0.0),
+    front_to_back_k=0.0,
+    wind_m_s=0.0,
+    wind_azimuth_deg=0.0,
+    scale=1.0,
+    seed=0,
+):
+    """The summed gravity, thermal and wind deformation of a telescope, default loads.
+
+    Parameters
+    ----------
+    tel : Telescope
+        Its optics (focal length, diameter, hub) and frame (rigging elevation, which
+        end of the elevation axis raises the elevation) are used.
+    elevation_deg : float, deg
+        Elevation, 0-90.
+    delta_t_k : float, K
+        Uniform temperature change.
+    gradient_k_per_m : (2,) float, K/m
+        Temperature gradient across the aperture.
+    front_to_back_k : float, K
+        Front-to-back temperature difference.
+    wind_m_s : float, m/s
+        Wind speed.
+    wind_azimuth_deg : float, deg
+        Azimuth of the windward edge in the aperture plane.
+    scale : float
+        Factor on the whole field.
+    seed : int
+        Seed of the random gravity residual.
+
+    Returns
+    -------
+    ScaledField
+        ``scale`` times the sum of gravity, thermal and wind fields.
+    """
+    f = tel.optics.focal_length_m
+    r = tel.optics.diameter_m / 2.0
+    gravity = GravityLoad(
+        f,
+        r,
+        tel.frame.rigging_elevation_deg,
+        hub_radius_m=tel.optics.hub_radius_m,
+        seed=seed,
+        x_axis_raises_elevation=tel.frame.x_axis_raises_elevation,
+    )
+    fields = (
+        gravity.at(elevation_deg),
+        ThermalLoad(f, r).at(
+            delta_t_k, gradient_k_per_m=gradient_k_per_m, front_to_back_k=front_to_back_k
+        ),
+        WindLoad(f, r).at(wind_m_s, wind_azimuth_deg),
+    )
+    return ScaledField(SumField(fields), _finite("scale", scale))
+
+
+# --------------------------------------------------------------------- mirror in y
+
+
+def _flip_pattern_y(p):
+    """``p(x, -y)`` as ``(pattern, sign)``."""
+    if isinstance(p, ConstantPattern):
+        return p, 1.0
+    if isinstance(p, ZernikePattern):
+        return p, -1.0 if p.m < 0 else 1.0  # sin(m theta) is odd in y, cos even
+    if isinstance(p, RandomSmoothPattern):
+        k = p.wavevectors_per_m * np.array([1.0, -1.0])
+        return RandomSmoothPattern(k, p.phases_rad, p.scale, p.correlation_length_m), 1.0
+    raise InputError(f"cannot mirror pattern of type {type(p).__name__}")
+
+
+def _flip_y(field):
+    """The mirror image ``M d(M p)`` in y, ``M = diag(1, -1, 1)``."""
+    if isinstance(field, SumField):
+        return SumField(tuple(_flip_y(f) for f in field.fields))
+    if isinstance(field, ScaledField):
+        return ScaledField(_flip_y(field.field), field.factor)
+    if isinstance(field, FocalChange):
+        return field
+    if isinstance(field, RigidMotion):
+        m = np.array([1.0, -1.0, 1.0])
+        # A rotation vector is a pseudo-vector: it mirrors as -M w.
+        return RigidMotion(field.translation_m * m, -field.rotation_rad * m, field.pivot_m * m)
+    if isinstance(field, NormalField):
+        p, s = _flip_pattern_y(field.pattern)
+        return NormalField(s * field.amplitude_m, p, focal_length_m=field.focal_length_m)
+    if isinstance(field, TangentialField):
+        # e_r(Mp) = M e_r(p) but e_phi(Mp) = -M e_phi(p): the azimuthal sign flips.
+        pr, sr = _flip_pattern_y(field.radial_pattern)
+        pa, sa = _flip_pattern_y(field.azimuthal_pattern)
+        return TangentialField(
+            sr * field.radial_amplitude_m,
+            pr,
+            -sa * field.azimuthal_amplitude_m,
+            pa,
+            focal_length_m=field.focal_length_m,
+        )
+    raise InputError(f"cannot mirror field of type {type(field).__name__}")
+
+
+# ------------------------------------------------------------------------ perturbed
+
+
+def perturbed(field, *, fraction=0.2, rng):
+    """The same field with every coefficient multiplied by ``1 + u``, ``|u| <= fraction``.
+
+    Coefficients are the amplitudes of normal and tangential fields, the focal change
+    and each component of rigid translations and rotations; ``u`` is uniform in
+    ``[-fraction, fraction]``, drawn in the order the field tree is walked. Patterns
+    (random modes included) and scale factors are kept.
+
+    Parameters
+    ----------
+    field : DeformationField
+        A field built from the kinds of this module and of
+        :mod:`dishsurf.simulate.deformation`.
+    fraction : float
+        Largest relative change, 0-1.
+    rng : numpy.random.Generator or int
+        Source (or seed) of the perturbations.
+
+    Returns
+    -------
+    DeformationField
+        A field of the same structure.
+
+    Examples
+    --------
+    >>> f = perturbed(FocalChange(1e-3, focal_length_m=10.0), fraction=0.1, rng=0)
+    >>> bool(0.9e-3 <= f.delta_f_m <= 1.1e-3)
+    True
+    """
+    frac = _non_negative("fraction", fraction)
+    if frac > 1:
+        raise InputError(f"fraction must be within 0-1, got {fraction!r}")
+    if isinstance(rng, int | np.integer) and not isinstance(rng, bool):
+        rng = np.random.default_rng(int(rng))
+    if not isinstance(rng, np.random.Generator):
+        raise InputError(f"rng must be a numpy.random.Generator or a seed, got {type(rng)}")
+
+    def jitter(size=None):
+        return 1.0 + rng.uniform(-frac, frac, size)
+
+    def walk(f):
+        if isinstance(f, SumField):
+            return SumField(tuple(walk(g) for g in f.fields))
+        if isinstance(f, ScaledField):
+            return ScaledField(walk(f.field), f.factor)
+        if isinstance(f, FocalChange):
+            return FocalChange(f.delta_f_m * jitter(), focal_length_m=f.focal_length_m)
+        if isinstance(f, NormalField):
+            return dataclasses.replace(f, amplitude_m=f.amplitude_m * jitter())
+        if isinstance(f, TangentialField):
+            return dataclasses.replace(
+                f,
+                radial_amplitude_m=f.radial_amplitude_m * jitter(),
+                azimuthal_amplitude_m=f.azimuthal_amplitude_m * jitter(),
+            )
+        if isinstance(f, RigidMotion):
+            return RigidMotion(f.translation_m * jitter(3), f.rotation_rad * jitter(3), f.pivot_m)
+        raise InputError(f"cannot perturb field of type {type(f).__name__}")
+
+    return walk(field)
+
+
+# --------------------------------------------------------------------- descriptions
+
+_LOAD_KINDS = {"gravity_load": GravityLoad, "thermal_load": ThermalLoad, "wind_load": WindLoad}
+
+
+def describe(obj):
+    """JSON-ready description ``{"kind": ..., "parameters": {...}}`` of a field or load.
+
+    Fields are described by :func:`dishsurf.simulate.deformation.describe` (a
+    :class:`FocalChange` as kind ``"FocalChange"``); loads by their parameters
+    (kinds ``gravity_load``, ``thermal_load``, ``wind_load``), from which the
+    identical, seeded load is rebuilt.
+
+    Parameters
+    ----------
+    obj : DeformationField, GravityLoad, ThermalLoad or WindLoad
+        What to describe.
+
+    Returns
+    -------
+    dict
+
+    Examples
+    --------
+    >>> describe(WindLoad(36.3, 55.0))["kind"]
+    'wind_load'
+    """
+    for kind, cls in _LOAD_KINDS.items():
+        if isinstance(obj, cls):
+            return {"kind": kind, "parameters": dataclasses.asdict(obj)}
+    return _deformation.describe(obj)
+
+
+def from_description(description):
+    """Rebuild a field or load from :func:`describe` output.
+
+    Parameters
+    ----------
+    description : dict
+        As returned by :func:`describe` (possibly through JSON).
+
+    Returns
+    -------
+    DeformationField or load
+
+    Examples
+    --------
+    >>> f = FocalChange(1e-3, focal_length_m=10.0)
+    >>> from_description(describe(f)) == f
+    True
+    """
+    if not isinstance(description, dict) or not isinstance(description.get("parameters"), dict):
+        raise InputError("a description must be a dict with 'kind' and 'parameters'")
+    kind, p = description.get("kind"), description["parameters"]
+    try:
+        if kind in _LOAD_KINDS:
+            return _LOAD_KINDS[kind](**p)
+        if kind == "FocalChange":
+            return FocalChange(p["delta_f_m"], focal_length_m=p["focal_length_m"])
+        if kind == "sum":
+            return SumField(tuple(from_description(f) for f in p["fields"]))
+        if kind == "scaled":
+            return ScaledField(from_description(p["field"]), p["factor"])
+    except (KeyError, TypeError) as err:
+        raise InputError(f"description of kind {kind!r} is incomplete: {err}") from None
+    return _deformation.from_description(description)
