@@ -1,0 +1,529 @@
+"""Image-space solve: every target's image offsets to one modal deformation.
+
+Converting each target's image offset to a normal displacement first throws away what
+the image says about in-surface and rigid motion (a rigid axial shift of the dish
+relative to the hub, seen at a slant, reads as a wrong normal displacement). Here all
+image offsets, both axes of every camera, go into one weighted linear least-squares
+problem for the coefficients ``c`` of a :class:`~dishsurf.surface.modes.ModalBasis`
+(rigid motion relative to the hub, focal change, surface shapes)::
+
+    offset_k  ~=  J_k  sum_m c_m phi_m(P_k)        (2 rows per reading k)
+
+with ``J_k = d(u, v)/d(xyz)`` of the camera of reading ``k`` at the target ``P_k``
+(:meth:`dishsurf.camera.model.Camera.projection_jacobian`, distortion included). The
+model is first order in the displacement; for millimetre motions at metres the
+neglected term is ~1e-4 of the offset.
+
+Combinations of modes the cameras cannot tell apart (singular values of the
+column-scaled, weighted design matrix below ``rcond`` times the largest) are reported
+in :attr:`ImageSolution.null_space` and left at zero (the minimum-norm solution in
+scaled coordinates); nearly degenerate pairs show as large correlations
+(:meth:`ImageSolution.correlation`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dishsurf.camera.model import Camera
+from dishsurf.errors import InputError
+from dishsurf.surface.modes import (
+    ModalBasis,
+    combine,
+    focal_mode,
+    load_modes,
+    rigid_modes,
+    zernike_normal_modes,
+)
+
+__all__ = [
+    "ImageSolution",
+    "OrderChoice",
+    "Readings",
+    "choose_zernike_order",
+    "design_matrix",
+    "solve_image_space",
+]
+
+_DEFAULT_RCOND = 1e-10
+
+
+def _readonly(a, dtype=float):
+    a = np.array(a, dtype=dtype)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Readings:
+    """Image offsets of targets: one row per (camera, target) reading.
+
+    Parameters
+    ----------
+    cameras : tuple of Camera
+        The camera of each reading (K).
+    xyz_m : (K, 3) ndarray, m
+        Design position of each reading's target, dish frame.
+    offset_px : (K, 2) ndarray, px
+        Measured image offset ``(du, dv)`` of each reading (after drift removal).
+    sigma_px : (K, 2) ndarray, px, optional
+        1-sigma of each offset component; None when the solver is given it.
+    target : (K,) int ndarray, optional
+        Target label of each reading (readings of one target share it), used to keep
+        a target's readings in one cross-validation fold; by default readings with
+        the same ``xyz_m`` share a label.
+    """
+
+    cameras: tuple
+    xyz_m: np.ndarray
+    offset_px: np.ndarray
+    sigma_px: np.ndarray | None = None
+    target: np.ndarray | None = None
+
+    def __post_init__(self):
+        cams = tuple(self.cameras)
+        k = len(cams)
+        for c in cams:
+            if not isinstance(c, Camera):
+                raise InputError(f"readings need Camera objects, got {type(c).__name__}")
+        xyz = np.asarray(self.xyz_m, dtype=float)
+        uv = np.asarray(self.offset_px, dtype=float)
+        if xyz.shape != (k, 3) or uv.shape != (k, 2):
+            raise InputError(
+                f"readings need xyz_m (K, 3) and offset_px (K, 2) for K = {k} cameras, got "
+                f"{xyz.shape} and {uv.shape}"
+            )
+        if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(uv))):
+            raise InputError("reading positions and offsets must be finite")
+        object.__setattr__(self, "cameras", cams)
+        object.__setattr__(self, "xyz_m", _readonly(xyz))
+        object.__setattr__(self, "offset_px", _readonly(uv))
+        if self.sigma_px is not None:
+            object.__setattr__(self, "sigma_px", _readonly(_sigmas(self.sigma_px, k)))
+        if self.target is None:
+            _, labels = np.unique(xyz, axis=0, return_inverse=True)
+            target = labels.reshape(-1)
+        else:
+            target = np.asarray(self.target)
+            if target.shape != (k,):
+                raise InputError(f"target must have shape ({k},), got {target.shape}")
+        object.__setattr__(self, "target", _readonly(target, dtype=target.dtype))
+
+    def __len__(self):
+        return len(self.cameras)
+
+    @classmethod
+    def from_rows(cls, rows):
+        """Readings from ``(camera, xyz (3,), offset uv (2,), sigma uv (2,))`` rows.
+
+        Parameters
+        ----------
+        rows : iterable of tuple
+            One row per reading; ``sigma`` may be a scalar.
+
+        Returns
+        -------
+        Readings
+        """
+        rows = list(rows)
+        if not rows:
+            raise InputError("readings: got no rows")
+        if any(len(r) != 4 for r in rows):
+            raise InputError("readings rows must be (camera, xyz, offset_uv, sigma_uv)")
+        cams, xyz, uv, sig = zip(*rows, strict=True)
+        sig = np.array([np.broadcast_to(np.asarray(s, dtype=float), (2,)) for s in sig])
+        return cls(cams, np.array(xyz, dtype=float), np.array(uv, dtype=float), sig)
+
+    def select(self, mask):
+        """The readings where ``mask`` is True.
+
+        Parameters
+        ----------
+        mask : (K,) bool array_like
+            Readings to keep.
+
+        Returns
+        -------
+        Readings
+        """
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != (len(self),):
+            raise InputError(f"mask must have shape ({len(self)},), got {m.shape}")
+        return Readings(
+            tuple(c for c, keep in zip(self.cameras, m, strict=True) if keep),
+            self.xyz_m[m],
+            self.offset_px[m],
+            None if self.sigma_px is None else self.sigma_px[m],
+            self.target[m],
+        )
+
+
+def _sigmas(sigma_px, k):
+    try:
+        s = np.broadcast_to(np.asarray(sigma_px, dtype=float), (k, 2)).copy()
+    except (TypeError, ValueError):
+        raise InputError(f"sigma_px must broadcast to ({k}, 2), got {sigma_px!r}") from None
+    if not np.all(np.isfinite(s) & (s > 0)):
+        raise InputError("sigma_px must be positive and finite")
+    return s
+
+
+def design_matrix(cameras, xyz_m, basis):
+    """Image offsets per unit mode coefficient, for every reading.
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+        The camera of each reading (K).
+    xyz_m : (K, 3) array_like, m
+        Target position of each reading, dish frame.
+    basis : ModalBasis
+        The modes.
+
+    Returns
+    -------
+    (2K, M) ndarray, px per coefficient unit
+        Row ``2k`` is the u offset of reading ``k``, row ``2k + 1`` its v offset:
+        ``J_k @ phi_m(P_k)``.
+    """
+    cams = tuple(cameras)
+    pts = np.asarray(xyz_m, dtype=float)
+    if pts.ndim != 2 or pts.shape != (len(cams), 3):
+        raise InputError(f"xyz_m must have shape ({len(cams)}, 3), got {pts.shape}")
+    if not isinstance(basis, ModalBasis):
+        raise InputError(f"basis must be a ModalBasis, got {type(basis).__name__}")
+    jac = np.empty((len(cams), 2, 3))
+    # One Jacobian call per distinct camera: cameras see tens of targets each.
+    groups = {}
+    for i, c in enumerate(cams):
+        groups.setdefault(id(c), (c, []))[1].append(i)
+    for cam, rows in groups.values():
+        jac[rows] = cam.projection_jacobian(pts[rows], include_distortion=True)
+    if not np.all(np.isfinite(jac)):
+        raise InputError("a reading's target is on or behind its camera's image plane")
+    phi = basis.displacements(pts)  # (M, K, 3)
+    return np.einsum("kab,mkb->kam", jac, phi).reshape(2 * len(cams), len(basis))
+
+
+@dataclass(frozen=True, eq=False)
+class ImageSolution:
+    """Result of :func:`solve_image_space`.
+
+    Attributes
+    ----------
+    basis : ModalBasis
+        The modes solved for.
+    coefficients : (M,) ndarray
+        Coefficient of each mode (units ``basis.units``); zero along undetermined
+        combinations (minimum norm in column-scaled coordinates).
+    covariance : (M, M) ndarray
+        1-sigma covariance from the stated offset sigmas (not rescaled by the
+        chi-square), pseudo-inverse: undetermined combinations contribute nothing.
+    chi2 : float
+        Weighted sum of squared residuals.
+    dof : int
+        ``2K - rank``.
+    singular_values : (M,) ndarray
+        Of the weighted, column-scaled design matrix, descending.
+    rank : int
+        Number of singular values above ``rcond`` times the largest.
+    condition_number : float
+        Largest over smallest singular value (inf when one is zero).
+    null_space : (M - rank, M) ndarray
+        Unit combinations of coefficients (in coefficient units, normalised) that the
+        readings do not determine; empty when ``degenerate`` is False.
+    weakest : (M,) ndarray
+        The best-determined-last combination (smallest singular value), normalised in
+        coefficient units: which modes trade off against each other.
+    residuals_px : (K, 2) ndarray, px
+        Measured minus modelled offset of each reading.
+    """
+
+    basis: ModalBasis
+    coefficients: np.ndarray
+    covariance: np.ndarray
+    chi2: float
+    dof: int
+    singular_values: np.ndarray
+    rank: int
+    condition_number: float
+    null_space: np.ndarray
+    weakest: np.ndarray
+    residuals_px: np.ndarray
+
+    @property
+    def degenerate(self):
+        """True when some combination of modes is not determined by the readings."""
+        return self.rank < len(self.basis)
+
+    @property
+    def reduced_chi2(self):
+        """``chi2 / dof`` (NaN without degrees of freedom)."""
+        return self.chi2 / self.dof if self.dof > 0 else math.nan
+
+    def coefficient(self, name):
+        """Coefficient and its 1-sigma of one mode.
+
+        Parameters
+        ----------
+        name : str
+            Mode name.
+
+        Returns
+        -------
+        tuple of float
+        """
+        i = self.basis.index(name)
+        return float(self.coefficients[i]), float(math.sqrt(max(self.covariance[i, i], 0.0)))
+
+    def correlation(self, name_a, name_b):
+        """Correlation coefficient of two modes' estimates.
+
+        Parameters
+        ----------
+        name_a, name_b : str
+            Mode names.
+
+        Returns
+        -------
+        float
+            NaN when either variance is zero.
+        """
+        i, j = self.basis.index(name_a), self.basis.index(name_b)
+        c = self.covariance
+        den = math.sqrt(max(c[i, i], 0.0) * max(c[j, j], 0.0))
+        return float(c[i, j] / den) if den > 0 else math.nan
+
+    def displacement(self, xyz_m):
+        """Solved 3-D displacement at points.
+
+        Parameters
+        ----------
+        xyz_m : (N, 3) array_like, m
+            Points on the design surface, dish frame.
+
+        Returns
+        -------
+        (N, 3) ndarray, m
+        """
+        return np.einsum("m,mnk->nk", self.coefficients, self.basis.displacements(xyz_m))
+
+    def normal(self, xyz_m):
+        """Solved normal displacement (focus side) at points.
+
+        Parameters
+        ----------
+        xyz_m : (N, 3) array_like, m
+            Points on the design surface, dish frame (e.g. the actuators).
+
+        Returns
+        -------
+        (N,) ndarray, m
+        """
+        return self.coefficients @ self.basis.normal(xyz_m)
+
+    def normal_sigma(self, xyz_m):
+        """1-sigma of :meth:`normal` from the coefficient covariance.
+
+        Parameters
+        ----------
+        xyz_m : (N, 3) array_like, m
+            Points on the design surface, dish frame.
+
+        Returns
+        -------
+        (N,) ndarray, m
+            Within the model (truncation error not included); undetermined
+            combinations contribute nothing.
+        """
+        g = self.basis.normal(xyz_m)
+        var = np.einsum("mn,mk,kn->n", g, self.covariance, g)
+        return np.sqrt(np.clip(var, 0.0, None))
+
+
+def _weighted(readings, sigma_px):
+    if not isinstance(readings, Readings):
+        readings = Readings.from_rows(readings)
+    k = len(readings)
+    if sigma_px is not None:
+        sig = _sigmas(sigma_px, k)
+    elif readings.sigma_px is not None:
+        sig = np.asarray(readings.sigma_px)
+    else:
+        raise InputError("offset sigmas are needed: give sigma_px or readings with sigma_px")
+    return readings, sig
+
+
+def _solve(a, b, w, rcond):
+    """Weighted, column-scaled SVD solve; returns the pieces an ImageSolution needs."""
+    aw = a * w[:, None]
+    bw = b * w
+    # Columns scaled to unit norm so that the rank cut compares modes in rad, m of
+    # translation and m of RMS shape on one footing.
+    scale = np.linalg.norm(aw, axis=0)
+    scale[scale == 0.0] = 1.0
+    u, s, vt = np.linalg.svd(aw / scale, full_matrices=False)
+    keep = s > rcond * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, dtype=bool)
+    inv = np.zeros_like(s)
+    inv[keep] = 1.0 / s[keep]
+    x = vt.T @ (inv * (u.T @ bw))
+    coef = x / scale
+    cov = (vt.T * inv**2) @ vt / np.outer(scale, scale)
+    resid_w = bw - (aw / scale) @ x
+    null = vt[~keep] / scale
+    null = null / np.linalg.norm(null, axis=1, keepdims=True) if null.size else null
+    weakest = vt[-1] / scale
+    weakest = weakest / np.linalg.norm(weakest)
+    cond = float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+    return coef, cov, float(resid_w @ resid_w), s, int(keep.sum()), cond, null, weakest
+
+
+def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND):
+    """Weighted least-squares modal coefficients from image offsets.
+
+    Parameters
+    ----------
+    readings : Readings or sequence of tuple
+        The readings, or rows ``(camera, xyz (3,), offset uv (2,), sigma uv (2,))``.
+    basis : ModalBasis
+        The modes (typically rigid + focal + load + Zernike modes).
+    sigma_px : float or (K, 2) array_like, px, optional
+        1-sigma of each offset component; overrides the readings' own.
+    rcond : float
+        Singular values of the weighted, column-scaled design matrix below ``rcond``
+        times the largest count as undetermined.
+
+    Returns
+    -------
+    ImageSolution
+    """
+    readings, sig = _weighted(readings, sigma_px)
+    rc = float(rcond)
+    if not (math.isfinite(rc) and 0.0 <= rc < 1.0):
+        raise InputError(f"rcond must be within [0, 1), got {rcond!r}")
+    a = design_matrix(readings.cameras, readings.xyz_m, basis)
+    b = np.asarray(readings.offset_px).reshape(-1)
+    w = 1.0 / sig.reshape(-1)
+    coef, cov, chi2, s, rank, cond, null, weakest = _solve(a, b, w, rc)
+    return ImageSolution(
+        basis=basis,
+        coefficients=_readonly(coef),
+        covariance=_readonly(cov),
+        chi2=chi2,
+        dof=int(b.size - rank),
+        singular_values=_readonly(s),
+        rank=rank,
+        condition_number=cond,
+        null_space=_readonly(null.reshape(-1, len(basis))),
+        weakest=_readonly(weakest),
+        residuals_px=_readonly((b - a @ coef).reshape(-1, 2)),
+    )
+
+
+@dataclass(frozen=True)
+class OrderChoice:
+    """Result of :func:`choose_zernike_order`.
+
+    Attributes
+    ----------
+    order : int
+        The Zernike order with the lowest cross-validation error.
+    orders : tuple of int
+        The orders tried.
+    cv_rms : tuple of float
+        Cross-validation error of each order: RMS over held-out offset components
+        of residual / sigma (1 for a perfect model with the stated noise).
+    n_modes : tuple of int
+        Modes in the basis at each order.
+    """
+
+    order: int
+    orders: tuple
+    cv_rms: tuple
+    n_modes: tuple
+
+
+def choose_zernike_order(
+    readings,
+    tel,
+    *,
+    orders=range(2, 11),
+    folds=5,
+    rng,
+    sigma_px=None,
+    include_loads=True,
+    rcond=_DEFAULT_RCOND,
+):
+    """Zernike order of the image-space basis chosen by K-fold cross-validation.
+
+    The basis at order ``n`` is rigid + focal (+ load) modes + Zernike normal modes
+    ``2 <= order <= n``. Targets (all readings of a target together, so that a
+    target seen by two cameras does not vouch for itself) are dealt at random into
+    ``folds`` folds; each fold is predicted from a fit to the others.
+
+    Parameters
+    ----------
+    readings : Readings or sequence of tuple
+        The readings.
+    tel : Telescope
+        Focal length, aperture radius and (for the load modes) the frame.
+    orders : iterable of int
+        Zernike orders to try (each >= 1).
+    folds : int
+        Number of folds, >= 2.
+    rng : numpy.random.Generator or int
+        Source of the fold assignment.
+    sigma_px : float or (K, 2) array_like, px, optional
+        Offset sigmas, as for :func:`solve_image_space`.
+    include_loads : bool
+        Whether the gravity load modes are in every basis.
+    rcond : float
+        Rank cut, as for :func:`solve_image_space`.
+
+    Returns
+    -------
+    OrderChoice
+    """
+    readings, sig = _weighted(readings, sigma_px)
+    orders = tuple(int(o) for o in orders)
+    if not orders or min(orders) < 1:
+        raise InputError(f"orders must be a non-empty set of integers >= 1, got {orders}")
+    if isinstance(folds, bool) or not isinstance(folds, int | np.integer) or folds < 2:
+        raise InputError(f"folds must be an integer >= 2, got {folds!r}")
+    if not isinstance(rng, np.random.Generator):
+        rng = np.random.default_rng(rng)
+    f = tel.focal_length_m
+    parts = [rigid_modes(focal_length_m=f), focal_mode(f)]
+    if include_loads:
+        parts.append(load_modes(tel))
+    fixed = combine(*parts)
+    zern = zernike_normal_modes(tel.optics.diameter_m / 2.0, max(orders), focal_length_m=f)
+    # One design matrix at the largest order; lower orders are leading column subsets
+    # because the Zernike modes come ordered by n.
+    a = design_matrix(readings.cameras, readings.xyz_m, combine(fixed, zern))
+    b = np.asarray(readings.offset_px).reshape(-1)
+    w = 1.0 / sig.reshape(-1)
+    labels = np.unique(readings.target, return_inverse=True)[1].reshape(-1)
+    n_targets = labels.max() + 1
+    if n_targets < folds:
+        raise InputError(f"cross-validation needs at least {folds} targets, got {n_targets}")
+    fold_of_target = rng.permutation(np.arange(n_targets) % folds)
+    fold = np.repeat(fold_of_target[labels], 2)  # both image axes of a reading together
+    n_rad = [int(name[1:].split(",")[0]) for name in zern.names]
+    cv, sizes = [], []
+    for order in orders:
+        cols = np.r_[np.arange(len(fixed)), len(fixed) + np.flatnonzero(np.array(n_rad) <= order)]
+        sub = a[:, cols]
+        sq = 0.0
+        for k in range(folds):
+            test = fold == k
+            coef = _solve(sub[~test], b[~test], w[~test], rcond)[0]
+            r = (b[test] - sub[test] @ coef) * w[test]
+            sq += float(r @ r)
+        cv.append(math.sqrt(sq / b.size))
+        sizes.append(int(cols.size))
+    best = orders[int(np.argmin(cv))]
+    return OrderChoice(best, orders, tuple(cv), tuple(sizes))
