@@ -4,20 +4,13 @@ import numpy as np
 
 from dishsurf.camera.drift import ARCSEC, CameraDrift
 from dishsurf.design.sensitivity import sensitivity
-from dishsurf.io.epoch import Epoch
+from dishsurf.io.epoch import epoch_in_memory
 from dishsurf.simulate.frames import render_epoch
 
 
 def as_epoch(tel, render):
     """An in-memory Epoch of a render (the file round trip is tested elsewhere)."""
-    cams = [{"id": k} for k in render.frames]
-    meta = {"telescope": tel.name, "cameras": cams}
-    from dishsurf.photogrammetry.frames import ArrayFrames, RoiFrames
-
-    sources = {
-        k: v if isinstance(v, RoiFrames) else ArrayFrames(k, v) for k, v in render.frames.items()
-    }
-    return Epoch(None, meta, {c["id"]: c for c in cams}, sources, {})
+    return epoch_in_memory(tel.name, render.frames)
 
 
 def epoch_pair(tel, field, *, seed, exposures=None, drift_arcsec=0.0, drift_ppm=0.0, **kw):

@@ -45,6 +45,7 @@ __all__ = [
     "EPOCH_JSON",
     "TRUTH_JSON",
     "Epoch",
+    "epoch_in_memory",
     "read_epoch",
     "read_truth",
     "write_epoch",
@@ -448,3 +449,28 @@ def read_truth(directory):
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InputError(f"cannot read {path}: {exc}") from None
+
+
+def epoch_in_memory(telescope_name, frames, *, meta=None):
+    """An :class:`Epoch` of frames held in memory (a simulation not written to disk).
+
+    Parameters
+    ----------
+    telescope_name : str
+        The telescope the frames are of.
+    frames : dict
+        Camera id -> ``(n, H, W)`` uint16 array or
+        :class:`~dishsurf.photogrammetry.frames.RoiFrames`.
+    meta : dict, optional
+        Extra ``epoch.json``-like entries (elevation_deg, ...).
+
+    Returns
+    -------
+    Epoch
+    """
+    from dishsurf.photogrammetry.frames import ArrayFrames
+
+    cams = [{"id": k} for k in frames]
+    doc = {**(meta or {}), "telescope": telescope_name, "cameras": cams}
+    sources = {k: v if isinstance(v, RoiFrames) else ArrayFrames(k, v) for k, v in frames.items()}
+    return Epoch(None, doc, {c["id"]: c for c in cams}, sources, {})

@@ -14,7 +14,7 @@ used.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -45,6 +45,8 @@ class TargetRow:
     perp_px : float
     flags : tuple of str
         Empty when the reading is good.
+    sigma_px : (2,) ndarray
+        1-sigma of the offset per image axis (both epochs).
     """
 
     id: str
@@ -54,6 +56,7 @@ class TargetRow:
     sigma_m: float
     perp_px: float
     flags: tuple
+    sigma_px: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
 
     @property
     def ok(self):
@@ -243,6 +246,7 @@ def _measure_camera(
                 float(reading.sigma_m[k]),
                 float(reading.perp_px[k]),
                 tuple(names),
+                sig[k].copy(),
             )
         )
     return rows, result, {"du": du[:n_t], "sig": sig[:n_t]}
@@ -347,15 +351,7 @@ def _cross_check(tel, rows, offsets):
         if abs(a.dn_m - b.dn_m) > INCONSISTENT_SIGMA * np.hypot(a.sigma_m, b.sigma_m):
             for k in ks:
                 r = rows[k]
-                rows[k] = TargetRow(
-                    r.id,
-                    r.camera,
-                    r.offset_px,
-                    r.dn_m,
-                    r.sigma_m,
-                    r.perp_px,
-                    (*r.flags, "inconsistent"),
-                )
+                rows[k] = replace(r, flags=(*r.flags, "inconsistent"))
         i = tt.index(target_id)
         cams = [tel.camera(rows[k].camera).camera for k in ks]
         sig = []

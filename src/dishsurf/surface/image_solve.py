@@ -381,7 +381,7 @@ def _solve(a, b, w, rcond):
     return coef, cov, float(resid_w @ resid_w), s, int(keep.sum()), cond, null, weakest
 
 
-def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND):
+def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND, prior_sigma=None):
     """Weighted least-squares modal coefficients from image offsets.
 
     Parameters
@@ -395,6 +395,11 @@ def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND):
     rcond : float
         Singular values of the weighted, column-scaled design matrix below ``rcond``
         times the largest count as undetermined.
+    prior_sigma : dict, optional
+        Mode name -> 1-sigma of a zero-mean prior on its coefficient (a pseudo-
+        observation row). Combinations the cameras barely see (in-surface modes that
+        cancel normal ones in every image) are then held near zero instead of
+        taking huge values; modes without an entry are free.
 
     Returns
     -------
@@ -407,13 +412,22 @@ def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND):
     a = design_matrix(readings.cameras, readings.xyz_m, basis)
     b = np.asarray(readings.offset_px).reshape(-1)
     w = 1.0 / sig.reshape(-1)
+    n_obs = b.size
+    if prior_sigma:
+        idx = [basis.index(name) for name in prior_sigma]
+        rows = np.zeros((len(idx), len(basis)))
+        rows[np.arange(len(idx)), idx] = 1.0
+        a = np.vstack([a, rows])
+        b = np.concatenate([b, np.zeros(len(idx))])
+        w = np.concatenate([w, 1.0 / np.asarray(list(prior_sigma.values()), dtype=float)])
     coef, cov, chi2, s, rank, cond, null, weakest = _solve(a, b, w, rc)
+    a, b = a[:n_obs], b[:n_obs]
     return ImageSolution(
         basis=basis,
         coefficients=_readonly(coef),
         covariance=_readonly(cov),
         chi2=chi2,
-        dof=int(b.size - rank),
+        dof=int(n_obs - rank + (len(prior_sigma) if prior_sigma else 0)),
         singular_values=_readonly(s),
         rank=rank,
         condition_number=cond,

@@ -32,9 +32,11 @@ import numpy as np
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
 from dishsurf.simulate.deformation import (
+    ConstantPattern,
     DeformationField,
     NormalField,
     ScaledField,
+    TangentialField,
     ZernikePattern,
     normal_component,
     normalisation_sample,
@@ -51,6 +53,7 @@ __all__ = [
     "remove_modes",
     "rigid_modes",
     "zernike_normal_modes",
+    "zernike_tangential_modes",
 ]
 
 _RIGID_NAMES = ("tx", "ty", "tz", "rx", "ry", "rz")
@@ -381,6 +384,53 @@ def zernike_normal_modes(radius_m, max_order, *, focal_length_m, min_order=2):
         for m in range(-n, n + 1, 2):
             names.append(f"Z{n},{m}")
             fields.append(NormalField(1.0, ZernikePattern(n, m, r), focal_length_m=f))
+    return ModalBasis(tuple(names), tuple(fields), ("m",) * len(names), f)
+
+
+def zernike_tangential_modes(radius_m, max_order, *, focal_length_m, min_order=0):
+    """In-surface fields: radial and azimuthal Zernike patterns within the surface.
+
+    A camera sees the two image components of a motion, so in-surface motion that the
+    basis lacks is misread as normal motion (DESIGN.md s4); these modes let the
+    image-space solve carry it instead. Each Zernike ``(n, m)`` gives two modes:
+    ``T<n>,<m>r`` (along the meridian in the surface) and ``T<n>,<m>a`` (azimuthal).
+
+    Parameters
+    ----------
+    radius_m : float, m
+        Radius of the Zernike disc.
+    max_order : int
+        Largest radial order ``n``.
+    focal_length_m : float, m
+        Design focal length (the tangent frame).
+    min_order : int
+        Smallest radial order ``n``.
+
+    Returns
+    -------
+    ModalBasis
+        Coefficients are in-surface amplitudes (m, RMS of the pattern on the disc).
+
+    Examples
+    --------
+    >>> zernike_tangential_modes(1.0, 1, focal_length_m=1.0).names
+    ('T0,0r', 'T0,0a', 'T1,-1r', 'T1,-1a', 'T1,1r', 'T1,1a')
+    """
+    r = _positive("radius_m", radius_m)
+    f = _positive("focal_length_m", focal_length_m)
+    for name, v in (("max_order", max_order), ("min_order", min_order)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+            raise InputError(f"{name} must be a non-negative integer, got {v!r}")
+    zero = ConstantPattern(0.0)
+    names, fields = [], []
+    for n in range(int(min_order), int(max_order) + 1):
+        for m in range(-n, n + 1, 2):
+            z = ZernikePattern(n, m, r)
+            names += [f"T{n},{m}r", f"T{n},{m}a"]
+            fields += [
+                TangentialField(1.0, z, 0.0, zero, focal_length_m=f),
+                TangentialField(0.0, zero, 1.0, z, focal_length_m=f),
+            ]
     return ModalBasis(tuple(names), tuple(fields), ("m",) * len(names), f)
 
 

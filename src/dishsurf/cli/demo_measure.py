@@ -1,0 +1,162 @@
+"""``dishsurf demo``: the main job end to end on a simulated QTT epoch.
+
+A reference epoch and a deformed one are rendered for the ``qtt`` preset (gravity at
+a low elevation against the 45 deg rigging, perturbed by up to 20 % so that it lies
+outside the model's load modes, in-surface motion, a rigid shift of the dish relative
+to the hub, centroid noise and camera drift), measured, and the measurement is
+compared with the truth after the same best-fit paraboloid.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from dishsurf.cli.errors import friendly
+
+__all__ = ["demo_measure"]
+
+
+def _simulate(tel, *, elevation_deg, exposures, seed):
+    from dishsurf.camera.drift import ARCSEC, CameraDrift
+    from dishsurf.io.epoch import epoch_in_memory
+    from dishsurf.simulate.deformation import RigidMotion, SumField, random_smooth_field
+    from dishsurf.simulate.frames import render_epoch
+    from dishsurf.simulate.loads import load_case, perturbed
+
+    rng = np.random.default_rng(seed)
+    r, f = tel.optics.diameter_m / 2, tel.focal_length_m
+    field = SumField(
+        (
+            perturbed(load_case(tel, elevation_deg=elevation_deg), fraction=0.2, rng=rng),
+            random_smooth_field(
+                rng,
+                rms_m=0.05e-3,
+                correlation_length_m=20,
+                radius_m=r,
+                focal_length_m=f,
+                components="tangential",
+            ),
+            RigidMotion(translation_m=(0.0, 0.3e-3, 1.0e-3), rotation_rad=(2 * ARCSEC, 0.0, 0.0)),
+        )
+    )
+    drift = {
+        mc.id: CameraDrift(tuple(rng.normal(0, 1.0, 3) * ARCSEC), float(rng.normal(0, 10e-6)))
+        for mc in tel.cameras_mounted
+    }
+    ref = render_epoch(tel, exposures=exposures, rng=rng)
+    ep = render_epoch(
+        tel,
+        displacement_m=field.displacement(tel.target_table.xyz_m),
+        drift=drift,
+        plan=ref.plan,
+        exposures=exposures,
+        rng=rng,
+    )
+    meta = {"elevation_deg": float(elevation_deg)}
+    return (
+        epoch_in_memory(tel.name, ref.frames, meta=meta),
+        epoch_in_memory(tel.name, ep.frames, meta=meta),
+        field,
+    )
+
+
+@friendly
+def demo_measure(
+    elevation_deg: Annotated[float, typer.Option(help="Elevation of the deformed epoch.")] = 20.0,
+    exposures: Annotated[int, typer.Option(min=1, help="Exposures per epoch.")] = 8,
+    seed: Annotated[int, typer.Option(help="Seed of the simulation.")] = 1,
+    out: Annotated[str | None, typer.Option(help="Also write the results here.")] = None,
+):
+    """Simulate a reference and a deformed QTT epoch, measure, and compare with the truth."""
+    from dishsurf.pipeline import measure_epoch, truth_after_best_fit
+    from dishsurf.telescope import load_telescope
+
+    console = Console(width=max(Console().width, 100))
+    tel = load_telescope("qtt")
+    t0 = time.perf_counter()
+    console.print(
+        f"simulating two qtt epochs ({len(tel.cameras_mounted)} cameras, "
+        f"{exposures} exposures, elevation {elevation_deg:g} deg) ..."
+    )
+    reference, epoch, field = _simulate(
+        tel, elevation_deg=elevation_deg, exposures=exposures, seed=seed
+    )
+    t_sim = time.perf_counter() - t0
+    m = measure_epoch(tel, reference, epoch)
+    tt = tel.target_table
+    true_dn = np.einsum("ij,ij->i", field.displacement(tt.xyz_m), tt.normals)
+    rows = [r for r in m.targets.rows if r.ok]
+    err_t = np.array([r.dn_m - true_dn[tt.index(r.id)] for r in rows])
+    truth = truth_after_best_fit(tel, field.displacement)
+    err_a = m.deviation_m - truth
+    radius = np.hypot(m.actuator_xyz_m[:, 0], m.actuator_xyz_m[:, 1])
+    inside = (radius >= tt.radius_m.min() - 1e-6) & (radius <= tt.radius_m.max() + 1e-6)
+
+    def rms(v):
+        return float(np.sqrt(np.mean(np.square(v)))) * 1e3
+
+    t = Table(title="truth against measured (mm RMS)")
+    for col in ("quantity", "truth", "measured", "error"):
+        t.add_column(col, justify="right")
+    t.add_row(
+        "target normal motion (per reading)",
+        f"{rms(true_dn):.4f}",
+        f"{rms([r.dn_m for r in rows]):.4f}",
+        f"{rms(err_t):.4f}",
+    )
+    t.add_row(
+        "actuators after best fit, all 2048",
+        f"{rms(truth):.4f}",
+        f"{rms(m.deviation_m):.4f}",
+        f"{rms(err_a):.4f}",
+    )
+    t.add_row(
+        f"  inside the target annulus ({int(inside.sum())})",
+        f"{rms(truth[inside]):.4f}",
+        f"{rms(m.deviation_m[inside]):.4f}",
+        f"{rms(err_a[inside]):.4f}",
+    )
+    t.add_row(
+        f"  outside it ({int((~inside).sum())}, on the 6.0 and 55.0 m rings)",
+        f"{rms(truth[~inside]):.4f}",
+        f"{rms(m.deviation_m[~inside]):.4f}",
+        f"{rms(err_a[~inside]):.4f}",
+    )
+    console.print(t)
+    console.print(
+        "Per-target normal readings carry the bias of in-surface and rigid motion; "
+        "the image-space solve models them."
+    )
+    s = m.strokes.stroke_mm
+    console.print(
+        f"strokes: RMS {np.sqrt(np.mean(s**2)):.4f} mm, {s.min():+.3f} to {s.max():+.3f} mm; "
+        f"pointing {m.pointing_arcsec[0]:+.2f}, {m.pointing_arcsec[1]:+.2f} arcsec; feed "
+        + ", ".join(f"{v * 1e3:+.3f}" for v in m.feed_correction_m)
+        + " mm"
+    )
+    eff = m.efficiency_after
+    console.print(
+        f"predicted after correction (panel model and measurement noise): half-path RMS "
+        f"{m.residual_half_path_rms_m * 1e3:.4f} mm; Ruze "
+        + ", ".join(
+            f"{e:.3f} at {w:g} mm"
+            for w, e in zip(eff["wavelength_mm"], eff["efficiency"], strict=True)
+        )
+    )
+    console.print(
+        f"times (s): simulate {t_sim:.2f}, "
+        + ", ".join(f"{k} {v:.2f}" for k, v in m.timings_s.items())
+    )
+    if out is not None:
+        from dishsurf.cli.measure import write_measurement
+
+        write_measurement(out, tel, m)
+        console.print(
+            f"wrote {out}/targets.csv, fit.json, actuators.csv, summary.json, measure.png"
+        )

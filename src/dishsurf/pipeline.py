@@ -1,0 +1,407 @@
+"""The stages wired together: an epoch against its reference -> actuator strokes.
+
+:func:`measure_epoch` runs
+
+1. every camera's target offsets, with drift removed
+   (:func:`dishsurf.photogrammetry.epoch.target_displacements`);
+2. one weighted least-squares solve in image space for the dish's rigid motion
+   relative to the hub, a focal change and surface modes (the load cases of
+   :mod:`dishsurf.simulate.loads` and Zernike terms), from both image axes of every
+   usable reading (:mod:`dishsurf.surface.image_solve`);
+3. the solved surface relative to the best-fit paraboloid of the design focal length
+   (free focal length as an option), the removed rigid terms reported as a pointing
+   offset and a feed correction, plus the absolute state at the reference epoch
+   (``reference_map``, default zero);
+4. the strokes that cancel it through the panel model, shared corners solved
+   together (:mod:`dishsurf.actuators`), and the predicted result: the residual over
+   the surface, its illumination-weighted half-path RMS and Ruze efficiencies.
+
+The cameras measure change since the reference epoch; the absolute surface at that
+epoch must come from elsewhere (holography, a laser scan, the last setting).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from dishsurf.actuators.corrections import stroke_table
+from dishsurf.actuators.panels import actuator_axes, actuator_normals, solve_strokes
+from dishsurf.errors import DishsurfWarning, InputError
+from dishsurf.geometry.paraboloid import half_path_factor, normals, sag
+from dishsurf.photogrammetry.epoch import target_displacements
+from dishsurf.surface.image_solve import Readings, solve_image_space
+from dishsurf.surface.metrics import efficiency_table, illumination_weights
+from dishsurf.surface.modes import (
+    combine,
+    focal_mode,
+    load_modes,
+    rigid_modes,
+    zernike_normal_modes,
+    zernike_tangential_modes,
+)
+
+__all__ = ["EpochMeasurement", "measure_epoch", "panel_sample_points", "truth_after_best_fit"]
+
+# Readings with only these flags still carry good image offsets: motion off the normal
+# (and two normal readings that therefore disagree) is what the image solve models.
+_USABLE_FLAGS = {"not-normal", "inconsistent"}
+_PARABOLOID = ("tx", "ty", "tz", "rx", "ry")
+ARCSEC = np.pi / 180 / 3600
+WAVELENGTHS_M = (3e-3, 7e-3, 13e-3)
+# An actuator whose deviation is this many times more uncertain than the median is
+# flagged "uncertain".
+UNCERTAIN_FACTOR = 3.0
+
+
+@dataclass(frozen=True)
+class EpochMeasurement:
+    """Everything one epoch measured; SI units.
+
+    Attributes
+    ----------
+    targets : EpochTargets
+        The per-camera readings.
+    solution : ImageSolution
+        The image-space solve.
+    actuator_xyz_m : (A, 3) ndarray
+    deviation_m, sigma_m : (A,) ndarray
+        Normal deviation at each actuator relative to the best-fit paraboloid (the
+        reference map included), and its 1-sigma.
+    strokes : StrokeTable
+    removed : dict
+        The best-fit paraboloid's terms, m and rad (and the focal change when free).
+    pointing_arcsec : (2,) ndarray
+        Tilt of the best-fit paraboloid's axis about x and y.
+    feed_correction_m : (3,) ndarray
+        Where the best-fit focus moved (move the feed or subreflector by this).
+    rms_targets_m, rms_actuators_m : float
+        RMS normal deviation after the best fit at the targets and at the actuators.
+    residual_half_path_rms_m : float
+        Predicted illumination-weighted half-path RMS after the strokes: the panel
+        model's misfit and the measurement's own uncertainty (model errors beyond the
+        basis are not in it).
+    efficiency_after : dict
+        ``{"wavelength_mm": [...], "efficiency": [...]}``.
+    n_used, n_flagged : int
+        Readings used by the solve, readings flagged out.
+    focal_length_m : float
+        Of the best-fit paraboloid (the design value unless ``free_focal``).
+    timings_s : dict
+    """
+
+    targets: object
+    solution: object
+    actuator_xyz_m: np.ndarray
+    deviation_m: np.ndarray
+    sigma_m: np.ndarray
+    strokes: object
+    removed: dict
+    pointing_arcsec: np.ndarray
+    feed_correction_m: np.ndarray
+    rms_targets_m: float
+    rms_actuators_m: float
+    residual_half_path_rms_m: float
+    efficiency_after: dict
+    n_used: int
+    n_flagged: int
+    focal_length_m: float = float("nan")
+    timings_s: dict = field(default_factory=dict)
+    sample_xy_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    sample_deviation_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def summary(self):
+        """The JSON object of ``dishsurf measure --json`` (units in the key names)."""
+        cams = self.targets.cameras
+        return {
+            "rms_normal_targets_mm": self.rms_targets_m * 1e3,
+            "rms_normal_actuators_mm": self.rms_actuators_m * 1e3,
+            "focal_length_m": self.focal_length_m,
+            "focal_length_change_mm": self.removed.get("focal", 0.0) * 1e3,
+            "pointing_arcsec": [float(v) for v in self.pointing_arcsec],
+            "feed_correction_mm": [float(v) * 1e3 for v in self.feed_correction_m],
+            "n_targets_used": self.n_used,
+            "n_targets_flagged": self.n_flagged,
+            "cameras_failed": [c.id for c in cams if not c.ok],
+            "residual_half_path_rms_mm": self.residual_half_path_rms_m * 1e3,
+            "efficiency_after": self.efficiency_after,
+            "reduced_chi2": float(self.solution.reduced_chi2),
+            "timings_s": self.timings_s,
+        }
+
+
+def panel_sample_points(layout, *, per_side=3):
+    """Points spread over every panel (``per_side**2`` each, at cell centres), (P*n, 2)."""
+    p = layout.panels
+    f = (np.arange(per_side) + 0.5) / per_side
+    u, v = np.meshgrid(f, f, indexing="ij")
+    r = p.r_inner_m[:, None] + (p.r_outer_m - p.r_inner_m)[:, None] * u.ravel()[None]
+    phi = p.phi_start_rad[:, None] + (p.phi_end_rad - p.phi_start_rad)[:, None] * v.ravel()[None]
+    return np.column_stack([(r * np.cos(phi)).ravel(), (r * np.sin(phi)).ravel()])
+
+
+def _basis(tel, zernike_order, tangential_order):
+    f = tel.focal_length_m
+    radius = tel.optics.diameter_m / 2
+    parts = [rigid_modes(focal_length_m=f), focal_mode(f), load_modes(tel)]
+    if zernike_order >= 2:
+        parts.append(zernike_normal_modes(radius, zernike_order, focal_length_m=f))
+    if tangential_order >= 0:
+        # In-surface motion the basis lacks would be read as normal motion.
+        parts.append(zernike_tangential_modes(radius, tangential_order, focal_length_m=f))
+    return combine(*parts)
+
+
+def _priors(basis, prior_mm):
+    """Zero-mean priors on the Zernike and in-surface modes (rigid, focal, loads free)."""
+    normal_mm, tangential_mm = prior_mm
+    out = {}
+    for name in basis.names:
+        if name.startswith("Z"):
+            out[name] = normal_mm * 1e-3
+        elif name.startswith("T"):
+            out[name] = tangential_mm * 1e-3
+    return out
+
+
+def _readings(tel, result):
+    tt = tel.target_table
+    rows = [r for r in result.rows if set(r.flags) <= _USABLE_FLAGS]
+    if not rows:
+        raise InputError("no usable target readings in this epoch: nothing to solve")
+    return Readings(
+        tuple(tel.camera(r.camera).camera for r in rows),
+        np.array([tt.xyz_m[tt.index(r.id)] for r in rows]),
+        np.array([r.offset_px for r in rows]),
+        np.array([r.sigma_px for r in rows]),
+        np.array([tt.index(r.id) for r in rows]),
+    ), len(result.rows) - len(rows)
+
+
+def _best_fit(basis, xyz, values, names):
+    """Least-squares coefficients of the named modes' normals fitted to ``values``."""
+    sub = basis.subset(names)
+    a = sub.normal(xyz).T
+    coef, *_ = np.linalg.lstsq(a, values, rcond=None)
+    return dict(zip(names, coef, strict=True)), values - a @ coef
+
+
+def _xyz(xy, f):
+    return np.column_stack([xy, sag(xy[:, 0], xy[:, 1], f)])
+
+
+def measure_epoch(
+    tel,
+    reference,
+    epoch,
+    *,
+    zernike_order=6,
+    tangential_order=-1,
+    prior_mm=(1.0, 0.3),
+    free_focal=False,
+    reference_map=None,
+    actuators_now_m=None,
+    samples_per_side=3,
+    drift=True,
+    progress=None,
+):
+    """Measure an epoch against its reference and compute the correcting strokes.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description the epochs were taken with.
+    reference, epoch : dishsurf.io.epoch.Epoch
+        As read by :func:`dishsurf.io.epoch.read_epoch`.
+    zernike_order : int
+        Highest radial order of the Zernike modes beside the load-case modes
+        (orders below 2 are the rigid modes). 0 leaves them out.
+    tangential_order : int
+        Highest radial order of the in-surface Zernike modes; -1 (the default) leaves
+        them out: on simulated qtt epochs they lower chi-square but trade against the
+        normal modes and raise the error at the actuators (0.042 -> 0.11 mm RMS).
+    prior_mm : (float, float)
+        1-sigma priors (mm) on the Zernike normal and the in-surface coefficients: the
+        cameras see some combinations of in-surface and normal motion poorly, and the
+        priors hold those near zero.
+    free_focal : bool
+        Remove the best-fit focal change too (default: the design focal length).
+    reference_map : (A,) array_like, m, optional
+        Normal deviation at every actuator at the reference epoch (absolute state);
+        default zero.
+    actuators_now_m : (A,) array_like, m, optional
+        Current actuator positions (default zero): strokes are increments from them.
+    samples_per_side : int
+        The solved surface is sampled on ``samples_per_side**2`` points per panel for
+        the stroke solve and the predicted residual.
+    drift : bool
+        Remove camera drift from the reference targets.
+    progress : callable, optional
+        Called with (stage name, fraction done).
+
+    Returns
+    -------
+    EpochMeasurement
+    """
+    t0 = time.perf_counter()
+    f = tel.focal_length_m
+    targets = target_displacements(tel, reference, epoch, drift=drift)
+    t1 = time.perf_counter()
+    if progress:
+        progress("targets", 0.4)
+    readings, n_flagged = _readings(tel, targets)
+    basis = _basis(tel, zernike_order, tangential_order)
+    sol = solve_image_space(readings, basis, prior_sigma=_priors(basis, prior_mm))
+    if sol.degenerate:
+        warnings.warn(
+            f"the image-space solve leaves {len(sol.null_space)} combinations of modes "
+            "undetermined (minimum-norm solution used)",
+            DishsurfWarning,
+            stacklevel=2,
+        )
+    t2 = time.perf_counter()
+    if progress:
+        progress("surface", 0.7)
+    layout = tel.layout
+    act_xyz = layout.actuators.xyz(f)
+    n_act = len(act_xyz)
+    ref_map = np.zeros(n_act) if reference_map is None else np.asarray(reference_map, float)
+    if ref_map.shape != (n_act,):
+        raise InputError(f"reference map must give {n_act} actuator values, got {ref_map.shape}")
+    samples = panel_sample_points(layout, per_side=samples_per_side)
+    s_xyz = _xyz(samples, f)
+    names = _PARABOLOID + (("focal",) if free_focal else ())
+    # The reference map is known at the actuators; on the panels it is what the panel
+    # model makes of it (the same bilinear interpolation the strokes use).
+    from dishsurf.actuators.panels import influence_matrix
+
+    g = influence_matrix(layout, f, samples)
+    total_samples = sol.normal(s_xyz) + g @ ref_map
+    removed, dev_samples = _best_fit(basis, s_xyz, total_samples, names)
+    coef = np.array([removed[k] for k in names])
+    sub = basis.subset(names)
+    dev_act = sol.normal(act_xyz) + ref_map - sub.normal(act_xyz).T @ coef
+    # Sigmas from the covariance, inflated by the misfit when the model is short of
+    # the data (reduced chi-square above 1: motion the basis does not hold).
+    inflate = float(np.sqrt(max(1.0, sol.reduced_chi2)))
+    sig_act = sol.normal_sigma(act_xyz) * inflate
+    tt = tel.target_table
+    dev_targets = sol.normal(tt.xyz_m) - sub.normal(tt.xyz_m).T @ coef
+    axes = actuator_axes(layout, f, axis=tel.actuators.axis)
+    limits = (tel.actuators.stroke_min_mm * 1e-3, tel.actuators.stroke_max_mm * 1e-3)
+    now = np.zeros(n_act) if actuators_now_m is None else np.asarray(actuators_now_m, float)
+    if now.shape != (n_act,):
+        raise InputError(f"actuator positions must give {n_act} values, got {now.shape}")
+    stroke_limits = (limits[0] - now, limits[1] - now)
+    strokes = solve_strokes(layout, f, samples, dev_samples, limits_m=stroke_limits, axes=axes)
+    an = np.einsum("ij,ij->i", axes, actuator_normals(layout, f))
+    table = stroke_table(layout, strokes, actuators_now_m=now, limits_m=limits)
+    table = _with_sigma(table, sig_act / an)
+    # Where the cameras see little (a failed camera's region, the rims), the strokes
+    # are as uncertain as their surface: flag them rather than apply them silently.
+    uncertain = (sig_act > UNCERTAIN_FACTOR * np.median(sig_act)) | _uncovered(
+        tel, act_xyz, readings
+    )
+    table = replace(
+        table,
+        flags=tuple(
+            (fl + ";" if fl else "") + "uncertain" if u else fl
+            for fl, u in zip(table.flags, uncertain, strict=True)
+        ),
+    )
+    t3 = time.perf_counter()
+    r = np.hypot(samples[:, 0], samples[:, 1])
+    w = illumination_weights(
+        r, diameter_m=tel.optics.diameter_m, edge_taper_db=tel.optics.edge_taper_db
+    )
+    half = strokes.residual_m * half_path_factor(r, f)
+    # What the correction leaves: the panel model's misfit to the solved surface and
+    # the solved surface's own uncertainty (the strokes copy its errors).
+    sig_half = sol.normal_sigma(s_xyz) * inflate * half_path_factor(r, f)
+    half_rms = float(np.sqrt(np.average(half**2 + sig_half**2, weights=w)))
+    pointing = np.array([removed["rx"], removed["ry"]]) / ARCSEC
+    # The focus of the moved paraboloid: the vertex moved by t, the axis turned by
+    # (rx, ry), the focal length changed by dF.
+    omega = np.array([removed["rx"], removed["ry"], 0.0])
+    t = np.array([removed["tx"], removed["ty"], removed["tz"]])
+    feed = t + np.cross(omega, [0.0, 0.0, f]) + np.array([0.0, 0.0, removed.get("focal", 0.0)])
+    return EpochMeasurement(
+        targets=targets,
+        solution=sol,
+        actuator_xyz_m=act_xyz,
+        deviation_m=dev_act,
+        sigma_m=sig_act,
+        strokes=table,
+        removed=removed,
+        pointing_arcsec=pointing,
+        feed_correction_m=feed,
+        rms_targets_m=float(np.sqrt(np.mean(dev_targets**2))),
+        rms_actuators_m=float(np.sqrt(np.mean(dev_act**2))),
+        residual_half_path_rms_m=half_rms,
+        efficiency_after=efficiency_table(half_rms, WAVELENGTHS_M),
+        n_used=len(readings),
+        n_flagged=n_flagged,
+        focal_length_m=f + removed.get("focal", 0.0),
+        timings_s={
+            "targets_s": t1 - t0,
+            "image_solve_s": t2 - t1,
+            "strokes_s": t3 - t2,
+            "total_s": time.perf_counter() - t0,
+        },
+        sample_xy_m=samples,
+        sample_deviation_m=dev_samples,
+    )
+
+
+def _uncovered(tel, act_xyz, readings):
+    """Actuators with no used target near them (a failed camera's region).
+
+    "Near" is twice the distance at which an actuator of the full description has its
+    nearest target, at its own radius: the modal solve still gives a surface there,
+    but no reading checks it.
+    """
+    from scipy.spatial import cKDTree
+
+    used = np.unique(readings.xyz_m[:, :2], axis=0)
+    design = tel.target_table.xyz_m[:, :2]
+    d_used, _ = cKDTree(used).query(act_xyz[:, :2])
+    d_design, _ = cKDTree(design).query(act_xyz[:, :2])
+    return d_used > 2.0 * np.maximum(d_design, 1e-3) + 0.5
+
+
+def _with_sigma(table, sigma_m):
+    return replace(table, sigma_mm=np.asarray(sigma_m, dtype=float) * 1e3)
+
+
+def truth_after_best_fit(tel, displacement_m, *, free_focal=False):
+    """The true normal deviation at the actuators after the same best-fit paraboloid.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description.
+    displacement_m : callable
+        The true field: ``xyz (N, 3) -> (N, 3)``.
+    free_focal : bool
+        As in :func:`measure_epoch`.
+
+    Returns
+    -------
+    (A,) ndarray, m
+    """
+    f = tel.focal_length_m
+    samples = _xyz(panel_sample_points(tel.layout), f)
+    act = tel.layout.actuators.xyz(f)
+    names = _PARABOLOID + (("focal",) if free_focal else ())
+    basis = combine(rigid_modes(focal_length_m=f), focal_mode(f))
+
+    def normal_of(xyz):
+        n = normals(xyz[:, 0], xyz[:, 1], f)
+        return np.einsum("ij,ij->i", displacement_m(xyz), n)
+
+    coef_map, _ = _best_fit(basis, samples, normal_of(samples), names)
+    coef = np.array([coef_map[k] for k in names])
+    return normal_of(act) - basis.subset(names).normal(act).T @ coef

@@ -1,0 +1,117 @@
+"""``dishsurf measure`` and ``dishsurf demo`` as a user runs them."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dishsurf.cli.main import app
+
+
+def run(*args):
+    result = CliRunner().invoke(app, [str(a) for a in args])
+    return result.exit_code, result.stdout, result.stderr
+
+
+@pytest.fixture(scope="module")
+def epochs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("measure")
+    common = ["simulate", "epoch", "--telescope", "generic-small", "--elevation-deg", "50"]
+    assert run(*common, "--reference", "--seed", "1", "--out", root / "ref")[0] == 0
+    code, _, err = run(
+        *common,
+        "--seed",
+        "2",
+        "--deformation",
+        "zernike:n=3,m=1,rms_mm=0.5",
+        "--deformation",
+        "rigid:dz_mm=0.5",
+        "--reference-dir",
+        root / "ref",
+        "--out",
+        root / "e1",
+    )
+    assert code == 0, err
+    return root
+
+
+def test_measure_writes_the_tables_and_the_figure(epochs, tmp_path):
+    out = tmp_path / "out"
+    code, stdout, err = run("measure", epochs / "ref", epochs / "e1", "--out", out, "--json")
+    assert code == 0, err
+    data = json.loads(stdout)
+    for key in (
+        "rms_normal_targets_mm",
+        "rms_normal_actuators_mm",
+        "focal_length_m",
+        "pointing_arcsec",
+        "feed_correction_mm",
+        "n_targets_used",
+        "n_targets_flagged",
+        "cameras_failed",
+        "timings_s",
+        "efficiency_after",
+    ):
+        assert key in data
+    assert "reference map: none given" in err
+    header = (out / "actuators.csv").read_text().splitlines()[0]
+    assert header.split(",")[:8] == [
+        "id",
+        "ring",
+        "azimuth_deg",
+        "radius_m",
+        "deviation_mm",
+        "sigma_mm",
+        "stroke_mm",
+        "position_mm",
+    ]
+    # generic-small: boundaries of 16, 16, 32, 32, 32 corners
+    assert len((out / "actuators.csv").read_text().splitlines()) == 1 + 128
+    fit = json.loads((out / "fit.json").read_text())
+    assert fit["method"] == "fixed-focal" and fit["converged"]
+    assert (out / "measure.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "targets.csv").exists()
+    # Truth: a 0.5 mm RMS coma (order 3) after the best fit, recovered to within noise.
+    truth = json.loads((epochs / "e1" / "truth.json").read_text())
+    assert truth["targets"]["ids"]
+    assert 0.1 < data["rms_normal_actuators_mm"] < 1.0
+
+
+def test_reference_map_and_positions(epochs, tmp_path):
+    from dishsurf.actuators.corrections import actuator_ids
+    from dishsurf.telescope import load_telescope
+
+    ids = actuator_ids(load_telescope("generic-small").layout)
+    ref_map = tmp_path / "map.csv"
+    ref_map.write_text(
+        "# elevation_deg=20\n# time_utc=2026-12-01T00:00:00Z\nid,deviation_mm\n"
+        + "".join(f"{i},0.1\n" for i in ids)
+    )
+    now = tmp_path / "now.csv"
+    now.write_text("id,position_mm\n" + "".join(f"{i},4.99\n" for i in ids))
+    code, _, err = run(
+        "measure",
+        epochs / "ref",
+        epochs / "e1",
+        "--out",
+        tmp_path / "o",
+        "--reference-map",
+        ref_map,
+        "--actuators-now",
+        now,
+        "--json",
+        "--no-plot",
+    )
+    assert code == 0, err
+    assert "measured at 20 deg elevation, the reference epoch at 50 deg" in err
+    rows = (tmp_path / "o" / "actuators.csv").read_text().splitlines()[1:]
+    positions = np.array([float(r.split(",")[7]) for r in rows])
+    assert positions.max() <= 5.0 + 1e-9  # the stroke limit of generic-small
+    assert any("clipped" in r for r in rows)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("id,deviation_mm\nB00-000,x\n")
+    code, _, err = run(
+        "measure", epochs / "ref", epochs / "e1", "--out", tmp_path / "o2", "--reference-map", bad
+    )
+    assert code == 2 and "bad.csv row 2" in err

@@ -1,0 +1,134 @@
+"""Frames -> image-space surface -> strokes, against simulated truth (issue: part 2)."""
+
+import numpy as np
+import pytest
+
+from dishsurf.cli.demo_measure import _simulate
+from dishsurf.geometry.paraboloid import normals
+from dishsurf.pipeline import measure_epoch, truth_after_best_fit
+from dishsurf.surface.modes import zernike_normal_modes
+from dishsurf.telescope import load_telescope
+
+
+@pytest.fixture(scope="module")
+def qtt():
+    return load_telescope("qtt")
+
+
+@pytest.fixture(scope="module")
+def demo_epochs(qtt):
+    # Gravity at 20 deg perturbed by up to 20 % (outside the load modes), in-surface
+    # motion, a rigid shift of the dish relative to the hub, noise and drift.
+    return _simulate(qtt, elevation_deg=20.0, exposures=8, seed=1)
+
+
+@pytest.fixture(scope="module")
+def measured(qtt, demo_epochs):
+    ref, ep, _ = demo_epochs
+    return measure_epoch(qtt, ref, ep)
+
+
+def _rms(v):
+    return float(np.sqrt(np.mean(np.square(v))))
+
+
+def test_actuator_deviations_within_0_03_mm_of_truth(qtt, demo_epochs, measured, capsys):
+    field = demo_epochs[2]
+    truth = truth_after_best_fit(qtt, field.displacement)
+    err = measured.deviation_m - truth
+    r = np.hypot(measured.actuator_xyz_m[:, 0], measured.actuator_xyz_m[:, 1])
+    tt = qtt.target_table
+    inside = (r >= tt.radius_m.min() - 1e-6) & (r <= tt.radius_m.max() + 1e-6)
+    with capsys.disabled():
+        print(
+            f"\nactuators: truth {_rms(truth) * 1e3:.3f} mm RMS after best fit, error "
+            f"{_rms(err) * 1e3:.4f} mm ({_rms(err[inside]) * 1e3:.4f} inside the target "
+            f"annulus, {_rms(err[~inside]) * 1e3:.4f} on the 6.0 and 55.0 m rings); "
+            f"reported sigma {_rms(measured.sigma_m) * 1e3:.4f} mm"
+        )
+    assert 0.2e-3 < _rms(truth) < 1e-3  # the issue's 0.2-1 mm after best fit
+    assert _rms(err) <= 0.03e-3
+    assert int((~inside).sum()) == 160
+    # The reported uncertainty is of the size of the error (not ten times smaller).
+    assert 0.4 < _rms(measured.sigma_m) / _rms(err) < 3.0
+
+
+def test_per_target_normal_route_is_biased(qtt, demo_epochs, measured, capsys):
+    # The simple route: each reading's normal displacement, fitted by Zernike terms,
+    # then the same best-fit paraboloid removed.
+    field = demo_epochs[2]
+    tt = qtt.target_table
+    rows = [r for r in measured.targets.rows if r.ok]
+    xyz = np.array([tt.xyz_m[tt.index(r.id)] for r in rows])
+    dn = np.array([r.dn_m for r in rows])
+    truth = truth_after_best_fit(qtt, field.displacement)
+    errors = {}
+    # The simple route at its best: the Zernike order that does best against the truth.
+    for order in range(2, 7):
+        basis = zernike_normal_modes(55.0, order, focal_length_m=qtt.focal_length_m, min_order=0)
+        coef, *_ = np.linalg.lstsq(basis.normal(xyz).T, dn, rcond=None)
+
+        def displacement(p, basis=basis, coef=coef):
+            n = normals(p[:, 0], p[:, 1], qtt.focal_length_m)
+            return (basis.normal(p).T @ coef)[:, None] * n
+
+        errors[order] = _rms(truth_after_best_fit(qtt, displacement) - truth)
+    best = min(errors, key=errors.get)
+    err_simple, err_image = errors[best], _rms(measured.deviation_m - truth)
+    with capsys.disabled():
+        print(
+            f"\nper-target normals + Zernike (order {best}, the best of 2-6): "
+            f"{err_simple * 1e3:.4f} mm RMS at the actuators; image-space solve: "
+            f"{err_image * 1e3:.4f} mm"
+        )
+    assert err_simple > 3 * err_image
+
+
+def test_outputs_and_summary(measured):
+    s = measured.summary()
+    for key in (
+        "rms_normal_targets_mm",
+        "rms_normal_actuators_mm",
+        "focal_length_m",
+        "pointing_arcsec",
+        "feed_correction_mm",
+        "n_targets_used",
+        "n_targets_flagged",
+        "cameras_failed",
+        "timings_s",
+        "efficiency_after",
+    ):
+        assert key in s
+    assert set(s["efficiency_after"]) == {"wavelength_mm", "efficiency"}
+    assert s["focal_length_m"] == pytest.approx(36.3)
+    assert len(measured.strokes.stroke_mm) == 2048
+    # The stroke cancels the deviation (normal axes): stroke ~ -deviation.
+    assert np.corrcoef(measured.strokes.stroke_mm, measured.deviation_m)[0, 1] < -0.99
+
+
+def test_a_failed_camera_degrades_gracefully(qtt, demo_epochs, measured):
+    ref, ep, field = demo_epochs
+    from dishsurf.io.epoch import Epoch
+
+    gone = ["U05C0", "U05C1"]  # the outer cameras of unit 5
+    sources = {k: v for k, v in ep.sources.items() if k not in gone}
+    ep2 = Epoch(None, ep.meta, ep.cameras, sources, {k: "no frame file" for k in gone})
+    m = measure_epoch(qtt, ref, ep2)
+    assert m.summary()["cameras_failed"] == gone
+    # Unit 5's outer region: its actuators are more uncertain than before, and flagged.
+    az = np.degrees(np.arctan2(m.actuator_xyz_m[:, 1], m.actuator_xyz_m[:, 0])) % 360
+    r = np.hypot(m.actuator_xyz_m[:, 0], m.actuator_xyz_m[:, 1])
+    # Their targets: T6-T10 on the lines at 90 and 101.25 deg.
+    region = (az > 80) & (az < 112) & (r > 30)
+    ratio = m.sigma_m / measured.sigma_m
+    assert np.median(ratio[region]) > 1.2 * np.median(ratio[~region])
+    flagged = np.array(["uncertain" in f for f in m.strokes.flags])
+    # (the rim, 2 m beyond the outermost targets, is extrapolated and may be flagged too)
+    rest = ~region & (r < 54.0)
+    assert flagged[region].mean() > 0.3 and flagged[rest].mean() < 0.02
+    assert not any(
+        "uncertain" in f for f, x in zip(measured.strokes.flags, r < 54.0, strict=True) if x
+    )
+    assert np.isfinite(m.strokes.stroke_mm).all()
+    truth = truth_after_best_fit(qtt, field.displacement)
+    assert _rms(m.deviation_m - truth) < 3 * _rms(measured.deviation_m - truth)
