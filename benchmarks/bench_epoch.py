@@ -30,6 +30,7 @@ import numpy as np
 
 from dishsurf.io.epoch import read_epoch, write_epoch
 from dishsurf.photogrammetry.epoch import target_displacements
+from dishsurf.pipeline import measure_epoch
 from dishsurf.simulate.deformation import parse_deformation
 from dishsurf.simulate.frames import render_epoch
 from dishsurf.telescope import load_telescope
@@ -116,7 +117,35 @@ def main():
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         procs.append(time.perf_counter() - t0)
-    size = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+    # Part 2: frames on disk -> the stroke table, in process (no figure) and the whole
+    # `dishsurf measure` process with the figure.
+    def measure():
+        ref = read_epoch(folder / "ref", telescope=tel)
+        ep = read_epoch(folder / "epoch", telescope=tel)
+        return measure_epoch(tel, ref, ep)
+
+    measured = measure()
+    measure_warm, _ = median_time(measure, max(1, args.repeats // 2))
+    cmd = [
+        sys.executable,
+        "-m",
+        "dishsurf",
+        "measure",
+        str(folder / "ref"),
+        str(folder / "epoch"),
+        "--out",
+        str(folder / "result"),
+        "--json",
+    ]
+    measure_procs = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        measure_procs.append(time.perf_counter() - t0)
+    size = sum(
+        p.stat().st_size for p in folder.rglob("*") if p.is_file() and "result" not in p.parts
+    )
     n_cam = len(tel.cameras_mounted)
     out = {
         "telescope": tel.name,
@@ -134,6 +163,10 @@ def main():
             "max": max(result.camera_times_s.values()),
         },
         "goals_s": {"in_process_warm_32_cameras": 0.5, "whole_process": 2.0},
+        "measure_epoch_warm_s": {"median": measure_warm, "stages": measured.timings_s},
+        "measure_epoch_per_32_cameras_warm_s": measure_warm * 32 / n_cam,
+        "dishsurf_measure_process_s": {"median": statistics.median(measure_procs)},
+        "measure_goals_s": {"in_process_warm_32_cameras": 0.5, "whole_process_with_figure": 3.0},
     }
     print(json.dumps(out, indent=2))
     if tmp is not None:

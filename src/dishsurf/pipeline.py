@@ -22,6 +22,7 @@ epoch must come from elsewhere (holography, a laser scan, the last setting).
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -143,7 +144,9 @@ def panel_sample_points(layout, *, per_side=3):
     return np.column_stack([(r * np.cos(phi)).ravel(), (r * np.sin(phi)).ravel()])
 
 
+@functools.lru_cache(maxsize=8)
 def _basis(tel, zernike_order, tangential_order):
+    # Cached: the load modes of a telescope take ~1 s to build and never change.
     f = tel.focal_length_m
     radius = tel.optics.diameter_m / 2
     parts = [rigid_modes(focal_length_m=f), focal_mode(f), load_modes(tel)]
@@ -204,7 +207,7 @@ def measure_epoch(
     free_focal=False,
     reference_map=None,
     actuators_now_m=None,
-    samples_per_side=3,
+    samples_per_side=2,
     drift=True,
     progress=None,
 ):
@@ -376,7 +379,7 @@ def _with_sigma(table, sigma_m):
     return replace(table, sigma_mm=np.asarray(sigma_m, dtype=float) * 1e3)
 
 
-def truth_after_best_fit(tel, displacement_m, *, free_focal=False):
+def truth_after_best_fit(tel, displacement_m, *, free_focal=False, samples_per_side=2):
     """The true normal deviation at the actuators after the same best-fit paraboloid.
 
     Parameters
@@ -387,13 +390,15 @@ def truth_after_best_fit(tel, displacement_m, *, free_focal=False):
         The true field: ``xyz (N, 3) -> (N, 3)``.
     free_focal : bool
         As in :func:`measure_epoch`.
+    samples_per_side : int
+        As in :func:`measure_epoch`: the best fit is made on the same points.
 
     Returns
     -------
     (A,) ndarray, m
     """
     f = tel.focal_length_m
-    samples = _xyz(panel_sample_points(tel.layout), f)
+    samples = _xyz(panel_sample_points(tel.layout, per_side=samples_per_side), f)
     act = tel.layout.actuators.xyz(f)
     names = _PARABOLOID + (("focal",) if free_focal else ())
     basis = combine(rigid_modes(focal_length_m=f), focal_mode(f))
