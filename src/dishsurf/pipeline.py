@@ -184,6 +184,28 @@ def _readings(tel, result):
     ), len(result.rows) - len(rows)
 
 
+def _without_actuator_motion(tel, readings, now, axes):
+    """Readings with the image motion of the actuators' known displacement removed.
+
+    Targets sit on panel corners: each moves with the actuator at its corner.
+    """
+    if not np.any(now):
+        return readings
+    from dataclasses import replace as _replace
+
+    from scipy.spatial import cKDTree
+
+    act = tel.layout.actuators.xyz(tel.focal_length_m)
+    _, j = cKDTree(act).query(readings.xyz_m)
+    d = now[j, None] * axes[j]
+    offsets = np.array(readings.offset_px, dtype=float)
+    for cam in set(readings.cameras):
+        rows = np.array([c is cam for c in readings.cameras])
+        jac = cam.projection_jacobian(readings.xyz_m[rows], include_distortion=True)
+        offsets[rows] -= np.einsum("kij,kj->ki", jac, d[rows])
+    return _replace(readings, offset_px=offsets)
+
+
 def _best_fit(basis, xyz, values, names):
     """Least-squares coefficients of the named modes' normals fitted to ``values``."""
     sub = basis.subset(names)
@@ -236,7 +258,9 @@ def measure_epoch(
         Normal deviation at every actuator at the reference epoch (absolute state);
         default zero.
     actuators_now_m : (A,) array_like, m, optional
-        Current actuator positions (default zero): strokes are increments from them.
+        Actuator positions now, relative to those at the reference epoch (default
+        zero): their known motion is taken out of the image offsets before the
+        structure is solved and put back on the surface; strokes are increments.
     samples_per_side : int
         The solved surface is sampled on ``samples_per_side**2`` points per panel for
         the stroke solve and the predicted residual.
@@ -256,6 +280,17 @@ def measure_epoch(
     if progress:
         progress("targets", 0.4)
     readings, n_flagged = _readings(tel, targets)
+    layout = tel.layout
+    axes = actuator_axes(layout, f, axis=tel.actuators.axis)
+    n_act = len(layout.actuators)
+    now = np.zeros(n_act) if actuators_now_m is None else np.asarray(actuators_now_m, float)
+    if now.shape != (n_act,):
+        raise InputError(f"actuator positions must give {n_act} values, got {now.shape}")
+    # The cameras see the structure's deformation plus what the actuators have done
+    # since the reference epoch. The latter is known (the positions), and it is motion
+    # along the actuator axes only, which no structural mode describes: subtract its
+    # image motion, solve the structure, then add it back on the surface.
+    readings = _without_actuator_motion(tel, readings, now, axes)
     basis = _basis(tel, zernike_order, tangential_order)
     sol = solve_image_space(readings, basis, prior_sigma=_priors(basis, prior_mm))
     if sol.degenerate:
@@ -268,9 +303,7 @@ def measure_epoch(
     t2 = time.perf_counter()
     if progress:
         progress("surface", 0.7)
-    layout = tel.layout
     act_xyz = layout.actuators.xyz(f)
-    n_act = len(act_xyz)
     ref_map = np.zeros(n_act) if reference_map is None else np.asarray(reference_map, float)
     if ref_map.shape != (n_act,):
         raise InputError(f"reference map must give {n_act} actuator values, got {ref_map.shape}")
@@ -282,25 +315,22 @@ def measure_epoch(
     from dishsurf.actuators.panels import influence_matrix
 
     g = influence_matrix(layout, f, samples)
-    total_samples = sol.normal(s_xyz) + g @ ref_map
+    moved = influence_matrix(layout, f, samples, axes=axes) @ now
+    total_samples = sol.normal(s_xyz) + g @ ref_map + moved
     removed, dev_samples = _best_fit(basis, s_xyz, total_samples, names)
     coef = np.array([removed[k] for k in names])
     sub = basis.subset(names)
-    dev_act = sol.normal(act_xyz) + ref_map - sub.normal(act_xyz).T @ coef
+    an = np.einsum("ij,ij->i", axes, actuator_normals(layout, f))
+    dev_act = sol.normal(act_xyz) + ref_map + now * an - sub.normal(act_xyz).T @ coef
     # Sigmas from the covariance, inflated by the misfit when the model is short of
     # the data (reduced chi-square above 1: motion the basis does not hold).
     inflate = float(np.sqrt(max(1.0, sol.reduced_chi2)))
     sig_act = sol.normal_sigma(act_xyz) * inflate
     tt = tel.target_table
     dev_targets = sol.normal(tt.xyz_m) - sub.normal(tt.xyz_m).T @ coef
-    axes = actuator_axes(layout, f, axis=tel.actuators.axis)
     limits = (tel.actuators.stroke_min_mm * 1e-3, tel.actuators.stroke_max_mm * 1e-3)
-    now = np.zeros(n_act) if actuators_now_m is None else np.asarray(actuators_now_m, float)
-    if now.shape != (n_act,):
-        raise InputError(f"actuator positions must give {n_act} values, got {now.shape}")
     stroke_limits = (limits[0] - now, limits[1] - now)
     strokes = solve_strokes(layout, f, samples, dev_samples, limits_m=stroke_limits, axes=axes)
-    an = np.einsum("ij,ij->i", axes, actuator_normals(layout, f))
     table = stroke_table(layout, strokes, actuators_now_m=now, limits_m=limits)
     table = _with_sigma(table, sig_act / an)
     # Where the cameras see little (a failed camera's region, the rims), the strokes

@@ -84,7 +84,8 @@ def measure_command(
         Path | None, typer.Option(help="Absolute deviations at the reference epoch (CSV, mm).")
     ] = None,
     actuators_now: Annotated[
-        Path | None, typer.Option(help="Current actuator positions (CSV, mm).")
+        Path | None,
+        typer.Option(help="Actuator positions now, relative to the reference epoch (CSV, mm)."),
     ] = None,
     no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip the figure.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,

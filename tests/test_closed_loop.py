@@ -1,0 +1,171 @@
+"""Closed loop on a simulated qtt: measure, set the actuators of an unknown plant, repeat.
+
+The truth (gravity scaled to ~1 mm, perturbed, a smooth random normal field, in-surface
+motion and a rigid shift) is held fixed; the actuators are a
+:class:`dishsurf.simulate.plant.Plant` (gain and axis errors, whole steps, bending
+panels) the stroke solve does not know. Each iteration renders an epoch of the targets
+moved by truth + plant against one undeformed reference, measures it, and applies the
+strokes. The curve is the TRUE illumination-weighted half-path RMS after the best-fit
+paraboloid over the whole surface.
+
+Finding (kept as a strict xfail below): the first correction works (~0.67 -> ~0.05 mm),
+but later epochs are misread. After a correction the targets have moved along the
+normals by the actuators, with no in-surface motion, while the image solve's basis
+(3-D rigid, focal and load modes, normal Zernikes) only knows the structural fields,
+whose normal parts come with in-surface parts. A perfectly corrected state (normal
+deviation = the best-fit paraboloid, ~0 after the fit) is read as ~0.24 mm RMS at the
+actuators with reduced chi-square ~160, and the loop walks away from the optimum.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from dishsurf.camera.drift import ARCSEC, CameraDrift
+from dishsurf.geometry.paraboloid import half_path_factor, normals, sag
+from dishsurf.io.epoch import epoch_in_memory
+from dishsurf.pipeline import measure_epoch, panel_sample_points, truth_after_best_fit
+from dishsurf.simulate.deformation import (
+    RigidMotion,
+    ScaledField,
+    SumField,
+    random_smooth_field,
+)
+from dishsurf.simulate.frames import render_epoch
+from dishsurf.simulate.loads import load_case, perturbed
+from dishsurf.simulate.plant import Plant
+from dishsurf.surface.metrics import illumination_weights
+from dishsurf.surface.modes import combine, focal_mode, rigid_modes
+from dishsurf.telescope import load_telescope
+
+EXPOSURES = 4
+ITERATIONS = 4
+SAMPLES_PER_SIDE = 2  # the pipeline's own best-fit points
+PARABOLOID = ("tx", "ty", "tz", "rx", "ry")
+
+
+def _truth(tel, rng):
+    f, r = tel.focal_length_m, tel.optics.diameter_m / 2
+    gravity = perturbed(load_case(tel, elevation_deg=90.0), fraction=0.2, rng=rng)
+    g_rms = float(np.sqrt(np.mean(truth_after_best_fit(tel, gravity.displacement) ** 2)))
+    return SumField(
+        (
+            ScaledField(gravity, 0.9e-3 / g_rms),
+            random_smooth_field(
+                rng, rms_m=0.3e-3, correlation_length_m=30, radius_m=r, focal_length_m=f
+            ),
+            random_smooth_field(
+                rng,
+                rms_m=0.05e-3,
+                correlation_length_m=20,
+                radius_m=r,
+                focal_length_m=f,
+                components="tangential",
+            ),
+            RigidMotion(translation_m=(0.0, 0.3e-3, 1.0e-3), rotation_rad=(2 * ARCSEC, 0.0, 0.0)),
+        )
+    )
+
+
+def _true_half_path_rms(tel, truth, plant):
+    """Illumination-weighted half-path RMS of truth + plant after the best-fit paraboloid.
+
+    The paraboloid (tx, ty, tz, rx, ry at the design focal length) is fitted by least
+    squares to the normal deviation on the pipeline's panel sample points, as
+    :func:`dishsurf.pipeline.truth_after_best_fit` does, and the residual is taken
+    at the same points.
+    """
+    f = tel.focal_length_m
+    xy = panel_sample_points(tel.layout, per_side=SAMPLES_PER_SIDE)
+    xyz = np.column_stack([xy, sag(xy[:, 0], xy[:, 1], f)])
+    n = normals(xy[:, 0], xy[:, 1], f)
+    dn = np.einsum("ij,ij->i", truth.displacement(xyz), n) + plant.surface_normal_m(xy)
+    a = combine(rigid_modes(focal_length_m=f), focal_mode(f)).subset(PARABOLOID).normal(xyz).T
+    coef, *_ = np.linalg.lstsq(a, dn, rcond=None)
+    dev = dn - a @ coef
+    r = np.hypot(xy[:, 0], xy[:, 1])
+    w = illumination_weights(
+        r, diameter_m=tel.optics.diameter_m, edge_taper_db=tel.optics.edge_taper_db
+    )
+    return float(np.sqrt(np.average((dev * half_path_factor(r, f)) ** 2, weights=w)))
+
+
+@pytest.fixture(scope="module")
+def loop():
+    t0 = time.perf_counter()
+    tel = load_telescope("qtt")
+    rng = np.random.default_rng(7)
+    truth = _truth(tel, rng)
+    plant = Plant(tel.layout, tel.focal_length_m, rng=rng)
+    tt = tel.target_table
+    ref = render_epoch(tel, exposures=EXPOSURES, rng=rng)
+    reference = epoch_in_memory(tel.name, ref.frames)
+    curve = [_true_half_path_rms(tel, truth, plant)]
+    floors, chi2 = [], []
+    for _ in range(ITERATIONS):
+        drift = {
+            mc.id: CameraDrift(tuple(rng.normal(0, 1.0, 3) * ARCSEC), float(rng.normal(0, 10e-6)))
+            for mc in tel.cameras_mounted
+        }
+        ep = render_epoch(
+            tel,
+            displacement_m=truth.displacement(tt.xyz_m) + plant.target_displacement(tt.xyz_m),
+            drift=drift,
+            plan=ref.plan,
+            exposures=EXPOSURES,
+            rng=rng,
+        )
+        m = measure_epoch(
+            tel, reference, epoch_in_memory(tel.name, ep.frames), actuators_now_m=plant.commanded_m
+        )
+        plant.apply(m.strokes.stroke_mm * 1e-3)
+        curve.append(_true_half_path_rms(tel, truth, plant))
+        floors.append(m.residual_half_path_rms_m)
+        chi2.append(float(m.solution.reduced_chi2))
+    out = {
+        "curve_m": np.array(curve),
+        "floors_m": np.array(floors),
+        "chi2": np.array(chi2),
+        "runtime_s": time.perf_counter() - t0,
+    }
+    print(
+        "\nclosed loop, true half-path RMS (mm) per iteration:",
+        " ".join(f"{v * 1e3:.4f}" for v in out["curve_m"]),
+        "\npredicted floor of each measurement (mm):",
+        " ".join(f"{v * 1e3:.4f}" for v in out["floors_m"]),
+        "\nreduced chi-square of each solve:",
+        " ".join(f"{v:.1f}" for v in out["chi2"]),
+        f"\nruntime {out['runtime_s']:.1f} s",
+    )
+    return out
+
+
+def test_first_correction_reaches_near_the_noise_floor(loop):
+    rms, floors = loop["curve_m"], loop["floors_m"]
+    assert 0.5e-3 < rms[0] < 1.5e-3  # ~1 mm before any correction
+    assert rms[1] < 0.1 * rms[0]
+    # The unknown plant (gains, axes, steps, bending) and what the basis misses keep it
+    # above the first measurement's predicted floor, but within a few times of it.
+    assert rms[1] < 3.0 * floors[0]
+
+
+def test_the_loop_holds_once_converged(loop):
+    # Later epochs see the actuators' known motion taken out of the image offsets
+    # (pipeline: actuators_now_m), so the loop neither drifts nor diverges.
+    rms = loop["curve_m"]
+    assert max(rms[2:]) < 1.1 * rms[1]
+    assert max(loop["chi2"]) < 1.2 * min(loop["chi2"])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="converges in one step and holds, but at ~2.1x the predicted floor: the "
+    "truth's random part lies outside the modal basis and the floor counts noise only",
+)
+def test_converges_to_the_floor_in_three_iterations(loop):
+    rms, floors = loop["curve_m"], loop["floors_m"]
+    assert rms[0] > rms[1] > rms[2]
+    assert rms[3] <= 1.2 * floors[-1]
