@@ -132,3 +132,52 @@ def test_a_failed_camera_degrades_gracefully(qtt, demo_epochs, measured):
     assert np.isfinite(m.strokes.stroke_mm).all()
     truth = truth_after_best_fit(qtt, field.displacement)
     assert _rms(m.deviation_m - truth) < 3 * _rms(measured.deviation_m - truth)
+
+
+def test_per_panel_random_errors_are_not_recovered(qtt, capsys):
+    # Random actuator settings (0.1 mm RMS, each panel moved by its four corners) on
+    # top of a smooth deformation: 320 targets on 2048 actuators see the smooth part,
+    # and of the random part only what the modal basis can represent.
+    from dishsurf.actuators.panels import influence_matrix
+    from dishsurf.geometry.paraboloid import normals as design_normals
+    from dishsurf.io.epoch import epoch_in_memory
+    from dishsurf.simulate.frames import render_epoch
+    from dishsurf.simulate.loads import load_case
+
+    f = qtt.focal_length_m
+    rng = np.random.default_rng(8)
+    a = rng.normal(0.0, 0.1e-3, len(qtt.layout.actuators))
+    smooth = load_case(qtt, elevation_deg=30.0)
+
+    def panel_part(p):
+        n = design_normals(p[:, 0], p[:, 1], f)
+        return (influence_matrix(qtt.layout, f, p[:, :2]) @ a)[:, None] * n
+
+    def total(p):
+        return smooth.displacement(p) + panel_part(p)
+
+    tt = qtt.target_table
+    ref = render_epoch(qtt, exposures=4, rng=rng)
+    ep = render_epoch(qtt, displacement_m=total(tt.xyz_m), plan=ref.plan, exposures=4, rng=rng)
+    m = measure_epoch(
+        qtt, epoch_in_memory(qtt.name, ref.frames), epoch_in_memory(qtt.name, ep.frames)
+    )
+    truth = truth_after_best_fit(qtt, total)
+    smooth_truth = truth_after_best_fit(qtt, smooth.displacement)
+    random_truth = truth - smooth_truth
+    err = m.deviation_m - truth
+    recovered = (
+        1.0 - _rms(m.deviation_m - smooth_truth - random_truth) ** 2 / _rms(random_truth) ** 2
+    )
+    with capsys.disabled():
+        print(
+            f"\nper-panel random part {_rms(random_truth) * 1e3:.4f} mm RMS at the actuators; "
+            f"error {_rms(err) * 1e3:.4f} mm; smooth part recovered to "
+            f"{_rms(m.deviation_m - smooth_truth) * 1e3:.4f} mm of the random part's size; "
+            f"fraction of its variance recovered {recovered:.3f}"
+        )
+    # The smooth part is found; the per-panel part is not (320 targets cannot see 2048
+    # independent corners), and part of it aliases into the smooth modes.
+    assert _rms(err) == pytest.approx(_rms(random_truth), rel=0.25)
+    assert recovered < 0.3
+    assert _rms(m.deviation_m - smooth_truth) < 0.6 * _rms(random_truth)
