@@ -12,7 +12,15 @@ import numpy as np
 
 from dishsurf.errors import InputError
 
-__all__ = ["finite_float", "positive_float", "positive_int", "vector3"]
+__all__ = [
+    "finite",
+    "finite_float",
+    "positive",
+    "positive_float",
+    "positive_int",
+    "surface_points",
+    "vector3",
+]
 
 
 def positive_float(value, name):
@@ -65,3 +73,36 @@ def vector3(value, name):
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise InputError(f"{name}: expected 3 finite numbers, got {value!r}")
     return v
+
+
+# Name-first checks, worded "<name> must be ...": the simulation and modal code's
+# messages, where the name is a field of a spec or a dataclass.
+
+
+def finite(name, value):
+    """``value`` as a finite float (``name`` in the message)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise InputError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def positive(name, value):
+    """``value`` as a finite float > 0 (``name`` in the message)."""
+    v = finite(name, value)
+    if not v > 0:
+        raise InputError(f"{name} must be positive and finite, got {value!r}")
+    return v
+
+
+def surface_points(xyz_m):
+    """``xyz_m`` as an (N, 3) array of finite floats."""
+    pts = np.asarray(xyz_m, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"surface points must have shape (N, 3), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise InputError("surface points must be finite")
+    return pts

@@ -31,6 +31,9 @@ import numpy as np
 
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
+from dishsurf.validate import finite as _finite
+from dishsurf.validate import positive as _positive
+from dishsurf.validate import surface_points as _points
 
 __all__ = [
     "ConstantPattern",
@@ -82,35 +85,6 @@ class ScalarPattern(Protocol):
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _points(xyz_m):
-    pts = np.asarray(xyz_m, dtype=float)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"surface points must have shape (N, 3), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise InputError("surface points must be finite")
-    return pts
-
-
-def _positive(name, value):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise InputError(f"{name} must be positive and finite, got {value!r}")
-    return v
-
-
-def _finite(name, value):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise InputError(f"{name} must be finite, got {value!r}")
-    return v
 
 
 def _vector3(name, value):

@@ -97,6 +97,8 @@ from dishsurf.simulate.deformation import (
     normal_component,
     normalisation_sample,
 )
+from dishsurf.validate import finite as _finite
+from dishsurf.validate import positive as _positive
 
 __all__ = [
     "STEEL_EXPANSION_PER_K",
@@ -138,23 +140,6 @@ _RANDOM_MODES = 100
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _finite(name, value):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise InputError(f"{name} must be finite, got {value!r}")
-    return v
-
-
-def _positive(name, value):
-    v = _finite(name, value)
-    if not v > 0:
-        raise InputError(f"{name} must be positive, got {value!r}")
-    return v
 
 
 def _non_negative(name, value):

@@ -24,7 +24,6 @@ of a normal-deviation map (e.g. the best-fit paraboloid: rigid + focal).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +41,8 @@ from dishsurf.simulate.deformation import (
     normalisation_sample,
 )
 from dishsurf.simulate.loads import GravityLoad
+from dishsurf.validate import positive as _positive
+from dishsurf.validate import surface_points as _points
 
 __all__ = [
     "FocalPattern",
@@ -60,25 +61,6 @@ _RIGID_NAMES = ("tx", "ty", "tz", "rx", "ry", "rz")
 _RIGID_UNITS = ("m", "m", "m", "rad", "rad", "rad")
 # Points of the equal-area sample the load modes are normalised on.
 _LOAD_SAMPLE = 20_000
-
-
-def _points(xyz_m):
-    pts = np.asarray(xyz_m, dtype=float)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"points must have shape (N, 3), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise InputError("points must be finite")
-    return pts
-
-
-def _positive(name, value):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise InputError(f"{name} must be positive and finite, got {value!r}")
-    return v
 
 
 @dataclass(frozen=True)
