@@ -170,9 +170,12 @@ def _priors(basis, prior_mm):
     return out
 
 
-def _readings(tel, result):
+def _readings(tel, result, use_targets=None):
     tt = tel.target_table
-    rows = [r for r in result.rows if set(r.flags) <= _USABLE_FLAGS]
+    keep = None if use_targets is None else set(use_targets)
+    rows = [
+        r for r in result.rows if set(r.flags) <= _USABLE_FLAGS and (keep is None or r.id in keep)
+    ]
     if not rows:
         raise InputError("no usable target readings in this epoch: nothing to solve")
     return Readings(
@@ -181,7 +184,7 @@ def _readings(tel, result):
         np.array([r.offset_px for r in rows]),
         np.array([r.sigma_px for r in rows]),
         np.array([tt.index(r.id) for r in rows]),
-    ), len(result.rows) - len(rows)
+    ), sum(not set(r.flags) <= _USABLE_FLAGS for r in result.rows)
 
 
 def _without_actuator_motion(tel, readings, now, axes):
@@ -231,6 +234,8 @@ def measure_epoch(
     actuators_now_m=None,
     samples_per_side=2,
     drift=True,
+    use_targets=None,
+    targets=None,
     progress=None,
 ):
     """Measure an epoch against its reference and compute the correcting strokes.
@@ -266,6 +271,14 @@ def measure_epoch(
         the stroke solve and the predicted residual.
     drift : bool
         Remove camera drift from the reference targets.
+    use_targets : iterable of str, optional
+        Ids of the targets whose readings the solve may use (default: all); the
+        others are read but left out (to study the result against the number of
+        targets).
+    targets : EpochTargets, optional
+        The readings of this epoch already taken by
+        :func:`dishsurf.photogrammetry.epoch.target_displacements` (``reference`` and
+        ``epoch`` are then not read again).
     progress : callable, optional
         Called with (stage name, fraction done).
 
@@ -275,11 +288,17 @@ def measure_epoch(
     """
     t0 = time.perf_counter()
     f = tel.focal_length_m
-    targets = target_displacements(tel, reference, epoch, drift=drift)
+    if targets is None:
+        targets = target_displacements(tel, reference, epoch, drift=drift)
     t1 = time.perf_counter()
     if progress:
         progress("targets", 0.4)
-    readings, n_flagged = _readings(tel, targets)
+    if use_targets is not None:
+        use_targets = set(use_targets)
+        unknown = use_targets - set(tel.target_table.ids)
+        if unknown:
+            raise InputError(f"use_targets names unknown targets: {sorted(unknown)[:5]}")
+    readings, n_flagged = _readings(tel, targets, use_targets)
     layout = tel.layout
     axes = actuator_axes(layout, f, axis=tel.actuators.axis)
     n_act = len(layout.actuators)
