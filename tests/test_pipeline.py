@@ -121,7 +121,12 @@ def test_a_failed_camera_degrades_gracefully(qtt, demo_epochs, measured):
     # Their targets: T6-T10 on the lines at 90 and 101.25 deg.
     region = (az > 80) & (az < 112) & (r > 30)
     ratio = m.sigma_m / measured.sigma_m
-    assert np.median(ratio[region]) > 1.2 * np.median(ratio[~region])
+    assert np.median(ratio[region]) > np.median(ratio[~region]) + 0.02
+    # ... and the stated sigma there still covers the error. (The motion prior's
+    # normal variance, which the data reduce little where normal and in-surface
+    # motion look alike, keeps sigma conservative, so the rise is ~10 %.)
+    truth = truth_after_best_fit(qtt, field.displacement)
+    assert _rms(m.sigma_m[region]) > _rms((m.deviation_m - truth)[region])
     flagged = np.array(["uncertain" in f for f in m.strokes.flags])
     # (the rim, 2 m beyond the outermost targets, is extrapolated and may be flagged too)
     rest = ~region & (r < 54.0)
@@ -130,7 +135,6 @@ def test_a_failed_camera_degrades_gracefully(qtt, demo_epochs, measured):
         "uncertain" in f for f, x in zip(measured.strokes.flags, r < 54.0, strict=True) if x
     )
     assert np.isfinite(m.strokes.stroke_mm).all()
-    truth = truth_after_best_fit(qtt, field.displacement)
     assert _rms(m.deviation_m - truth) < 3 * _rms(measured.deviation_m - truth)
 
 
@@ -159,9 +163,8 @@ def test_per_panel_random_errors_are_not_recovered(qtt, capsys):
     tt = qtt.target_table
     ref = render_epoch(qtt, exposures=4, rng=rng)
     ep = render_epoch(qtt, displacement_m=total(tt.xyz_m), plan=ref.plan, exposures=4, rng=rng)
-    m = measure_epoch(
-        qtt, epoch_in_memory(qtt.name, ref.frames), epoch_in_memory(qtt.name, ep.frames)
-    )
+    reference, epoch = epoch_in_memory(qtt.name, ref.frames), epoch_in_memory(qtt.name, ep.frames)
+    m = measure_epoch(qtt, reference, epoch)
     truth = truth_after_best_fit(qtt, total)
     smooth_truth = truth_after_best_fit(qtt, smooth.displacement)
     random_truth = truth - smooth_truth
@@ -180,4 +183,7 @@ def test_per_panel_random_errors_are_not_recovered(qtt, capsys):
     # independent corners), and part of it aliases into the smooth modes.
     assert _rms(err) == pytest.approx(_rms(random_truth), rel=0.25)
     assert recovered < 0.3
-    assert _rms(m.deviation_m - smooth_truth) < 0.6 * _rms(random_truth)
+    # The motion prior's normal field takes some of the per-target part for smooth
+    # motion: the smooth part is off by ~0.065 mm here (0.046 mm without the prior,
+    # 0.048 mm with a stated setting error of 0.02 mm, MotionPrior.setting_rms_m).
+    assert _rms(m.deviation_m - smooth_truth) < 0.7 * _rms(random_truth)

@@ -34,7 +34,12 @@ from dishsurf.actuators.panels import actuator_axes, actuator_normals, solve_str
 from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.geometry.paraboloid import half_path_factor, normals, sag
 from dishsurf.photogrammetry.epoch import target_displacements
-from dishsurf.surface.image_solve import Readings, solve_image_space
+from dishsurf.surface.image_solve import (
+    Readings,
+    design_matrix,
+    reading_jacobians,
+    solve_image_space,
+)
 from dishsurf.surface.metrics import efficiency_table, illumination_weights
 from dishsurf.surface.modes import (
     combine,
@@ -44,6 +49,7 @@ from dishsurf.surface.modes import (
     zernike_normal_modes,
     zernike_tangential_modes,
 )
+from dishsurf.surface.random_motion import MotionPrior, ReadingGains, fit_motion_prior
 
 __all__ = ["EpochMeasurement", "measure_epoch", "panel_sample_points", "truth_after_best_fit"]
 
@@ -130,6 +136,9 @@ class EpochMeasurement:
             "residual_half_path_rms_mm": self.residual_half_path_rms_m * 1e3,
             "efficiency_after": self.efficiency_after,
             "reduced_chi2": float(self.solution.reduced_chi2),
+            "motion_prior": (
+                None if self.solution.kriged is None else self.solution.kriged.prior.as_dict_mm()
+            ),
             "timings_s": self.timings_s,
         }
 
@@ -168,6 +177,31 @@ def _priors(basis, prior_mm):
         elif name.startswith("T"):
             out[name] = tangential_mm * 1e-3
     return out
+
+
+def _motion_prior(tel, choice, readings, basis, priors):
+    """The MotionPrior the solve uses (see :func:`measure_epoch`)."""
+    if choice is None or isinstance(choice, MotionPrior):
+        return choice
+    default = MotionPrior.for_aperture(tel.optics.diameter_m / 2)
+    if isinstance(choice, str) and choice == "default":
+        return default
+    if isinstance(choice, str) and choice == "fit":
+        jac = reading_jacobians(readings.cameras, readings.xyz_m)
+        gains = ReadingGains.from_jacobians(jac, readings.xyz_m, tel.focal_length_m)
+        a = design_matrix(readings.cameras, readings.xyz_m, basis)
+        inv_var = np.array([1.0 / priors[n] ** 2 if n in priors else 0.0 for n in basis.names])
+        return fit_motion_prior(
+            a,
+            np.asarray(readings.offset_px).reshape(-1),
+            np.asarray(readings.sigma_px).reshape(-1),
+            gains,
+            prior_rows=inv_var,
+            start=default,
+        )
+    raise InputError(
+        f"motion_prior must be a MotionPrior, 'default', 'fit' or None, got {choice!r}"
+    )
 
 
 def _readings(tel, result, use_targets=None):
@@ -229,6 +263,7 @@ def measure_epoch(
     zernike_order=6,
     tangential_order=-1,
     prior_mm=(1.0, 0.3),
+    motion_prior="default",
     free_focal=False,
     reference_map=None,
     actuators_now_m=None,
@@ -257,6 +292,13 @@ def measure_epoch(
         1-sigma priors (mm) on the Zernike normal and the in-surface coefficients: the
         cameras see some combinations of in-surface and normal motion poorly, and the
         priors hold those near zero.
+    motion_prior : MotionPrior, "default", "fit" or None
+        Normal and in-surface motion beyond the modes, as random fields
+        (:mod:`dishsurf.surface.random_motion`): the solve weights the offsets by
+        it, predicts the unmodelled normal motion and widens the sigmas by what it
+        cannot tell apart. "default" is :meth:`MotionPrior.for_aperture`; "fit"
+        estimates it from this epoch by restricted maximum likelihood (seconds);
+        None leaves it out (the offsets' noise only).
     free_focal : bool
         Remove the best-fit focal change too (default: the design focal length).
     reference_map : (A,) array_like, m, optional
@@ -311,7 +353,9 @@ def measure_epoch(
     # image motion, solve the structure, then add it back on the surface.
     readings = _without_actuator_motion(tel, readings, now, axes)
     basis = _basis(tel, zernike_order, tangential_order)
-    sol = solve_image_space(readings, basis, prior_sigma=_priors(basis, prior_mm))
+    priors = _priors(basis, prior_mm)
+    motion = _motion_prior(tel, motion_prior, readings, basis, priors)
+    sol = solve_image_space(readings, basis, prior_sigma=priors, motion_prior=motion)
     if sol.degenerate:
         warnings.warn(
             f"the image-space solve leaves {len(sol.null_space)} combinations of modes "
@@ -344,7 +388,9 @@ def measure_epoch(
     # Sigmas from the covariance, inflated by the misfit when the model is short of
     # the data (reduced chi-square above 1: motion the basis does not hold).
     inflate = float(np.sqrt(max(1.0, sol.reduced_chi2)))
-    sig_act = sol.normal_sigma(act_xyz) * inflate
+    # The sigma of what is left after the best-fit paraboloid (fitted over the
+    # actuators here, over the panel samples for the deviations: nearly the same).
+    sig_act = sol.normal_sigma(act_xyz, remove=sub) * inflate
     tt = tel.target_table
     dev_targets = sol.normal(tt.xyz_m) - sub.normal(tt.xyz_m).T @ coef
     limits = (tel.actuators.stroke_min_mm * 1e-3, tel.actuators.stroke_max_mm * 1e-3)
@@ -372,7 +418,11 @@ def measure_epoch(
     half = strokes.residual_m * half_path_factor(r, f)
     # What the correction leaves: the panel model's misfit to the solved surface and
     # the solved surface's own uncertainty (the strokes copy its errors).
-    sig_half = sol.normal_sigma(s_xyz) * inflate * half_path_factor(r, f)
+    # The sigma at the sample points from that at the actuators through the panel
+    # model (the same interpolation the strokes make; exact within a panel for the
+    # modal part, and the kriged variance is smooth over a panel).
+    sig_samples = np.sqrt(np.clip(g @ sig_act**2, 0.0, None))
+    sig_half = sig_samples * half_path_factor(r, f)
     half_rms = float(np.sqrt(np.average(half**2 + sig_half**2, weights=w)))
     pointing = np.array([removed["rx"], removed["ry"]]) / ARCSEC
     # The focus of the moved paraboloid: the vertex moved by t, the axis turned by

@@ -27,9 +27,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from dishsurf.camera.model import Camera
 from dishsurf.errors import InputError
+from dishsurf.geometry.paraboloid import normals
 from dishsurf.surface.modes import (
     ModalBasis,
     combine,
@@ -38,6 +40,7 @@ from dishsurf.surface.modes import (
     rigid_modes,
     zernike_normal_modes,
 )
+from dishsurf.surface.random_motion import KrigedNormal, MotionPrior, ReadingGains
 
 __all__ = [
     "ImageSolution",
@@ -45,6 +48,7 @@ __all__ = [
     "Readings",
     "choose_zernike_order",
     "design_matrix",
+    "reading_jacobians",
     "solve_image_space",
 ]
 
@@ -195,6 +199,30 @@ def design_matrix(cameras, xyz_m, basis):
         raise InputError(f"xyz_m must have shape ({len(cams)}, 3), got {pts.shape}")
     if not isinstance(basis, ModalBasis):
         raise InputError(f"basis must be a ModalBasis, got {type(basis).__name__}")
+    return _design(reading_jacobians(cams, pts), pts, basis)
+
+
+def _design(jac, pts, basis):
+    phi = basis.displacements(pts)  # (M, K, 3)
+    return np.einsum("kab,mkb->kam", jac, phi).reshape(2 * len(pts), len(basis))
+
+
+def reading_jacobians(cameras, xyz_m):
+    """Projection Jacobian ``d(u, v)/d(xyz)`` of every reading at its target.
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+        The camera of each reading (K).
+    xyz_m : (K, 3) ndarray, m
+        Target position of each reading.
+
+    Returns
+    -------
+    (K, 2, 3) ndarray, px/m
+    """
+    cams = tuple(cameras)
+    pts = np.asarray(xyz_m, dtype=float)
     jac = np.empty((len(cams), 2, 3))
     # One Jacobian call per distinct camera: cameras see tens of targets each.
     groups = {}
@@ -204,8 +232,7 @@ def design_matrix(cameras, xyz_m, basis):
         jac[rows] = cam.projection_jacobian(pts[rows], include_distortion=True)
     if not np.all(np.isfinite(jac)):
         raise InputError("a reading's target is on or behind its camera's image plane")
-    phi = basis.displacements(pts)  # (M, K, 3)
-    return np.einsum("kab,mkb->kam", jac, phi).reshape(2 * len(cams), len(basis))
+    return jac
 
 
 @dataclass(frozen=True, eq=False)
@@ -239,7 +266,12 @@ class ImageSolution:
         The best-determined-last combination (smallest singular value), normalised in
         coefficient units: which modes trade off against each other.
     residuals_px : (K, 2) ndarray, px
-        Measured minus modelled offset of each reading.
+        Measured minus modelled (modal) offset of each reading.
+    kriged : KrigedNormal or None
+        With a motion prior: the unmodelled normal motion predicted from the
+        residuals (added by :meth:`normal`, :meth:`displacement` and
+        :meth:`normal_sigma`); ``chi2`` is then the generalised one (noise and prior
+        covariance) and ``covariance`` accounts for the prior.
     """
 
     basis: ModalBasis
@@ -253,6 +285,7 @@ class ImageSolution:
     null_space: np.ndarray
     weakest: np.ndarray
     residuals_px: np.ndarray
+    kriged: KrigedNormal | None = None
 
     @property
     def degenerate(self):
@@ -309,7 +342,12 @@ class ImageSolution:
         -------
         (N, 3) ndarray, m
         """
-        return np.einsum("m,mnk->nk", self.coefficients, self.basis.displacements(xyz_m))
+        pts = np.asarray(xyz_m, dtype=float)
+        out = np.einsum("m,mnk->nk", self.coefficients, self.basis.displacements(pts))
+        if self.kriged is not None:
+            n = normals(pts[:, 0], pts[:, 1], self.basis.focal_length_m)
+            out = out + self.kriged.mean(pts[:, :2])[:, None] * n
+        return out
 
     def normal(self, xyz_m):
         """Solved normal displacement (focus side) at points.
@@ -323,23 +361,42 @@ class ImageSolution:
         -------
         (N,) ndarray, m
         """
-        return self.coefficients @ self.basis.normal(xyz_m)
+        pts = np.asarray(xyz_m, dtype=float)
+        out = self.coefficients @ self.basis.normal(pts)
+        if self.kriged is not None:
+            out = out + self.kriged.mean(pts[:, :2])
+        return out
 
-    def normal_sigma(self, xyz_m):
+    def normal_sigma(self, xyz_m, *, remove=None):
         """1-sigma of :meth:`normal` from the coefficient covariance.
 
         Parameters
         ----------
         xyz_m : (N, 3) array_like, m
-            Points on the design surface, dish frame.
+            Points on the design surface, dish frame (e.g. the actuators).
+        remove : ModalBasis, optional
+            Modes whose least-squares fit to the normal motion at these points is
+            removed first (e.g. the best-fit paraboloid): the sigma is that of what
+            is left, so their uncertainty (a rigid shift the cameras see poorly)
+            does not count.
 
         Returns
         -------
         (N,) ndarray, m
-            Within the model (truncation error not included); undetermined
+            Within the model: without a motion prior, truncation error is not
+            included; with one, the unmodelled motion it states is. Undetermined
             combinations contribute nothing.
         """
-        g = self.basis.normal(xyz_m)
+        pts = np.asarray(xyz_m, dtype=float)
+        g = self.basis.normal(pts)
+        rows = None
+        if remove is not None:
+            rows = remove.normal(pts, focal_length_m=self.basis.focal_length_m)
+        if self.kriged is not None:
+            var = self.kriged.variance(pts[:, :2], g, self.covariance, remove_rows=rows)
+            return np.sqrt(var)
+        if rows is not None:
+            g = g - (g @ np.linalg.pinv(rows)) @ rows
         var = np.einsum("mn,mk,kn->n", g, self.covariance, g)
         return np.sqrt(np.clip(var, 0.0, None))
 
@@ -381,7 +438,15 @@ def _solve(a, b, w, rcond):
     return coef, cov, float(resid_w @ resid_w), s, int(keep.sum()), cond, null, weakest
 
 
-def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND, prior_sigma=None):
+def solve_image_space(
+    readings,
+    basis,
+    *,
+    sigma_px=None,
+    rcond=_DEFAULT_RCOND,
+    prior_sigma=None,
+    motion_prior=None,
+):
     """Weighted least-squares modal coefficients from image offsets.
 
     Parameters
@@ -400,6 +465,11 @@ def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND, p
         observation row). Combinations the cameras barely see (in-surface modes that
         cancel normal ones in every image) are then held near zero instead of
         taking huge values; modes without an entry are free.
+    motion_prior : MotionPrior, optional
+        Normal and in-surface motion beyond the basis as Gaussian random fields
+        (:mod:`dishsurf.surface.random_motion`): their image-offset covariance joins
+        the noise (a generalised least-squares solve), and the unmodelled normal
+        motion is predicted from the residuals. None: the offsets' noise only.
 
     Returns
     -------
@@ -409,10 +479,29 @@ def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND, p
     rc = float(rcond)
     if not (math.isfinite(rc) and 0.0 <= rc < 1.0):
         raise InputError(f"rcond must be within [0, 1), got {rcond!r}")
-    a = design_matrix(readings.cameras, readings.xyz_m, basis)
+    if not isinstance(basis, ModalBasis):
+        raise InputError(f"basis must be a ModalBasis, got {type(basis).__name__}")
+    jac = reading_jacobians(readings.cameras, readings.xyz_m)
+    a = _design(jac, readings.xyz_m, basis)
     b = np.asarray(readings.offset_px).reshape(-1)
     w = 1.0 / sig.reshape(-1)
     n_obs = b.size
+    raw_a, raw_b, chol = a, b, None
+    if motion_prior is not None:
+        if not isinstance(motion_prior, MotionPrior):
+            raise InputError(
+                f"motion_prior must be a MotionPrior, got {type(motion_prior).__name__}"
+            )
+        if basis.focal_length_m is None:
+            raise InputError("a motion prior needs a basis that knows its focal length")
+        gains = ReadingGains.from_jacobians(jac, readings.xyz_m, basis.focal_length_m)
+        total = np.diag(sig.reshape(-1) ** 2) + gains.offset_covariance(motion_prior)
+        chol = np.linalg.cholesky(total)
+        # Whitened: the generalised problem becomes an ordinary one with unit weights.
+        a = solve_triangular(chol, a, lower=True, check_finite=False)
+        b = solve_triangular(chol, b, lower=True, check_finite=False)
+        w = np.ones(n_obs)
+    whitened_a = a
     if prior_sigma:
         idx = [basis.index(name) for name in prior_sigma]
         rows = np.zeros((len(idx), len(basis)))
@@ -421,7 +510,11 @@ def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND, p
         b = np.concatenate([b, np.zeros(len(idx))])
         w = np.concatenate([w, 1.0 / np.asarray(list(prior_sigma.values()), dtype=float)])
     coef, cov, chi2, s, rank, cond, null, weakest = _solve(a, b, w, rc)
-    a, b = a[:n_obs], b[:n_obs]
+    resid = raw_b - raw_a @ coef
+    kriged = None
+    if chol is not None:
+        weights = solve_triangular(chol.T, solve_triangular(chol, resid, lower=True), lower=False)
+        kriged = KrigedNormal(motion_prior, gains, chol, weights, whitened_a)
     return ImageSolution(
         basis=basis,
         coefficients=_readonly(coef),
@@ -433,7 +526,8 @@ def solve_image_space(readings, basis, *, sigma_px=None, rcond=_DEFAULT_RCOND, p
         condition_number=cond,
         null_space=_readonly(null.reshape(-1, len(basis))),
         weakest=_readonly(weakest),
-        residuals_px=_readonly((b - a @ coef).reshape(-1, 2)),
+        residuals_px=_readonly(resid.reshape(-1, 2)),
+        kriged=kriged,
     )
 
 

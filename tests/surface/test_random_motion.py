@@ -1,0 +1,217 @@
+"""Motion beyond the modes as random fields: covariance, kriging, the GLS solve, REML.
+
+Readings are synthetic (no rendering): every target of every mounted qtt camera,
+offsets ``project(P + d) - project(P)`` plus Gaussian noise, as in
+``test_image_solve.py``. Errors are at the 2048 actuators after the best-fit
+paraboloid is removed from truth and solution alike.
+"""
+
+import numpy as np
+import pytest
+
+from dishsurf.errors import InputError
+from dishsurf.geometry.paraboloid import normals
+from dishsurf.simulate.deformation import (
+    RigidMotion,
+    SumField,
+    normal_component,
+    random_smooth_field,
+    tangent_frame,
+)
+from dishsurf.surface.image_solve import (
+    Readings,
+    design_matrix,
+    reading_jacobians,
+    solve_image_space,
+)
+from dishsurf.surface.modes import (
+    combine,
+    focal_mode,
+    remove_modes,
+    rigid_modes,
+    zernike_normal_modes,
+)
+from dishsurf.surface.random_motion import MotionPrior, ReadingGains, fit_motion_prior
+from dishsurf.telescope import load_telescope
+
+MM = 1e-3
+SIGMA_PX = 0.01
+
+
+@pytest.fixture(scope="module")
+def qtt():
+    tel = load_telescope("qtt")
+    f = tel.focal_length_m
+    table = tel.target_table
+    cams, xyz = [], []
+    for mounted in tel.cameras_mounted:
+        for t in mounted.targets:
+            cams.append(mounted.camera)
+            xyz.append(table.xyz_m[t])
+    paraboloid = combine(rigid_modes(focal_length_m=f), focal_mode(f))
+    radius = tel.optics.diameter_m / 2
+    basis = combine(paraboloid, zernike_normal_modes(radius, 6, focal_length_m=f))
+    return {
+        "tel": tel,
+        "f": f,
+        "radius": radius,
+        "cams": tuple(cams),
+        "xyz": np.array(xyz),
+        "paraboloid": paraboloid,
+        "basis": basis,
+        "actuators": tel.layout.actuators.xyz(f),
+    }
+
+
+def _readings(q, field, rng):
+    xyz = q["xyz"]
+    d = field.displacement(xyz)
+    out = np.empty((len(xyz), 2))
+    groups = {}
+    for i, c in enumerate(q["cams"]):
+        groups.setdefault(id(c), (c, []))[1].append(i)
+    for cam, rows in groups.values():
+        out[rows] = cam.project(xyz[rows] + d[rows]) - cam.project(xyz[rows])
+    return Readings(q["cams"], xyz, out + rng.normal(0.0, SIGMA_PX, out.shape), SIGMA_PX)
+
+
+def _after_best_fit(q, values):
+    return remove_modes(values, q["actuators"], q["paraboloid"])
+
+
+def _error(q, truth, sol):
+    act = q["actuators"]
+    e = _after_best_fit(q, sol.normal(act)) - _after_best_fit(
+        q, normal_component(truth, act, q["f"])
+    )
+    return e
+
+
+def _sigma_after_best_fit(q, sol):
+    act = q["actuators"]
+    return sol.normal_sigma(act, remove=q["paraboloid"])
+
+
+def _rms(v):
+    return float(np.sqrt(np.mean(np.square(v))))
+
+
+def _field(q, rng, *, normal_mm, inplane_mm, length_m):
+    kw = {"radius_m": q["radius"], "focal_length_m": q["f"], "correlation_length_m": length_m}
+    parts = [RigidMotion((0.0, 0.3 * MM, 1.0 * MM), (1e-5, 0.0, 0.0))]
+    if normal_mm:
+        parts.append(random_smooth_field(rng, rms_m=normal_mm * MM, **kw))
+    if inplane_mm:
+        parts.append(random_smooth_field(rng, rms_m=inplane_mm * MM, components="tangential", **kw))
+    return SumField(tuple(parts))
+
+
+def test_offset_covariance_is_the_projected_3d_covariance(qtt):
+    # Against the definition: cov(d_k, d_l) = s_n^2 c_n n_k n_l^T
+    #   + s_t^2 / 2 c_t (e_r,k e_r,l^T + e_phi,k e_phi,l^T), seen through J_k and J_l.
+    idx = np.array([0, 5, 40, 41, 200, 333])
+    cams = tuple(qtt["cams"][i] for i in idx)
+    xyz = qtt["xyz"][idx]
+    f = qtt["f"]
+    prior = MotionPrior(0.07 * MM, 9.0, 0.12 * MM, 14.0)
+    jac = reading_jacobians(cams, xyz)
+    cov = ReadingGains.from_jacobians(jac, xyz, f).offset_covariance(prior)
+    n = normals(xyz[:, 0], xyz[:, 1], f)
+    e_r, e_p = tangent_frame(xyz[:, 0], xyz[:, 1], f)
+    expected = np.zeros_like(cov)
+    for k in range(len(idx)):
+        for j in range(len(idx)):
+            d2 = np.sum((xyz[k, :2] - xyz[j, :2]) ** 2)
+            c_n = np.exp(-d2 / (2 * 9.0**2)) * 0.07**2 * MM**2
+            c_t = np.exp(-d2 / (2 * 14.0**2)) * 0.12**2 * MM**2 / 2
+            c3 = c_n * np.outer(n[k], n[j]) + c_t * (
+                np.outer(e_r[k], e_r[j]) + np.outer(e_p[k], e_p[j])
+            )
+            expected[2 * k : 2 * k + 2, 2 * j : 2 * j + 2] = jac[k] @ c3 @ jac[j].T
+    np.testing.assert_allclose(cov, expected, rtol=1e-10, atol=1e-12 * np.abs(expected).max())
+    assert np.linalg.eigvalsh(cov).min() > -1e-9 * np.abs(cov).max()
+
+
+def test_kriging_recovers_normal_motion_beyond_the_basis(qtt):
+    # A random normal field with a 10 m correlation length: far beyond Zernike order 6.
+    rng = np.random.default_rng(11)
+    truth = _field(qtt, rng, normal_mm=0.1, inplane_mm=0.0, length_m=10.0)
+    readings = _readings(qtt, truth, rng)
+    plain = solve_image_space(readings, qtt["basis"])
+    prior = MotionPrior(0.1 * MM, 10.0, 0.0, 10.0)
+    kriged = solve_image_space(readings, qtt["basis"], motion_prior=prior)
+    e_plain, e_kriged = _error(qtt, truth, plain), _error(qtt, truth, kriged)
+    true_rms = _rms(_after_best_fit(qtt, normal_component(truth, qtt["actuators"], qtt["f"])))
+    sig = _sigma_after_best_fit(qtt, kriged)
+    print(
+        f"\nnormal field 0.1 mm, L = 10 m ({true_rms / MM:.3f} mm after best fit): "
+        f"modes only {_rms(e_plain) / MM:.4f} mm, with the motion prior "
+        f"{_rms(e_kriged) / MM:.4f} mm (sigma {_rms(sig) / MM:.4f} mm, "
+        f"chi2 {plain.reduced_chi2:.1f} -> {kriged.reduced_chi2:.2f})"
+    )
+    assert _rms(e_kriged) < 0.6 * _rms(e_plain)
+    assert 0.5 < kriged.reduced_chi2 < 1.5  # the covariance explains the misfit
+    # With the right prior the stated sigma is the size of the error.
+    assert 0.5 < _rms(sig) / _rms(e_kriged) < 2.0
+
+
+def test_inplane_motion_is_no_longer_read_as_normal_motion(qtt):
+    # In-surface motion with no normal part: the modes-only solve reads it as normal.
+    rng = np.random.default_rng(12)
+    truth = _field(qtt, rng, normal_mm=0.0, inplane_mm=0.15, length_m=15.0)
+    readings = _readings(qtt, truth, rng)
+    plain = solve_image_space(readings, qtt["basis"])
+    prior = MotionPrior(0.02 * MM, 12.0, 0.15 * MM, 15.0)
+    gls = solve_image_space(readings, qtt["basis"], motion_prior=prior)
+    e_plain, e_gls = _error(qtt, truth, plain), _error(qtt, truth, gls)
+    sig = _sigma_after_best_fit(qtt, gls)
+    print(
+        f"\nin-surface field 0.15 mm, L = 15 m: normal error modes only "
+        f"{_rms(e_plain) / MM:.4f} mm, with the motion prior {_rms(e_gls) / MM:.4f} mm "
+        f"(sigma {_rms(sig) / MM:.4f} mm)"
+    )
+    assert _rms(e_gls) < 0.7 * _rms(e_plain)
+    # Not over-confident; conservative, since where in-surface and normal motion
+    # cannot be told apart the prior's full normal variance stays.
+    assert 0.7 < _rms(sig) / _rms(e_gls) < 5.0
+
+
+def test_restricted_likelihood_recovers_the_field_size(qtt):
+    rng = np.random.default_rng(13)
+    truth = _field(qtt, rng, normal_mm=0.08, inplane_mm=0.0, length_m=12.0)
+    readings = _readings(qtt, truth, rng)
+    a = design_matrix(readings.cameras, readings.xyz_m, qtt["basis"])
+    jac = reading_jacobians(readings.cameras, readings.xyz_m)
+    gains = ReadingGains.from_jacobians(jac, readings.xyz_m, qtt["f"])
+    est = fit_motion_prior(
+        a,
+        readings.offset_px.reshape(-1),
+        np.full(a.shape[0], SIGMA_PX),
+        gains,
+        start=MotionPrior(0.03 * MM, 6.0, 0.03 * MM, 20.0),
+    )
+    print(f"\nREML estimate of a 0.08 mm, 12 m normal field: {est.as_dict_mm()}")
+    assert 0.08 / 1.5 < est.normal_rms_m / MM < 0.08 * 1.5
+    assert 12.0 / 1.5 < est.normal_length_m < 12.0 * 1.5
+    assert est.inplane_rms_m < 0.5 * est.normal_rms_m  # none was put in
+
+
+def test_motion_prior_checks_and_scaling():
+    p = MotionPrior.for_aperture(55.0)
+    assert (p.normal_rms_m, p.normal_length_m) == pytest.approx((0.05 * MM, 12.0))
+    half = MotionPrior.for_aperture(27.5)
+    assert half.inplane_length_m == pytest.approx(7.5)
+    assert half.inplane_rms_m == pytest.approx(0.05 * MM)
+    with pytest.raises(InputError, match="normal_rms_m"):
+        MotionPrior(-1e-4)
+    with pytest.raises(InputError, match="inplane_length_m"):
+        MotionPrior(inplane_length_m=0.0)
+    with pytest.raises(InputError, match="radius_m"):
+        MotionPrior.for_aperture(float("nan"))
+
+
+def test_solve_rejects_a_wrong_prior_type(qtt):
+    rng = np.random.default_rng(0)
+    readings = _readings(qtt, _field(qtt, rng, normal_mm=0, inplane_mm=0, length_m=1), rng)
+    with pytest.raises(InputError, match="MotionPrior"):
+        solve_image_space(readings, qtt["basis"], motion_prior=(0.1, 10.0))
