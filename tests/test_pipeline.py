@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.interpolate import RBFInterpolator
 
 from dishsurf.cli.demo_measure import _simulate
 from dishsurf.geometry.paraboloid import normals
@@ -58,7 +59,13 @@ def test_per_target_normal_route_is_biased(qtt, demo_epochs, measured, capsys):
     # then the same best-fit paraboloid removed.
     field = demo_epochs[2]
     tt = qtt.target_table
-    rows = [r for r in measured.targets.rows if r.ok]
+    # Every reading the image solve uses (most are flagged "not-normal": the 3-D
+    # motion is what this route gets wrong), each converted alone to a normal value.
+    rows = [
+        r
+        for r in measured.targets.rows
+        if set(r.flags) <= {"not-normal", "inconsistent"} and np.isfinite(r.dn_m)
+    ]
     xyz = np.array([tt.xyz_m[tt.index(r.id)] for r in rows])
     dn = np.array([r.dn_m for r in rows])
     truth = truth_after_best_fit(qtt, field.displacement)
@@ -74,14 +81,29 @@ def test_per_target_normal_route_is_biased(qtt, demo_epochs, measured, capsys):
 
         errors[order] = _rms(truth_after_best_fit(qtt, displacement) - truth)
     best = min(errors, key=errors.get)
+    # And by radial basis functions (thin-plate spline, smoothed), one value per target.
+    _, first = np.unique(xyz[:, :2], axis=0, return_index=True)
+    dn_target = np.array([dn[np.all(xyz == xyz[i], axis=1)].mean() for i in first])
+    rbf = RBFInterpolator(xyz[first, :2], dn_target, kernel="thin_plate_spline", smoothing=1e-3)
+
+    def rbf_displacement(p):
+        n = normals(p[:, 0], p[:, 1], qtt.focal_length_m)
+        return rbf(p[:, :2])[:, None] * n
+
+    rbf_err = truth_after_best_fit(qtt, rbf_displacement) - truth
+    act_r = np.hypot(measured.actuator_xyz_m[:, 0], measured.actuator_xyz_m[:, 1])
+    inside = (act_r >= tt.radius_m.min() - 1e-6) & (act_r <= tt.radius_m.max() + 1e-6)
+    err_rbf = _rms(rbf_err)
     err_simple, err_image = errors[best], _rms(measured.deviation_m - truth)
     with capsys.disabled():
         print(
             f"\nper-target normals + Zernike (order {best}, the best of 2-6): "
-            f"{err_simple * 1e3:.4f} mm RMS at the actuators; image-space solve: "
-            f"{err_image * 1e3:.4f} mm"
+            f"{err_simple * 1e3:.4f} mm RMS at the actuators; + thin-plate RBF: "
+            f"{err_rbf * 1e3:.4f} mm ({_rms(rbf_err[inside]) * 1e3:.4f} inside the target "
+            f"annulus, extrapolation beyond it); image-space solve: {err_image * 1e3:.4f} mm"
         )
     assert err_simple > 3 * err_image
+    assert err_rbf > 3 * err_image
 
 
 def test_outputs_and_summary(measured):
