@@ -450,3 +450,178 @@ def target_count(
 
 def _fmt(v):
     return f"{v:.4f}" if np.isfinite(v) else "n/a"
+
+
+def _csv_ints(text, option):
+    from dishsurf.errors import InputError
+
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(
+            f"{option} must be whole numbers separated by commas, got {text!r}"
+        ) from None
+
+
+def _stderr_progress():
+    """A rich progress bar on stderr, shown only on a terminal (nothing in pipes or tests)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    err = Console(stderr=True)
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=err,
+        disable=not err.is_terminal,
+        transient=True,
+    )
+
+
+@app.command("pipeline-count")
+@friendly
+def pipeline_count(
+    telescope: TelescopeOpt = "qtt",
+    counts: Annotated[
+        str | None,
+        typer.Option(help="Target counts, comma-separated (default 1/16, 1/8, ... all)."),
+    ] = None,
+    rule: Annotated[
+        str, typer.Option(help="How a count is spread: rings, lines, or rings,lines.")
+    ] = "rings",
+    trials: Annotated[int, typer.Option(help="Subsets per count and draw.")] = 3,
+    draws: Annotated[int, typer.Option(help="Simulated truths (epoch pairs).")] = 1,
+    exposures: Annotated[int, typer.Option(help="Exposures per camera and epoch.")] = 4,
+    elevation_deg: Annotated[float, typer.Option(help="Elevation of the deformed epoch.")] = 20.0,
+    seed: Annotated[int, typer.Option(help="Seed of the simulation.")] = 0,
+    plot: Annotated[
+        str | None, typer.Option(help="Draw error against count to this image.")
+    ] = None,
+    as_json: JsonOpt = False,
+):
+    """Error at the actuators against target count, through the whole pipeline (Fig. 3)."""
+    from dishsurf.design.pipeline_count import (
+        check_counts,
+        design_level_study,
+        pipeline_count_study,
+        simulate_draws,
+    )
+    from dishsurf.validate import positive_int
+
+    tel = load_telescope(telescope)
+    rules = tuple(r.strip() for r in rule.split(","))
+    # Every check before the simulation, which takes seconds per draw.
+    asked = None if counts is None else _csv_ints(counts, "--counts")
+    asked = {r: check_counts(tel, asked, rule=r) for r in rules}
+    trials = positive_int(trials, "--trials")
+    draws = positive_int(draws, "--draws")
+    exposures = positive_int(exposures, "--exposures")
+    runs = sum(len(c) for c in asked.values()) * draws * trials
+    with _stderr_progress() as bar:
+        task = bar.add_task(f"simulating {draws} epoch pair(s)", total=draws)
+        made = simulate_draws(
+            tel,
+            draws=draws,
+            exposures=exposures,
+            elevation_deg=elevation_deg,
+            seed=seed,
+            progress=lambda done, total: bar.update(task, completed=done),
+        )
+        task = bar.add_task("measuring subsets", total=runs)
+        studies = []
+        for r in rules:
+            offset = bar.tasks[-1].completed
+            studies.append(
+                pipeline_count_study(
+                    tel,
+                    counts=asked[r],
+                    trials=trials,
+                    draws=made,
+                    rule=r,
+                    exposures=exposures,
+                    elevation_deg=elevation_deg,
+                    seed=seed,
+                    progress=lambda done, total, o=offset: bar.update(task, completed=o + done),
+                )
+            )
+    design = design_level_study(tel, studies[0])
+    if plot is not None:
+        from dishsurf.plot.pipeline_count import plot_pipeline_count
+
+        plot_pipeline_count(plot, studies, design=design)
+    if as_json:
+        print(
+            json.dumps(
+                {
+                    "telescope": tel.name,
+                    "studies": [s.to_json() for s in studies],
+                    "design_level": None
+                    if design is None
+                    else {
+                        "counts": list(design.counts),
+                        "noise_mm": design.noise_m * 1e3,
+                        "method": design.method,
+                        "trials": design.trials,
+                        "rms_actuators_mm": [
+                            _finite_or_none(v * 1e3) for v in design.rms_actuators_m
+                        ],
+                    },
+                }
+            )
+        )
+        return
+    _print_pipeline_count(studies, design)
+
+
+def _print_pipeline_count(studies, design):
+    console = _wide_console()
+    for s in studies:
+        t = Table(
+            title=f"{s.telescope}: error at the actuators, rule {s.rule!r}, {s.exposures} "
+            f"exposures, {s.draws} draw(s) x {s.trials} subset(s), median (min-max) in mm"
+        )
+        for col in (
+            "targets",
+            f"all {s.n_inside + s.n_outside}",
+            "min-max",
+            f"inside ({s.n_inside})",
+            f"outside ({s.n_outside})",
+            "sigma RMS",
+            "sigma median",
+            "cameras",
+            "degenerate/failed",
+        ):
+            t.add_column(col, justify="right")
+        med = {f: s.median(f) for f in ("error_m", "error_inside_m", "error_outside_m")}
+        sig, sig_med, spread = s.median("sigma_rms_m"), s.median("sigma_median_m"), s.spread()
+        for k, n in enumerate(s.counts):
+            t.add_row(
+                str(n),
+                _fmt(med["error_m"][k] * 1e3),
+                f"{_fmt(spread[k, 0] * 1e3)}-{_fmt(spread[k, 1] * 1e3)}",
+                _fmt(med["error_inside_m"][k] * 1e3),
+                f"{_fmt(med['error_outside_m'][k] * 1e3)}",
+                _fmt(sig[k] * 1e3),
+                _fmt(sig_med[k] * 1e3),
+                f"{s.n_cameras[k].min()}-{s.n_cameras[k].max()}",
+                f"{int(s.degenerate[k].sum())}/{int(s.failed[k].sum())}",
+            )
+        console.print(t)
+    s = studies[0]
+    console.print(
+        "truth after the best-fit paraboloid: "
+        + ", ".join(f"{v * 1e3:.4f}" for v in s.truth_rms_m)
+        + f" mm RMS at the actuators; per-reading normal sigma {s.reading_sigma_rms_m * 1e3:.4f} "
+        "mm RMS"
+    )
+    if design is not None:
+        console.print(
+            "design level (zpoly, that noise only): "
+            + ", ".join(
+                f"{n} -> {_fmt(v * 1e3)}"
+                for n, v in zip(design.counts, design.rms_actuators_m, strict=True)
+            )
+            + " mm"
+        )
+    console.print("goal: 0.03 mm RMS at the actuators")
