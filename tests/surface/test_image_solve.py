@@ -338,6 +338,19 @@ def test_degeneracy_is_reported_with_min_norm_solution(qtt):
     assert sol.coefficients[j] == pytest.approx(0.5 * MM, rel=1e-3)
 
 
+def test_fewer_offsets_than_modes_report_every_undetermined_combination(qtt):
+    # Two readings (4 offsets) against the 7 rigid + focal modes: 3 or more combinations
+    # are undetermined, and the null space holds all of them.
+    f = qtt["f"]
+    basis = combine(rigid_modes(focal_length_m=f), focal_mode(f))
+    two = Readings(qtt["cams"][:2], qtt["xyz"][:2], np.zeros((2, 2)), SIGMA_PX)
+    sol = solve_image_space(two, basis)
+    assert sol.degenerate and sol.rank <= 4
+    assert sol.null_space.shape == (len(basis) - sol.rank, len(basis))
+    a = design_matrix(two.cameras, two.xyz_m, basis)
+    assert np.abs(a @ sol.null_space.T).max() < 1e-6 * np.abs(a).max()
+
+
 def test_axial_translation_and_focal_change_correlate(qtt):
     # All qtt cameras sit at one height on the hub: an axial shift and a focal change
     # move the targets' images alike.

@@ -423,6 +423,12 @@ def _solve(a, b, w, rcond):
     scale = np.linalg.norm(aw, axis=0)
     scale[scale == 0.0] = 1.0
     u, s, vt = np.linalg.svd(aw / scale, full_matrices=False)
+    if vt.shape[0] < vt.shape[1]:
+        # Fewer rows than modes: the modes beyond the rows are undetermined too, and
+        # the null space must hold them (zero singular values).
+        vt = np.linalg.svd(aw / scale, full_matrices=True)[2]
+        s = np.concatenate([s, np.zeros(vt.shape[0] - s.size)])
+        u = np.hstack([u, np.zeros((u.shape[0], vt.shape[0] - u.shape[1]))])
     keep = s > rcond * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, dtype=bool)
     inv = np.zeros_like(s)
     inv[keep] = 1.0 / s[keep]
