@@ -5,6 +5,7 @@ import pytest
 from scipy.interpolate import RBFInterpolator
 
 from dishsurf.cli.demo_measure import _simulate
+from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
 from dishsurf.pipeline import measure_epoch, truth_after_best_fit
 from dishsurf.surface.modes import zernike_normal_modes
@@ -209,3 +210,21 @@ def test_per_panel_random_errors_are_not_recovered(qtt, capsys):
     # motion: the smooth part is off by ~0.065 mm here (0.046 mm without the prior,
     # 0.048 mm with a stated setting error of 0.02 mm, MotionPrior.setting_rms_m).
     assert _rms(m.deviation_m - smooth_truth) < 0.7 * _rms(random_truth)
+
+
+def test_zernike_order_by_cross_validation(qtt, demo_epochs, measured, capsys):
+    ref, ep, field = demo_epochs
+    m = measure_epoch(qtt, ref, ep, zernike_order="cv", targets=measured.targets)
+    truth = truth_after_best_fit(qtt, field.displacement)
+    order = m.summary()["zernike_order"]
+    with capsys.disabled():
+        print(
+            f"\nZernike order by cross-validation: {order}, error "
+            f"{_rms(m.deviation_m - truth) * 1e3:.4f} mm against "
+            f"{_rms(measured.deviation_m - truth) * 1e3:.4f} mm at the default order 6"
+        )
+    assert measured.summary()["zernike_order"] == 6
+    assert 3 <= order <= 10
+    assert _rms(m.deviation_m - truth) < 0.05e-3  # a usable surface, if not the best one
+    with pytest.raises(InputError, match="zernike_order"):
+        measure_epoch(qtt, ref, ep, zernike_order="best", targets=measured.targets)

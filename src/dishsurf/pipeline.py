@@ -36,6 +36,7 @@ from dishsurf.geometry.paraboloid import half_path_factor, normals, sag
 from dishsurf.photogrammetry.epoch import target_displacements
 from dishsurf.surface.image_solve import (
     Readings,
+    choose_zernike_order,
     design_matrix,
     reading_jacobians,
     solve_image_space,
@@ -136,6 +137,10 @@ class EpochMeasurement:
             "residual_half_path_rms_mm": self.residual_half_path_rms_m * 1e3,
             "efficiency_after": self.efficiency_after,
             "reduced_chi2": float(self.solution.reduced_chi2),
+            "zernike_order": max(
+                (int(n[1:].split(",")[0]) for n in self.solution.basis.names if n[0] == "Z"),
+                default=0,
+            ),
             "motion_prior": (
                 None if self.solution.kriged is None else self.solution.kriged.prior.as_dict_mm()
             ),
@@ -202,6 +207,21 @@ def _motion_prior(tel, choice, readings, basis, priors):
     raise InputError(
         f"motion_prior must be a MotionPrior, 'default', 'fit' or None, got {choice!r}"
     )
+
+
+def _order_by_cross_validation(tel, readings, choice, tangential_order, prior_mm, motion_prior):
+    """The Zernike order "cv" asks for (see :func:`measure_epoch`)."""
+    if choice != "cv":
+        raise InputError(f"zernike_order must be an integer >= 0 or 'cv', got {choice!r}")
+    if tangential_order >= 0:
+        raise InputError("zernike_order='cv' does not cross-validate in-surface modes")
+    largest = _basis(tel, 10, -1)
+    priors = _priors(largest, prior_mm)
+    motion = _motion_prior(tel, motion_prior, readings, largest, priors)
+    choice = choose_zernike_order(
+        readings, tel, orders=range(3, 11), rng=0, motion_prior=motion, prior_sigma=priors
+    )
+    return choice.order
 
 
 def _readings(tel, result, use_targets=None):
@@ -281,9 +301,17 @@ def measure_epoch(
         The description the epochs were taken with.
     reference, epoch : dishsurf.io.epoch.Epoch
         As read by :func:`dishsurf.io.epoch.read_epoch`.
-    zernike_order : int
+    zernike_order : int or "cv"
         Highest radial order of the Zernike modes beside the load-case modes
-        (orders below 2 are the rigid modes). 0 leaves them out.
+        (orders below 2 are the rigid modes). 0 leaves them out. "cv" chooses it
+        among 3-10 by 5-fold cross-validation of the same generalised fit
+        (:func:`~dishsurf.surface.image_solve.choose_zernike_order`, ~3 s). Not the
+        default: on simulated qtt epochs the cross-validation curve is nearly flat
+        once the motion prior carries the rest (the offsets are predicted about as
+        well at every order, while normal and in-surface motion are split
+        differently), and the order it picks helped on two cases (0.0153 -> 0.0113
+        and 0.0158 -> 0.0129 mm RMS at the actuators) and hurt on a third (0.0163
+        -> 0.0243 mm).
     tangential_order : int
         Highest radial order of the in-surface Zernike modes; -1 (the default) leaves
         them out: on simulated qtt epochs they lower chi-square but trade against the
@@ -352,6 +380,10 @@ def measure_epoch(
     # along the actuator axes only, which no structural mode describes: subtract its
     # image motion, solve the structure, then add it back on the surface.
     readings = _without_actuator_motion(tel, readings, now, axes)
+    if isinstance(zernike_order, str):
+        zernike_order = _order_by_cross_validation(
+            tel, readings, zernike_order, tangential_order, prior_mm, motion_prior
+        )
     basis = _basis(tel, zernike_order, tangential_order)
     priors = _priors(basis, prior_mm)
     motion = _motion_prior(tel, motion_prior, readings, basis, priors)

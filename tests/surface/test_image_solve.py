@@ -42,6 +42,7 @@ from dishsurf.surface.modes import (
     rigid_modes,
     zernike_normal_modes,
 )
+from dishsurf.surface.random_motion import MotionPrior
 from dishsurf.telescope import load_telescope
 
 ARCSEC = math.pi / (180.0 * 3600.0)
@@ -389,6 +390,12 @@ def test_cross_validation_picks_sensible_order(qtt):
     cv = dict(zip(choice.orders, choice.cv_rms, strict=True))
     assert cv[choice.order] < 0.5 * cv[3]
     assert cv[choice.order] < 1.5  # close to the noise floor (1 by construction)
+    # The generalised fit (a small motion prior) cross-validated the same way agrees.
+    prior = MotionPrior(0.005 * MM, 10.0, 0.005 * MM, 10.0)
+    gls = choose_zernike_order(readings, tel, orders=range(3, 7), rng=6, motion_prior=prior)
+    print(f"generalised: picked {gls.order}; " + ", ".join(f"{c:.2f}" for c in gls.cv_rms))
+    assert gls.order in (4, 5)
+    assert min(gls.cv_rms) < 0.5 * gls.cv_rms[0]
 
 
 def test_input_errors(qtt):

@@ -570,6 +570,8 @@ def choose_zernike_order(
     sigma_px=None,
     include_loads=True,
     rcond=_DEFAULT_RCOND,
+    motion_prior=None,
+    prior_sigma=None,
 ):
     """Zernike order of the image-space basis chosen by K-fold cross-validation.
 
@@ -595,7 +597,14 @@ def choose_zernike_order(
     include_loads : bool
         Whether the gravity load modes are in every basis.
     rcond : float
-        Rank cut, as for :func:`solve_image_space`.
+        Rank cut, as for :func:`solve_image_space` (plain fit only).
+    motion_prior : MotionPrior, optional
+        Cross-validate the generalised fit :func:`solve_image_space` makes with this
+        prior: each held-out offset is predicted by the modes plus the kriged
+        unmodelled motion (normal and in-surface) from the training offsets.
+    prior_sigma : dict, optional
+        Zero-mean priors on coefficients (mode name -> 1-sigma), as for
+        :func:`solve_image_space`; names not in a basis are ignored.
 
     Returns
     -------
@@ -615,9 +624,11 @@ def choose_zernike_order(
         parts.append(load_modes(tel))
     fixed = combine(*parts)
     zern = zernike_normal_modes(tel.optics.diameter_m / 2.0, max(orders), focal_length_m=f)
+    full = combine(fixed, zern)
     # One design matrix at the largest order; lower orders are leading column subsets
     # because the Zernike modes come ordered by n.
-    a = design_matrix(readings.cameras, readings.xyz_m, combine(fixed, zern))
+    jac = reading_jacobians(readings.cameras, readings.xyz_m)
+    a = _design(jac, readings.xyz_m, full)
     b = np.asarray(readings.offset_px).reshape(-1)
     w = 1.0 / sig.reshape(-1)
     labels = np.unique(readings.target, return_inverse=True)[1].reshape(-1)
@@ -627,17 +638,66 @@ def choose_zernike_order(
     fold_of_target = rng.permutation(np.arange(n_targets) % folds)
     fold = np.repeat(fold_of_target[labels], 2)  # both image axes of a reading together
     n_rad = [int(name[1:].split(",")[0]) for name in zern.names]
-    cv, sizes = [], []
-    for order in orders:
-        cols = np.r_[np.arange(len(fixed)), len(fixed) + np.flatnonzero(np.array(n_rad) <= order)]
+    columns = [
+        np.r_[np.arange(len(fixed)), len(fixed) + np.flatnonzero(np.array(n_rad) <= order)]
+        for order in orders
+    ]
+    precision = np.array(
+        [
+            0.0 if not prior_sigma or n not in prior_sigma else prior_sigma[n] ** -2.0
+            for n in full.names
+        ]
+    )
+    if motion_prior is None:
+        sq = _cv_plain(a, b, w, fold, folds, columns, precision, rcond)
+    else:
+        gains = ReadingGains.from_jacobians(jac, readings.xyz_m, f)
+        sq = _cv_generalised(a, b, w, fold, folds, columns, precision, gains, motion_prior)
+    cv = [math.sqrt(v / b.size) for v in sq]
+    best = orders[int(np.argmin(cv))]
+    return OrderChoice(best, orders, tuple(cv), tuple(int(c.size) for c in columns))
+
+
+def _cv_plain(a, b, w, fold, folds, columns, precision, rcond):
+    """Sum of squared weighted held-out residuals of the weighted fit, per basis."""
+    out = []
+    for cols in columns:
         sub = a[:, cols]
+        p = precision[cols]
+        rows = np.diag(np.sqrt(p))[p > 0]
         sq = 0.0
         for k in range(folds):
             test = fold == k
-            coef = _solve(sub[~test], b[~test], w[~test], rcond)[0]
+            aa = np.vstack([sub[~test], rows])
+            bb = np.concatenate([b[~test], np.zeros(len(rows))])
+            ww = np.concatenate([w[~test], np.ones(len(rows))])
+            coef = _solve(aa, bb, ww, rcond)[0]
             r = (b[test] - sub[test] @ coef) * w[test]
             sq += float(r @ r)
-        cv.append(math.sqrt(sq / b.size))
-        sizes.append(int(cols.size))
-    best = orders[int(np.argmin(cv))]
-    return OrderChoice(best, orders, tuple(cv), tuple(sizes))
+        out.append(sq)
+    return out
+
+
+def _cv_generalised(a, b, w, fold, folds, columns, precision, gains, prior):
+    """As :func:`_cv_plain` for the generalised fit with a motion prior.
+
+    A held-out offset is predicted by the modes plus the kriged prior motion (its
+    covariance with the training offsets), and its residual weighted by its noise.
+    """
+    prior_cov = gains.offset_covariance(prior)
+    noise = 1.0 / w**2
+    sq = np.zeros(len(columns))
+    for k in range(folds):
+        test = fold == k
+        tr = ~test
+        chol = np.linalg.cholesky(prior_cov[np.ix_(tr, tr)] + np.diag(noise[tr]))
+        cross = prior_cov[np.ix_(test, tr)]
+        lb = solve_triangular(chol, b[tr], lower=True, check_finite=False)
+        for i, cols in enumerate(columns):
+            la = solve_triangular(chol, a[np.ix_(tr, cols)], lower=True, check_finite=False)
+            coef = np.linalg.solve(la.T @ la + np.diag(precision[cols]), la.T @ lb)
+            resid = lb - la @ coef
+            alpha = solve_triangular(chol.T, resid, lower=False, check_finite=False)
+            r = (b[test] - a[np.ix_(test, cols)] @ coef - cross @ alpha) * w[test]
+            sq[i] += float(r @ r)
+    return list(sq)
