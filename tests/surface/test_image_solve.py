@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from surface_support import image_offsets, qtt_readings
 
 from dishsurf.errors import InputError
 from dishsurf.simulate.deformation import (
@@ -55,13 +56,7 @@ def qtt():
     tel = load_telescope("qtt")
     f = tel.focal_length_m
     radius = tel.optics.diameter_m / 2.0
-    table = tel.target_table
-    cams, xyz, target = [], [], []
-    for mounted in tel.cameras_mounted:
-        for t in mounted.targets:
-            cams.append(mounted.camera)
-            xyz.append(table.xyz_m[t])
-            target.append(t)
+    cams, xyz, target = qtt_readings(tel)
     paraboloid = combine(rigid_modes(focal_length_m=f), focal_mode(f))
     loads = load_modes(tel)
     basis = combine(paraboloid, loads, zernike_normal_modes(radius, 6, focal_length_m=f))
@@ -69,9 +64,9 @@ def qtt():
         "tel": tel,
         "f": f,
         "radius": radius,
-        "cams": tuple(cams),
-        "xyz": np.array(xyz),
-        "target": np.array(target),
+        "cams": cams,
+        "xyz": xyz,
+        "target": target,
         "paraboloid": paraboloid,
         "loads": loads,
         "basis": basis,
@@ -81,17 +76,7 @@ def qtt():
 
 def _offsets(q, field, *, rng=None, sigma=SIGMA_PX):
     """Nonlinear image offsets of every reading, plus noise when ``rng`` is given."""
-    xyz = q["xyz"]
-    d = field.displacement(xyz)
-    out = np.empty((len(xyz), 2))
-    groups = {}
-    for i, c in enumerate(q["cams"]):
-        groups.setdefault(id(c), (c, []))[1].append(i)
-    for cam, rows in groups.values():
-        out[rows] = cam.project(xyz[rows] + d[rows]) - cam.project(xyz[rows])
-    if rng is not None:
-        out = out + rng.normal(0.0, sigma, out.shape)
-    return out
+    return image_offsets(q["cams"], q["xyz"], field, rng=rng, sigma_px=sigma)
 
 
 def _readings(q, offsets):

@@ -8,6 +8,7 @@ paraboloid is removed from truth and solution alike.
 
 import numpy as np
 import pytest
+from surface_support import image_offsets, qtt_readings
 
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
@@ -42,12 +43,7 @@ SIGMA_PX = 0.01
 def qtt():
     tel = load_telescope("qtt")
     f = tel.focal_length_m
-    table = tel.target_table
-    cams, xyz = [], []
-    for mounted in tel.cameras_mounted:
-        for t in mounted.targets:
-            cams.append(mounted.camera)
-            xyz.append(table.xyz_m[t])
+    cams, xyz, _ = qtt_readings(tel)
     paraboloid = combine(rigid_modes(focal_length_m=f), focal_mode(f))
     radius = tel.optics.diameter_m / 2
     basis = combine(paraboloid, zernike_normal_modes(radius, 6, focal_length_m=f))
@@ -55,8 +51,8 @@ def qtt():
         "tel": tel,
         "f": f,
         "radius": radius,
-        "cams": tuple(cams),
-        "xyz": np.array(xyz),
+        "cams": cams,
+        "xyz": xyz,
         "paraboloid": paraboloid,
         "basis": basis,
         "actuators": tel.layout.actuators.xyz(f),
@@ -64,15 +60,8 @@ def qtt():
 
 
 def _readings(q, field, rng):
-    xyz = q["xyz"]
-    d = field.displacement(xyz)
-    out = np.empty((len(xyz), 2))
-    groups = {}
-    for i, c in enumerate(q["cams"]):
-        groups.setdefault(id(c), (c, []))[1].append(i)
-    for cam, rows in groups.values():
-        out[rows] = cam.project(xyz[rows] + d[rows]) - cam.project(xyz[rows])
-    return Readings(q["cams"], xyz, out + rng.normal(0.0, SIGMA_PX, out.shape), SIGMA_PX)
+    offsets = image_offsets(q["cams"], q["xyz"], field, rng=rng, sigma_px=SIGMA_PX)
+    return Readings(q["cams"], q["xyz"], offsets, SIGMA_PX)
 
 
 def _after_best_fit(q, values):
