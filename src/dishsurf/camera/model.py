@@ -87,6 +87,27 @@ def _points(value, name, ncols):
     return p
 
 
+def _cv_project(intr, cam_points, *, jacobian=False):
+    """OpenCV projection of camera-frame points (all in front), rvec = tvec = 0.
+
+    Returns uv (n, 2) and, when asked, d(u, v)/d(camera point) (n, 2, 3), else None.
+    """
+    n = cam_points.shape[0]
+    if n == 0:
+        return np.empty((0, 2)), np.empty((0, 2, 3))
+    dist = intr.dist_coeffs if intr.distortion else None
+    zero = np.zeros(3)
+    # The pose was applied in numpy already (its z is needed to mask points behind
+    # the camera), so OpenCV sees camera-frame points and the identity.
+    uv, jac = cv2.projectPoints(
+        np.ascontiguousarray(cam_points).reshape(n, 1, 3), zero, zero, intr.matrix, dist
+    )
+    uv = uv.reshape(n, 2)
+    if not jacobian:
+        return uv, None
+    return uv, jac[:, _DPDT].reshape(n, 2, 3)
+
+
 # --------------------------------------------------------------------------------------
 # Intrinsics
 # --------------------------------------------------------------------------------------
@@ -195,6 +216,45 @@ class Intrinsics:
     def has_distortion(self) -> bool:
         """True when any distortion coefficient is non-zero."""
         return any(k != 0.0 for k in self.distortion)
+
+    def project(self, points_cam_m, *, jacobian=False):
+        """Pixel coordinates of camera-frame points, lens distortion included.
+
+        Without the camera's pose: the drift model turns the camera frame itself
+        (:mod:`dishsurf.camera.drift`) and projects the turned points with this.
+
+        Parameters
+        ----------
+        points_cam_m : (N, 3) array_like
+            Points in the camera frame (x right, y down, z forward), m.
+        jacobian : bool, optional
+            Also return ``d(u, v) / d(point)``, OpenCV's analytic derivative.
+
+        Returns
+        -------
+        uv : (N, 2) ndarray
+            ``(u, v)``, px; NaN rows for points with z <= 0 or non-finite coordinates.
+        jac : (N, 2, 3) ndarray
+            Only when ``jacobian``: px/m, NaN where ``uv`` is.
+
+        Examples
+        --------
+        >>> intr = Intrinsics(focal_length_m=0.05, pixel_size_m=5e-6, width_px=1000, height_px=800)
+        >>> intr.project([[0.0, 0.0, 10.0], [1.0, 0.0, 10.0]]).tolist()
+        [[499.5, 399.5], [1499.5, 399.5]]
+        """
+        pc = _points(points_cam_m, "points_cam_m", 3)
+        n = pc.shape[0]
+        uv = np.full((n, 2), np.nan)
+        jac = np.full((n, 2, 3), np.nan) if jacobian else None
+        # NaN > 0 is False, so non-finite z is excluded without a warning.
+        ok = (pc[:, 2] > 0.0) & np.all(np.isfinite(pc), axis=1)
+        if ok.any():
+            uv_ok, jac_ok = _cv_project(self, pc[ok], jacobian=jacobian)
+            uv[ok] = uv_ok
+            if jacobian:
+                jac[ok] = jac_ok
+        return (uv, jac) if jacobian else uv
 
     @property
     def sensor_size_m(self) -> tuple[float, float]:
@@ -489,21 +549,7 @@ class Camera:
 
         Returns uv (n, 2) and, when asked, d(u, v)/d(camera point) (n, 2, 3).
         """
-        n = cam_points.shape[0]
-        if n == 0:
-            return np.empty((0, 2)), np.empty((0, 2, 3))
-        intr = self.intrinsics
-        dist = intr.dist_coeffs if intr.distortion else None
-        zero = np.zeros(3)
-        # The pose was applied in numpy already (its z is needed to mask points
-        # behind the camera), so OpenCV sees camera-frame points and the identity.
-        uv, jac = cv2.projectPoints(
-            np.ascontiguousarray(cam_points).reshape(n, 1, 3), zero, zero, intr.matrix, dist
-        )
-        uv = uv.reshape(n, 2)
-        if not jacobian:
-            return uv, None
-        return uv, jac[:, _DPDT].reshape(n, 2, 3)
+        return _cv_project(self.intrinsics, cam_points, jacobian=jacobian)
 
     # -- public --------------------------------------------------------------------
 

@@ -14,9 +14,6 @@ from rich.console import Console
 from rich.table import Table
 
 from dishsurf.cli.errors import friendly
-from dishsurf.io.fit_json import fit_summary
-from dishsurf.pointcloud import check_extent, drop_nonfinite, read_points
-from dishsurf.surface.fit import fit_paraboloid
 
 __all__ = ["fit_command", "fit_table"]
 
@@ -43,6 +40,8 @@ class Format(StrEnum):
 
 def fit_table(fit, *, title):
     """A short rich table of a fit for people: F, vertex, axis, RMS, efficiency."""
+    from dishsurf.io.fit_json import fit_summary
+
     s = fit_summary(fit)
     t = Table(title=title, show_header=False, box=None, pad_edge=False)
     t.add_column(style="bold")
@@ -127,6 +126,11 @@ def fit_command(
     ] = False,
 ):
     """Fit the best paraboloid to measured points and report how far the surface is from it."""
+    # Imported here, not with the command line: `dishsurf measure` needs none of them.
+    from dishsurf.io.fit_json import fit_summary
+    from dishsurf.pointcloud import check_extent, drop_nonfinite, read_points
+    from dishsurf.surface.fit import fit_paraboloid
+
     options = {}
     if fmt == Format.polar:
         options = {"angle_unit": angle_unit, "vertical": vertical}

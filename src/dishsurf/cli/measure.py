@@ -6,6 +6,7 @@ import json
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -14,17 +15,81 @@ import typer
 
 from dishsurf.cli.errors import friendly
 
-__all__ = ["measure_command", "write_measurement"]
+__all__ = ["measure_command", "measure_with_progress", "write_measurement"]
+
+# Share of the whole command done at the end of each step, for the progress bar: on a
+# qtt epoch the targets take about half of the time after the imports, the figure
+# about a fifth.
+_TARGETS_DONE, _SOLVED, _WRITTEN = 0.5, 0.8, 0.85
+# measure_epoch reports each stage when it ends, as a fraction of its own work in
+# which the targets (handed to it here) count 0.4: the rest is mapped onto
+# _TARGETS_DONE.._SOLVED, and the bar shows what comes next.
+_EPOCH_TARGETS_SHARE = 0.4
+_NEXT_STAGE = {"targets": "solving the surface", "surface": "solving the strokes"}
 
 
-def write_measurement(out, tel, m, *, plot=True):
-    """Write targets.csv, fit.json, actuators.csv, summary.json and measure.png."""
+def measure_with_progress(tel, reference, epoch, report, **options):
+    """Measure an epoch, reporting progress: the targets camera by camera, then the solve.
+
+    The targets are read first (:func:`dishsurf.photogrammetry.epoch.target_displacements`,
+    one report per camera) and handed to :func:`dishsurf.pipeline.measure_epoch`,
+    which reports its stages; its ``timings_s`` then count the targets as before.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description.
+    reference, epoch : dishsurf.io.epoch.Epoch
+        The two epochs.
+    report : callable
+        ``report(description, fraction)``, fraction of the whole ``dishsurf measure``
+        (0 to ``0.8`` here; :func:`write_measurement` goes on to 1).
+    **options
+        Passed to ``measure_epoch``.
+
+    Returns
+    -------
+    EpochMeasurement
+    """
+    from dishsurf.photogrammetry.epoch import target_displacements
+    from dishsurf.pipeline import measure_epoch
+
+    def camera(done, total):
+        report(f"measuring targets: camera {done} of {total}", _TARGETS_DONE * done / total)
+
+    def stage(name, fraction):
+        done = max(0.0, fraction - _EPOCH_TARGETS_SHARE) / (1.0 - _EPOCH_TARGETS_SHARE)
+        report(
+            _NEXT_STAGE.get(name, f"{name} done"), _TARGETS_DONE + (_SOLVED - _TARGETS_DONE) * done
+        )
+
+    report("measuring targets", 0.0)
+    t0 = time.perf_counter()
+    targets = target_displacements(tel, reference, epoch, progress=camera)
+    t_targets = time.perf_counter() - t0
+    report("solving the surface", _TARGETS_DONE)
+    m = measure_epoch(tel, reference, epoch, targets=targets, progress=stage, **options)
+    timings = dict(m.timings_s)
+    timings["targets_s"] = t_targets
+    timings["total_s"] = timings.get("total_s", 0.0) + t_targets
+    return replace(m, timings_s=timings)
+
+
+def write_measurement(out, tel, m, *, plot=True, progress=None, figure=None):
+    """Write targets.csv, fit.json, actuators.csv, summary.json and measure.png.
+
+    ``progress``, when given, is called as in :func:`measure_with_progress`;
+    ``figure``, a :class:`~dishsurf.plot.background.FigureProcess` of
+    ``plot_measurement`` started earlier, draws the figure.
+    """
     from dishsurf.actuators.corrections import write_stroke_csv
     from dishsurf.cli.targets import write_targets_csv
     from dishsurf.geometry.paraboloid import normals, sag
     from dishsurf.io.fit_json import fit_summary
     from dishsurf.surface.fit import fit_paraboloid
 
+    report = progress or (lambda description, fraction: None)
+    report("writing the tables", _SOLVED)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_targets_csv(out / "targets.csv", m.targets)
@@ -38,6 +103,7 @@ def write_measurement(out, tel, m, *, plot=True):
     (out / "fit.json").write_text(json.dumps(fit_summary(fit)) + "\n")
     (out / "summary.json").write_text(json.dumps(m.summary()) + "\n")
     if plot:
+        report("drawing the figure", _WRITTEN)
         from dishsurf.plot.measurement import plot_measurement
 
         tt = tel.target_table
@@ -48,7 +114,8 @@ def write_measurement(out, tel, m, *, plot=True):
                 i = tt.index(r.id)
                 dn[i], flagged[i] = r.dn_m * 1e3, False
         act = m.actuator_xyz_m
-        plot_measurement(
+        draw = plot_measurement if figure is None else figure.draw
+        draw(
             out / "measure.png",
             dish_radius_m=tel.optics.diameter_m / 2,
             hub_radius_m=tel.optics.hub_radius_m,
@@ -91,18 +158,50 @@ def measure_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ):
     """Measure an epoch against its reference and write the actuator strokes."""
+    from dishsurf.plot.background import FigureProcess
+
+    options = {
+        "telescope": telescope,
+        "zernike_order": zernike_order,
+        "free_focal": free_focal,
+        "reference_map": reference_map,
+        "actuators_now": actuators_now,
+        "as_json": as_json,
+    }
+    if no_plot:
+        _measure(reference_dir, epoch_dir, out, figure=None, **options)
+        return
+    # Started first: it loads matplotlib on the other core while this one measures
+    # (0.15-0.2 s off the command on the 2-core machine).
+    with FigureProcess("dishsurf.plot.measurement:plot_measurement") as figure:
+        _measure(reference_dir, epoch_dir, out, figure=figure, **options)
+
+
+def _measure(
+    reference_dir,
+    epoch_dir,
+    out,
+    *,
+    telescope,
+    zernike_order,
+    free_focal,
+    reference_map,
+    actuators_now,
+    figure,
+    as_json,
+):
+    """The body of ``dishsurf measure``; ``figure``: the FigureProcess, None for none."""
     from rich.console import Console
 
     from dishsurf.actuators.corrections import actuator_ids
+    from dishsurf.cli.progress import CommandProgress
     from dishsurf.io.actuator_maps import read_actuator_values
-    from dishsurf.io.epoch import read_epoch
-    from dishsurf.pipeline import measure_epoch
+    from dishsurf.io.epoch import read_epoch, read_epoch_meta
     from dishsurf.telescope import load_telescope
 
     t0 = time.perf_counter()
     console = Console(stderr=True, soft_wrap=True)
-    probe = read_epoch(epoch_dir)
-    tel = load_telescope(telescope or probe.meta["telescope"])
+    tel = load_telescope(telescope or read_epoch_meta(epoch_dir)["telescope"])
     reference = read_epoch(reference_dir, telescope=tel)
     epoch = read_epoch(epoch_dir, telescope=tel)
     ids = actuator_ids(tel.layout)
@@ -125,23 +224,23 @@ def measure_command(
         )
     if actuators_now is not None:
         now, _ = read_actuator_values(actuators_now, ids, column="position_mm")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        m = measure_epoch(
-            tel,
-            reference,
-            epoch,
-            zernike_order=zernike_order,
-            free_focal=free_focal,
-            reference_map=ref_map,
-            actuators_now_m=now,
-            progress=(lambda stage, frac: console.print(f"  {stage} done", style="dim"))
-            if sys.stderr.isatty()
-            else None,
-        )
+    # A bar on a terminal only: piped or redirected, stderr holds the warnings alone.
+    with CommandProgress(console, enabled=sys.stderr.isatty()) as bar:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            m = measure_with_progress(
+                tel,
+                reference,
+                epoch,
+                bar.update,
+                zernike_order=zernike_order,
+                free_focal=free_focal,
+                reference_map=ref_map,
+                actuators_now_m=now,
+            )
+        write_measurement(out, tel, m, plot=figure is not None, progress=bar.update, figure=figure)
     for w in caught:
         console.print(f"warning: {w.message}")
-    write_measurement(out, tel, m, plot=not no_plot)
     summary = m.summary()
     summary["timings_s"] = {**summary["timings_s"], "whole_s": time.perf_counter() - t0}
     if as_json:
@@ -179,5 +278,5 @@ def measure_command(
     c.print("timings: " + ", ".join(f"{k} {v:.2f}" for k, v in summary["timings_s"].items()))
     c.print(
         f"wrote {out}/targets.csv, fit.json, actuators.csv, summary.json"
-        + ("" if no_plot else ", measure.png")
+        + ("" if figure is None else ", measure.png")
     )

@@ -15,7 +15,6 @@ from dishsurf.cli.errors import friendly
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
 from dishsurf.io.epoch import read_epoch, write_epoch
-from dishsurf.simulate import frames as sim
 from dishsurf.telescope import PRESETS, load_telescope
 
 __all__ = ["app", "random_drift", "truth_document"]
@@ -139,6 +138,8 @@ def truth_document(tel, *, field, specs, drift, render, reference):
 
 
 def _frame_bytes(tel, plan_roi, roi, exposures):
+    from dishsurf.simulate import frames as sim
+
     total = 0
     for mc in tel.cameras_mounted:
         w, h = mc.spec.sensor_px
@@ -208,6 +209,9 @@ def epoch(
             "a reference epoch is the undeformed dish seen by undrifted cameras: drop "
             "--deformation, --drift-* and --reference-dir, or --reference"
         )
+    # The renderer (and scipy.stats under it) is imported by the command that needs
+    # it, not by every `dishsurf` command.
+    from dishsurf.simulate import frames as sim
     from dishsurf.simulate.deformation import parse_deformation
 
     deform_ss, drift_ss, noise_ss = np.random.SeedSequence(seed).spawn(3)

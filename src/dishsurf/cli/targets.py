@@ -99,15 +99,14 @@ def targets_command(
 ):
     """Measure every target of an epoch against the reference epoch."""
     from dishsurf.errors import InputError
-    from dishsurf.io.epoch import read_epoch
+    from dishsurf.io.epoch import read_epoch, read_epoch_meta
     from dishsurf.photogrammetry.epoch import target_displacements
     from dishsurf.telescope import load_telescope
 
     if method not in ("exact", "paper"):
         raise InputError(f"--method must be 'exact' or 'paper', got {method!r}")
     t0 = time.perf_counter()
-    probe = read_epoch(epoch_dir)
-    tel = load_telescope(telescope or probe.meta["telescope"])
+    tel = load_telescope(telescope or read_epoch_meta(epoch_dir)["telescope"])
     reference = read_epoch(reference_dir, telescope=tel)
     epoch = read_epoch(epoch_dir, telescope=tel)
     t1 = time.perf_counter()

@@ -47,6 +47,7 @@ __all__ = [
     "Epoch",
     "epoch_in_memory",
     "read_epoch",
+    "read_epoch_meta",
     "read_truth",
     "write_epoch",
 ]
@@ -423,6 +424,29 @@ def read_epoch(directory, *, telescope=None):
             if mc.id not in cameras:
                 failed[mc.id] = f"camera {mc.id}: not in {EPOCH_JSON}"
     return Epoch(d, meta, cameras, sources, failed)
+
+
+def read_epoch_meta(directory):
+    """An epoch directory's ``epoch.json``, validated, without opening any frames.
+
+    What a command needs to find the telescope before it reads the epoch with it.
+
+    Parameters
+    ----------
+    directory : str or Path
+        The epoch directory.
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    InputError
+        ``epoch.json`` missing or malformed.
+    """
+    meta, _ = _load_meta(Path(directory))
+    return meta
 
 
 def read_truth(directory):

@@ -49,8 +49,8 @@ import enum
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from dishsurf.errors import InputError
 from dishsurf.photogrammetry.frames import FrameSource, MissingWindow
@@ -103,10 +103,6 @@ _DEFAULT_MAX_ELONGATION = 2.0
 # Planes (window x exposure) processed together: ~1 M pixels of float64, so the
 # temporaries stay in the tens of MB however many windows are asked for.
 _CHUNK_PIXELS = 1 << 20
-
-# 8-connectivity inside each plane, none across planes of the stack.
-_STRUCTURE = np.zeros((3, 3, 3), dtype=bool)
-_STRUCTURE[1] = True
 
 
 class TargetFlag(enum.IntFlag):
@@ -361,9 +357,51 @@ def _ring_mask(h, w):
     return ring
 
 
-def _median_of_sorted(rows):
+# Rings of at least this many pixels have their medians found by partition, shorter
+# ones by sorting: numpy's vectorised sort wins on the ~240 values of a 32 px window's
+# ring, its partition (O(n), with a fixed cost per row) from ~500 values on (1.5 us
+# against 5 us per row of 560, 2.7 against 14 of 1100; measured on 10-row stacks).
+_PARTITION_FROM = 512
+
+
+def _row_medians(rows):
+    """Median of every row of ``rows`` (P, n), exactly as ``np.median(axis=1)``."""
     n = rows.shape[1]
-    return 0.5 * (rows[:, (n - 1) // 2] + rows[:, n // 2])
+    k = [(n - 1) // 2, n // 2]
+    if n >= _PARTITION_FROM:
+        part = np.partition(rows, k, axis=1)
+    else:
+        part = np.sort(rows, axis=1)
+    return 0.5 * (part[:, k[0]] + part[:, k[1]])
+
+
+def _label_planes(above):
+    """8-connected blobs of every plane of ``above`` (P, h, w), none across planes.
+
+    Returns ``(labels, n)``: labels (P, h + 1, w) int32 (the last row of each plane
+    blank), 0 outside the blobs, 1..n unique over the whole stack. OpenCV labels the
+    planes stacked into one image 5-6 times faster than ``scipy.ndimage.label``
+    labels the stack; the blank row below every plane keeps them apart. The blobs
+    are the same; their numbering is OpenCV's, which only an exact tie of two blobs'
+    distances from the centre would show (both then count, and the window is
+    CONTAMINATED either way).
+    """
+    p_count, h, w = above.shape
+    padded = np.zeros((p_count, h + 1, w), dtype=np.uint8)
+    padded[:, :h] = above
+    n, labels = cv2.connectedComponents(
+        padded.reshape(p_count * (h + 1), w), connectivity=8, ltype=cv2.CV_32S
+    )
+    return labels.reshape(p_count, h + 1, w), n - 1
+
+
+def _plane_sums(index, weights, p_count, n):
+    """Sums of ``weights`` (counts when None) into (P, n) bins by flat ``index``."""
+    return (
+        np.bincount(index, weights=weights, minlength=p_count * n)
+        .reshape(p_count, n)
+        .astype(np.float64, copy=False)
+    )
 
 
 def _measure_planes(planes, opts, *, subtract_threshold=True):
@@ -379,11 +417,9 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
     v_axis = np.arange(h, dtype=np.float64)
 
     # 1. Background and its noise from the ring.
-    # Medians from sorted rows: numpy's sort is vectorised, several times faster than
-    # the partition inside np.median on short rows.
-    ring_values = np.sort(data[:, ring], axis=1)
-    bg = _median_of_sorted(ring_values)
-    mad = _median_of_sorted(np.sort(np.abs(ring_values - bg[:, None]), axis=1))
+    ring_values = data.reshape(p_count, h * w)[:, np.flatnonzero(ring)]
+    bg = _row_medians(ring_values)
+    mad = _row_medians(np.abs(ring_values - bg[:, None]))
     bg_var = (_MAD_TO_SIGMA * mad) ** 2
     floor = _QUANTISATION_VAR_DN2
     if opts["read_noise_e"] is not None:
@@ -395,10 +431,11 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
     d = data - bg[:, None, None]
     thr = opts["threshold_sigma"] * bg_sigma
     above = d > thr[:, None, None]
-    labels, n_labels = ndimage.label(above, structure=_STRUCTURE)
-    # Per-blob sums over the labelled pixels only (a few % of all).
-    labelled = np.flatnonzero(labels)
-    lab = labels.ravel()[labelled] - 1
+    labels, n_labels = _label_planes(above)
+    # Per-blob sums over the labelled pixels only (a few % of all): every pixel above
+    # the threshold has a label.
+    labelled = np.flatnonzero(above)
+    lab = labels.ravel()[labelled + labelled // (h * w) * w] - 1  # skip the blank rows
     val = d.ravel()[labelled]
     area = np.bincount(lab, minlength=n_labels)
     blob_flux = np.bincount(lab, weights=val, minlength=n_labels)
@@ -439,15 +476,22 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
     # <= 0.001 px instead of 0.002-0.004 at 3000 DN peak, <= 0.004 instead of 0.007-0.02
     # at 500 DN, RMS equal or lower, and the propagated sigma right to a few % instead
     # of 10-40 % low.
-    mask = labels == main[:, None, None]  # all False where main == 0
-    # Every sum below is built from two arrays, the blob's I - background and its
-    # mask, since I - threshold = (I - bg) - thr on the blob: fewer passes over pixels.
-    dm = np.where(mask, d, 0.0)
-    dm_row, dm_col = dm.sum(axis=1), dm.sum(axis=2)  # (P, w) over v, (P, h) over u
-    m_row = mask.sum(axis=1, dtype=np.float64)
-    m_col = mask.sum(axis=2, dtype=np.float64)
-    dm_uv = (dm @ u_axis) @ v_axis
-    mask_uv = (mask @ u_axis) @ v_axis
+    # Every sum below is built from the target blob's pixels (a list, not a mask over
+    # the windows: they cover a few % of them), its I - background and its count,
+    # since I - threshold = (I - bg) - thr on the blob.
+    in_blob = lab == main[labelled // (h * w)] - 1  # never where main == 0
+    pix = labelled[in_blob]
+    pv = pix // (h * w)
+    in_plane = pix % (h * w)
+    iv, iu = np.divmod(in_plane, w)
+    d_blob = val[in_blob]
+    dm_row = _plane_sums(pv * w + iu, d_blob, p_count, w)  # (P, w): over v
+    dm_col = _plane_sums(pv * h + iv, d_blob, p_count, h)  # (P, h): over u
+    m_row = _plane_sums(pv * w + iu, None, p_count, w)
+    m_col = _plane_sums(pv * h + iv, None, p_count, h)
+    uv_pix = (iu * iv).astype(np.float64)
+    dm_uv = np.bincount(pv, weights=d_blob * uv_pix, minlength=p_count)
+    mask_uv = np.bincount(pv, weights=uv_pix, minlength=p_count)
     cut = thr if subtract_threshold else np.zeros_like(thr)
     w_row = dm_row - cut[:, None] * m_row
     w_col = dm_col - cut[:, None] * m_col
@@ -486,10 +530,14 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
         size = 4.0 * np.sqrt(np.sqrt(np.maximum(l1, 0.0) * l2))
         elongation = np.sqrt(l1 / l2)
 
-    # The blob's pixels are all above the threshold (> 0), the rest of dm is 0.
-    peak = dm.max(axis=(1, 2))
-    saturated = (mask & (data >= opts["saturation_dn"])).any(axis=(1, 2))
-    touches_ring = mask[:, ring].any(axis=1)
+    # The blob's pixels are all above the threshold (> 0): 0 for a plane without one.
+    peak = np.zeros(p_count)
+    if pix.size:  # pv is sorted: one maximum per run of a plane
+        starts = np.flatnonzero(np.r_[True, pv[1:] != pv[:-1]])
+        peak[pv[starts]] = np.maximum.reduceat(d_blob, starts)
+    hot = data.ravel()[pix] >= opts["saturation_dn"]
+    saturated = np.bincount(pv, weights=hot, minlength=p_count) > 0
+    touches_ring = np.bincount(pv, weights=ring.ravel()[in_plane], minlength=p_count) > 0
 
     # 5. Flags.
     missing = ~has_blob | (main_area < _MIN_BLOB_AREA_PX) | ~(flux_w > 0)

@@ -4,7 +4,8 @@ A camera turned by 1 arcsec reads as ~0.25 mm at the rim (DESIGN.md s4), so each
 epoch the three small rotations and the image scale of every camera
 (:class:`~dishsurf.camera.drift.CameraDrift`) are fitted to the image offsets of the
 reference targets in its view (which do not move), by Gauss-Newton on the full camera
-model, and their effect is subtracted from the offsets of the dish targets.
+model with its analytic Jacobian (:meth:`~dishsurf.camera.drift.CameraDrift.image_offsets`),
+and their effect is subtracted from the offsets of the dish targets.
 
 With all reference targets at one depth, a translation of the camera is not
 separable from a rotation; the model has none (a shift of the camera by ``t`` reads
@@ -21,8 +22,6 @@ import numpy as np
 from dishsurf.camera.drift import CameraDrift
 
 __all__ = ["DriftEstimate", "correct_offsets", "estimate_drift"]
-
-_STEP = (1e-7, 1e-7, 1e-7, 1e-7)  # rad, rad, rad, relative scale: finite-difference steps
 
 
 @dataclass(frozen=True)
@@ -48,9 +47,8 @@ class DriftEstimate:
     ok: bool
 
 
-def _offsets(camera, xyz, p):
-    drifted = CameraDrift(tuple(p[:3]), float(p[3])).apply(camera)
-    return drifted.project(xyz) - camera.project(xyz)
+def _drift(p):
+    return CameraDrift(tuple(float(v) for v in p[:3]), float(p[3]))
 
 
 def estimate_drift(camera, xyz_m, offsets_px, sigma_px, *, fit_scale=True, iterations=3):
@@ -85,17 +83,12 @@ def estimate_drift(camera, xyz_m, offsets_px, sigma_px, *, fit_scale=True, itera
     if len(xyz) * 2 < n_par:
         return DriftEstimate(CameraDrift(), np.full((4, 4), np.nan), np.nan, len(xyz), False)
     for _ in range(iterations):
-        base = _offsets(camera, xyz, p)
-        jac = np.empty((2 * len(xyz), n_par))
-        for k in range(n_par):
-            q = p.copy()
-            q[k] += _STEP[k]
-            jac[:, k] = ((_offsets(camera, xyz, q) - base) / _STEP[k]).ravel()
-        a = jac * w.ravel()[:, None]
+        base, jac = _drift(p).image_offsets(camera, xyz, jacobian=True)
+        a = jac[:, :, :n_par].reshape(-1, n_par) * w.ravel()[:, None]
         r = ((du - base) * w).ravel()
         step, *_ = np.linalg.lstsq(a, r, rcond=None)
         p[:n_par] += step
-    resid = du - _offsets(camera, xyz, p)
+    resid = du - _drift(p).image_offsets(camera, xyz)
     cov = np.full((4, 4), np.nan)
     cond = np.linalg.cond(a)
     if np.isfinite(cond) and cond < 1e12:
@@ -124,5 +117,5 @@ def correct_offsets(camera, drift, xyz_m, offsets_px):
     -------
     (K, 2) ndarray
     """
-    p = np.r_[np.asarray(drift.rotation_rad, dtype=float), drift.scale]
-    return np.asarray(offsets_px, dtype=float) - _offsets(camera, np.asarray(xyz_m, dtype=float), p)
+    xyz = np.asarray(xyz_m, dtype=float)
+    return np.asarray(offsets_px, dtype=float) - drift.image_offsets(camera, xyz)

@@ -283,7 +283,8 @@ def target_displacements(
         precise), rather than each exposure and then the mean of the good centroids
         (slower by the number of exposures, but it drops a single bad exposure).
     progress : callable, optional
-        Called with (done, total) after each camera.
+        Called with (done, total) after each camera, failed ones included: done
+        runs 1, 2, ... total.
     **options
         Passed to the centroiding (``threshold_sigma``, ``min_snr``, ...).
 
@@ -309,6 +310,8 @@ def target_displacements(
         reason = reference.failed.get(mc.id) or epoch.failed.get(mc.id)
         if reason:
             cams.append(CameraResult(mc.id, False, reason))
+            if progress is not None:
+                progress(n, total)
             continue
         r, c, off = _measure_camera(
             tel,

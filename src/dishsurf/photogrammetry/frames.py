@@ -23,6 +23,10 @@ from dishsurf.errors import InputError
 __all__ = ["ArrayFrames", "FrameSource", "MeanFrames", "MissingWindow", "RoiFrames", "TiffFrames"]
 
 
+# Exposures of 16-bit pixels whose sum a uint32 holds: 65537 * 65535 < 2**32.
+_MAX_EXACT_SUM = 65537
+
+
 class MissingWindow(LookupError):
     """The source holds no pixels for the window asked for (an ROI source)."""
 
@@ -197,4 +201,11 @@ class MeanFrames(FrameSource):
 
     def window(self, u0, v0, width, height):
         """See :meth:`FrameSource.window`: the exposures' mean, ``(1, h, w)`` float."""
-        return self.source.window(u0, v0, width, height).mean(axis=0, dtype=np.float64)[None]
+        pixels = self.source.window(u0, v0, width, height)
+        n = pixels.shape[0]
+        if pixels.dtype.kind == "u" and pixels.dtype.itemsize <= 2 and n <= _MAX_EXACT_SUM:
+            # Camera pixels: an integer sum, then one division. Equal to the float64
+            # mean bit for bit (every partial sum of either is an integer below
+            # 2**53) and about twice as fast: no conversion of every pixel to float.
+            return (pixels.sum(axis=0, dtype=np.uint32) / n)[None]
+        return pixels.mean(axis=0, dtype=np.float64)[None]

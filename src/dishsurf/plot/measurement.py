@@ -8,6 +8,7 @@ from dishsurf.errors import InputError
 
 __all__ = ["plot_measurement"]
 
+_FIGSIZE_IN = (16.0, 5.5)
 _DEVIATION_LABEL = "normal deviation (mm), + toward focus"
 _STROKE_LABEL = "actuator stroke (mm), + moves toward focus"
 
@@ -96,164 +97,188 @@ def plot_measurement(
     aflag = _values("actuator_flags", actuator_flags, len(axy), "actuator_xy_m", dtype=bool)
     summary_lines = [str(line) for line in summary_lines]
 
-    # matplotlib is imported here: it costs ~1 s and only figures need it.
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # matplotlib is imported here: it costs ~0.4 s and only figures need it. A bare
+    # Figure draws with Agg and leaves pyplot's global state (and its import) alone.
+    from matplotlib.figure import Figure
     from matplotlib.tri import Triangulation
 
-    fig, axes = plt.subplots(1, 3, figsize=(16.0, 5.5), layout="constrained")
-    try:
-        ax_t, ax_s, ax_a = axes
+    fig = Figure(figsize=_FIGSIZE_IN)
+    axes = [fig.add_axes(rect) for rect in _panel_rects()]
+    ax_t, ax_s, ax_a = axes
 
-        # (1) Target readings.
-        used = ~tflag & np.isfinite(tdn)
-        dn_limit = _symmetric_limit(tdn[used])
-        sc = ax_t.scatter(
-            txy[used, 0],
-            txy[used, 1],
-            c=np.clip(tdn[used], -dn_limit, dn_limit),
+    # (1) Target readings.
+    used = ~tflag & np.isfinite(tdn)
+    dn_limit = _symmetric_limit(tdn[used])
+    sc = ax_t.scatter(
+        txy[used, 0],
+        txy[used, 1],
+        c=np.clip(tdn[used], -dn_limit, dn_limit),
+        s=18,
+        cmap="RdBu_r",
+        vmin=-dn_limit,
+        vmax=dn_limit,
+        edgecolors="0.3",
+        linewidths=0.3,
+        zorder=3,
+    )
+    # Unflagged targets without a reading are drawn hollow: present, not used.
+    blank = ~tflag & ~np.isfinite(tdn)
+    if blank.any():
+        ax_t.scatter(
+            txy[blank, 0],
+            txy[blank, 1],
             s=18,
-            cmap="RdBu_r",
-            vmin=-dn_limit,
-            vmax=dn_limit,
-            edgecolors="0.3",
-            linewidths=0.3,
+            facecolors="none",
+            edgecolors="0.5",
+            linewidths=0.6,
             zorder=3,
+            label=f"no reading ({np.count_nonzero(blank)})",
         )
-        # Unflagged targets without a reading are drawn hollow: present, not used.
-        blank = ~tflag & ~np.isfinite(tdn)
-        if blank.any():
-            ax_t.scatter(
-                txy[blank, 0],
-                txy[blank, 1],
-                s=18,
-                facecolors="none",
-                edgecolors="0.5",
-                linewidths=0.6,
-                zorder=3,
-                label=f"no reading ({np.count_nonzero(blank)})",
-            )
-        if tflag.any():
-            ax_t.scatter(
-                txy[tflag, 0],
-                txy[tflag, 1],
-                marker="x",
-                s=30,
-                c="k",
-                linewidths=1.2,
-                zorder=4,
-                label=f"flagged ({np.count_nonzero(tflag)})",
-            )
-        _colorbar(fig, ax_t, sc, dn_limit, _DEVIATION_LABEL, extend=_extend(tdn[used], dn_limit))
-        ax_t.set_title(f"Target readings ({np.count_nonzero(used)} of {len(txy)} used)")
-        if summary_lines:
-            ax_t.text(
-                0.02,
-                0.98,
-                "\n".join(summary_lines),
-                transform=ax_t.transAxes,
-                va="top",
-                ha="left",
-                fontsize="small",
-                bbox={"boxstyle": "round,pad=0.4", "fc": "white", "ec": "0.6", "alpha": 0.9},
-                zorder=5,
-            )
-
-        # (2) Solved surface, filled over the annulus only.
-        good = np.isfinite(smm) & np.isfinite(sxy).all(axis=1)
-        s_limit = _symmetric_limit(smm[good])
-        s_extend = _extend(smm[good], s_limit)
-        levels = np.linspace(-s_limit, s_limit, 21)
-        filled = None
-        if np.count_nonzero(good) >= 3:
-            try:
-                tri = Triangulation(sxy[good, 0], sxy[good, 1])
-            except (ValueError, RuntimeError):  # collinear or duplicate points only
-                tri = None
-            if tri is not None and len(tri.triangles):
-                cx = tri.x[tri.triangles].mean(axis=1)
-                cy = tri.y[tri.triangles].mean(axis=1)
-                rc = np.hypot(cx, cy)
-                mask = (rc < hub) | (rc > rim)
-                if not mask.all():
-                    tri.set_mask(mask)
-                    # Unclipped, with extended end levels: beyond the scale is the end colour.
-                    filled = ax_s.tricontourf(
-                        tri, smm[good], levels=levels, cmap="RdBu_r", extend=s_extend
-                    )
-        if filled is None:  # too few points for a map: show the samples themselves
-            filled = ax_s.scatter(
-                sxy[good, 0],
-                sxy[good, 1],
-                c=np.clip(smm[good], -s_limit, s_limit),
-                s=10,
-                cmap="RdBu_r",
-                vmin=-s_limit,
-                vmax=s_limit,
-            )
-        ax_s.scatter(txy[:, 0], txy[:, 1], s=3, c="k", alpha=0.5, lw=0, zorder=3)
-        # A contour set carries its own extension; a scatter needs it told.
-        cbar_extend = {} if hasattr(filled, "levels") else {"extend": s_extend}
-        _colorbar(fig, ax_s, filled, s_limit, _DEVIATION_LABEL, **cbar_extend)
-        ax_s.set_title("Solved surface (relative to best-fit paraboloid)")
-
-        # (3) Actuator strokes.
-        known = np.isfinite(stroke)
-        a_limit = _symmetric_limit(stroke[known])
-        sa = ax_a.scatter(
-            axy[known, 0],
-            axy[known, 1],
-            c=np.clip(stroke[known], -a_limit, a_limit),
-            s=_marker_size(axy, rim),
-            cmap="RdBu_r",
-            vmin=-a_limit,
-            vmax=a_limit,
-            lw=0,
-            zorder=3,
+    if tflag.any():
+        ax_t.scatter(
+            txy[tflag, 0],
+            txy[tflag, 1],
+            marker="x",
+            s=30,
+            c="k",
+            linewidths=1.2,
+            zorder=4,
+            label=f"flagged ({np.count_nonzero(tflag)})",
         )
-        if aflag.any():
-            ax_a.scatter(
-                axy[aflag, 0],
-                axy[aflag, 1],
-                s=4 * _marker_size(axy, rim) + 12,
-                facecolors="none",
-                edgecolors="k",
-                linewidths=0.9,
-                zorder=4,
-                label=f"clipped / undetermined ({np.count_nonzero(aflag)})",
-            )
-        _colorbar(fig, ax_a, sa, a_limit, _STROKE_LABEL, extend=_extend(stroke[known], a_limit))
-        ax_a.set_title(f"Actuator strokes ({len(axy)} actuators)")
+    _colorbar(fig, ax_t, sc, dn_limit, _DEVIATION_LABEL, extend=_extend(tdn[used], dn_limit))
+    # Titles at a fixed height (y=1): nothing is drawn above the maps, and matplotlib's
+    # automatic placement measures every tick label of every axes to find that out.
+    ax_t.set_title(f"Target readings ({np.count_nonzero(used)} of {len(txy)} used)", y=1.0)
+    if summary_lines:
+        ax_t.text(
+            0.02,
+            0.98,
+            "\n".join(summary_lines),
+            transform=ax_t.transAxes,
+            va="top",
+            ha="left",
+            fontsize="small",
+            bbox={"boxstyle": "round,pad=0.4", "fc": "white", "ec": "0.6", "alpha": 0.9},
+            zorder=5,
+        )
 
-        phi = np.linspace(0, 2 * np.pi, 361)
-        pad = 1.06 * rim
-        for ax in axes:
-            for r in (hub, rim):
-                if r > 0:
-                    ax.plot(r * np.cos(phi), r * np.sin(phi), color="0.35", lw=0.8, zorder=2)
-            ax.set_aspect("equal")
-            ax.set_xlim(-pad, pad)
-            # A strip below the rim for the legend, so that it hides no data; equal
-            # aspect turns it into height the wide figure has to spare.
-            ax.set_ylim(-1.2 * rim, pad)
-            ax.set_xlabel("x dish (m)")
-            ax.set_ylabel("y dish (m)")
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(
-                    loc="lower right",
-                    fontsize="x-small",
-                    framealpha=0.9,
-                    borderpad=0.3,
-                    handletextpad=0.3,
+    # (2) Solved surface, filled over the annulus only.
+    good = np.isfinite(smm) & np.isfinite(sxy).all(axis=1)
+    s_limit = _symmetric_limit(smm[good])
+    s_extend = _extend(smm[good], s_limit)
+    levels = np.linspace(-s_limit, s_limit, 21)
+    filled = None
+    if np.count_nonzero(good) >= 3:
+        try:
+            tri = Triangulation(sxy[good, 0], sxy[good, 1])
+        except (ValueError, RuntimeError):  # collinear or duplicate points only
+            tri = None
+        if tri is not None and len(tri.triangles):
+            cx = tri.x[tri.triangles].mean(axis=1)
+            cy = tri.y[tri.triangles].mean(axis=1)
+            rc = np.hypot(cx, cy)
+            mask = (rc < hub) | (rc > rim)
+            if not mask.all():
+                tri.set_mask(mask)
+                # Unclipped, with extended end levels: beyond the scale is the end colour.
+                # Dense layers are rasterised in vector output (PDF, SVG): thousands of
+                # contour paths or markers, where the text and axes stay vectors.
+                filled = ax_s.tricontourf(
+                    tri, smm[good], levels=levels, cmap="RdBu_r", extend=s_extend
                 )
-        if title:
-            fig.suptitle(title)
-        fig.savefig(path, dpi=120)
-    finally:
-        plt.close(fig)
+                filled.set_rasterized(True)
+    if filled is None:  # too few points for a map: show the samples themselves
+        filled = ax_s.scatter(
+            sxy[good, 0],
+            sxy[good, 1],
+            c=np.clip(smm[good], -s_limit, s_limit),
+            s=10,
+            cmap="RdBu_r",
+            vmin=-s_limit,
+            vmax=s_limit,
+        )
+    ax_s.scatter(txy[:, 0], txy[:, 1], s=3, c="k", alpha=0.5, lw=0, zorder=3)
+    # A contour set carries its own extension; a scatter needs it told.
+    cbar_extend = {} if hasattr(filled, "levels") else {"extend": s_extend}
+    _colorbar(fig, ax_s, filled, s_limit, _DEVIATION_LABEL, **cbar_extend)
+    ax_s.set_title("Solved surface (relative to best-fit paraboloid)", y=1.0)
+
+    # (3) Actuator strokes.
+    known = np.isfinite(stroke)
+    a_limit = _symmetric_limit(stroke[known])
+    sa = ax_a.scatter(
+        axy[known, 0],
+        axy[known, 1],
+        c=np.clip(stroke[known], -a_limit, a_limit),
+        s=_marker_size(axy, rim),
+        cmap="RdBu_r",
+        vmin=-a_limit,
+        vmax=a_limit,
+        lw=0,
+        zorder=3,
+        rasterized=True,
+    )
+    if aflag.any():
+        ax_a.scatter(
+            axy[aflag, 0],
+            axy[aflag, 1],
+            s=4 * _marker_size(axy, rim) + 12,
+            facecolors="none",
+            edgecolors="k",
+            linewidths=0.9,
+            zorder=4,
+            label=f"clipped / undetermined ({np.count_nonzero(aflag)})",
+        )
+    _colorbar(fig, ax_a, sa, a_limit, _STROKE_LABEL, extend=_extend(stroke[known], a_limit))
+    ax_a.set_title(f"Actuator strokes ({len(axy)} actuators)", y=1.0)
+
+    phi = np.linspace(0, 2 * np.pi, 361)
+    pad = 1.06 * rim
+    for ax in axes:
+        for r in (hub, rim):
+            if r > 0:
+                ax.plot(r * np.cos(phi), r * np.sin(phi), color="0.35", lw=0.8, zorder=2)
+        ax.set_aspect("equal")
+        ax.set_xlim(-pad, pad)
+        # A strip below the rim for the legend, so that it hides no data; equal
+        # aspect turns it into height the wide figure has to spare.
+        ax.set_ylim(-1.2 * rim, pad)
+        ax.set_xlabel("x dish (m)")
+        ax.set_ylabel("y dish (m)")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(
+                loc="lower right",
+                fontsize="x-small",
+                framealpha=0.9,
+                borderpad=0.3,
+                handletextpad=0.3,
+            )
+    if title:
+        fig.suptitle(title)
+    fig.savefig(path, dpi=120)
     return path
+
+
+def _panel_rects():
+    """Figure-fraction rectangles of the three maps.
+
+    Fixed, not a layout engine's: constrained layout measured every label twice per
+    save and cost half the figure's time. Each column holds the y labels, the map
+    (square in data units: the equal aspect shrinks it inside its rectangle) and the
+    colour bar with its label to the right of it.
+    """
+    width, height = _FIGSIZE_IN
+    column = width / 3
+    left_in, map_in, bottom_in, top_in = 0.66, 3.4, 0.55, 0.75
+    return [
+        (
+            (k * column + left_in) / width,
+            bottom_in / height,
+            map_in / width,
+            (height - bottom_in - top_in) / height,
+        )
+        for k in range(3)
+    ]
 
 
 def _colorbar(fig, ax, mappable, limit, label, **kwargs):

@@ -76,7 +76,11 @@ Examples
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import sys
+import threading
+from collections import OrderedDict
 from dataclasses import KW_ONLY, dataclass
 from functools import cached_property
 
@@ -87,6 +91,7 @@ from dishsurf.geometry.paraboloid import normals, sag
 from dishsurf.simulate import deformation as _deformation
 from dishsurf.simulate.deformation import (
     ConstantPattern,
+    DeformationField,
     NormalField,
     RandomSmoothPattern,
     RigidMotion,
@@ -104,6 +109,7 @@ __all__ = [
     "STEEL_EXPANSION_PER_K",
     "FocalChange",
     "GravityLoad",
+    "RememberingField",
     "ThermalLoad",
     "WindLoad",
     "describe",
@@ -111,6 +117,7 @@ __all__ = [
     "from_description",
     "load_case",
     "perturbed",
+    "unit_gravity_modes",
 ]
 
 STEEL_EXPANSION_PER_K = 1.2e-5
@@ -181,18 +188,16 @@ def _mirrored_random(rng, parity, *, correlation_length_m, radius_m, hub_radius_
     The mirror image of ``cos(k . p + phi)`` is ``cos(Mk . p + phi)``, so averaging a
     draw with its mirror is again a random-feature pattern, with the mirrored
     wavevectors appended (and phases shifted by pi for the antisymmetric one).
+
+    The base modes are drawn as :meth:`RandomSmoothPattern.draw` draws them (``2 M``
+    normals, then ``M`` uniforms), without its normalisation, which only the
+    mirrored sum needs: that halves the cosines a gravity response costs to build.
     """
-    base = RandomSmoothPattern.draw(
-        rng,
-        correlation_length_m=correlation_length_m,
-        radius_m=radius_m,
-        n_modes=_RANDOM_MODES,
-        inner_radius_m=hub_radius_m,
-    )
-    k = base.wavevectors_per_m
+    base_k = rng.standard_normal((_RANDOM_MODES, 2)) / correlation_length_m
+    base_phases = rng.uniform(0.0, 2.0 * math.pi, _RANDOM_MODES)
     shift = 0.0 if parity > 0 else math.pi
-    wavevectors = np.concatenate([k, k * np.array([-1.0, 1.0])])
-    phases = np.concatenate([base.phases_rad, base.phases_rad + shift])
+    wavevectors = np.concatenate([base_k, base_k * np.array([-1.0, 1.0])])
+    phases = np.concatenate([base_phases, base_phases + shift])
     raw = RandomSmoothPattern(wavevectors, phases, 1.0, correlation_length_m)
     x, y = normalisation_sample(radius_m, inner_radius_m=hub_radius_m)
     return RandomSmoothPattern(
@@ -515,13 +520,143 @@ def field_rms_m(
     """
     pts = _aperture_points(focal_length_m, radius_m, hub_radius_m, n=n_points)
     if not best_fit:
-        return _rms(normal_component(field, pts, focal_length_m))
+        return _rms(_normal_part(field, pts, focal_length_m))
     from dishsurf.surface.fit import fit_paraboloid  # the fit is needed only here
 
     d = field.displacement(pts)
     if not np.any(d):  # nothing moved: a fit would only return rounding
         return 0.0
     return fit_paraboloid(pts + d, method="rigid").rms_normal_m
+
+
+def _normal_part(field, pts, focal_length_m):
+    """``normal_component`` of a field, its in-surface parts skipped.
+
+    A :class:`TangentialField` has no normal component by construction, and its
+    random patterns are most of what a gravity response costs to evaluate; the sum
+    differs from the full one by rounding only.
+    """
+    if isinstance(field, TangentialField):
+        return np.zeros(len(pts))
+    if isinstance(field, SumField):
+        total = np.zeros(len(pts))
+        for part in field.fields:
+            total = total + _normal_part(part, pts, focal_length_m)
+        return total
+    if isinstance(field, ScaledField):
+        return field.factor * _normal_part(field.field, pts, focal_length_m)
+    return normal_component(field, pts, focal_length_m)
+
+
+# Point sets a RememberingField keeps, and the largest it keeps (points): the panel
+# samples of a qtt measurement are 7680 points (17280 at 3 x 3 per panel); at most
+# ~8 MB per field.
+_REMEMBER_SETS = 8
+_REMEMBER_MAX_POINTS = 20_000
+
+
+@dataclass(frozen=True, eq=False)
+class RememberingField:
+    """A fixed field that keeps its displacement at the last few point sets asked for.
+
+    A measurement evaluates the same modes at the same points again and again: the
+    actuators, the panel samples and the targets, for the value and for its sigma,
+    every epoch. A gravity response costs about 600 cosines per point; looked up by
+    the exact bytes of the points, a repeated request returns the values computed
+    before, bit for bit (as a new array: callers may write to it).
+
+    Parameters
+    ----------
+    field : DeformationField
+        The field; it must not change (the patterns of this module do not).
+    """
+
+    field: object
+
+    def __post_init__(self):
+        if not isinstance(self.field, DeformationField):
+            raise InputError(
+                f"field must have a displacement(xyz_m) method, got {type(self.field)}"
+            )
+        object.__setattr__(self, "_memo", OrderedDict())
+        object.__setattr__(self, "_lock", threading.Lock())
+
+    def displacement(self, xyz_m):
+        """Displacement of surface points.
+
+        Parameters
+        ----------
+        xyz_m : (N, 3) array_like, m
+            Points on the design surface (dish frame).
+
+        Returns
+        -------
+        (N, 3) ndarray, m
+        """
+        pts = np.ascontiguousarray(xyz_m, dtype=float)
+        if pts.ndim != 2 or len(pts) > _REMEMBER_MAX_POINTS:
+            return self.field.displacement(pts)
+        key = (pts.shape, pts.tobytes())
+        with self._lock:
+            found = self._memo.get(key)
+            if found is not None:
+                self._memo.move_to_end(key)
+                return found.copy()
+        value = np.asarray(self.field.displacement(pts), dtype=float)
+        with self._lock:
+            self._memo[key] = value.copy()
+            while len(self._memo) > _REMEMBER_SETS:
+                self._memo.popitem(last=False)
+        return value
+
+
+@functools.lru_cache(maxsize=8)
+def unit_gravity_modes(gravity, *, n_points=_SAMPLE_POINTS):
+    """A gravity load's responses ``A`` and ``B``, each scaled to unit normal RMS.
+
+    The RMS is taken on the equal-area sample of ``n_points`` over the surface (hub
+    excluded); each mode keeps its in-surface and paraboloid parts and remembers its
+    values at recent point sets (:class:`RememberingField`). The modes are fixed by
+    the load, and building them costs some 30 million cosines (~0.5 s): they are
+    kept in memory per load and on disk (:mod:`dishsurf.io.cache`, as their exact
+    :func:`describe` documents) under a key of the load's parameters, ``n_points``,
+    the numpy version and the source of the modules that build them.
+
+    Parameters
+    ----------
+    gravity : GravityLoad
+        The load.
+    n_points : int
+        Points of the normalisation sample.
+
+    Returns
+    -------
+    (RememberingField, RememberingField)
+        Coefficient = normal RMS, m.
+    """
+    from dishsurf.geometry import paraboloid
+    from dishsurf.io.cache import cached_json, source_fingerprint
+
+    def build():
+        kw = {
+            "focal_length_m": gravity.focal_length_m,
+            "radius_m": gravity.radius_m,
+            "hub_radius_m": gravity.hub_radius_m,
+            "n_points": int(n_points),
+        }
+        return [
+            describe(ScaledField(comp, 1.0 / field_rms_m(comp, **kw)))
+            for comp in gravity.components
+        ]
+
+    inputs = {
+        "gravity": dataclasses.asdict(gravity),
+        "n_points": int(n_points),
+        "numpy": np.__version__,
+        "code": source_fingerprint(sys.modules[__name__], _deformation, paraboloid),
+    }
+    documents = cached_json("gravity-modes", inputs, build)
+    return tuple(RememberingField(from_description(d)) for d in documents)
 
 
 # --------------------------------------------------------------------------- thermal

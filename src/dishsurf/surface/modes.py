@@ -34,13 +34,10 @@ from dishsurf.simulate.deformation import (
     ConstantPattern,
     DeformationField,
     NormalField,
-    ScaledField,
     TangentialField,
     ZernikePattern,
-    normal_component,
-    normalisation_sample,
 )
-from dishsurf.simulate.loads import GravityLoad
+from dishsurf.simulate.loads import GravityLoad, unit_gravity_modes
 from dishsurf.validate import positive as _positive
 from dishsurf.validate import surface_points as _points
 
@@ -422,7 +419,9 @@ def load_modes(tel, *, seed=0):
     Built as :func:`dishsurf.simulate.loads.load_case` builds them (same optics,
     rigging elevation, hub, mirror convention and ``seed``), each scaled to unit normal
     RMS on the equal-area sample of the surface (hub excluded). They keep their
-    in-surface and paraboloid parts: a load mode is the whole 3-D response.
+    in-surface and paraboloid parts: a load mode is the whole 3-D response. Built
+    once per optics and seed (:func:`dishsurf.simulate.loads.unit_gravity_modes`),
+    and each remembers its values at the points it was last evaluated at.
 
     Parameters
     ----------
@@ -447,13 +446,8 @@ def load_modes(tel, *, seed=0):
         seed=seed,
         x_axis_raises_elevation=tel.frame.x_axis_raises_elevation,
     )
-    x, y = normalisation_sample(r, inner_radius_m=hub, n=_LOAD_SAMPLE)
-    pts = np.column_stack([x, y, (x * x + y * y) / (4.0 * f)])
-    fields = []
-    for comp in gravity.components:
-        rms = float(np.sqrt(np.mean(normal_component(comp, pts, f) ** 2)))
-        fields.append(ScaledField(comp, 1.0 / rms))
-    return ModalBasis(("gravity_A", "gravity_B"), tuple(fields), ("m", "m"), f)
+    fields = unit_gravity_modes(gravity, n_points=_LOAD_SAMPLE)
+    return ModalBasis(("gravity_A", "gravity_B"), fields, ("m", "m"), f)
 
 
 def combine(*bases):

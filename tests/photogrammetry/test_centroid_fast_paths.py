@@ -1,0 +1,83 @@
+"""The fast paths of the centroiding: exact medians, labels, integer exposure means."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from dishsurf.photogrammetry.centroid import (
+    _PARTITION_FROM,
+    _label_planes,
+    _row_medians,
+    measure_windows,
+)
+from dishsurf.photogrammetry.frames import ArrayFrames, MeanFrames
+
+
+@pytest.mark.parametrize("n", [7, 240, _PARTITION_FROM - 1, _PARTITION_FROM, 1104, 1105])
+def test_row_medians_equal_numpy_median_by_sort_and_by_partition(n):
+    rng = np.random.default_rng(n)
+    rows = np.round(rng.normal(1000.0, 30.0, (9, n)))  # DN: many equal values
+    assert np.array_equal(_row_medians(rows), np.median(rows, axis=1))
+
+
+def test_labels_keep_planes_apart_and_equal_scipy_blobs():
+    rng = np.random.default_rng(4)
+    above = rng.random((5, 23, 31)) < 0.3
+    # A blob on the last row of plane 0 and one on the first row of plane 1 stay two.
+    above[0, -1, 5:9] = True
+    above[1, 0, 5:9] = True
+    labels, n = _label_planes(above)
+    structure = np.zeros((3, 3, 3), dtype=bool)
+    structure[1] = True
+    ref, n_ref = ndimage.label(above, structure=structure)
+    assert n == n_ref
+    ours = labels[:, :-1]  # the blank row under each plane
+    assert not labels[:, -1].any()
+    # The same partition of the pixels: every scipy blob is exactly one of ours.
+    pairs = set(zip(ref[above].tolist(), ours[above].tolist(), strict=True))
+    assert len(pairs) == n_ref
+    assert np.array_equal(ours > 0, above)
+    assert ours[0, -1, 5] != ours[1, 0, 5]
+
+
+def test_mean_of_integer_exposures_is_the_float_mean_bit_for_bit():
+    rng = np.random.default_rng(7)
+    frames = rng.integers(0, 65536, (25, 40, 50), dtype=np.uint16)
+    mean = MeanFrames("C", ArrayFrames("C", frames)).window(3, 4, 30, 20)
+    expected = frames[:, 4:24, 3:33].mean(axis=0, dtype=np.float64)[None]
+    assert mean.dtype == np.float64 and mean.shape == (1, 20, 30)
+    assert np.array_equal(mean, expected)
+    # Float pixels take numpy's mean.
+    floats = frames.astype(np.float32) + 0.25
+    assert np.array_equal(
+        MeanFrames("C", ArrayFrames("C", floats)).window(0, 0, 50, 40),
+        floats.mean(axis=0, dtype=np.float64)[None],
+    )
+
+
+def _disc(h, w, u0, v0, radius, peak, background=100.0):
+    v, u = np.mgrid[0:h, 0:w]
+    return background + peak * ((u - u0) ** 2 + (v - v0) ** 2 <= radius**2)
+
+
+def test_blob_sums_give_the_centroid_of_a_disc_in_a_large_window():
+    # 120 px windows (a ring of 944 values: medians by partition), one with a second
+    # blob of ~15 % of the disc's flux farther out: the disc is the target, and the
+    # second blob flags its window.
+    planes = np.stack(
+        [
+            _disc(120, 120, 59.3, 61.7, 14, 3000.0),
+            _disc(120, 120, 40.0, 70.2, 9, 2000.0) + _disc(120, 120, 95, 20, 4, 1500.0) - 100,
+        ]
+    )
+    res = measure_windows(planes[:, None], saturation_dn=60000.0)
+    # Noise-free flat discs: every blob pixel has the same weight, so the centroid is
+    # the mean position of the disc's pixels.
+    v, u = np.mgrid[0:120, 0:120]
+    for k, (u0, v0, radius) in enumerate([(59.3, 61.7, 14), (40.0, 70.2, 9)]):
+        inside = (u - u0) ** 2 + (v - v0) ** 2 <= radius**2
+        assert res.u_px[k] == pytest.approx(u[inside].mean(), abs=1e-9)
+        assert res.v_px[k] == pytest.approx(v[inside].mean(), abs=1e-9)
+    assert res.flags[0] == 0 and res.flags[1] != 0  # CONTAMINATED by the second blob
+    assert res.peak_dn[0] == pytest.approx(3000.0)
+    assert res.size_px[0] == pytest.approx(2 * 14, rel=0.05)
