@@ -44,12 +44,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
-from dishsurf.camera.drift import ARCSEC, CameraDrift
 from dishsurf.io.epoch import read_epoch, write_epoch
 from dishsurf.pipeline import measure_epoch
-from dishsurf.simulate.deformation import RigidMotion, SumField
-from dishsurf.simulate.frames import render_epoch
-from dishsurf.simulate.loads import load_case, perturbed
+from dishsurf.simulate.scenarios import demo_truth, random_drift, render_pair
 from dishsurf.telescope import load_telescope
 from timing import median_time
 
@@ -63,25 +60,9 @@ GOALS_S = {
 def _simulate(tel, folder, exposures):
     """Write ``folder/ref`` and ``folder/epoch``: a reference and a deformed epoch."""
     rng = np.random.default_rng(1)
-    field = SumField(
-        (
-            perturbed(load_case(tel, elevation_deg=20.0), fraction=0.2, rng=rng),
-            RigidMotion(translation_m=(0.0, 0.3e-3, 1.0e-3), rotation_rad=(2 * ARCSEC, 0, 0)),
-        )
-    )
-    drift = {
-        mc.id: CameraDrift(tuple(rng.normal(0, 1.0, 3) * ARCSEC), float(rng.normal(0, 10e-6)))
-        for mc in tel.cameras_mounted
-    }
-    ref = render_epoch(tel, exposures=exposures, rng=rng)
-    ep = render_epoch(
-        tel,
-        displacement_m=field.displacement(tel.target_table.xyz_m),
-        drift=drift,
-        plan=ref.plan,
-        exposures=exposures,
-        rng=rng,
-    )
+    field = demo_truth(tel, elevation_deg=20.0, rng=rng, inplane_rms_m=0.0)
+    drift = random_drift(tel, rng)
+    ref, ep = render_pair(tel, field, exposures=exposures, rng=rng, drift=drift)
     for name, render, is_ref in (("ref", ref, True), ("epoch", ep, False)):
         write_epoch(
             folder / name,

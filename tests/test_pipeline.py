@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.interpolate import RBFInterpolator
 
-from dishsurf.cli.demo_measure import _simulate
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
 from dishsurf.pipeline import measure_epoch, truth_after_best_fit
+from dishsurf.simulate import scenarios
 from dishsurf.surface.modes import zernike_normal_modes
 from dishsurf.telescope import load_telescope
 
@@ -21,7 +21,7 @@ def qtt():
 def demo_epochs(qtt):
     # Gravity at 20 deg perturbed by up to 20 % (outside the load modes), in-surface
     # motion, a rigid shift of the dish relative to the hub, noise and drift.
-    return _simulate(qtt, elevation_deg=20.0, exposures=8, seed=1)
+    return scenarios.demo_epochs(qtt, elevation_deg=20.0, exposures=8, seed=1)
 
 
 @pytest.fixture(scope="module")

@@ -115,3 +115,59 @@ def test_reference_map_and_positions(epochs, tmp_path):
         "measure", epochs / "ref", epochs / "e1", "--out", tmp_path / "o2", "--reference-map", bad
     )
     assert code == 2 and "bad.csv row 2" in err
+
+
+def test_model_options(epochs, tmp_path):
+    ref, e1 = epochs / "ref", epochs / "e1"
+    code, stdout, err = run(
+        "measure", ref, e1, "--out", tmp_path / "a", "--no-plot", "--json", "--motion-prior", "none"
+    )
+    assert code == 0, err
+    assert json.loads(stdout)["motion_prior"] is None
+    code, stdout, err = run(
+        "measure",
+        ref,
+        e1,
+        "--out",
+        tmp_path / "b",
+        "--no-plot",
+        "--json",
+        "--motion-prior",
+        "0.01,2,0.02,3,0.005",
+        "--zernike-order",
+        "4",
+    )
+    assert code == 0, err
+    data = json.loads(stdout)
+    assert data["zernike_order"] == 4
+    assert data["motion_prior"] == pytest.approx(
+        {
+            "normal_rms_mm": 0.01,
+            "normal_length_m": 2.0,
+            "inplane_rms_mm": 0.02,
+            "inplane_length_m": 3.0,
+            "setting_rms_mm": 0.005,
+        }
+    )
+    code, stdout, err = run("measure", ref, e1, "--out", tmp_path / "c", "--no-plot")
+    assert code == 0, err
+    assert "model: load modes, Zernike to order 6; motion prior" in stdout
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "message"),
+    [
+        ("--motion-prior", "0.1,2", "--motion-prior '0.1,2': expected"),
+        ("--motion-prior", "lots", "--motion-prior 'lots': expected"),
+        ("--motion-prior", "-0.1,2,0.1,3", "normal_rms_m"),
+        ("--zernike-order", "six", "--zernike-order 'six': expected an integer"),
+        ("--zernike-order", "-1", "--zernike-order '-1'"),
+    ],
+)
+def test_model_options_refuse_bad_values(epochs, tmp_path, option, value, message):
+    code, _, err = run(
+        "measure", epochs / "ref", epochs / "e1", "--out", tmp_path / "x", option, value
+    )
+    assert code == 2
+    assert message in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1

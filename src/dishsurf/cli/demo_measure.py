@@ -22,50 +22,6 @@ from dishsurf.cli.errors import friendly
 __all__ = ["demo_measure"]
 
 
-def _simulate(tel, *, elevation_deg, exposures, seed):
-    from dishsurf.camera.drift import ARCSEC, CameraDrift
-    from dishsurf.io.epoch import epoch_in_memory
-    from dishsurf.simulate.deformation import RigidMotion, SumField, random_smooth_field
-    from dishsurf.simulate.frames import render_epoch
-    from dishsurf.simulate.loads import load_case, perturbed
-
-    rng = np.random.default_rng(seed)
-    r, f = tel.optics.diameter_m / 2, tel.focal_length_m
-    field = SumField(
-        (
-            perturbed(load_case(tel, elevation_deg=elevation_deg), fraction=0.2, rng=rng),
-            random_smooth_field(
-                rng,
-                rms_m=0.05e-3,
-                correlation_length_m=20,
-                radius_m=r,
-                focal_length_m=f,
-                components="tangential",
-            ),
-            RigidMotion(translation_m=(0.0, 0.3e-3, 1.0e-3), rotation_rad=(2 * ARCSEC, 0.0, 0.0)),
-        )
-    )
-    drift = {
-        mc.id: CameraDrift(tuple(rng.normal(0, 1.0, 3) * ARCSEC), float(rng.normal(0, 10e-6)))
-        for mc in tel.cameras_mounted
-    }
-    ref = render_epoch(tel, exposures=exposures, rng=rng)
-    ep = render_epoch(
-        tel,
-        displacement_m=field.displacement(tel.target_table.xyz_m),
-        drift=drift,
-        plan=ref.plan,
-        exposures=exposures,
-        rng=rng,
-    )
-    meta = {"elevation_deg": float(elevation_deg)}
-    return (
-        epoch_in_memory(tel.name, ref.frames, meta=meta),
-        epoch_in_memory(tel.name, ep.frames, meta=meta),
-        field,
-    )
-
-
 @friendly
 def demo_measure(
     elevation_deg: Annotated[float, typer.Option(help="Elevation of the deformed epoch.")] = 20.0,
@@ -84,15 +40,24 @@ def demo_measure(
         f"simulating two qtt epochs ({len(tel.cameras_mounted)} cameras, "
         f"{exposures} exposures, elevation {elevation_deg:g} deg) ..."
     )
-    reference, epoch, field = _simulate(
+    from dishsurf.simulate.scenarios import demo_epochs
+
+    reference, epoch, field = demo_epochs(
         tel, elevation_deg=elevation_deg, exposures=exposures, seed=seed
     )
     t_sim = time.perf_counter() - t0
     m = measure_epoch(tel, reference, epoch)
     tt = tel.target_table
     true_dn = np.einsum("ij,ij->i", field.displacement(tt.xyz_m), tt.normals)
-    rows = [r for r in m.targets.rows if r.ok]
-    err_t = np.array([r.dn_m - true_dn[tt.index(r.id)] for r in rows])
+    # Every reading the solve used, each read alone as a normal displacement (most
+    # are flagged "not-normal": the 3-D motion this route gets wrong).
+    rows = [
+        r
+        for r in m.targets.rows
+        if set(r.flags) <= {"not-normal", "inconsistent"} and np.isfinite(r.dn_m)
+    ]
+    true_rows = np.array([true_dn[tt.index(r.id)] for r in rows])
+    err_t = np.array([r.dn_m for r in rows]) - true_rows
     truth = truth_after_best_fit(tel, field.displacement)
     err_a = m.deviation_m - truth
     radius = np.hypot(m.actuator_xyz_m[:, 0], m.actuator_xyz_m[:, 1])
@@ -105,8 +70,8 @@ def demo_measure(
     for col in ("quantity", "truth", "measured", "error"):
         t.add_column(col, justify="right")
     t.add_row(
-        "target normal motion (per reading)",
-        f"{rms(true_dn):.4f}",
+        f"target normal motion, each of {len(rows)} readings alone",
+        f"{rms(true_rows):.4f}",
         f"{rms([r.dn_m for r in rows]):.4f}",
         f"{rms(err_t):.4f}",
     )
@@ -142,7 +107,8 @@ def demo_measure(
     )
     eff = m.efficiency_after
     console.print(
-        f"predicted after correction (panel model and measurement noise): half-path RMS "
+        f"predicted after correction (panel model, measurement noise and the motion prior): "
+        f"half-path RMS "
         f"{m.residual_half_path_rms_m * 1e3:.4f} mm; Ruze "
         + ", ".join(
             f"{e:.3f} at {w:g} mm"

@@ -135,6 +135,47 @@ def write_measurement(out, tel, m, *, plot=True, progress=None, figure=None):
         )
 
 
+def _zernike_order(text):
+    """``--zernike-order``: an integer >= 0 or "cv"."""
+    from dishsurf.errors import InputError
+
+    if text.strip().lower() == "cv":
+        return "cv"
+    try:
+        order = int(text)
+    except ValueError:
+        raise InputError(f"--zernike-order {text!r}: expected an integer >= 0 or 'cv'") from None
+    if order < 0:
+        raise InputError(f"--zernike-order {text!r}: expected an integer >= 0 or 'cv'")
+    return order
+
+
+def _motion_prior(text):
+    """``--motion-prior``: "default", "fit", "none" or the numbers of a MotionPrior."""
+    from dishsurf.errors import InputError
+
+    word = text.strip().lower()
+    if word in ("default", "fit"):
+        return word
+    if word == "none":
+        return None
+    from dishsurf.surface.random_motion import MotionPrior
+
+    expected = (
+        "expected 'default', 'fit', 'none' or NORMAL_MM,NORMAL_M,INPLANE_MM,INPLANE_M[,SETTING_MM]"
+    )
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise InputError(f"--motion-prior {text!r}: {expected}") from None
+    if len(values) not in (4, 5):
+        raise InputError(f"--motion-prior {text!r}: {expected}")
+    setting_mm = values[4] if len(values) == 5 else 0.0
+    return MotionPrior(
+        values[0] * 1e-3, values[1], values[2] * 1e-3, values[3], setting_rms_m=setting_mm * 1e-3
+    )
+
+
 @friendly
 def measure_command(
     reference_dir: Annotated[Path, typer.Argument(help="The reference epoch's folder.")],
@@ -143,7 +184,18 @@ def measure_command(
     telescope: Annotated[
         str | None, typer.Option("--telescope", "-t", help="Preset or file; default: the epoch's.")
     ] = None,
-    zernike_order: Annotated[int, typer.Option(help="Highest Zernike order of the model.")] = 6,
+    zernike_order: Annotated[
+        str,
+        typer.Option(help="Highest Zernike order of the model, or 'cv' (cross-validated)."),
+    ] = "6",
+    motion_prior: Annotated[
+        str,
+        typer.Option(
+            help="Motion beyond the modes: 'default', 'fit' (from this epoch), 'none', or "
+            "NORMAL_MM,NORMAL_M,INPLANE_MM,INPLANE_M[,SETTING_MM] (RMS and correlation "
+            "lengths)."
+        ),
+    ] = "default",
     free_focal: Annotated[
         bool, typer.Option("--free-focal", help="Remove the best-fit focal change too.")
     ] = False,
@@ -162,7 +214,8 @@ def measure_command(
 
     options = {
         "telescope": telescope,
-        "zernike_order": zernike_order,
+        "zernike_order": _zernike_order(zernike_order),
+        "motion_prior": _motion_prior(motion_prior),
         "free_focal": free_focal,
         "reference_map": reference_map,
         "actuators_now": actuators_now,
@@ -184,6 +237,7 @@ def _measure(
     *,
     telescope,
     zernike_order,
+    motion_prior,
     free_focal,
     reference_map,
     actuators_now,
@@ -234,6 +288,7 @@ def _measure(
                 epoch,
                 bar.update,
                 zernike_order=zernike_order,
+                motion_prior=motion_prior,
                 free_focal=free_focal,
                 reference_map=ref_map,
                 actuators_now_m=now,
@@ -254,6 +309,18 @@ def _measure(
     c.print(
         f"normal deviation after best fit: {summary['rms_normal_targets_mm']:.4f} mm RMS at "
         f"targets, {summary['rms_normal_actuators_mm']:.4f} mm at actuators"
+    )
+    mp = summary["motion_prior"]
+    c.print(
+        f"model: load modes, Zernike to order {summary['zernike_order']}; "
+        + (
+            "no motion prior"
+            if mp is None
+            else f"motion prior {mp['normal_rms_mm']:.3f} mm normal over "
+            f"{mp['normal_length_m']:.1f} m, {mp['inplane_rms_mm']:.3f} mm in-surface over "
+            f"{mp['inplane_length_m']:.1f} m"
+        )
+        + f"; reduced chi-square {summary['reduced_chi2']:.2f}"
     )
     px, py = summary["pointing_arcsec"]
     c.print(

@@ -82,7 +82,6 @@ _DEFAULT_FRACTIONS = (1 / 16, 1 / 8, 1 / 4, 1 / 2, 3 / 4, 1.0)
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 # Targets of a table (no rule) within this of one radius form one ring.
 _RING_TOLERANCE_M = 0.01
-_ARCSEC = np.pi / 180 / 3600
 
 
 # --------------------------------------------------------------------------------------
@@ -262,52 +261,14 @@ class SimulatedDraw:
     seed: tuple
 
 
-def _demo_truth(tel, *, elevation_deg, rng):
-    """The demo's deformation: perturbed gravity, in-surface motion, a rigid shift."""
-    from dishsurf.simulate.deformation import RigidMotion, SumField, random_smooth_field
-    from dishsurf.simulate.loads import load_case, perturbed
-
-    return SumField(
-        (
-            perturbed(load_case(tel, elevation_deg=elevation_deg), fraction=0.2, rng=rng),
-            random_smooth_field(
-                rng,
-                rms_m=0.05e-3,
-                correlation_length_m=20,
-                radius_m=tel.optics.diameter_m / 2,
-                focal_length_m=tel.focal_length_m,
-                components="tangential",
-            ),
-            RigidMotion(translation_m=(0.0, 0.3e-3, 1.0e-3), rotation_rad=(2 * _ARCSEC, 0.0, 0.0)),
-        )
-    )
-
-
 def _simulate_draw(tel, *, elevation_deg, exposures, seed):
-    from dishsurf.camera.drift import CameraDrift
-    from dishsurf.io.epoch import epoch_in_memory
     from dishsurf.photogrammetry.epoch import target_displacements
     from dishsurf.pipeline import truth_after_best_fit
-    from dishsurf.simulate.frames import render_epoch
+    from dishsurf.simulate.scenarios import demo_epochs
 
-    rng = np.random.default_rng(seed)
-    field = _demo_truth(tel, elevation_deg=elevation_deg, rng=rng)
-    drift = {
-        mc.id: CameraDrift(tuple(rng.normal(0, 1.0, 3) * _ARCSEC), float(rng.normal(0, 10e-6)))
-        for mc in tel.cameras_mounted
-    }
-    ref = render_epoch(tel, exposures=exposures, rng=rng)
-    ep = render_epoch(
-        tel,
-        displacement_m=field.displacement(tel.target_table.xyz_m),
-        drift=drift,
-        plan=ref.plan,
-        exposures=exposures,
-        rng=rng,
+    reference, epoch, field = demo_epochs(
+        tel, elevation_deg=elevation_deg, exposures=exposures, seed=seed
     )
-    meta = {"elevation_deg": float(elevation_deg)}
-    reference = epoch_in_memory(tel.name, ref.frames, meta=meta)
-    epoch = epoch_in_memory(tel.name, ep.frames, meta=meta)
     targets = target_displacements(tel, reference, epoch)
     truth = np.asarray(truth_after_best_fit(tel, field.displacement), dtype=float)
     truth.flags.writeable = False

@@ -251,9 +251,14 @@ class KrigedNormal:
 
     def mean(self, xy_m):
         """Predicted unmodelled normal motion at points, (N,) m."""
+        xy = np.asarray(xy_m, dtype=float)[:, :2]
         if self.prior.normal_rms_m == 0:
-            return np.zeros(len(xy_m))
-        return self.gains.normal_cross_covariance(self.prior, xy_m).T @ self.weights
+            return np.zeros(len(xy))
+        # c^T w with c = s^2 k(x, x_k) g_n: sum each reading's two axes first.
+        per_reading = (self.gains.normal * self.weights).reshape(-1, 2).sum(axis=1)
+        d2 = _squared_distances(xy, self.gains.xy_m)
+        k = np.exp(-d2 / (2 * self.prior.normal_length_m**2))
+        return self.prior.normal_rms_m**2 * (k @ per_reading)
 
     def variance(self, xy_m, trend_rows, coefficient_covariance, *, remove_rows=None):
         """Posterior variance of the normal motion at points (trend + kriged part), m^2.

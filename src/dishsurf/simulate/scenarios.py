@@ -1,0 +1,154 @@
+"""Ready-made simulated epochs: the demo's deformation, camera drift, a rendered pair.
+
+One place for the scenario that ``dishsurf demo``, the full-pipeline target-count
+study and the benchmarks render, so that their figures are of the same case.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dishsurf.camera.drift import ARCSEC, CameraDrift
+
+__all__ = ["demo_epochs", "demo_truth", "random_drift", "render_pair"]
+
+
+def demo_truth(tel, *, elevation_deg, rng, inplane_rms_m=0.05e-3):
+    """The demo's 3-D deformation of a telescope's dish.
+
+    Gravity at ``elevation_deg`` against the rigging elevation
+    (:func:`dishsurf.simulate.loads.load_case`) with every coefficient perturbed by up
+    to 20 % (so it lies outside the load modes), smooth random in-surface motion
+    (correlation length 20 m) and a rigid shift of the dish relative to the hub (1 mm
+    axial, 0.3 mm lateral, 2 arcsec).
+
+    Parameters
+    ----------
+    tel : Telescope
+        The description.
+    elevation_deg : float, deg
+        Elevation of the deformed epoch.
+    rng : numpy.random.Generator
+        Source of the perturbation and the random field.
+    inplane_rms_m : float, m
+        RMS of the in-surface motion (0 leaves it out).
+
+    Returns
+    -------
+    SumField
+    """
+    from dishsurf.simulate.deformation import RigidMotion, SumField, random_smooth_field
+    from dishsurf.simulate.loads import load_case, perturbed
+
+    parts = [perturbed(load_case(tel, elevation_deg=elevation_deg), fraction=0.2, rng=rng)]
+    if inplane_rms_m > 0:
+        parts.append(
+            random_smooth_field(
+                rng,
+                rms_m=inplane_rms_m,
+                correlation_length_m=20,
+                radius_m=tel.optics.diameter_m / 2,
+                focal_length_m=tel.focal_length_m,
+                components="tangential",
+            )
+        )
+    parts.append(
+        RigidMotion(translation_m=(0.0, 0.3e-3, 1.0e-3), rotation_rad=(2 * ARCSEC, 0.0, 0.0))
+    )
+    return SumField(tuple(parts))
+
+
+def random_drift(tel, rng, *, rotation_arcsec=1.0, scale=10e-6):
+    """A drift of every mounted camera: rotations and a scale change drawn normal.
+
+    Parameters
+    ----------
+    tel : Telescope
+        The description.
+    rng : numpy.random.Generator
+        Source of the drifts.
+    rotation_arcsec : float, arcsec
+        1-sigma of each of the three rotations.
+    scale : float
+        1-sigma of the scale change.
+
+    Returns
+    -------
+    dict
+        Mounted camera id -> :class:`~dishsurf.camera.drift.CameraDrift`.
+    """
+    return {
+        mc.id: CameraDrift(
+            tuple(rng.normal(0, rotation_arcsec, 3) * ARCSEC), float(rng.normal(0, scale))
+        )
+        for mc in tel.cameras_mounted
+    }
+
+
+def render_pair(tel, field, *, exposures, rng, drift=None):
+    """Render a reference epoch and one with the targets moved by ``field``.
+
+    Parameters
+    ----------
+    tel : Telescope
+        The description.
+    field : DeformationField
+        The deformation of the second epoch.
+    exposures : int
+        Exposures per epoch.
+    rng : numpy.random.Generator
+        Source of the noise.
+    drift : dict, optional
+        Camera drifts of the second epoch (:func:`random_drift`).
+
+    Returns
+    -------
+    tuple
+        The two :class:`~dishsurf.simulate.frames.EpochRender` results.
+    """
+    from dishsurf.simulate.frames import render_epoch
+
+    ref = render_epoch(tel, exposures=exposures, rng=rng)
+    ep = render_epoch(
+        tel,
+        displacement_m=field.displacement(tel.target_table.xyz_m),
+        drift=drift,
+        plan=ref.plan,
+        exposures=exposures,
+        rng=rng,
+    )
+    return ref, ep
+
+
+def demo_epochs(tel, *, elevation_deg, exposures, seed):
+    """The demo's reference and deformed epochs, in memory, and the true field.
+
+    Parameters
+    ----------
+    tel : Telescope
+        The description.
+    elevation_deg : float, deg
+        Elevation of the deformed epoch (recorded in both epochs' metadata).
+    exposures : int
+        Exposures per epoch.
+    seed : int or sequence of int
+        Seed of everything drawn.
+
+    Returns
+    -------
+    tuple
+        ``(reference, epoch, field)``: two :class:`~dishsurf.io.epoch.Epoch` and the
+        :func:`demo_truth` field.
+    """
+    from dishsurf.io.epoch import epoch_in_memory
+
+    rng = np.random.default_rng(seed)
+    field = demo_truth(tel, elevation_deg=elevation_deg, rng=rng)
+    drift = random_drift(tel, rng)
+    ref, ep = render_pair(tel, field, exposures=exposures, rng=rng, drift=drift)
+    meta = {"elevation_deg": float(elevation_deg)}
+    return (
+        epoch_in_memory(tel.name, ref.frames, meta=meta),
+        epoch_in_memory(tel.name, ep.frames, meta=meta),
+        field,
+    )
