@@ -158,6 +158,21 @@ def test_combine_rejects_duplicate_names_and_focal_mismatch():
 # ------------------------------------------------------------------------- solve
 
 
+def test_basis_normals_equal_the_normal_part_of_the_3d_fields(qtt):
+    # ModalBasis.normal goes field by field and skips in-surface parts; it must equal
+    # n . d of the full 3-D displacement, for load, Zernike, rigid and in-surface modes.
+    from dishsurf.geometry.paraboloid import normals
+    from dishsurf.surface.modes import zernike_tangential_modes
+
+    f = qtt["f"]
+    basis = combine(qtt["basis"], zernike_tangential_modes(qtt["radius"], 2, focal_length_m=f))
+    pts = qtt["actuators"][::7]
+    n = normals(pts[:, 0], pts[:, 1], f)
+    full = np.einsum("mnk,nk->mn", basis.displacements(pts), n)
+    np.testing.assert_allclose(basis.normal(pts), full, rtol=0, atol=1e-12 * np.abs(full).max())
+    assert np.abs(basis.normal(pts)[basis.index("T2,0r")]).max() < 1e-15
+
+
 def test_design_matrix_matches_jacobian_times_field(qtt):
     basis = qtt["basis"]
     a = design_matrix(qtt["cams"], qtt["xyz"], basis)

@@ -773,8 +773,26 @@ def normal_component(field, xyz_m, focal_length_m):
     [0.001]
     """
     _check_field(field)
-    pts = _points(xyz_m)
-    n = normals(pts[:, 0], pts[:, 1], _positive("focal_length_m", focal_length_m))
+    return _normal_of(field, _points(xyz_m), _positive("focal_length_m", focal_length_m))
+
+
+def _normal_of(field, pts, f):
+    # Sums and scalings are taken part by part so that in-surface fields, which have
+    # no normal component on the surface they are defined on, cost nothing: they are
+    # most of what a gravity response costs to evaluate.
+    if isinstance(field, TangentialField) and field.focal_length_m == f:
+        return np.zeros(len(pts))
+    if isinstance(field, SumField):
+        total = np.zeros(len(pts))
+        for part in field.fields:
+            total = total + _normal_of(part, pts, f)
+        return total
+    if isinstance(field, ScaledField):
+        return field.factor * _normal_of(field.field, pts, f)
+    own = getattr(field, "normal_component", None)
+    if callable(own):  # a field that knows its normal part (or remembers it)
+        return np.asarray(own(pts, f), dtype=float)
+    n = normals(pts[:, 0], pts[:, 1], f)
     return np.einsum("ij,ij->i", n, field.displacement(pts))
 
 

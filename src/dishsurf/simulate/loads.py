@@ -520,32 +520,13 @@ def field_rms_m(
     """
     pts = _aperture_points(focal_length_m, radius_m, hub_radius_m, n=n_points)
     if not best_fit:
-        return _rms(_normal_part(field, pts, focal_length_m))
+        return _rms(normal_component(field, pts, focal_length_m))
     from dishsurf.surface.fit import fit_paraboloid  # the fit is needed only here
 
     d = field.displacement(pts)
     if not np.any(d):  # nothing moved: a fit would only return rounding
         return 0.0
     return fit_paraboloid(pts + d, method="rigid").rms_normal_m
-
-
-def _normal_part(field, pts, focal_length_m):
-    """``normal_component`` of a field, its in-surface parts skipped.
-
-    A :class:`TangentialField` has no normal component by construction, and its
-    random patterns are most of what a gravity response costs to evaluate; the sum
-    differs from the full one by rounding only.
-    """
-    if isinstance(field, TangentialField):
-        return np.zeros(len(pts))
-    if isinstance(field, SumField):
-        total = np.zeros(len(pts))
-        for part in field.fields:
-            total = total + _normal_part(part, pts, focal_length_m)
-        return total
-    if isinstance(field, ScaledField):
-        return field.factor * _normal_part(field.field, pts, focal_length_m)
-    return normal_component(field, pts, focal_length_m)
 
 
 # Point sets a RememberingField keeps, and the largest it keeps (points): the panel
@@ -597,12 +578,36 @@ class RememberingField:
         if pts.ndim != 2 or len(pts) > _REMEMBER_MAX_POINTS:
             return self.field.displacement(pts)
         key = (pts.shape, pts.tobytes())
+        return self._remembered(key, lambda: self.field.displacement(pts))
+
+    def normal_component(self, xyz_m, focal_length_m):
+        """Normal component at surface points, remembered like the displacement.
+
+        Parameters
+        ----------
+        xyz_m : (N, 3) array_like, m
+            Points on the design surface (dish frame).
+        focal_length_m : float, m
+            Focal length of the design normals.
+
+        Returns
+        -------
+        (N,) ndarray, m
+        """
+        pts = np.ascontiguousarray(xyz_m, dtype=float)
+        f = float(focal_length_m)
+        if pts.ndim != 2 or len(pts) > _REMEMBER_MAX_POINTS:
+            return normal_component(self.field, pts, f)
+        key = ("normal", f, pts.shape, pts.tobytes())
+        return self._remembered(key, lambda: normal_component(self.field, pts, f))
+
+    def _remembered(self, key, compute):
         with self._lock:
             found = self._memo.get(key)
             if found is not None:
                 self._memo.move_to_end(key)
                 return found.copy()
-        value = np.asarray(self.field.displacement(pts), dtype=float)
+        value = np.asarray(compute(), dtype=float)
         with self._lock:
             self._memo[key] = value.copy()
             while len(self._memo) > _REMEMBER_SETS:

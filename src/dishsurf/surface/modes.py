@@ -29,13 +29,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from dishsurf.errors import InputError
-from dishsurf.geometry.paraboloid import normals
 from dishsurf.simulate.deformation import (
     ConstantPattern,
     DeformationField,
     NormalField,
     TangentialField,
     ZernikePattern,
+    normal_component,
 )
 from dishsurf.simulate.loads import GravityLoad, unit_gravity_modes
 from dishsurf.validate import positive as _positive
@@ -283,8 +283,13 @@ class ModalBasis:
         if f is None:
             raise InputError("normal components need focal_length_m (the basis has none)")
         pts = _points(xyz_m)
-        n = normals(pts[:, 0], pts[:, 1], _positive("focal_length_m", f))
-        return np.einsum("mnk,nk->mn", self.displacements(pts), n)
+        f = _positive("focal_length_m", f)
+        # Field by field: in-surface parts are skipped (normal_component), and the
+        # load modes remember their normals at the points they were asked for.
+        out = np.empty((len(self.fields), len(pts)))
+        for i, field in enumerate(self.fields):
+            out[i] = normal_component(field, pts, f)
+        return out
 
 
 def rigid_modes(*, focal_length_m=None):
