@@ -204,3 +204,75 @@ def test_solve_rejects_a_wrong_prior_type(qtt):
     readings = _readings(qtt, _field(qtt, rng, normal_mm=0, inplane_mm=0, length_m=1), rng)
     with pytest.raises(InputError, match="MotionPrior"):
         solve_image_space(readings, qtt["basis"], motion_prior=(0.1, 10.0))
+    # A prior of metres against sigmas of 1e-12 px: no factorisation in double precision.
+    with pytest.raises(InputError, match="not positive definite"):
+        solve_image_space(
+            readings, qtt["basis"], sigma_px=1e-12, motion_prior=MotionPrior(1.0, 1e3, 1.0, 1e3)
+        )
+
+
+def test_a_targets_readings_share_its_setting_error(qtt):
+    # Two cameras reading one target: their offsets share the target's setting error
+    # (by label, whatever rounding does to the distance of a point to itself).
+    xyz = qtt["xyz"]
+    _, inverse, counts = np.unique(xyz, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    twice = np.flatnonzero(inverse == np.flatnonzero(counts == 2)[0])
+    other = np.flatnonzero(counts[inverse] == 1)[:2]
+    idx = np.r_[twice, other]
+    assert np.array_equal(xyz[idx[0]], xyz[idx[1]])
+    cams = tuple(qtt["cams"][i] for i in idx)
+    jac = reading_jacobians(cams, xyz[idx])
+    gains = ReadingGains.from_jacobians(jac, xyz[idx], qtt["f"])
+    s = 0.03 * MM
+    cov = gains.offset_covariance(MotionPrior(0.0, 5.0, 0.0, 5.0, setting_rms_m=s))
+    g = gains.normal.reshape(-1, 2)
+    np.testing.assert_allclose(cov[0:2, 2:4], s**2 * np.outer(g[0], g[1]), rtol=1e-12)
+    np.testing.assert_allclose(cov[4:6, 4:6], s**2 * np.outer(g[2], g[2]), rtol=1e-12)
+    assert np.all(cov[0:4, 4:8] == 0.0) and np.all(cov[4:6, 6:8] == 0.0)
+
+
+def test_mean_and_variance_equal_the_dense_universal_kriging_formulas(qtt):
+    # The solve whitens, and the variance with the best fit removed goes through a few
+    # rows; here everything is written out densely and compared.
+    rng = np.random.default_rng(21)
+    keep = rng.choice(len(qtt["xyz"]), 80, replace=False)
+    cams = tuple(qtt["cams"][i] for i in keep)
+    xyz = qtt["xyz"][keep]
+    f = qtt["f"]
+    basis = combine(qtt["paraboloid"], zernike_normal_modes(qtt["radius"], 3, focal_length_m=f))
+    truth = _field(qtt, rng, normal_mm=0.1, inplane_mm=0.1, length_m=15.0)
+    offsets = image_offsets(cams, xyz, truth, rng=rng, sigma_px=SIGMA_PX)
+    prior = MotionPrior(0.08 * MM, 14.0, 0.1 * MM, 16.0, setting_rms_m=0.02 * MM)
+    sol = solve_image_space(Readings(cams, xyz, offsets, SIGMA_PX), basis, motion_prior=prior)
+
+    a = design_matrix(cams, xyz, basis)
+    b = offsets.reshape(-1)
+    gains = ReadingGains.from_jacobians(reading_jacobians(cams, xyz), xyz, f)
+    s = SIGMA_PX**2 * np.eye(len(b)) + gains.offset_covariance(prior)
+    s_inv = np.linalg.inv(s)
+    cov_beta = np.linalg.inv(a.T @ s_inv @ a)
+    beta = cov_beta @ a.T @ s_inv @ b
+    pts = qtt["actuators"][::40]
+    d2 = np.sum((pts[:, None, :2] - xyz[None, :, :2]) ** 2, axis=-1)
+    c = np.repeat(0.08**2 * MM**2 * np.exp(-d2 / (2 * 14.0**2)), 2, axis=1) * gains.normal
+    h = basis.normal(pts)
+    mean = h.T @ beta + c @ s_inv @ (b - a @ beta)
+    u = h - a.T @ s_inv @ c.T
+    dd = np.sum((pts[:, None, :2] - pts[None, :, :2]) ** 2, axis=-1)
+    k = 0.08**2 * MM**2 * np.exp(-dd / (2 * 14.0**2)) + (0.02 * MM) ** 2 * np.eye(len(pts))
+    post = k - c @ s_inv @ c.T + u.T @ cov_beta @ u
+    r = qtt["paraboloid"].normal(pts)
+    proj = np.eye(len(pts)) - np.linalg.pinv(r) @ r
+    removed = np.diag(proj @ post @ proj.T)
+
+    np.testing.assert_allclose(sol.normal(pts), mean, rtol=0, atol=1e-4 * np.abs(mean).max())
+    np.testing.assert_allclose(
+        sol.normal_sigma(pts) ** 2, np.diag(post), rtol=1e-4, atol=1e-6 * np.diag(post).max()
+    )
+    np.testing.assert_allclose(
+        sol.normal_sigma(pts, remove=qtt["paraboloid"]) ** 2,
+        removed,
+        rtol=1e-4,
+        atol=1e-6 * removed.max(),
+    )

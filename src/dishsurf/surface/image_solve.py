@@ -401,6 +401,17 @@ class ImageSolution:
         return np.sqrt(np.clip(var, 0.0, None))
 
 
+def _cholesky(total):
+    """Lower Cholesky factor of the offsets' total covariance, or a clear error."""
+    try:
+        return np.linalg.cholesky(total)
+    except np.linalg.LinAlgError:
+        raise InputError(
+            "the offsets' covariance (noise plus motion prior) is not positive definite: "
+            "the prior is too large against the offset sigmas for double precision"
+        ) from None
+
+
 def _weighted(readings, sigma_px):
     if not isinstance(readings, Readings):
         readings = Readings.from_rows(readings)
@@ -500,9 +511,11 @@ def solve_image_space(
             )
         if basis.focal_length_m is None:
             raise InputError("a motion prior needs a basis that knows its focal length")
-        gains = ReadingGains.from_jacobians(jac, readings.xyz_m, basis.focal_length_m)
+        gains = ReadingGains.from_jacobians(
+            jac, readings.xyz_m, basis.focal_length_m, readings.target
+        )
         total = np.diag(sig.reshape(-1) ** 2) + gains.offset_covariance(motion_prior)
-        chol = np.linalg.cholesky(total)
+        chol = _cholesky(total)
         # Whitened: the generalised problem becomes an ordinary one with unit weights.
         a = solve_triangular(chol, a, lower=True, check_finite=False)
         b = solve_triangular(chol, b, lower=True, check_finite=False)
@@ -651,7 +664,7 @@ def choose_zernike_order(
     if motion_prior is None:
         sq = _cv_plain(a, b, w, fold, folds, columns, precision, rcond)
     else:
-        gains = ReadingGains.from_jacobians(jac, readings.xyz_m, f)
+        gains = ReadingGains.from_jacobians(jac, readings.xyz_m, f, readings.target)
         sq = _cv_generalised(a, b, w, fold, folds, columns, precision, gains, motion_prior)
     cv = [math.sqrt(v / b.size) for v in sq]
     best = orders[int(np.argmin(cv))]
@@ -690,12 +703,20 @@ def _cv_generalised(a, b, w, fold, folds, columns, precision, gains, prior):
     for k in range(folds):
         test = fold == k
         tr = ~test
-        chol = np.linalg.cholesky(prior_cov[np.ix_(tr, tr)] + np.diag(noise[tr]))
+        chol = _cholesky(prior_cov[np.ix_(tr, tr)] + np.diag(noise[tr]))
         cross = prior_cov[np.ix_(test, tr)]
         lb = solve_triangular(chol, b[tr], lower=True, check_finite=False)
         for i, cols in enumerate(columns):
             la = solve_triangular(chol, a[np.ix_(tr, cols)], lower=True, check_finite=False)
-            coef = np.linalg.solve(la.T @ la + np.diag(precision[cols]), la.T @ lb)
+            # The same rank-aware solve as the plain path, prior rows appended.
+            p = precision[cols]
+            rows = np.diag(np.sqrt(p))[p > 0]
+            coef = _solve(
+                np.vstack([la, rows]),
+                np.concatenate([lb, np.zeros(len(rows))]),
+                np.ones(len(lb) + len(rows)),
+                _DEFAULT_RCOND,
+            )[0]
             resid = lb - la @ coef
             alpha = solve_triangular(chol.T, resid, lower=False, check_finite=False)
             r = (b[test] - a[np.ix_(test, cols)] @ coef - cross @ alpha) * w[test]

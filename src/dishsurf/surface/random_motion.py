@@ -33,13 +33,14 @@ from one epoch's offsets by restricted maximum likelihood (:func:`fit_motion_pri
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 from scipy.optimize import minimize
 
-from dishsurf.errors import InputError
+from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.geometry.paraboloid import normals
 from dishsurf.simulate.deformation import tangent_frame
 from dishsurf.validate import positive_float
@@ -147,25 +148,35 @@ class ReadingGains:
     normal, radial, azimuthal : (2K,) ndarray, px/m
         ``J_k n_k``, ``J_k e_r``, ``J_k e_phi`` flattened as the offsets are
         (u then v of each reading).
+    target : (K,) ndarray
+        Target label of each reading: readings of one target share its setting
+        error.
     """
 
     xy_m: np.ndarray
     normal: np.ndarray
     radial: np.ndarray
     azimuthal: np.ndarray
+    target: np.ndarray
 
     @classmethod
-    def from_jacobians(cls, jacobians, xyz_m, focal_length_m):
-        """Gains from each reading's projection Jacobian ``(K, 2, 3)`` at its target."""
+    def from_jacobians(cls, jacobians, xyz_m, focal_length_m, target=None):
+        """Gains from each reading's projection Jacobian ``(K, 2, 3)`` at its target.
+
+        ``target`` labels the readings' targets; by default readings at exactly the
+        same position share a label.
+        """
         xyz = np.asarray(xyz_m, dtype=float)
         x, y = xyz[:, 0], xyz[:, 1]
         n = normals(x, y, focal_length_m)
         e_r, e_phi = tangent_frame(x, y, focal_length_m)
+        if target is None:
+            target = np.unique(xyz, axis=0, return_inverse=True)[1].reshape(-1)
 
         def gain(e):
             return np.einsum("kab,kb->ka", jacobians, e).reshape(-1)
 
-        return cls(xyz[:, :2].copy(), gain(n), gain(e_r), gain(e_phi))
+        return cls(xyz[:, :2].copy(), gain(n), gain(e_r), gain(e_phi), np.asarray(target))
 
     def offset_covariance(self, prior):
         """Covariance of the readings' image offsets from the unmodelled motion, px^2.
@@ -189,8 +200,9 @@ class ReadingGains:
             tang = np.outer(self.radial, self.radial) + np.outer(self.azimuthal, self.azimuthal)
             out += 0.5 * prior.inplane_rms_m**2 * c * tang
         if prior.setting_rms_m > 0:
-            # Readings of one target (two cameras) share its setting error.
-            same = _expanded((d2 == 0.0).astype(float))
+            # Readings of one target (two cameras) share its setting error; by label,
+            # not by distance (rounding makes a point's distance to itself > 0).
+            same = _expanded((self.target[:, None] == self.target[None, :]).astype(float))
             out += prior.setting_rms_m**2 * same * np.outer(self.normal, self.normal)
         return out
 
@@ -289,23 +301,34 @@ class KrigedNormal:
         u = trend_rows - self.whitened_design.T @ lc
         cov_u = coefficient_covariance @ u
         var = self.prior.normal_rms_m**2 - np.sum(lc * lc, axis=0) + np.sum(u * cov_u, axis=0)
-        # Each point's own setting error is not predicted from the targets' (at a
-        # target it is partly seen; counting it whole is the conservative side).
-        var = var + self.prior.setting_rms_m**2
+        # Each point's own setting error (independent, covariance s^2 I) is not
+        # predicted from the targets' (at a target it is partly seen; counting it
+        # whole is the conservative side).
+        setting = np.full(len(xy), self.prior.setting_rms_m**2)
         if remove_rows is not None:
             # diag((I - P) S (I - P)) = diag S - 2 diag(P S) + diag(P S P), with
-            # P = B R and everything through the few rows R S (no N x N product).
+            # P = B R and everything through the few rows R S.
             r = np.asarray(remove_rows, dtype=float)
             b = np.linalg.pinv(r)  # (N, R)
-            d2 = _squared_distances(xy, xy)
-            k = self.prior.normal_rms_m**2 * np.exp(-d2 / (2 * self.prior.normal_length_m**2))
-            rs = r @ k - (r @ lc.T) @ lc + (r @ u.T) @ cov_u  # (R, N) = R S
+            rs = self._rows_times_kernel(r, xy) - (r @ lc.T) @ lc + (r @ u.T) @ cov_u
             var = var - 2.0 * np.sum(b.T * rs, axis=0) + np.einsum("nj,jk,nk->n", b, rs @ r.T, b)
-        return np.clip(var, 0.0, None)
+            # For s^2 I the same algebra gives s^2 (1 - diag P).
+            setting = setting * (1.0 - np.sum(b * r.T, axis=1))
+        return np.clip(var + setting, 0.0, None)
+
+    def _rows_times_kernel(self, rows, xy, chunk=2048):
+        """``rows @ (s_n^2 K(xy, xy))`` in column blocks (K is never held whole)."""
+        out = np.empty((rows.shape[0], len(xy)))
+        two_l2 = 2 * self.prior.normal_length_m**2
+        for start in range(0, len(xy), chunk):
+            cols = slice(start, start + chunk)
+            k = np.exp(-_squared_distances(xy, xy[cols]) / two_l2)
+            out[:, cols] = self.prior.normal_rms_m**2 * (rows @ k)
+        return out
 
 
 def fit_motion_prior(
-    design, offsets_px, sigma_px, gains, *, prior_rows=None, start, max_evaluations=120
+    design, offsets_px, sigma_px, gains, *, prior_rows=None, start, max_evaluations=300
 ):
     """Restricted maximum-likelihood estimate of a :class:`MotionPrior` from one epoch.
 
@@ -340,8 +363,17 @@ def fit_motion_prior(
     d2 = _squared_distances(gains.xy_m, gains.xy_m)
     nn = np.outer(gains.normal, gains.normal)
     tt = np.outer(gains.radial, gains.radial) + np.outer(gains.azimuthal, gains.azimuthal)
-    # The setting error is held at the starting value (it trades with the noise).
-    noise = noise + start.setting_rms_m**2 * gains.normal**2
+    # The setting error is held at the starting value (it trades with the noise), in
+    # the same form as the solve's covariance (shared by a target's readings).
+    fixed = np.diag(noise) + gains.offset_covariance(
+        MotionPrior(0.0, start.normal_length_m, 0.0, start.inplane_length_m, start.setting_rms_m)
+    )
+    # Lengths are kept between a tenth of the targets' spacing scale and the aperture:
+    # shorter fields are noise, longer ones are modes.
+    extent = float(np.max(np.hypot(gains.xy_m[:, 0], gains.xy_m[:, 1])))
+    spacing = extent * math.sqrt(math.pi / max(len(gains.xy_m), 1))
+    length_bounds = (math.log(0.5 * spacing), math.log(2.0 * extent))
+    rms_bounds = (math.log(1e-9), math.log(1e-2))
     floor = 1e-9 * start.normal_length_m  # keeps lengths positive in log space
 
     def unpack(x):
@@ -350,7 +382,7 @@ def fit_motion_prior(
 
     def nll(x):
         rn, ln, rt, lt = unpack(x)
-        s = np.diag(noise) + rn**2 * _expanded(np.exp(-d2 / (2 * ln**2))) * nn
+        s = fixed + rn**2 * _expanded(np.exp(-d2 / (2 * ln**2))) * nn
         s += 0.5 * rt**2 * _expanded(np.exp(-d2 / (2 * lt**2))) * tt
         try:
             c = cho_factor(s, lower=True, check_finite=False)
@@ -376,11 +408,21 @@ def fit_motion_prior(
             start.inplane_length_m,
         ]
     )
+    bounds = [rms_bounds, length_bounds, rms_bounds, length_bounds]
+    x0 = np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds])
     res = minimize(
         nll,
         x0,
         method="Nelder-Mead",
+        bounds=bounds,
         options={"maxfev": int(max_evaluations), "xatol": 0.03, "fatol": 0.1},
     )
+    if not res.success:
+        warnings.warn(
+            f"the motion prior's likelihood fit stopped before converging ({res.message}); "
+            "the estimate is the best point found",
+            DishsurfWarning,
+            stacklevel=2,
+        )
     rn, ln, rt, lt = unpack(res.x)
     return MotionPrior(float(rn), float(ln), float(rt), float(lt), start.setting_rms_m)
