@@ -6,7 +6,7 @@ from scipy.interpolate import RBFInterpolator
 
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
-from dishsurf.pipeline import measure_epoch, truth_after_best_fit
+from dishsurf.pipeline import USABLE_FLAGS, measure_epoch, truth_after_best_fit
 from dishsurf.simulate import scenarios
 from dishsurf.surface.modes import zernike_normal_modes
 from dishsurf.telescope import load_telescope
@@ -63,9 +63,7 @@ def test_per_target_normal_route_is_biased(qtt, demo_epochs, measured, capsys):
     # Every reading the image solve uses (most are flagged "not-normal": the 3-D
     # motion is what this route gets wrong), each converted alone to a normal value.
     rows = [
-        r
-        for r in measured.targets.rows
-        if set(r.flags) <= {"not-normal", "inconsistent"} and np.isfinite(r.dn_m)
+        r for r in measured.targets.rows if set(r.flags) <= USABLE_FLAGS and np.isfinite(r.dn_m)
     ]
     xyz = np.array([tt.xyz_m[tt.index(r.id)] for r in rows])
     dn = np.array([r.dn_m for r in rows])

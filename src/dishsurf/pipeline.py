@@ -52,11 +52,17 @@ from dishsurf.surface.modes import (
 )
 from dishsurf.surface.random_motion import MotionPrior, ReadingGains, fit_motion_prior
 
-__all__ = ["EpochMeasurement", "measure_epoch", "panel_sample_points", "truth_after_best_fit"]
+__all__ = [
+    "USABLE_FLAGS",
+    "EpochMeasurement",
+    "measure_epoch",
+    "panel_sample_points",
+    "truth_after_best_fit",
+]
 
 # Readings with only these flags still carry good image offsets: motion off the normal
 # (and two normal readings that therefore disagree) is what the image solve models.
-_USABLE_FLAGS = {"not-normal", "inconsistent"}
+USABLE_FLAGS = frozenset({"not-normal", "inconsistent"})
 _PARABOLOID = ("tx", "ty", "tz", "rx", "ry")
 ARCSEC = np.pi / 180 / 3600
 WAVELENGTHS_M = (3e-3, 7e-3, 13e-3)
@@ -232,7 +238,7 @@ def _readings(tel, result, use_targets=None):
     tt = tel.target_table
     keep = None if use_targets is None else set(use_targets)
     rows = [
-        r for r in result.rows if set(r.flags) <= _USABLE_FLAGS and (keep is None or r.id in keep)
+        r for r in result.rows if set(r.flags) <= USABLE_FLAGS and (keep is None or r.id in keep)
     ]
     if not rows:
         raise InputError("no usable target readings in this epoch: nothing to solve")
@@ -242,7 +248,7 @@ def _readings(tel, result, use_targets=None):
         np.array([r.offset_px for r in rows]),
         np.array([r.sigma_px for r in rows]),
         np.array([tt.index(r.id) for r in rows]),
-    ), sum(not set(r.flags) <= _USABLE_FLAGS for r in result.rows)
+    ), sum(not set(r.flags) <= USABLE_FLAGS for r in result.rows)
 
 
 def _without_actuator_motion(tel, readings, now, axes):

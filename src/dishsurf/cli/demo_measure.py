@@ -30,7 +30,7 @@ def demo_measure(
     out: Annotated[str | None, typer.Option(help="Also write the results here.")] = None,
 ):
     """Simulate a reference and a deformed QTT epoch, measure, and compare with the truth."""
-    from dishsurf.pipeline import measure_epoch, truth_after_best_fit
+    from dishsurf.pipeline import USABLE_FLAGS, measure_epoch, truth_after_best_fit
     from dishsurf.telescope import load_telescope
 
     console = Console(width=max(Console().width, 100))
@@ -51,11 +51,7 @@ def demo_measure(
     true_dn = np.einsum("ij,ij->i", field.displacement(tt.xyz_m), tt.normals)
     # Every reading the solve used, each read alone as a normal displacement (most
     # are flagged "not-normal": the 3-D motion this route gets wrong).
-    rows = [
-        r
-        for r in m.targets.rows
-        if set(r.flags) <= {"not-normal", "inconsistent"} and np.isfinite(r.dn_m)
-    ]
+    rows = [r for r in m.targets.rows if set(r.flags) <= USABLE_FLAGS and np.isfinite(r.dn_m)]
     true_rows = np.array([true_dn[tt.index(r.id)] for r in rows])
     err_t = np.array([r.dn_m for r in rows]) - true_rows
     truth = truth_after_best_fit(tel, field.displacement)

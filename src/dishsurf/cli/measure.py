@@ -104,15 +104,22 @@ def write_measurement(out, tel, m, *, plot=True, progress=None, figure=None):
     (out / "summary.json").write_text(json.dumps(m.summary()) + "\n")
     if plot:
         report("drawing the figure", _WRITTEN)
+        from dishsurf.pipeline import USABLE_FLAGS
         from dishsurf.plot.measurement import plot_measurement
 
         tt = tel.target_table
-        dn = np.full(len(tt), np.nan)
-        flagged = np.ones(len(tt), dtype=bool)
+        # A target is shown as used when the solve used one of its readings (those
+        # flagged only "not-normal" or "inconsistent" are used: the image solve models
+        # the 3-D motion behind those flags); its colour is its readings' mean normal
+        # value, each read alone.
+        sums, counts = np.zeros(len(tt)), np.zeros(len(tt))
         for r in m.targets.rows:
-            if r.ok:
+            if set(r.flags) <= USABLE_FLAGS and np.isfinite(r.dn_m):
                 i = tt.index(r.id)
-                dn[i], flagged[i] = r.dn_m * 1e3, False
+                sums[i] += r.dn_m * 1e3
+                counts[i] += 1
+        flagged = counts == 0
+        dn = np.where(flagged, np.nan, sums / np.maximum(counts, 1))
         act = m.actuator_xyz_m
         draw = plot_measurement if figure is None else figure.draw
         draw(
