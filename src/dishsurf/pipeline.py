@@ -195,9 +195,9 @@ def _motion_prior(tel, choice, readings, basis, priors):
     if choice is None or isinstance(choice, MotionPrior):
         return choice
     default = MotionPrior.for_aperture(tel.optics.diameter_m / 2)
-    if isinstance(choice, str) and choice == "default":
+    if choice == "default":
         return default
-    if isinstance(choice, str) and choice == "fit":
+    if choice == "fit":
         jac = reading_jacobians(readings.cameras, readings.xyz_m)
         gains = ReadingGains.from_jacobians(
             jac, readings.xyz_m, tel.focal_length_m, readings.target
@@ -236,9 +236,10 @@ def _order_by_cross_validation(tel, readings, choice, tangential_order, prior_mm
 
 def _readings(tel, result, use_targets=None):
     tt = tel.target_table
-    keep = None if use_targets is None else set(use_targets)
     rows = [
-        r for r in result.rows if set(r.flags) <= USABLE_FLAGS and (keep is None or r.id in keep)
+        r
+        for r in result.rows
+        if set(r.flags) <= USABLE_FLAGS and (use_targets is None or r.id in use_targets)
     ]
     if not rows:
         raise InputError("no usable target readings in this epoch: nothing to solve")

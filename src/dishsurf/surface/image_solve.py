@@ -671,13 +671,17 @@ def choose_zernike_order(
     return OrderChoice(best, orders, tuple(cv), tuple(int(c.size) for c in columns))
 
 
+def _prior_rows(precision):
+    """Pseudo-observation rows of the zero-mean priors (weight 1), one per priored mode."""
+    return np.diag(np.sqrt(precision))[precision > 0]
+
+
 def _cv_plain(a, b, w, fold, folds, columns, precision, rcond):
     """Sum of squared weighted held-out residuals of the weighted fit, per basis."""
     out = []
     for cols in columns:
         sub = a[:, cols]
-        p = precision[cols]
-        rows = np.diag(np.sqrt(p))[p > 0]
+        rows = _prior_rows(precision[cols])
         sq = 0.0
         for k in range(folds):
             test = fold == k
@@ -709,8 +713,7 @@ def _cv_generalised(a, b, w, fold, folds, columns, precision, gains, prior):
         for i, cols in enumerate(columns):
             la = solve_triangular(chol, a[np.ix_(tr, cols)], lower=True, check_finite=False)
             # The same rank-aware solve as the plain path, prior rows appended.
-            p = precision[cols]
-            rows = np.diag(np.sqrt(p))[p > 0]
+            rows = _prior_rows(precision[cols])
             coef = _solve(
                 np.vstack([la, rows]),
                 np.concatenate([lb, np.zeros(len(rows))]),

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 from scipy.optimize import minimize
+from scipy.spatial.distance import cdist
 
 from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.geometry.paraboloid import normals
@@ -226,9 +227,7 @@ class ReadingGains:
 
 
 def _squared_distances(a, b):
-    return (np.sum(a * a, axis=1)[:, None] + np.sum(b * b, axis=1)[None, :] - 2.0 * a @ b.T).clip(
-        0.0
-    )
+    return cdist(a, b, "sqeuclidean")
 
 
 def _expanded(c):
@@ -360,30 +359,22 @@ def fit_motion_prior(
     b = np.asarray(offsets_px, dtype=float)
     noise = np.asarray(sigma_px, dtype=float) ** 2
     p = np.zeros(design.shape[1]) if prior_rows is None else np.asarray(prior_rows, float)
-    d2 = _squared_distances(gains.xy_m, gains.xy_m)
-    nn = np.outer(gains.normal, gains.normal)
-    tt = np.outer(gains.radial, gains.radial) + np.outer(gains.azimuthal, gains.azimuthal)
     # The setting error is held at the starting value (it trades with the noise), in
     # the same form as the solve's covariance (shared by a target's readings).
     fixed = np.diag(noise) + gains.offset_covariance(
         MotionPrior(0.0, start.normal_length_m, 0.0, start.inplane_length_m, start.setting_rms_m)
     )
-    # Lengths are kept between a tenth of the targets' spacing scale and the aperture:
-    # shorter fields are noise, longer ones are modes.
+    # Lengths are kept between half the targets' mean spacing and twice the aperture
+    # radius: shorter fields are noise, longer ones are modes.
     extent = float(np.max(np.hypot(gains.xy_m[:, 0], gains.xy_m[:, 1])))
     spacing = extent * math.sqrt(math.pi / max(len(gains.xy_m), 1))
     length_bounds = (math.log(0.5 * spacing), math.log(2.0 * extent))
     rms_bounds = (math.log(1e-9), math.log(1e-2))
-    floor = 1e-9 * start.normal_length_m  # keeps lengths positive in log space
-
-    def unpack(x):
-        rn, ln, rt, lt = np.exp(x)
-        return rn, ln + floor, rt, lt + floor
+    bounds = [rms_bounds, length_bounds, rms_bounds, length_bounds]
 
     def nll(x):
-        rn, ln, rt, lt = unpack(x)
-        s = fixed + rn**2 * _expanded(np.exp(-d2 / (2 * ln**2))) * nn
-        s += 0.5 * rt**2 * _expanded(np.exp(-d2 / (2 * lt**2))) * tt
+        rn, ln, rt, lt = np.exp(x)
+        s = fixed + gains.offset_covariance(MotionPrior(rn, ln, rt, lt))
         try:
             c = cho_factor(s, lower=True, check_finite=False)
         except np.linalg.LinAlgError:
@@ -400,16 +391,14 @@ def fit_motion_prior(
         logdet = 2 * np.sum(np.log(np.diag(c[0]))) + 2 * np.sum(np.log(np.diag(cn[0])))
         return 0.5 * (quad + logdet)
 
-    x0 = np.log(
-        [
-            max(start.normal_rms_m, 1e-7),
-            start.normal_length_m,
-            max(start.inplane_rms_m, 1e-7),
-            start.inplane_length_m,
-        ]
-    )
-    bounds = [rms_bounds, length_bounds, rms_bounds, length_bounds]
-    x0 = np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds])
+    start_values = [
+        start.normal_rms_m,
+        start.normal_length_m,
+        start.inplane_rms_m,
+        start.inplane_length_m,
+    ]
+    low, high = zip(*bounds, strict=True)
+    x0 = np.clip(np.log(np.maximum(start_values, 1e-9)), low, high)
     res = minimize(
         nll,
         x0,
@@ -424,5 +413,5 @@ def fit_motion_prior(
             DishsurfWarning,
             stacklevel=2,
         )
-    rn, ln, rt, lt = unpack(res.x)
+    rn, ln, rt, lt = np.exp(res.x)
     return MotionPrior(float(rn), float(ln), float(rt), float(lt), start.setting_rms_m)
