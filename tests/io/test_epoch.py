@@ -6,11 +6,17 @@ import numpy as np
 import pytest
 
 from dishsurf.errors import InputError
-from dishsurf.io.epoch import EPOCH_FORMAT, read_epoch, read_truth, write_epoch
+from dishsurf.io.epoch import EPOCH_FORMAT, content_id, read_epoch, read_truth, write_epoch
 from dishsurf.photogrammetry.frames import RoiFrames, TiffFrames
 from dishsurf.telescope import load_telescope
 
 META = {"elevation_deg": 45.0, "reference": True, "seed": 7, "temperature_c": 12.5}
+
+
+def _reseal(path, doc):
+    """Write an edited epoch.json with its content id made to match again."""
+    doc["content_id"] = content_id(doc)
+    path.write_text(json.dumps(doc))
 
 
 def _write(tmp_path, n_full=3, rng=None):
@@ -76,7 +82,7 @@ def test_truncated_missing_and_corrupt_files_fail_only_their_camera(tmp_path):
     assert "truncated" in ep.failed["C1"]
     assert "C2" in ep.failed["C2"] and "truncated" in ep.failed["C2"]
     assert "no frame file C3.tif" in ep.failed["C3"]
-    assert "cannot read R0.roi.npy" in ep.failed["R0"]
+    assert "R0.roi.npy is truncated" in ep.failed["R0"]  # the manifest knows its size
     assert all("\n" not in why for why in ep.failed.values())
 
 
@@ -96,7 +102,7 @@ def test_wrong_size_frame_fails_only_that_camera(tmp_path):
     path = tmp_path / "epoch.json"
     doc = json.loads(path.read_text())
     doc["cameras"][1]["width_px"] = 30  # C1's file holds 32 px
-    path.write_text(json.dumps(doc))
+    _reseal(path, doc)
     ep = read_epoch(tmp_path)
     assert set(ep.failed) == {"C1"} and "32 x 24 px" in ep.failed["C1"]
     assert set(ep.sources) == {"C0", "R0"}

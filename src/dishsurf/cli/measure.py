@@ -76,12 +76,25 @@ def measure_with_progress(tel, reference, epoch, report, **options):
 
 
 def write_measurement(out, tel, m, *, plot=True, progress=None, figure=None):
-    """Write targets.csv, fit.json, actuators.csv, summary.json and measure.png.
+    """Write targets.csv, fit.json, actuators.csv, measure.png and summary.json.
+
+    The folder is written whole and swapped in for ``out``
+    (:class:`~dishsurf.io.atomic.FolderWriter`), ``summary.json`` last as its
+    completion marker: an interrupted or failing run leaves the previous result as
+    it was, never half of a new one beside it.
 
     ``progress``, when given, is called as in :func:`measure_with_progress`;
     ``figure``, a :class:`~dishsurf.plot.background.FigureProcess` of
     ``plot_measurement`` started earlier, draws the figure.
     """
+    from dishsurf.io.atomic import FolderWriter
+
+    with FolderWriter(out, marker="summary.json", option="--out") as w:
+        _write_products(w, tel, m, plot=plot, progress=progress, figure=figure)
+
+
+def _write_products(w, tel, m, *, plot, progress, figure):
+    """The files of :func:`write_measurement`, into the folder writer ``w``."""
     from dishsurf.actuators.corrections import write_stroke_csv
     from dishsurf.cli.targets import write_targets_csv
     from dishsurf.geometry.paraboloid import normals, sag
@@ -90,18 +103,15 @@ def write_measurement(out, tel, m, *, plot=True, progress=None, figure=None):
 
     report = progress or (lambda description, fraction: None)
     report("writing the tables", _SOLVED)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_targets_csv(out / "targets.csv", m.targets)
-    write_stroke_csv(out / "actuators.csv", m.strokes)
+    write_targets_csv(w.path("targets.csv"), m.targets)
+    write_stroke_csv(w.path("actuators.csv"), m.strokes)
     # The solved surface as a point cloud, fitted like any measured points.
     f = tel.focal_length_m
     xy = m.sample_xy_m
     xyz = np.column_stack([xy, sag(xy[:, 0], xy[:, 1], f)])
     surface = xyz + m.solution.normal(xyz)[:, None] * normals(xy[:, 0], xy[:, 1], f)
     fit = fit_paraboloid(surface, method="fixed-focal", focal_length=f)
-    (out / "fit.json").write_text(json.dumps(fit_summary(fit)) + "\n")
-    (out / "summary.json").write_text(json.dumps(m.summary()) + "\n")
+    w.write_json("fit.json", fit_summary(fit), indent=None)
     if plot:
         report("drawing the figure", _WRITTEN)
         from dishsurf.pipeline import USABLE_FLAGS
@@ -123,7 +133,7 @@ def write_measurement(out, tel, m, *, plot=True, progress=None, figure=None):
         act = m.actuator_xyz_m
         draw = plot_measurement if figure is None else figure.draw
         draw(
-            out / "measure.png",
+            w.path("measure.png"),
             dish_radius_m=tel.optics.diameter_m / 2,
             hub_radius_m=tel.optics.hub_radius_m,
             target_xy_m=tt.xyz_m[:, :2],
@@ -140,6 +150,8 @@ def write_measurement(out, tel, m, *, plot=True, progress=None, figure=None):
                 f"pointing {m.pointing_arcsec[0]:+.2f}, {m.pointing_arcsec[1]:+.2f} arcsec",
             ),
         )
+    # Last: the completion marker.
+    w.write_json("summary.json", m.summary(), indent=None)
 
 
 def _zernike_order(text):
@@ -215,10 +227,24 @@ def measure_command(
     ] = None,
     no_plot: Annotated[bool, typer.Option("--no-plot", help="Skip the figure.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace a non-empty --out folder whole (never an input)."),
+    ] = False,
+    accept_geometry: Annotated[
+        bool,
+        typer.Option(
+            "--accept-geometry",
+            help="Read epochs taken with another camera and target geometry than the telescope's.",
+        ),
+    ] = False,
 ):
     """Measure an epoch against its reference and write the actuator strokes."""
+    from dishsurf.io.atomic import check_output_folder
     from dishsurf.plot.background import FigureProcess
 
+    inputs = [p for p in (reference_dir, epoch_dir, reference_map, actuators_now) if p]
+    check_output_folder(out, inputs=inputs, force=force, option="--out")
     options = {
         "telescope": telescope,
         "zernike_order": _zernike_order(zernike_order),
@@ -227,6 +253,7 @@ def measure_command(
         "reference_map": reference_map,
         "actuators_now": actuators_now,
         "as_json": as_json,
+        "accept_geometry": accept_geometry,
     }
     if no_plot:
         _measure(reference_dir, epoch_dir, out, figure=None, **options)
@@ -250,6 +277,7 @@ def _measure(
     actuators_now,
     figure,
     as_json,
+    accept_geometry,
 ):
     """The body of ``dishsurf measure``; ``figure``: the FigureProcess, None for none."""
     from rich.console import Console
@@ -257,14 +285,19 @@ def _measure(
     from dishsurf.actuators.corrections import actuator_ids
     from dishsurf.cli.progress import CommandProgress
     from dishsurf.io.actuator_maps import read_actuator_values
-    from dishsurf.io.epoch import read_epoch, read_epoch_meta
+    from dishsurf.io.epoch import check_epoch_pair, read_epoch, read_epoch_meta
     from dishsurf.telescope import load_telescope
 
     t0 = time.perf_counter()
     console = Console(stderr=True, soft_wrap=True)
     tel = load_telescope(telescope or read_epoch_meta(epoch_dir)["telescope"])
-    reference = read_epoch(reference_dir, telescope=tel)
-    epoch = read_epoch(epoch_dir, telescope=tel)
+    with warnings.catch_warnings(record=True) as caught_reading:
+        warnings.simplefilter("always")
+        reference = read_epoch(reference_dir, telescope=tel, accept_geometry=accept_geometry)
+        epoch = read_epoch(epoch_dir, telescope=tel, accept_geometry=accept_geometry)
+        check_epoch_pair(reference, epoch)
+    for w in caught_reading:
+        console.print(f"warning: {w.message}")
     ids = actuator_ids(tel.layout)
     ref_map = now = None
     if reference_map is not None:

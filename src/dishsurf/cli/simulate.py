@@ -14,7 +14,8 @@ from dishsurf.camera.drift import ARCSEC, CameraDrift
 from dishsurf.cli.errors import friendly
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
-from dishsurf.io.epoch import read_epoch, write_epoch
+from dishsurf.io.atomic import check_output_folder
+from dishsurf.io.epoch import geometry_digest, read_epoch, write_epoch
 from dishsurf.telescope import PRESETS, load_telescope
 
 __all__ = ["app", "random_drift", "truth_document"]
@@ -198,8 +199,15 @@ def epoch(
     temperature_c: Annotated[
         float | None, typer.Option(help="Air temperature to record, deg C.")
     ] = None,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace a non-empty --out folder whole (never an input)."),
+    ] = False,
 ):
     """Render one epoch of every camera's frames, with its truth, into a directory."""
+    check_output_folder(
+        out, inputs=[] if reference_dir is None else [reference_dir], force=force, option="--out"
+    )
     tel = load_telescope(telescope)
     if not (math.isfinite(elevation_deg) and 0.0 <= elevation_deg <= 90.0):
         raise InputError(f"--elevation-deg {elevation_deg}: expected 0 to 90")
@@ -293,6 +301,7 @@ def epoch(
         frames=render.frames,
         truth=truth,
         camera_meta=camera_meta,
+        geometry_digest=geometry_digest(tel),
     )
     n_roi = sum(1 for p in render.plan.values() if p.roi)
     seen = sum(1 for t in render.images if t.on_sensor and t.peak_dn > 0)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Annotated
 
@@ -24,13 +26,15 @@ def _json_number(v, scale=1.0):
 
 def write_targets_csv(path, result):
     """One row per (target, camera): id, camera, du_px, dv_px, dn_mm, sigma_mm, perp_px, flags."""
+    from dishsurf.io.atomic import write_text
+
     lines = ["id,camera,du_px,dv_px,dn_mm,sigma_mm,perp_px,flags"]
     for r in result.rows:
         lines.append(
             f"{r.id},{r.camera},{r.offset_px[0]:.5f},{r.offset_px[1]:.5f},{r.dn_m * 1e3:.5f},"
             f"{r.sigma_m * 1e3:.5f},{r.perp_px:.5f},{'|'.join(r.flags)}"
         )
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def _summary(result):
@@ -96,19 +100,34 @@ def targets_command(
     ] = False,
     out: Annotated[Path | None, typer.Option(help="Write the readings to this CSV.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    accept_geometry: Annotated[
+        bool,
+        typer.Option(
+            "--accept-geometry",
+            help="Read epochs taken with another camera and target geometry than the telescope's.",
+        ),
+    ] = False,
 ):
     """Measure every target of an epoch against the reference epoch."""
     from dishsurf.errors import InputError
-    from dishsurf.io.epoch import read_epoch, read_epoch_meta
+    from dishsurf.io.atomic import check_output_file
+    from dishsurf.io.epoch import check_epoch_pair, read_epoch, read_epoch_meta
     from dishsurf.photogrammetry.epoch import target_displacements
     from dishsurf.telescope import load_telescope
 
     if method not in ("exact", "paper"):
         raise InputError(f"--method must be 'exact' or 'paper', got {method!r}")
+    if out is not None:
+        check_output_file(out, inputs=[reference_dir, epoch_dir], option="--out")
     t0 = time.perf_counter()
     tel = load_telescope(telescope or read_epoch_meta(epoch_dir)["telescope"])
-    reference = read_epoch(reference_dir, telescope=tel)
-    epoch = read_epoch(epoch_dir, telescope=tel)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        reference = read_epoch(reference_dir, telescope=tel, accept_geometry=accept_geometry)
+        epoch = read_epoch(epoch_dir, telescope=tel, accept_geometry=accept_geometry)
+        check_epoch_pair(reference, epoch)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
     t1 = time.perf_counter()
     result = target_displacements(
         tel,

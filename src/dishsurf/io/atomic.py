@@ -445,7 +445,6 @@ def check_output_folder(out, *, inputs=(), force=False, option="--out"):
         raise InputError(
             f"{option} {out}: exists and is not empty; pass --force to replace it whole"
         )
-    _check_parent(target, option)
 
 
 class FolderWriter:
@@ -459,7 +458,7 @@ class FolderWriter:
     Parameters
     ----------
     out : str or Path
-        The folder to produce. Its parent must exist.
+        The folder to produce; missing parent folders are made.
     marker : str
         The completion marker, the file to write last.
     option : str, optional
@@ -474,7 +473,9 @@ class FolderWriter:
         self._names = []
 
     def __enter__(self):
-        _check_parent(self.out, self.option)
+        if self.out.parent.exists() and not self.out.parent.is_dir():
+            _check_parent(self.out, self.option)
+        self.out.parent.mkdir(parents=True, exist_ok=True)
         recover(self.out, marker=self.marker)
         self.staging = self.out.with_name(self.out.name + _TMP + _unique())
         _step()

@@ -2,18 +2,26 @@
 
 Layout::
 
-    epoch.json        format "dishsurf-epoch/1", telescope, time_utc, elevation_deg,
+    epoch.json        format "dishsurf-epoch/2", telescope, time_utc, elevation_deg,
                       temperature_c, reference, exposures, seed and one entry per camera:
-                      {"id", "file", "kind": "full" | "roi", "width_px", "height_px", ...}
+                      {"id", "file", "kind": "full" | "roi", "width_px", "height_px", ...};
+                      "files": {name: {"sha256", "bytes"}} of every other file,
+                      "geometry_digest" (:func:`geometry_digest` of the telescope the
+                      frames were taken with) and "content_id" (SHA-256 of the rest
+                      of epoch.json in canonical form: the epoch's identity)
     <id>.tif          full frames: one uncompressed, contiguous (memory-mappable) TIFF,
                       shape (n, H, W) uint16
     <id>.roi.npy      ROI readout: windows (K, n, h, w) uint16 (memory-mapped on reading)
     <id>.origins.npy  their origins (K, 2) int (u0, v0)
     truth.json        optional: what a simulator knows (never read by the measurement)
 
-``epoch.json`` is written last, so a directory without it is an unfinished epoch.
-Reading never stops at one bad camera: a missing, truncated, unreadable or wrong-size
-file marks that camera failed, with a one-line reason, and the rest is read.
+``epoch.json`` is the completion marker: written last, so a directory without it is
+an unfinished epoch, and :func:`write_epoch` writes the whole folder aside and swaps
+it in (:class:`dishsurf.io.atomic.FolderWriter`). Reading never stops at one bad
+camera: a missing, truncated, unreadable, wrong-size or (with ``verify``) altered file
+marks that camera failed, with a one-line reason, and the rest is read. Epochs of
+format ``dishsurf-epoch/1`` (no checksums, no geometry digest) are read with a
+warning.
 
 Examples
 --------
@@ -28,16 +36,18 @@ Examples
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
-import os
+import warnings
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
-from dishsurf.errors import InputError
+from dishsurf.errors import DishsurfWarning, InputError
+from dishsurf.io.atomic import FolderWriter, recover, require_complete
 from dishsurf.photogrammetry.frames import RoiFrames, TiffFrames
 
 __all__ = [
@@ -45,19 +55,26 @@ __all__ = [
     "EPOCH_JSON",
     "TRUTH_JSON",
     "Epoch",
+    "check_epoch_pair",
+    "content_id",
     "epoch_in_memory",
+    "geometry_digest",
     "read_epoch",
     "read_epoch_meta",
     "read_truth",
     "write_epoch",
 ]
 
-EPOCH_FORMAT = "dishsurf-epoch/1"
+EPOCH_FORMAT = "dishsurf-epoch/2"
+# Read with a warning: no checksums, no geometry digest, no content id.
+_OLD_FORMATS = ("dishsurf-epoch/1",)
 EPOCH_JSON = "epoch.json"
 TRUTH_JSON = "truth.json"
 
 # Keys of epoch.json that write_epoch fills itself.
-_OWN_KEYS = ("format", "telescope", "cameras")
+_OWN_KEYS = ("format", "telescope", "cameras", "files", "content_id", "geometry_digest")
+# Decimals of the canonical geometry: 1 um, 1e-9 rad, 1e-6 of a pixel or mm.
+_DECIMALS = 6
 
 
 def _plain(value):
@@ -78,16 +95,79 @@ def _plain(value):
     return value
 
 
-def _write_json(path, data):
-    """Write JSON through a temporary file so that a reader never sees half of it."""
-    text = json.dumps(_plain(data), indent=1, allow_nan=False)
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text + "\n", encoding="utf-8")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+def _sha256(path):
+    """SHA-256 of a file, hex, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _canonical(doc):
+    """``doc`` as canonical JSON bytes: sorted keys, no spaces, non-finite as null."""
+    return json.dumps(_plain(doc), sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+
+
+def content_id(doc):
+    """The identity of an epoch: SHA-256 of its ``epoch.json`` without ``content_id``.
+
+    The manifest lists every file's SHA-256, so this id changes with any byte of the
+    epoch, and only then.
+    """
+    return hashlib.sha256(
+        _canonical({k: v for k, v in doc.items() if k != "content_id"})
+    ).hexdigest()
+
+
+def geometry_digest(telescope):
+    """SHA-256 of a telescope's acquisition geometry in canonical form.
+
+    What the frames of an epoch depend on: each mounted camera's id, sensor, lens
+    (focal length, pixel size, principal point, distortion) and pose; each target's
+    and reference target's id and position. Not the description's text: adding
+    fields that do not change this geometry (optics, a structure model) keeps the
+    epochs of a telescope valid. Lengths are rounded to 1 um and angles to 1e-9 rad
+    (as rotation-matrix elements), so float noise does not change the digest.
+
+    Parameters
+    ----------
+    telescope : dishsurf.telescope.Telescope
+        The description.
+
+    Returns
+    -------
+    str
+        64 hex digits.
+    """
+
+    def r(values):
+        return np.round(np.asarray(values, dtype=float), _DECIMALS).tolist()
+
+    cameras = []
+    for mc in telescope.cameras_mounted:
+        k, pose = mc.camera.intrinsics, mc.camera.pose
+        cameras.append(
+            {
+                "id": mc.id,
+                "sensor_px": [int(k.width_px), int(k.height_px)],
+                "focal_length_mm": r(k.focal_length_m * 1e3),
+                "pixel_size_um": r(k.pixel_size_m * 1e6),
+                "principal_point_px": None
+                if k.principal_point_px is None
+                else r(k.principal_point_px),
+                "distortion": r(k.distortion),
+                "centre_m": r(pose.centre_m),
+                "rotation": r(pose.rotation.as_matrix()),
+            }
+        )
+    tt, rt = telescope.target_table, telescope.reference_table
+    doc = {
+        "cameras": cameras,
+        "targets": [[i, *r(p)] for i, p in zip(tt.ids, tt.xyz_m, strict=True)],
+        "references": [[i, *r(p)] for i, p in zip(rt.ids, rt.xyz_m, strict=True)],
+    }
+    return hashlib.sha256(_canonical(doc)).hexdigest()
 
 
 def _safe_id(camera_id):
@@ -97,13 +177,27 @@ def _safe_id(camera_id):
     return cam
 
 
-def write_epoch(out_dir, *, telescope_name, meta, frames, truth=None, camera_meta=None):
-    """Write one epoch directory.
+def write_epoch(
+    out_dir,
+    *,
+    telescope_name,
+    meta,
+    frames,
+    truth=None,
+    camera_meta=None,
+    geometry_digest=None,
+):
+    """Write one epoch directory, whole or not at all.
+
+    The folder is written aside and swapped in for ``out_dir``
+    (:class:`~dishsurf.io.atomic.FolderWriter`): an existing ``out_dir`` is replaced
+    whole, never mixed with the new epoch. Refusing to replace a user's folder is the
+    caller's choice (:func:`dishsurf.io.atomic.check_output_folder`).
 
     Parameters
     ----------
     out_dir : str or Path
-        The directory (created if needed; files of the same names are replaced).
+        The directory. Its parent must exist.
     telescope_name : str
         Name of the telescope description the frames belong to.
     meta : dict
@@ -118,6 +212,9 @@ def write_epoch(out_dir, *, telescope_name, meta, frames, truth=None, camera_met
     camera_meta : dict, optional
         Camera id -> dict of extra keys for its ``epoch.json`` entry (for example a
         simulator's ``exposure_scale_dn_m2``).
+    geometry_digest : str, optional
+        :func:`geometry_digest` of the telescope the frames were taken with; readers
+        given a telescope then refuse an epoch of another geometry.
 
     Returns
     -------
@@ -191,35 +288,48 @@ def write_epoch(out_dir, *, telescope_name, meta, frames, truth=None, camera_met
 
     import tifffile
 
-    out.mkdir(parents=True, exist_ok=True)
-    for entry, payload in prepared:
-        path = out / entry["file"]
-        if payload[0] == "full":
-            # contiguous: one uncompressed strip run, which TiffFrames memory-maps.
-            # minisblack: tifffile would take an (n, H, W) stack with n = 3 or 4 for RGB.
-            tifffile.imwrite(path, payload[1], contiguous=True, photometric="minisblack")
-        else:
-            # Plain .npy, memory-mapped on reading: only the windows measured are read.
-            np.save(path, payload[2])
-            np.save(out / entry["origins_file"], payload[1])
-    if truth is not None:
-        _write_json(out / TRUTH_JSON, truth)
-    doc = {
-        "format": EPOCH_FORMAT,
-        "telescope": str(telescope_name),
-        "time_utc": meta.pop("time_utc", None) or _now_utc(),
-        "elevation_deg": meta.pop("elevation_deg"),
-        "temperature_c": meta.pop("temperature_c", None),
-        "reference": bool(meta.pop("reference", False)),
-        "exposures": n_exp,
-        "seed": meta.pop("seed", None),
-    }
-    meta.pop("exposures", None)
-    doc.update(meta)
-    doc["cameras"] = [entry for entry, _ in prepared]
-    path = out / EPOCH_JSON
-    _write_json(path, doc)
-    return path
+    files = {}
+    with FolderWriter(out, marker=EPOCH_JSON) as w:
+
+        def record(name):
+            path = w.staging / name
+            files[name] = {"sha256": _sha256(path), "bytes": path.stat().st_size}
+
+        for entry, payload in prepared:
+            if payload[0] == "full":
+                # contiguous: one uncompressed strip run, which TiffFrames memory-maps.
+                # minisblack: tifffile would take an (n, H, W) stack with n = 3 or 4 as RGB.
+                tifffile.imwrite(
+                    w.path(entry["file"]), payload[1], contiguous=True, photometric="minisblack"
+                )
+                record(entry["file"])
+            else:
+                # Plain .npy, memory-mapped on reading: only the windows measured are read.
+                np.save(w.path(entry["file"]), payload[2])
+                np.save(w.path(entry["origins_file"]), payload[1])
+                record(entry["file"])
+                record(entry["origins_file"])
+        if truth is not None:
+            w.write_text(TRUTH_JSON, json.dumps(_plain(truth), indent=1, allow_nan=False) + "\n")
+            record(TRUTH_JSON)
+        doc = {
+            "format": EPOCH_FORMAT,
+            "telescope": str(telescope_name),
+            "time_utc": meta.pop("time_utc", None) or _now_utc(),
+            "elevation_deg": meta.pop("elevation_deg"),
+            "temperature_c": meta.pop("temperature_c", None),
+            "reference": bool(meta.pop("reference", False)),
+            "exposures": n_exp,
+            "seed": meta.pop("seed", None),
+            "geometry_digest": geometry_digest,
+        }
+        meta.pop("exposures", None)
+        doc.update(meta)
+        doc["cameras"] = [entry for entry, _ in prepared]
+        doc["files"] = files
+        doc["content_id"] = content_id(doc)
+        w.write_text(EPOCH_JSON, json.dumps(_plain(doc), indent=1, allow_nan=False) + "\n")
+    return out / EPOCH_JSON
 
 
 def _now_utc():
@@ -262,11 +372,16 @@ class Epoch:
         """Exposures per camera."""
         return self.meta.get("exposures")
 
+    @property
+    def content_id(self):
+        """The epoch's identity (SHA-256 of its manifest), None for format /1."""
+        return self.meta.get("content_id")
+
 
 def _load_meta(directory):
+    recover(directory, marker=EPOCH_JSON)
+    require_complete(directory, EPOCH_JSON, what="epoch")
     path = directory / EPOCH_JSON
-    if not path.is_file():
-        raise InputError(f"{directory}: no {EPOCH_JSON} (not an epoch directory, or unfinished)")
     try:
         meta = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as exc:
@@ -275,11 +390,21 @@ def _load_meta(directory):
         raise InputError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(meta, dict):
         raise InputError(f"{path}: expected a JSON object")
-    if meta.get("format") != EPOCH_FORMAT:
-        raise InputError(f"{path}: format is {meta.get('format')!r}, expected {EPOCH_FORMAT!r}")
+    fmt = meta.get("format")
+    if fmt in _OLD_FORMATS:
+        warnings.warn(
+            f"{path}: format {fmt}, read without checksums or geometry check; "
+            f"write it again as {EPOCH_FORMAT}",
+            DishsurfWarning,
+            stacklevel=3,
+        )
+    elif fmt != EPOCH_FORMAT:
+        raise InputError(f"{path}: format is {fmt!r}, expected {EPOCH_FORMAT!r}")
     for key, kind in (("telescope", str), ("cameras", list)):
         if not isinstance(meta.get(key), kind):
             raise InputError(f"{path}: {key} missing or not a {kind.__name__}")
+    if fmt == EPOCH_FORMAT:
+        _check_manifest(path, meta)
     n = meta.get("exposures")
     if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < 1):
         raise InputError(f"{path}: exposures = {n!r}, expected a positive integer")
@@ -290,10 +415,52 @@ def _load_meta(directory):
         missing = [k for k in ("id", "file", "kind", "width_px", "height_px") if k not in entry]
         if missing:
             raise InputError(f"{path}: cameras[{i}] lacks {', '.join(missing)}")
+        if not isinstance(entry["id"], str) or not entry["id"]:
+            raise InputError(
+                f"{path}: cameras[{i}].id = {entry['id']!r}, expected a camera id string"
+            )
         if entry["id"] in cameras:
             raise InputError(f"{path}: camera {entry['id']!r} is listed twice")
-        cameras[str(entry["id"])] = entry
+        cameras[entry["id"]] = entry
     return meta, cameras
+
+
+def _check_manifest(path, meta):
+    """The /2 manifest's own fields: files, content id, digest, all well formed."""
+    files = meta.get("files")
+    if not isinstance(files, dict) or not all(
+        isinstance(v, dict) and isinstance(v.get("sha256"), str) and isinstance(v.get("bytes"), int)
+        for v in files.values()
+    ):
+        raise InputError(f"{path}: files must map each file to {{sha256, bytes}}")
+    digest = meta.get("geometry_digest")
+    if digest is not None and not isinstance(digest, str):
+        raise InputError(f"{path}: geometry_digest = {digest!r}, expected a hex string or null")
+    if meta.get("content_id") != content_id(meta):
+        raise InputError(
+            f"{path}: content_id does not match the manifest (epoch.json was edited); "
+            "an epoch is not to be changed after it was written"
+        )
+
+
+def _check_file(directory, meta, name, verify):
+    """Refuse a file the /2 manifest does not list, or whose size or hash differ."""
+    files = meta.get("files")
+    if files is None:  # format /1
+        return
+    if name not in files:
+        raise InputError(f"{name} is not in the manifest of {EPOCH_JSON}")
+    path = directory / name
+    if not path.is_file():
+        return  # the camera's reader names the missing file
+    size = path.stat().st_size
+    if size != files[name]["bytes"]:
+        how = "truncated" if size < files[name]["bytes"] else "longer than written"
+        raise InputError(
+            f"{name} is {how} ({size} bytes, the manifest says {files[name]['bytes']})"
+        )
+    if verify and _sha256(path) != files[name]["sha256"]:
+        raise InputError(f"{name} does not match its SHA-256 in {EPOCH_JSON} (altered)")
 
 
 def _sensor_size(entry, telescope):
@@ -371,7 +538,7 @@ def _open_roi(directory, entry, size, n):
     return RoiFrames(cam, origins.astype(np.int64), windows, w, h)
 
 
-def read_epoch(directory, *, telescope=None):
+def read_epoch(directory, *, telescope=None, verify=False, accept_geometry=False):
     """Read an epoch directory; bad cameras are reported, not raised.
 
     Parameters
@@ -381,7 +548,13 @@ def read_epoch(directory, *, telescope=None):
     telescope : dishsurf.telescope.Telescope, optional
         When given: the epoch must be of this telescope, every frame must have its
         camera's sensor size, cameras it does not know fail, and its cameras that the
-        epoch lacks are listed as failed.
+        epoch lacks are listed as failed; and the epoch's geometry digest must be
+        the telescope's.
+    verify : bool
+        Check every file's SHA-256 against the manifest (reads every byte; without
+        it, files are checked by size).
+    accept_geometry : bool
+        Read an epoch whose geometry digest is not the telescope's.
 
     Returns
     -------
@@ -390,7 +563,8 @@ def read_epoch(directory, *, telescope=None):
     Raises
     ------
     InputError
-        ``epoch.json`` missing or malformed, or of another telescope.
+        ``epoch.json`` missing, malformed or edited, of another telescope, or (unless
+        ``accept_geometry``) of another camera and target geometry.
     """
     d = Path(directory)
     meta, cameras = _load_meta(d)
@@ -398,6 +572,15 @@ def read_epoch(directory, *, telescope=None):
         raise InputError(
             f"{d}: an epoch of telescope {meta['telescope']!r}, not {telescope.name!r}"
         )
+    digest = meta.get("geometry_digest")
+    if telescope is not None and digest is not None and not accept_geometry:
+        if digest != geometry_digest(telescope):
+            raise InputError(
+                f"{d}: taken with another camera and target geometry than telescope "
+                f"{telescope.name!r} describes now (geometry digest {digest[:12]}, "
+                f"expected {geometry_digest(telescope)[:12]}); pass --accept-geometry to "
+                "read it anyway"
+            )
     known = None if telescope is None else {mc.id for mc in telescope.cameras_mounted}
     n = meta.get("exposures")
     sources, failed = {}, {}
@@ -411,6 +594,12 @@ def read_epoch(directory, *, telescope=None):
             size, reason = _sensor_size(entry, telescope)
             if reason:
                 raise InputError(f"camera {cam}: {reason}")
+            for key in ("file", "origins_file"):
+                if key in entry:
+                    try:
+                        _check_file(d, meta, entry[key], verify)
+                    except InputError as exc:
+                        raise InputError(f"camera {cam}: {exc}") from None
             if entry["kind"] == "full":
                 sources[cam] = _open_full(d, entry, size, n)
             elif entry["kind"] == "roi":
@@ -424,6 +613,53 @@ def read_epoch(directory, *, telescope=None):
             if mc.id not in cameras:
                 failed[mc.id] = f"camera {mc.id}: not in {EPOCH_JSON}"
     return Epoch(d, meta, cameras, sources, failed)
+
+
+def check_epoch_pair(reference, epoch):
+    """Refuse a reference and an epoch that are the same, or given the wrong way round.
+
+    Parameters
+    ----------
+    reference, epoch : Epoch
+        As the user named them.
+
+    Raises
+    ------
+    InputError
+        The two are one epoch (same folder or same content id), or ``epoch`` is a
+        reference epoch while ``reference`` is not (swapped).
+
+    Warns
+    -----
+    DishsurfWarning
+        The epoch was taken before its reference.
+    """
+    same_path = (
+        reference.path is not None
+        and epoch.path is not None
+        and Path(reference.path).resolve() == Path(epoch.path).resolve()
+    )
+    if same_path or (reference.content_id is not None and reference.content_id == epoch.content_id):
+        raise InputError(
+            f"the reference {reference.path} and the epoch {epoch.path} are the same epoch; "
+            "measure an epoch against an earlier reference"
+        )
+    if epoch.reference and not reference.reference:
+        raise InputError(
+            f"{epoch.path} is a reference epoch and {reference.path} is not: swapped? "
+            "Give the reference first"
+        )
+    t_ref, t_epoch = reference.meta.get("time_utc"), epoch.meta.get("time_utc")
+    try:
+        older = datetime.fromisoformat(t_epoch) < datetime.fromisoformat(t_ref)
+    except (TypeError, ValueError):
+        older = False
+    if older:
+        warnings.warn(
+            f"the epoch ({t_epoch}) was taken before its reference ({t_ref})",
+            DishsurfWarning,
+            stacklevel=2,
+        )
 
 
 def read_epoch_meta(directory):
