@@ -75,6 +75,8 @@ _TMP = ".tmp-"
 _OLD = ".old-"
 # Operations of this module so far in this process, for fault injection.
 _operations = 0
+# Staging and old folders of this process's writers at work (not leftovers).
+_active = set()
 
 
 def _operation():
@@ -292,7 +294,7 @@ def _writer_alive(leftover):
     except (ValueError, IndexError):
         return False
     if pid == os.getpid():
-        return True
+        return Path(leftover) in _active
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -478,6 +480,7 @@ class FolderWriter:
         self.out.parent.mkdir(parents=True, exist_ok=True)
         recover(self.out, marker=self.marker)
         self.staging = self.out.with_name(self.out.name + _TMP + _unique())
+        _active.add(self.staging)
         _step()
         self.staging.mkdir()
         return self
@@ -518,6 +521,12 @@ class FolderWriter:
             raise RuntimeError(f"{name} written after the completion marker {self.marker}")
 
     def __exit__(self, exc_type, exc, tb):
+        try:
+            return self._finish(exc_type)
+        finally:
+            _active.discard(self.staging)
+
+    def _finish(self, exc_type):
         if exc_type is not None:
             shutil.rmtree(self.staging, ignore_errors=True)
             return False
@@ -540,6 +549,14 @@ class FolderWriter:
             _fsync_dir(parent)
             return
         old = out.with_name(out.name + _OLD + _unique())
+        _active.add(old)
+        try:
+            self._exchange(old)
+        finally:
+            _active.discard(old)
+
+    def _exchange(self, old):
+        out, parent = self.out, self.out.parent
         _step()
         os.rename(out, old)
         try:
