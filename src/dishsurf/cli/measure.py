@@ -285,7 +285,7 @@ def _measure(
     from dishsurf.actuators.corrections import actuator_ids
     from dishsurf.cli.progress import CommandProgress
     from dishsurf.io.actuator_maps import read_actuator_values
-    from dishsurf.io.epoch import check_epoch_pair, read_epoch, read_epoch_meta
+    from dishsurf.io.epoch import read_epoch, read_epoch_meta
     from dishsurf.telescope import load_telescope
 
     t0 = time.perf_counter()
@@ -295,7 +295,6 @@ def _measure(
         warnings.simplefilter("always")
         reference = read_epoch(reference_dir, telescope=tel, accept_geometry=accept_geometry)
         epoch = read_epoch(epoch_dir, telescope=tel, accept_geometry=accept_geometry)
-        check_epoch_pair(reference, epoch)
     for w in caught_reading:
         console.print(f"warning: {w.message}")
     ids = actuator_ids(tel.layout)

@@ -111,7 +111,7 @@ def targets_command(
     """Measure every target of an epoch against the reference epoch."""
     from dishsurf.errors import InputError
     from dishsurf.io.atomic import check_output_file
-    from dishsurf.io.epoch import check_epoch_pair, read_epoch, read_epoch_meta
+    from dishsurf.io.epoch import read_epoch, read_epoch_meta
     from dishsurf.photogrammetry.epoch import target_displacements
     from dishsurf.telescope import load_telescope
 
@@ -125,19 +125,18 @@ def targets_command(
         warnings.simplefilter("always")
         reference = read_epoch(reference_dir, telescope=tel, accept_geometry=accept_geometry)
         epoch = read_epoch(epoch_dir, telescope=tel, accept_geometry=accept_geometry)
-        check_epoch_pair(reference, epoch)
+        t1 = time.perf_counter()
+        result = target_displacements(
+            tel,
+            reference,
+            epoch,
+            method=method,
+            paper_compatible=paper_compatible,
+            drift=not no_drift,
+            average_exposures=not per_exposure,
+        )
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
-    t1 = time.perf_counter()
-    result = target_displacements(
-        tel,
-        reference,
-        epoch,
-        method=method,
-        paper_compatible=paper_compatible,
-        drift=not no_drift,
-        average_exposures=not per_exposure,
-    )
     timings = {"read_s": t1 - t0, **result.timings_s, "total_s": time.perf_counter() - t0}
     if out is not None:
         write_targets_csv(out, result)

@@ -55,7 +55,6 @@ __all__ = [
     "EPOCH_JSON",
     "TRUTH_JSON",
     "Epoch",
-    "check_epoch_pair",
     "content_id",
     "epoch_in_memory",
     "geometry_digest",
@@ -613,53 +612,6 @@ def read_epoch(directory, *, telescope=None, verify=False, accept_geometry=False
             if mc.id not in cameras:
                 failed[mc.id] = f"camera {mc.id}: not in {EPOCH_JSON}"
     return Epoch(d, meta, cameras, sources, failed)
-
-
-def check_epoch_pair(reference, epoch):
-    """Refuse a reference and an epoch that are the same, or given the wrong way round.
-
-    Parameters
-    ----------
-    reference, epoch : Epoch
-        As the user named them.
-
-    Raises
-    ------
-    InputError
-        The two are one epoch (same folder or same content id), or ``epoch`` is a
-        reference epoch while ``reference`` is not (swapped).
-
-    Warns
-    -----
-    DishsurfWarning
-        The epoch was taken before its reference.
-    """
-    same_path = (
-        reference.path is not None
-        and epoch.path is not None
-        and Path(reference.path).resolve() == Path(epoch.path).resolve()
-    )
-    if same_path or (reference.content_id is not None and reference.content_id == epoch.content_id):
-        raise InputError(
-            f"the reference {reference.path} and the epoch {epoch.path} are the same epoch; "
-            "measure an epoch against an earlier reference"
-        )
-    if epoch.reference and not reference.reference:
-        raise InputError(
-            f"{epoch.path} is a reference epoch and {reference.path} is not: swapped? "
-            "Give the reference first"
-        )
-    t_ref, t_epoch = reference.meta.get("time_utc"), epoch.meta.get("time_utc")
-    try:
-        older = datetime.fromisoformat(t_epoch) < datetime.fromisoformat(t_ref)
-    except (TypeError, ValueError):
-        older = False
-    if older:
-        warnings.warn(
-            f"the epoch ({t_epoch}) was taken before its reference ({t_ref})",
-            DishsurfWarning,
-            stacklevel=2,
-        )
 
 
 def read_epoch_meta(directory):

@@ -14,11 +14,14 @@ used.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field, replace
+from datetime import datetime
+from pathlib import Path
 
 import numpy as np
 
-from dishsurf.errors import InputError
+from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
 from dishsurf.photogrammetry.displacement import read_normal, solve_3d
 from dishsurf.photogrammetry.drift import correct_offsets, estimate_drift
@@ -116,7 +119,20 @@ def check_pair(tel, reference, epoch):
         The description both must be of.
     reference, epoch : dishsurf.io.epoch.Epoch
         The two epochs as read.
+
+    Raises
+    ------
+    InputError
+        Of another telescope, with other cameras, the same epoch twice (same folder
+        or same content id), or given the wrong way round (``epoch`` a reference
+        epoch while ``reference`` is not).
+
+    Warns
+    -----
+    DishsurfWarning
+        The epoch was taken before its reference.
     """
+    _same_or_swapped(reference, epoch)
     for name, e in (("reference", reference), ("epoch", epoch)):
         if e.meta.get("telescope") != tel.name:
             raise InputError(
@@ -130,6 +146,37 @@ def check_pair(tel, reference, epoch):
         raise InputError(
             f"the reference and the epoch have different cameras ({', '.join(only[:5])} "
             "in only one): they do not belong together"
+        )
+
+
+def _same_or_swapped(reference, epoch):
+    """The checks of :func:`check_pair` that need no telescope."""
+    same_path = (
+        reference.path is not None
+        and epoch.path is not None
+        and Path(reference.path).resolve() == Path(epoch.path).resolve()
+    )
+    ids = reference.meta.get("content_id"), epoch.meta.get("content_id")
+    if same_path or (ids[0] is not None and ids[0] == ids[1]):
+        raise InputError(
+            f"the reference {reference.path} and the epoch {epoch.path} are the same epoch; "
+            "measure an epoch against an earlier reference"
+        )
+    if epoch.meta.get("reference") and not reference.meta.get("reference"):
+        raise InputError(
+            f"{epoch.path} is a reference epoch and {reference.path} is not: swapped? "
+            "Give the reference first"
+        )
+    t_ref, t_epoch = reference.meta.get("time_utc"), epoch.meta.get("time_utc")
+    try:
+        older = datetime.fromisoformat(t_epoch) < datetime.fromisoformat(t_ref)
+    except (TypeError, ValueError):
+        older = False
+    if older:
+        warnings.warn(
+            f"the epoch ({t_epoch}) was taken before its reference ({t_ref})",
+            DishsurfWarning,
+            stacklevel=3,
         )
 
 
