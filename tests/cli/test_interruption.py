@@ -18,53 +18,14 @@ import time
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from epochs_support import DEFORM, TEL
+from epochs_support import cli as _cli
+from epochs_support import ok as _ok
 
-from dishsurf.cli.main import app
 from dishsurf.errors import InputError
 from dishsurf.io import atomic
 from dishsurf.io.atomic import recover
 from dishsurf.io.epoch import EPOCH_JSON, read_epoch
-
-TEL = ["--telescope", "generic-small", "--elevation-deg", "50"]
-DEFORM = ["--deformation", "normal:rms_mm=0.5,corr_m=3"]
-
-
-def _cli(*args):
-    atomic._operations = 0
-    return CliRunner().invoke(app, [str(a) for a in args])
-
-
-def _ok(result):
-    assert result.exit_code == 0, result.output
-    return result
-
-
-@pytest.fixture(scope="module")
-def epochs(tmp_path_factory):
-    """A reference and two epochs, and a measurement of the first one."""
-    d = tmp_path_factory.mktemp("epochs")
-    _ok(_cli("simulate", "epoch", *TEL, "--reference", "--out", d / "ref"))
-    for seed in (2, 3):
-        _ok(
-            _cli(
-                "simulate",
-                "epoch",
-                *TEL,
-                "--seed",
-                seed,
-                *DEFORM,
-                "--reference-dir",
-                d / "ref",
-                "--out",
-                d / f"e{seed}",
-            )
-        )
-    _ok(_cli("measure", d / "ref", d / "e2", "--out", d / "old-result", "--no-plot"))
-    _ok(_cli("measure", d / "ref", d / "e3", "--out", d / "new-result", "--no-plot"))
-    _ok(_cli("targets", d / "ref", d / "e2", "--out", d / "old.csv"))
-    _ok(_cli("targets", d / "ref", d / "e3", "--out", d / "new.csv"))
-    return d
 
 
 def _tree(folder):

@@ -286,6 +286,7 @@ def _measure(
     from dishsurf.cli.progress import CommandProgress
     from dishsurf.io.actuator_maps import read_actuator_values
     from dishsurf.io.epoch import read_epoch, read_epoch_meta
+    from dishsurf.photogrammetry.epoch import check_pair
     from dishsurf.telescope import load_telescope
 
     t0 = time.perf_counter()
@@ -295,6 +296,7 @@ def _measure(
         warnings.simplefilter("always")
         reference = read_epoch(reference_dir, telescope=tel, accept_geometry=accept_geometry)
         epoch = read_epoch(epoch_dir, telescope=tel, accept_geometry=accept_geometry)
+        check_pair(tel, reference, epoch)  # before any note: refused pairs say one line
     for w in caught_reading:
         console.print(f"warning: {w.message}")
     ids = actuator_ids(tel.layout)
