@@ -22,3 +22,15 @@ def paper_case():
     pts, err = dish_points(rng, 1000, 8.75, 25.0, error_m=0.5e-3)
     pose = DishPose(np.radians(-30.0), np.radians(-45.0), np.array([1.0, 2.0, 3.0]))
     return pose.from_dish(pts), pose, err
+
+
+@pytest.fixture(scope="session")
+def epochs(tmp_path_factory):
+    """generic-small epochs for the command-line tests of outputs (tests/cli).
+
+    Folders ref, e2, e3, old-result (e2), new-result (e3) and files old.csv, new.csv;
+    shared by the tests: a test that changes one copies it first.
+    """
+    from cli.epochs_support import simulate_epochs
+
+    return simulate_epochs(tmp_path_factory.mktemp("epochs"))

@@ -182,12 +182,18 @@ def test_targets_interrupted_at_every_operation(epochs, tmp_path, monkeypatch):
     assert len(states) == 3  # the write, the rename, then through
 
 
+def _default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _subprocess(args, env=None):
     return subprocess.Popen(
         [sys.executable, "-m", "dishsurf", *[str(a) for a in args]],
         env={**os.environ, **(env or {})},
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
+        # A child of a background job inherits SIGINT ignored: Ctrl-C is what we test.
+        preexec_fn=_default_sigint,
     )
 
 

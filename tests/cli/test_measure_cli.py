@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from dishsurf.actuators.corrections import CSV_COLUMNS
 from dishsurf.cli.main import app
 
 
@@ -55,19 +56,13 @@ def test_measure_writes_the_tables_and_the_figure(epochs, tmp_path):
     ):
         assert key in data
     assert "reference map: none given" in err
-    header = (out / "actuators.csv").read_text().splitlines()[0]
-    assert header.split(",")[:8] == [
-        "id",
-        "ring",
-        "azimuth_deg",
-        "radius_m",
-        "deviation_mm",
-        "sigma_mm",
-        "stroke_mm",
-        "position_mm",
-    ]
+    lines = (out / "actuators.csv").read_text().splitlines()
+    comments = [line for line in lines if line.startswith("#")]
+    assert [c.split("=")[0] for c in comments] == ["# elevation_deg", "# time_utc", "# source"]
+    table = lines[len(comments) :]
+    assert tuple(table[0].split(",")) == CSV_COLUMNS
     # generic-small: boundaries of 16, 16, 32, 32, 32 corners
-    assert len((out / "actuators.csv").read_text().splitlines()) == 1 + 128
+    assert len(table) == 1 + 128
     fit = json.loads((out / "fit.json").read_text())
     assert fit["method"] == "fixed-focal" and fit["converged"]
     assert (out / "measure.png").read_bytes()[:4] == b"\x89PNG"
@@ -105,7 +100,9 @@ def test_reference_map_and_positions(epochs, tmp_path):
     )
     assert code == 0, err
     assert "measured at 20 deg elevation, the reference epoch at 50 deg" in err
-    rows = (tmp_path / "o" / "actuators.csv").read_text().splitlines()[1:]
+    rows = [r for r in (tmp_path / "o" / "actuators.csv").read_text().splitlines() if r[0] != "#"][
+        1:
+    ]
     positions = np.array([float(r.split(",")[7]) for r in rows])
     assert positions.max() <= 5.0 + 1e-9  # the stroke limit of generic-small
     assert any("clipped" in r for r in rows)

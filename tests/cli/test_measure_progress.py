@@ -16,6 +16,7 @@ from dishsurf.cli.main import app
 from dishsurf.cli.measure import measure_with_progress, write_measurement
 from dishsurf.cli.progress import CommandProgress
 from dishsurf.io.epoch import epoch_in_memory
+from dishsurf.io.products import measurement_provenance
 from dishsurf.photogrammetry.epoch import target_displacements
 from dishsurf.pipeline import measure_epoch
 from dishsurf.simulate.deformation import parse_deformation
@@ -67,7 +68,14 @@ def test_measure_reports_increasing_fractions_and_the_same_result(small_pair, tm
     tel, ref, ep = small_pair
     reports = []
     m = measure_with_progress(tel, ref, ep, lambda d, f: reports.append((d, f)))
-    write_measurement(tmp_path, tel, m, progress=lambda d, f: reports.append((d, f)))
+    provenance = measurement_provenance(tel, ref, ep, m, options={})
+    write_measurement(
+        tmp_path / "out",
+        tel,
+        m,
+        provenance=provenance,
+        progress=lambda d, f: reports.append((d, f)),
+    )
     fractions = [f for _, f in reports]
     assert all(b >= a for a, b in itertools.pairwise(fractions))
     assert 0.0 <= fractions[0] and fractions[-1] < 1.0

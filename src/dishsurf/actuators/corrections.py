@@ -7,6 +7,7 @@ innermost) and its place in azimuth order along that boundary, e.g. ``B04-017``.
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from dishsurf.errors import InputError
 __all__ = [
     "StrokeTable",
     "actuator_ids",
+    "stroke_csv_text",
     "stroke_for_deviation",
     "stroke_table",
     "write_stroke_csv",
@@ -201,8 +203,59 @@ def stroke_for_deviation(dn_m, axis, normal):
     return -np.asarray(dn_m, dtype=float) / factor
 
 
-def write_stroke_csv(path, table):
-    """Write a stroke table as CSV, one row per actuator.
+def _cell(value):
+    """A float at full precision: the shortest repr that round-trips (``nan`` if unknown)."""
+    v = float(value)
+    return repr(v) if np.isfinite(v) else "nan"
+
+
+def stroke_csv_text(table, *, header=None):
+    """A stroke table as CSV text, one row per actuator.
+
+    Parameters
+    ----------
+    table : StrokeTable
+        From :func:`stroke_table`.
+    header : dict, optional
+        ``# key=value`` lines before the column names (None values are left out),
+        e.g. ``elevation_deg``, ``time_utc`` and ``source``: with them the file reads
+        back as a reference map (:func:`dishsurf.io.actuator_maps.read_actuator_values`).
+
+    Returns
+    -------
+    str
+        Columns ``id, ring, azimuth_deg, radius_m, deviation_mm, sigma_mm,
+        stroke_mm, position_mm, flags``; every number at full precision, ``nan`` for
+        an unknown sigma.
+    """
+    buf = io.StringIO()
+    for key, value in (header or {}).items():
+        if value is not None:
+            if "\n" in str(value) or "=" in str(key):
+                raise InputError(f"header {key!r}: a key without '=' and a one-line value")
+            buf.write(f"# {key}={value}\n")
+    out = csv.writer(buf, lineterminator="\n")
+    out.writerow(CSV_COLUMNS)
+    for row in table.rows():
+        out.writerow(
+            [
+                row["id"],
+                row["ring"],
+                _cell(row["azimuth_deg"]),
+                _cell(row["radius_m"]),
+                _cell(row["deviation_mm"]),
+                _cell(row["sigma_mm"]),
+                _cell(row["stroke_mm"]),
+                _cell(row["position_mm"]),
+                row["flags"],
+            ]
+        )
+    return buf.getvalue()
+
+
+def write_stroke_csv(path, table, *, header=None):
+    """Write :func:`stroke_csv_text` to ``path`` (a plain write: for a file that must
+    appear whole, write the text through :func:`dishsurf.io.atomic.write_text`).
 
     Parameters
     ----------
@@ -210,30 +263,13 @@ def write_stroke_csv(path, table):
         File to write.
     table : StrokeTable
         From :func:`stroke_table`.
+    header : dict, optional
+        As in :func:`stroke_csv_text`.
 
     Returns
     -------
     pathlib.Path
-        Columns ``id, ring, azimuth_deg, radius_m, deviation_mm, sigma_mm,
-        stroke_mm, position_mm, flags``; lengths in mm to 0.1 um, ``nan`` for an
-        unknown sigma.
     """
     path = Path(path)
-    with path.open("w", newline="") as f:
-        out = csv.writer(f)
-        out.writerow(CSV_COLUMNS)
-        for row in table.rows():
-            out.writerow(
-                [
-                    row["id"],
-                    row["ring"],
-                    f"{row['azimuth_deg']:.6f}",
-                    f"{row['radius_m']:.6f}",
-                    f"{row['deviation_mm']:.4f}",
-                    f"{row['sigma_mm']:.4f}",
-                    f"{row['stroke_mm']:.4f}",
-                    f"{row['position_mm']:.4f}",
-                    row["flags"],
-                ]
-            )
+    path.write_text(stroke_csv_text(table, header=header), encoding="utf-8")
     return path

@@ -117,8 +117,12 @@ def demo_measure(
     )
     if out is not None:
         from dishsurf.cli.measure import write_measurement
+        from dishsurf.io.atomic import check_output_folder
+        from dishsurf.io.products import measurement_provenance
 
-        write_measurement(out, tel, m)
+        check_output_folder(out, option="--out")
+        provenance = measurement_provenance(tel, reference, epoch, m, options={})
+        write_measurement(out, tel, m, provenance=provenance)
         console.print(
             f"wrote {out}/targets.csv, fit.json, actuators.csv, summary.json, measure.png"
         )

@@ -75,83 +75,65 @@ def measure_with_progress(tel, reference, epoch, report, **options):
     return replace(m, timings_s=timings)
 
 
-def write_measurement(out, tel, m, *, plot=True, progress=None, figure=None):
-    """Write targets.csv, fit.json, actuators.csv, measure.png and summary.json.
-
-    The folder is written whole and swapped in for ``out``
-    (:class:`~dishsurf.io.atomic.FolderWriter`), ``summary.json`` last as its
-    completion marker: an interrupted or failing run leaves the previous result as
-    it was, never half of a new one beside it.
+def write_measurement(out, tel, m, *, provenance, plot=True, progress=None, figure=None):
+    """Write the products (:func:`dishsurf.io.products.write_measurement`) and the figure.
 
     ``progress``, when given, is called as in :func:`measure_with_progress`;
     ``figure``, a :class:`~dishsurf.plot.background.FigureProcess` of
     ``plot_measurement`` started earlier, draws the figure.
     """
-    from dishsurf.io.atomic import FolderWriter
-
-    with FolderWriter(out, marker="summary.json", option="--out") as w:
-        _write_products(w, tel, m, plot=plot, progress=progress, figure=figure)
-
-
-def _write_products(w, tel, m, *, plot, progress, figure):
-    """The files of :func:`write_measurement`, into the folder writer ``w``."""
-    from dishsurf.actuators.corrections import write_stroke_csv
-    from dishsurf.cli.targets import write_targets_csv
-    from dishsurf.geometry.paraboloid import normals, sag
-    from dishsurf.io.fit_json import fit_summary
-    from dishsurf.surface.fit import fit_paraboloid
+    from dishsurf.io.products import write_measurement as write_products
 
     report = progress or (lambda description, fraction: None)
-    report("writing the tables", _SOLVED)
-    write_targets_csv(w.path("targets.csv"), m.targets)
-    write_stroke_csv(w.path("actuators.csv"), m.strokes)
-    # The solved surface as a point cloud, fitted like any measured points.
-    f = tel.focal_length_m
-    xy = m.sample_xy_m
-    xyz = np.column_stack([xy, sag(xy[:, 0], xy[:, 1], f)])
-    surface = xyz + m.solution.normal(xyz)[:, None] * normals(xy[:, 0], xy[:, 1], f)
-    fit = fit_paraboloid(surface, method="fixed-focal", focal_length=f)
-    w.write_json("fit.json", fit_summary(fit), indent=None)
-    if plot:
-        report("drawing the figure", _WRITTEN)
-        from dishsurf.pipeline import USABLE_FLAGS
-        from dishsurf.plot.measurement import plot_measurement
+    steps = {"tables": ("writing the tables", _SOLVED), "figure": ("drawing the figure", _WRITTEN)}
+    write_products(
+        out,
+        tel,
+        m,
+        provenance=provenance,
+        draw_figure=_figure_drawer(tel, m, figure) if plot else None,
+        progress=lambda step: report(*steps[step]),
+    )
 
-        tt = tel.target_table
-        # A target is shown as used when the solve used one of its readings (those
-        # flagged only "not-normal" or "inconsistent" are used: the image solve models
-        # the 3-D motion behind those flags); its colour is its readings' mean normal
-        # value, each read alone.
-        sums, counts = np.zeros(len(tt)), np.zeros(len(tt))
-        for r in m.targets.rows:
-            if set(r.flags) <= USABLE_FLAGS and np.isfinite(r.dn_m):
-                i = tt.index(r.id)
-                sums[i] += r.dn_m * 1e3
-                counts[i] += 1
-        flagged = counts == 0
-        dn = np.where(flagged, np.nan, sums / np.maximum(counts, 1))
-        act = m.actuator_xyz_m
-        draw = plot_measurement if figure is None else figure.draw
-        draw(
-            w.path("measure.png"),
-            dish_radius_m=tel.optics.diameter_m / 2,
-            hub_radius_m=tel.optics.hub_radius_m,
-            target_xy_m=tt.xyz_m[:, :2],
-            target_dn_mm=dn,
-            target_flagged=flagged,
-            surface_xy_m=xy,
-            surface_mm=m.sample_deviation_m * 1e3,
-            actuator_xy_m=act[:, :2],
-            stroke_mm=m.strokes.stroke_mm,
-            actuator_flags=np.array([bool(f) for f in m.strokes.flags]),
-            title=f"{tel.name}: measured surface and strokes",
-            summary_lines=(
-                f"RMS {m.rms_actuators_m * 1e3:.3f} mm at actuators after best fit",
-                f"pointing {m.pointing_arcsec[0]:+.2f}, {m.pointing_arcsec[1]:+.2f} arcsec",
-            ),
-        )
-    # Last: the completion marker.
-    w.write_json("summary.json", m.summary(), indent=None)
+
+def _figure_drawer(tel, m, figure):
+    """``draw(path)``: the measurement figure, in ``figure``'s process when given."""
+    from dishsurf.pipeline import USABLE_FLAGS
+    from dishsurf.plot.measurement import plot_measurement
+
+    tt = tel.target_table
+    # A target is shown as used when the solve used one of its readings (those
+    # flagged only "not-normal" or "inconsistent" are used: the image solve models
+    # the 3-D motion behind those flags); its colour is its readings' mean normal
+    # value, each read alone.
+    sums, counts = np.zeros(len(tt)), np.zeros(len(tt))
+    for r in m.targets.rows:
+        if set(r.flags) <= USABLE_FLAGS and np.isfinite(r.dn_m):
+            i = tt.index(r.id)
+            sums[i] += r.dn_m * 1e3
+            counts[i] += 1
+    flagged = counts == 0
+    dn = np.where(flagged, np.nan, sums / np.maximum(counts, 1))
+    act = m.actuator_xyz_m
+    draw = plot_measurement if figure is None else figure.draw
+    kwargs = {
+        "dish_radius_m": tel.optics.diameter_m / 2,
+        "hub_radius_m": tel.optics.hub_radius_m,
+        "target_xy_m": tt.xyz_m[:, :2],
+        "target_dn_mm": dn,
+        "target_flagged": flagged,
+        "surface_xy_m": m.sample_xy_m,
+        "surface_mm": m.sample_deviation_m * 1e3,
+        "actuator_xy_m": act[:, :2],
+        "stroke_mm": m.strokes.stroke_mm,
+        "actuator_flags": np.array([bool(f) for f in m.strokes.flags]),
+        "title": f"{tel.name}: measured surface and strokes",
+        "summary_lines": (
+            f"RMS {m.rms_actuators_m * 1e3:.3f} mm at actuators after best fit",
+            f"pointing {m.pointing_arcsec[0]:+.2f}, {m.pointing_arcsec[1]:+.2f} arcsec",
+        ),
+    }
+    return lambda path: draw(path, **kwargs)
 
 
 def _zernike_order(text):
@@ -286,6 +268,7 @@ def _measure(
     from dishsurf.cli.progress import CommandProgress
     from dishsurf.io.actuator_maps import read_actuator_values
     from dishsurf.io.epoch import read_epoch, read_epoch_meta
+    from dishsurf.io.products import measurement_provenance
     from dishsurf.photogrammetry.epoch import check_pair
     from dishsurf.telescope import load_telescope
 
@@ -334,7 +317,24 @@ def _measure(
                 reference_map=ref_map,
                 actuators_now_m=now,
             )
-        write_measurement(out, tel, m, plot=figure is not None, progress=bar.update, figure=figure)
+        provenance = measurement_provenance(
+            tel,
+            reference,
+            epoch,
+            m,
+            options={"zernike_order": zernike_order, "free_focal": free_focal},
+            reference_map=reference_map,
+            actuators_now=actuators_now,
+        )
+        write_measurement(
+            out,
+            tel,
+            m,
+            provenance=provenance,
+            plot=figure is not None,
+            progress=bar.update,
+            figure=figure,
+        )
     for w in caught:
         console.print(f"warning: {w.message}")
     summary = m.summary()

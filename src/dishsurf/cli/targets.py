@@ -16,25 +16,12 @@ from rich.table import Table
 
 from dishsurf.cli.errors import friendly
 
-__all__ = ["targets_command", "write_targets_csv"]
+__all__ = ["targets_command"]
 
 
 def _json_number(v, scale=1.0):
     v = float(v) * scale
     return v if np.isfinite(v) else None
-
-
-def write_targets_csv(path, result):
-    """One row per (target, camera): id, camera, du_px, dv_px, dn_mm, sigma_mm, perp_px, flags."""
-    from dishsurf.io.atomic import write_text
-
-    lines = ["id,camera,du_px,dv_px,dn_mm,sigma_mm,perp_px,flags"]
-    for r in result.rows:
-        lines.append(
-            f"{r.id},{r.camera},{r.offset_px[0]:.5f},{r.offset_px[1]:.5f},{r.dn_m * 1e3:.5f},"
-            f"{r.sigma_m * 1e3:.5f},{r.perp_px:.5f},{'|'.join(r.flags)}"
-        )
-    write_text(path, "\n".join(lines) + "\n")
 
 
 def _summary(result):
@@ -139,7 +126,9 @@ def targets_command(
         print(f"warning: {w.message}", file=sys.stderr)
     timings = {"read_s": t1 - t0, **result.timings_s, "total_s": time.perf_counter() - t0}
     if out is not None:
-        write_targets_csv(out, result)
+        from dishsurf.io.products import write_targets_csv
+
+        write_targets_csv(out, result, option="--out")
     if as_json:
         data = _summary(result)
         data["timings_s"] = timings
