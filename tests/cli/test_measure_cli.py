@@ -114,7 +114,7 @@ def test_reference_map_and_positions(epochs, tmp_path):
     code, _, err = run(
         "measure", epochs / "ref", epochs / "e1", "--out", tmp_path / "o2", "--reference-map", bad
     )
-    assert code == 2 and "bad.csv row 2" in err
+    assert code == 2 and "bad.csv line 2" in err
 
 
 def test_model_options(epochs, tmp_path):
