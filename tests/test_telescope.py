@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dishsurf.errors import InputError
-from dishsurf.telescope import PRESETS, load_telescope
+from dishsurf.telescope import PRESETS, load_telescope, resolve_telescope
 
 
 def test_presets_load_with_the_expected_counts():
@@ -126,6 +126,103 @@ def test_a_good_file_loads(tmp_path):
         ("lines = 8", "", "needs both lines and radii_m"),
         ("count = 4", "count = 0", r"units.count = 0"),
         ("[optics]", "[optics\n", "not valid TOML"),
+        # Physically impossible or implausible (issue 9, item 3).
+        ("focal_length_m = 4.8", "focal_length_m = inf", r"optics.focal_length_m = inf: .*finite"),
+        ("focal_length_m = 4.8", "focal_length_m = nan", r"optics.focal_length_m = nan: .*finite"),
+        (
+            "focal_length_m = 4.8",
+            "focal_length_m = 4800.0",
+            r"optics.focal_length_m = 4800: implausible for a reflector, expected 0.1 to 1000 m; "
+            r"was it in mm\?",
+        ),
+        (
+            "diameter_m = 12.0",
+            "diameter_m = 12000.0",
+            r"optics.diameter_m = 12000: implausible for a reflector, expected 0.3 to 1000 m",
+        ),
+        (
+            "focal_length_m = 4.8",
+            "focal_length_m = 0.0048",
+            r"optics.focal_length_m = 0.0048: implausible for a reflector, expected 0.1 to 1000 m$",
+        ),
+        (
+            "centre_m = [0.6, 0.0, 1.6]",
+            "centre_m = [0.6, 0.0, -2.0]",
+            r"cameras\[0\].centre_m = \[0.6, 0, -2\]: the camera is behind the dish \(z = -2 m at "
+            r"r = 0.6 m\), expected a point in front of the reflecting surface",
+        ),
+        (
+            "centre_m = [0.6, 0.0, 1.6]",
+            "centre_m = [5.0, 0.0, 0.5]",
+            r"cameras\[0\].centre_m = \[5, 0, 0.5\]: the camera is below the surface",
+        ),
+        (
+            "aim_surface_radius_m = 3.0",
+            "aim_m = [3.0, 0.0, 50.0]",
+            r"cameras\[0\].aim_m = \(3.0, 0.0, 50.0\): the optical axis of U01C1 meets the surface "
+            r"at r = 386.679 m, beyond the rim, expected an axis that meets the dish within "
+            r"r = 6 m",
+        ),
+        (
+            "aim_surface_radius_m = 3.0",
+            "aim_surface_radius_m = 7.0",
+            r"cameras\[0\].aim_surface_radius_m = 7.0: .* beyond the rim",
+        ),
+        (
+            "lens_focal_length_mm = 8.0",
+            "lens_focal_length_mm = 8000.0",
+            r"cameras\[0\].lens_focal_length_mm = 8000: implausible .*; was it in um\?",
+        ),
+        (
+            "pixel_size_um = 5.5",
+            "pixel_size_um = 0.0055",
+            r"cameras\[0\].pixel_size_um = 0.0055: implausible .*; was it in mm\?",
+        ),
+        (
+            "radii_m = [2.0, 3.4]",
+            "radii_m = [2.0, 6.4]",
+            r"targets.radii_m\[1\] = 6.4: target L01T02 at r = 6.4 m is beyond the rim, expected "
+            r"a target on the dish \(0.8 m <= r <= 6 m\)",
+        ),
+        (
+            "lines = 8\nradii_m = [2.0, 3.4]",
+            "table = [{id = 'A', x_m = 2.0, y_m = 0.0}, {id = 'B', x_m = 5.0, y_m = 4.0}]",
+            r"targets.table\[1\] \(x_m, y_m\) = \(5, 4\): target B at r = 6.40312 m is beyond "
+            r"the rim",
+        ),
+        (
+            "lines = 8\nradii_m = [2.0, 3.4]",
+            "table = [{id = 'A', x_m = 2.0, y_m = 0.0}, {id = 'A', x_m = 3.0, y_m = 0.0}]",
+            r"targets.table\[1\].id = 'A': the id of targets.table\[0\] too, expected unique",
+        ),
+        (
+            'name = "C1"\ncentre_m',
+            'name = "C1"\ncentre_m = [0.6, 0.0, 1.7]\naim_surface_radius_m = 3.0\n'
+            "lens_focal_length_mm = 8.0\npixel_size_um = 5.5\nsensor_px = [1024, 768]\n"
+            'radius_range_m = [0.8, 6.0]\n[[cameras]]\nname = "C1"\ncentre_m',
+            r"cameras\[1\].name = 'C1': the name of cameras\[0\] too, expected unique camera names",
+        ),
+        (
+            "[units]",
+            "[[reference_targets]]\nid = 'R1'\nposition_m = [0.7, 0.0, 0.3]\n"
+            "[[reference_targets]]\nid = 'R1'\nposition_m = [0.7, 0.1, 0.3]\n[units]",
+            r"reference_targets\[1\].id = 'R1': the id of reference_targets\[0\] too",
+        ),
+        (
+            "[units]",
+            "[[reference_targets]]\nid = 'L01T01'\nposition_m = [0.7, 0.0, 0.3]\n[units]",
+            r"reference_targets\[0\].id = 'L01T01': the id of target L01T01 too",
+        ),
+        (
+            "[units]",
+            "[actuators]\nstroke_min_mm = -5000.0\nstroke_max_mm = 5000.0\n[units]",
+            r"actuators.stroke_min_mm = -5000: implausible for a reflector, .*; was it in um\?",
+        ),
+        (
+            "[units]",
+            "[actuators]\nstroke_min_mm = 1.0\nstroke_max_mm = 30.0\n[units]",
+            r"actuators.stroke_min_mm, stroke_max_mm = 1, 30: a travel without 0",
+        ),
     ],
 )
 def test_a_bad_file_names_the_field_and_what_was_expected(tmp_path, old, new, message):
@@ -142,3 +239,61 @@ def test_unknown_names_and_missing_files():
         load_telescope("missing.toml")
     with pytest.raises(InputError, match="no camera"):
         load_telescope("qtt-paper").camera("U99C9")
+
+
+def test_latin1_and_bom_files(tmp_path):
+    path = tmp_path / "t.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + BASE.replace("\n", "\r\n").encode())
+    assert load_telescope(path).summary()["cameras"] == 4
+    path.write_bytes(("# Dish at 20 \u00b0C\n" + BASE).encode("latin-1"))
+    with pytest.raises(InputError, match=r"t.toml line 1: byte 0xb0 is not UTF-8") as err:
+        load_telescope(path)
+    assert "\n" not in str(err.value)
+
+
+def test_a_file_named_like_a_preset_is_never_swapped_for_it(tmp_path, monkeypatch):
+    preset = resolve_telescope("generic-small")
+    assert preset.preset == "generic-small" and str(preset) == "preset generic-small"
+    text = preset.path.read_text()
+    # An exact copy is the preset: fine, and it says it was the file.
+    copy = tmp_path / "copy.toml"
+    copy.write_text(text)
+    assert load_telescope(copy).summary() == load_telescope("generic-small").summary()
+    assert str(resolve_telescope(copy)) == f"file {copy}"
+    # Edited but still named like the preset: refused.
+    edited = tmp_path / "edited.toml"
+    edited.write_text(text.replace("focal_length_m = 4.8", "focal_length_m = 4.9"))
+    with pytest.raises(
+        InputError, match=r"edited.toml: name = 'generic-small' is the name of a preset, but "
+    ):
+        load_telescope(edited)
+    # A bare name that is a preset and a file here: ambiguous; ./name and preset:name decide.
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "generic-small").write_text(BASE)
+    with pytest.raises(InputError, match=r"'generic-small' is both a preset and the file"):
+        load_telescope("generic-small")
+    assert load_telescope("./generic-small").name == "t"
+    assert str(resolve_telescope("./generic-small")) == "file generic-small"
+    assert load_telescope("preset:generic-small").name == "generic-small"
+    with pytest.raises(InputError, match="no preset 'gbt'"):
+        load_telescope("preset:gbt")
+
+
+def test_validate_says_what_it_loaded_and_leaves_the_file_alone(tmp_path):
+    from typer.testing import CliRunner
+
+    from dishsurf.cli.main import app
+
+    path = _write(tmp_path, BASE)
+    before = path.read_bytes()
+    result = CliRunner().invoke(app, ["telescope", "validate", str(path)])
+    assert result.exit_code == 0, result.stderr
+    assert result.stdout.startswith(f"ok: t (file {path}): 24 panels")
+    bad = _write(tmp_path, BASE.replace("diameter_m = 12.0", "diameter_m = 12000.0"))
+    before = bad.read_bytes()
+    result = CliRunner().invoke(app, ["telescope", "validate", str(bad)])
+    assert result.exit_code == 2
+    assert result.stderr.startswith("error: t.toml: optics.diameter_m = 12000: implausible")
+    assert result.stderr.count("\n") == 1 and bad.read_bytes() == before
+    result = CliRunner().invoke(app, ["telescope", "validate", "qtt"])
+    assert result.exit_code == 0 and result.stdout.startswith("ok: qtt (preset qtt): ")

@@ -9,8 +9,18 @@ frame of measurement unit 1 and repeated around the dish for every unit
 (DESIGN.md s4: unit ``k`` is unit 1 turned by ``k * 360 / n_units`` about the axis).
 
 Presets ship in ``dishsurf/data/telescopes`` (:data:`PRESETS`); ``load_telescope``
-takes a preset name or a path. A bad file raises :class:`~dishsurf.errors.InputError`
-naming the file, the field, the value and what was expected.
+takes a preset name or a path (:func:`resolve_telescope` says which it is: a path
+always wins, ``preset:NAME`` always means the preset, and a bare name that is both
+a preset and a file here is refused). A file whose ``name`` is a preset's but whose
+content differs from it is refused: epochs record the name, and a later command
+finding the telescope from an epoch would load the preset.
+
+A description is checked as data (types, signs, finite numbers) and physically
+(:func:`check_physics`): plausible F (0.1 m to 1 km) and D (0.3 m to 1 km), cameras
+in front of the surface whose axes meet the dish, targets on the dish, plausible
+lenses, pixels and actuator travel, unique ids. A bad file raises
+:class:`~dishsurf.errors.InputError` with one line naming the file, the key (such
+as ``cameras[3].centre_m``), the value and what was expected.
 
 Examples
 --------
@@ -46,11 +56,15 @@ __all__ = [
     "ReferenceTable",
     "TargetTable",
     "Telescope",
+    "TelescopeSource",
+    "check_physics",
     "load_telescope",
     "preset_names",
+    "resolve_telescope",
 ]
 
-_CONFIG = ConfigDict(extra="forbid")
+# Every float of a description is finite: an inf or NaN is a mistake, never a setting.
+_CONFIG = ConfigDict(extra="forbid", allow_inf_nan=False)
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
 Vector3 = tuple[float, float, float]
@@ -403,9 +417,6 @@ class Telescope:
                 f"panel boundaries span {b[0]}-{b[-1]} m, outside the surface "
                 f"({self.optics.hub_radius_m}-{self.optics.diameter_m / 2} m)"
             )
-        names = [c.name for c in self.cameras]
-        if len(set(names)) != len(names):
-            raise ValueError(f"camera names must be unique, got {names}")
         for c in self.cameras:
             if c.units != "all" and not all(1 <= u <= self.units.count for u in c.units):
                 raise ValueError(f"camera {c.name}: units must be within 1-{self.units.count}")
@@ -606,13 +617,90 @@ def _tilted_toward_hub(n, xyz, tilt_rad):
 # Loading.
 
 
+@std_dataclass(frozen=True)
+class TelescopeSource:
+    """Where a description comes from.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The TOML file read.
+    preset : str or None
+        The preset's name when a preset was asked for, else None (a file).
+    """
+
+    path: Path
+    preset: str | None = None
+
+    def __str__(self):
+        return f"preset {self.preset}" if self.preset else f"file {self.path}"
+
+
+_PRESET_PREFIX = "preset:"
+
+
+def _preset_path(name):
+    return Path(str(resources.files("dishsurf") / "data" / "telescopes" / f"{name}.toml"))
+
+
+def resolve_telescope(name_or_path):
+    """Decide whether a name means a preset or a file, and which file.
+
+    A path (anything with a suffix or a folder, or an existing file) is a file; a
+    bare preset name is the preset; ``preset:NAME`` is always the preset. A bare name
+    that is a preset and also an existing file here is ambiguous and refused.
+
+    Parameters
+    ----------
+    name_or_path : str or os.PathLike
+        A preset name, ``preset:NAME`` or a TOML file.
+
+    Returns
+    -------
+    TelescopeSource
+
+    Raises
+    ------
+    InputError
+        Unknown preset, missing file, or an ambiguous name.
+
+    Examples
+    --------
+    >>> str(resolve_telescope("preset:generic-small"))
+    'preset generic-small'
+    """
+    text = str(name_or_path)
+    if text.startswith(_PRESET_PREFIX):
+        name = text[len(_PRESET_PREFIX) :]
+        if name not in PRESETS:
+            raise InputError(f"no preset {name!r}, expected one of {', '.join(PRESETS)}")
+        return TelescopeSource(_preset_path(name), name)
+    path = Path(text)
+    bare = not path.suffix and len(path.parts) == 1 and "/" not in text and "\\" not in text
+    if bare and text in PRESETS:
+        if path.exists():
+            raise InputError(
+                f"{text!r} is both a preset and the file {path.resolve()}, expected one: "
+                f"write ./{text} for the file or {_PRESET_PREFIX}{text} for the preset"
+            )
+        return TelescopeSource(_preset_path(text), text)
+    if not path.exists():
+        if bare:
+            raise InputError(f"no telescope {text!r}: give a file or one of {', '.join(PRESETS)}")
+        raise InputError(f"no such file: {path}")
+    if not path.is_file():
+        raise InputError(f"{path} is not a file, expected a telescope description (TOML)")
+    return TelescopeSource(path)
+
+
 def load_telescope(name_or_path):
     """Load a telescope description by preset name or file path.
 
     Parameters
     ----------
     name_or_path : str or Path
-        A preset (:data:`PRESETS`) or a TOML file.
+        A preset (:data:`PRESETS`, or ``preset:NAME``) or a TOML file; see
+        :func:`resolve_telescope`.
 
     Returns
     -------
@@ -621,50 +709,320 @@ def load_telescope(name_or_path):
     Raises
     ------
     InputError
-        Unknown preset, missing or unparseable file, or a field that fails validation
-        (the message names the file, the field, the value and what was expected).
+        Unknown preset, missing or unparseable file, a field that fails validation
+        or a physical check (the message names the file, the field, the value and
+        what was expected), or a file named like a preset but differing from it.
     """
-    path = Path(name_or_path)
-    if not path.suffix and str(name_or_path) in PRESETS:
-        path = Path(
-            str(resources.files("dishsurf") / "data" / "telescopes" / f"{name_or_path}.toml")
-        )
-    elif not path.exists():
-        if path.suffix:
-            raise InputError(f"no such file: {path}")
-        raise InputError(
-            f"no telescope {str(name_or_path)!r}: give a file or one of {', '.join(PRESETS)}"
-        )
+    where = resolve_telescope(name_or_path)
+    data = _read_toml(where.path)
+    name = data.get("name")
+    if where.preset is None and isinstance(name, str) and name in PRESETS:
+        preset = _read_toml(_preset_path(name))
+        if data != preset:
+            raise InputError(
+                f"{where.path.name}: name = {name!r} is the name of a preset, but this file "
+                f"differs from the preset, expected a name of its own (epochs record the "
+                f"name, and a command that finds the telescope from an epoch would load the "
+                f"preset)"
+            )
+    return telescope_from_dict(data, source=where.path.name)
+
+
+def _read_toml(path):
+    """A TOML file as a dict, or an InputError in one line."""
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise InputError(
+            f"{path.name} line {line}: byte {data[exc.start]:#04x} is not UTF-8, expected a "
+            f"UTF-8 file (TOML is UTF-8; was it saved as Latin-1?)"
+        ) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path.name}: not valid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read {path}: {exc}") from None
-    return telescope_from_dict(data, source=path.name)
+        raise InputError(f"{path.name}: not valid TOML: {_one_line(exc)}") from None
+
+
+def _one_line(exc):
+    return " ".join(str(exc).split())
 
 
 def telescope_from_dict(data, *, source="<dict>"):
     """Validate a parsed description (a dict as from TOML) into a :class:`Telescope`.
 
     ``camera_defaults``, if present, fills fields missing from each ``cameras`` entry.
+    The description is then checked physically (:func:`check_physics`).
     """
+    if not isinstance(data, dict):
+        raise InputError(f"{source}: expected a table of sections, got {type(data).__name__}")
     data = dict(data)
     defaults = data.pop("camera_defaults", {})
     if not isinstance(defaults, dict):
         raise InputError(f"{source}: camera_defaults must be a table")
-    data["cameras"] = [
-        {**defaults, **c} if isinstance(c, dict) else c for c in data.get("cameras", [])
-    ]
+    cameras = data.get("cameras", [])
+    if not isinstance(cameras, list):
+        raise InputError(f"{source}: cameras must be an array of tables ([[cameras]])")
+    data["cameras"] = [{**defaults, **c} if isinstance(c, dict) else c for c in cameras]
     try:
         tel = TypeAdapter(Telescope).validate_python(data)
-        # Derived geometry is validated on load, not on first use.
-        _ = tel.layout, tel.target_table, tel.cameras_mounted
     except ValidationError as exc:
         raise InputError(f"{source}: {_first_error(exc)}") from None
+    check_physics(tel, source=source)
+    return tel
+
+
+# --------------------------------------------------------------------------------------
+# Physical checks.
+
+# Plausible sizes of a reflector (DESIGN.md s3 and issue 9): below or above these, a
+# number is in the wrong unit or the description is of something else.
+_FOCAL_LENGTH_M = (0.1, 1000.0)
+_DIAMETER_M = (0.3, 1000.0)
+_LENS_MM = (1.0, 3000.0)
+_PIXEL_UM = (0.5, 100.0)
+# No reflector actuator travels further than this (QTT: +-15 mm).
+_TRAVEL_MM = 100.0
+
+
+def _plausible(source, key, value, bounds, unit, *, smaller, larger):
+    """Refuse a value outside ``bounds``, naming the likely unit mistake."""
+    lo, hi = bounds
+    if lo <= value <= hi:
+        return
+    mistake = larger if value > hi else smaller
+    hint = f"; was it in {mistake}?" if mistake else ""
+    raise InputError(
+        f"{source}: {key} = {value:g}: implausible for a reflector, expected {lo:g} to "
+        f"{hi:g} {unit}{hint}"
+    )
+
+
+def check_physics(tel, *, source="<dict>"):
+    """Check that a description is physically possible, not merely well typed.
+
+    * ``optics``: F within 0.1 m to 1 km, D within 0.3 m to 1 km;
+    * ``actuators``: a travel that contains 0 (the position at the reference
+      epoch) and stays within +-100 mm;
+    * ``targets``: every target on the dish, between the hub and the rim;
+    * ``cameras``: plausible lens (1-3000 mm) and pixel (0.5-100 um), the optical
+      centre in front of the reflecting surface (not behind the dish or below the
+      surface), and the optical axis meeting the dish within its rim;
+    * ids: unique camera names and mounted ids, target ids, reference target ids
+      (also against the cameras' own reference targets), actuator ids.
+
+    Parameters
+    ----------
+    tel : Telescope
+        A description that passed the schema.
+    source : str, optional
+        The file's name, for messages.
+
+    Raises
+    ------
+    InputError
+        The first failed check, in one line: the file, the key, the value and what
+        was expected.
+    """
+    o = tel.optics
+    _plausible(
+        source,
+        "optics.focal_length_m",
+        o.focal_length_m,
+        _FOCAL_LENGTH_M,
+        "m",
+        smaller=None,
+        larger="mm",
+    )
+    _plausible(
+        source, "optics.diameter_m", o.diameter_m, _DIAMETER_M, "m", smaller=None, larger="mm"
+    )
+    a = tel.actuators
+    for key, value in (("stroke_min_mm", a.stroke_min_mm), ("stroke_max_mm", a.stroke_max_mm)):
+        _plausible(
+            source,
+            f"actuators.{key}",
+            value,
+            (-_TRAVEL_MM, _TRAVEL_MM),
+            "mm",
+            smaller="um",
+            larger="um",
+        )
+    if not a.stroke_min_mm <= 0.0 <= a.stroke_max_mm:
+        raise InputError(
+            f"{source}: actuators.stroke_min_mm, stroke_max_mm = {a.stroke_min_mm:g}, "
+            f"{a.stroke_max_mm:g}: a travel without 0, expected stroke_min_mm <= 0 <= "
+            f"stroke_max_mm (positions are counted from the reference epoch's)"
+        )
+    names = {}
+    for i, cam in enumerate(tel.cameras):
+        if cam.name in names:
+            raise InputError(
+                f"{source}: cameras[{i}].name = {cam.name!r}: the name of cameras"
+                f"[{names[cam.name]}] too, expected unique camera names"
+            )
+        names[cam.name] = i
+        _plausible(
+            source,
+            f"cameras[{i}].lens_focal_length_mm",
+            cam.lens_focal_length_mm,
+            _LENS_MM,
+            "mm",
+            smaller="m",
+            larger="um",
+        )
+        _plausible(
+            source,
+            f"cameras[{i}].pixel_size_um",
+            cam.pixel_size_um,
+            _PIXEL_UM,
+            "um",
+            smaller="mm",
+            larger="nm",
+        )
+    seen = {}
+    if tel.targets.table:
+        for k, row in enumerate(tel.targets.table):
+            if row.id in seen:
+                raise InputError(
+                    f"{source}: targets.table[{k}].id = {row.id!r}: the id of targets.table"
+                    f"[{seen[row.id]}] too, expected unique target ids"
+                )
+            seen[row.id] = k
+    try:
+        # Derived geometry is built, and so validated, on load, not on first use.
+        layout, targets, mounted = tel.layout, tel.target_table, tel.cameras_mounted
+        references = tel.reference_table
     except InputError as exc:
         raise InputError(f"{source}: {exc}") from None
-    return tel
+    _targets_on_dish(tel, targets, source)
+    _unique_ids(tel, layout, targets, mounted, references, source)
+    for i, spec in enumerate(tel.cameras):
+        mc = next((m for m in mounted if m.spec is spec), None)
+        if mc is not None:
+            _camera_sees_dish(tel, i, spec, mc, source)
+
+
+def _targets_on_dish(tel, targets, source):
+    """Every target between the hub and the rim."""
+    hub, rim = tel.optics.hub_radius_m, tel.optics.diameter_m / 2
+    r = targets.radius_m
+    bad = np.flatnonzero((r > rim + 1e-9) | (r < hub - 1e-9))
+    if not bad.size:
+        return
+    k = int(bad[0])
+    t = tel.targets
+    if t.table:
+        key = f"targets.table[{k}] (x_m, y_m) = ({t.table[k].x_m:g}, {t.table[k].y_m:g})"
+    else:
+        j = int(targets.radius_index[k])
+        key = f"targets.radii_m[{j}] = {t.radii_m[j]:g}"
+    where = "beyond the rim" if r[k] > rim else "inside the hub"
+    raise InputError(
+        f"{source}: {key}: target {targets.ids[k]} at r = {r[k]:g} m is {where}, expected a "
+        f"target on the dish ({hub:g} m <= r <= {rim:g} m)"
+    )
+
+
+def _unique_ids(tel, layout, targets, mounted, references, source):
+    """Unique mounted camera ids, target ids, reference ids and actuator ids."""
+    ids = [m.id for m in mounted]
+    if len(set(ids)) != len(ids):
+        twice = sorted({i for i in ids if ids.count(i) > 1})
+        raise InputError(
+            f"{source}: cameras: the mounted camera id {twice[0]} comes twice (unit number + "
+            f"name), expected names that keep the ids unique"
+        )
+    seen = {}
+    own = len(tel.reference_targets)
+    target_ids = set(targets.ids)
+    for k, ref_id in enumerate(references.ids):
+        clash = seen.get(ref_id)
+        if clash is None and ref_id in target_ids:
+            clash = f"target {ref_id}"
+        elif clash is not None:
+            clash = f"reference_targets[{clash}]" if clash < own else "a camera's own reference"
+        if clash is not None:
+            key = f"reference_targets[{k}].id" if k < own else "cameras.reference_targets_uv"
+            raise InputError(
+                f"{source}: {key} = {ref_id!r}: the id of {clash} too, expected unique "
+                f"reference target ids"
+            )
+        seen[ref_id] = k
+    # Actuator ids (B<boundary>-<index>) follow from the layout; two actuators at one
+    # place would be one actuator under two ids.
+    act = layout.actuators
+    key = np.column_stack([act.boundary, np.round(np.mod(act.azimuth_rad, 2 * np.pi), 9)])
+    if len(np.unique(key, axis=0)) != len(key):
+        raise InputError(
+            f"{source}: panels: two actuators at one place, expected one actuator (and id) "
+            f"per shared panel corner"
+        )
+
+
+def _pointing_key(spec):
+    if spec.aim_m is not None:
+        return "aim_m", spec.aim_m
+    if spec.aim_surface_radius_m is not None:
+        return "aim_surface_radius_m", spec.aim_surface_radius_m
+    return "azimuth_deg, elevation_deg", (spec.azimuth_deg, spec.elevation_deg)
+
+
+def _camera_sees_dish(tel, i, spec, mc, source):
+    """The camera in front of the reflecting surface, its axis meeting the dish."""
+    f, rim = tel.focal_length_m, tel.optics.diameter_m / 2
+    c = np.asarray(mc.camera.pose.centre_m, dtype=float)
+    r_c = float(np.hypot(c[0], c[1]))
+    surface = float(sag(min(r_c, rim), 0.0, f))
+    if not c[2] > surface:
+        where = "behind the dish" if c[2] < 0 or r_c > rim else "below the surface"
+        shown = ", ".join(f"{v:g}" for v in spec.centre_m)
+        raise InputError(
+            f"{source}: cameras[{i}].centre_m = [{shown}]: the camera is {where} (z = "
+            f"{c[2]:g} m at r = {r_c:g} m), expected a point in front of the reflecting surface "
+            f"(z > {surface:g} m there)"
+        )
+    hit = _axis_hit_radius(c, np.asarray(mc.camera.pose.optical_axis, dtype=float), f, rim)
+    if hit is None or hit > rim + 1e-9:
+        key, value = _pointing_key(spec)
+        problem = (
+            "points away from the dish"
+            if hit is None
+            else f"meets the surface at r = {hit:g} m, beyond the rim"
+        )
+        raise InputError(
+            f"{source}: cameras[{i}].{key} = {value!r}: the optical axis of {mc.id} {problem}, "
+            f"expected an axis that meets the dish within r = {rim:g} m"
+        )
+
+
+def _axis_hit_radius(c, a, f, rim):
+    """Radius where the ray ``c + t a`` (t > 0) first meets the design surface within
+    the rim (else the first meeting beyond it), None if it never does.
+
+    On the ray, ``x^2 + y^2 - 4 F z = A t^2 + B t + C`` with the coefficients below.
+    """
+    A = a[0] ** 2 + a[1] ** 2
+    B = 2 * (c[0] * a[0] + c[1] * a[1]) - 4 * f * a[2]
+    C = c[0] ** 2 + c[1] ** 2 - 4 * f * c[2]
+    if A > 1e-12:
+        disc = B * B - 4 * A * C
+        if disc < 0:
+            return None
+        roots = sorted(((-B - np.sqrt(disc)) / (2 * A), (-B + np.sqrt(disc)) / (2 * A)))
+    elif abs(B) > 1e-12:
+        roots = [-C / B]
+    else:
+        return None
+    radii = [float(np.hypot(*(c[:2] + t * a[:2]))) for t in roots if t > 0]
+    if not radii:
+        return None
+    inside = [r for r in radii if r <= rim + 1e-9]
+    return inside[0] if inside else radii[0]
 
 
 # pydantic's error types for a field the schema does not know.

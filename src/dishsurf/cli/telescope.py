@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from dishsurf.cli.errors import friendly
-from dishsurf.telescope import PRESETS, load_telescope
+from dishsurf.telescope import PRESETS, load_telescope, resolve_telescope
 
 __all__ = ["app"]
 
@@ -125,12 +125,22 @@ def _runs(values):
 
 @app.command("validate")
 @friendly
-def validate(file: Annotated[str, typer.Argument(help="The TOML file to check.")]):
-    """Check one description file; exit 2 with the first problem if it is not valid."""
+def validate(
+    file: Annotated[
+        str,
+        typer.Argument(help="The TOML file to check (or a preset name, or preset:NAME)."),
+    ],
+):
+    """Check one description (file or preset); exit 2 with the first problem if it is not valid.
+
+    The checks are physical too: plausible F and D, cameras in front of the surface
+    whose axes meet the dish, targets on the dish, unique ids.
+    """
+    where = resolve_telescope(file)
     tel = load_telescope(file)
     c = tel.summary()
     print(
-        f"ok: {tel.name}: {c['panels']} panels, {c['actuators']} actuators, "
+        f"ok: {tel.name} ({where}): {c['panels']} panels, {c['actuators']} actuators, "
         f"{c['targets']} targets, {c['cameras']} cameras"
     )
 
