@@ -130,7 +130,7 @@ def test_check_extent_mm_read_as_m():
         check_extent(points)
     assert str(info.value) == (
         "the points span 110000 m, more than any reflector (2000 m); were they in mm? "
-        "(use --units mm)"
+        "(use --units mm, or --accept-units)"
     )
 
 
@@ -139,8 +139,25 @@ def test_check_extent_m_read_as_mm():
     with pytest.raises(InputError) as info:
         check_extent(points)
     assert str(info.value) == (
-        "the points span 0.0005 m, less than any reflector (0.001 m); were they in m, read as mm?"
+        "the points span 0.0005 m, less than any reflector (0.3 m); were they in m, read as mm? "
+        "(use --units m, or --accept-units)"
     )
+
+
+def test_check_extent_refuses_a_25_mm_dish_unless_accepted():
+    # A 25 m dish whose metres were given as --units mm (issue 9): a "dish" of 25 mm.
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-0.0125, 0.0125, size=(50, 3))
+    with pytest.raises(InputError, match=r"^s.csv: the points span 0.02\d+ m, less than any"):
+        check_extent(points, source="s.csv")
+    check_extent(points, accept_units=True)
+    with pytest.raises(InputError, match="at one position"):
+        check_extent(np.zeros((3, 3)), accept_units=True)
+
+
+def test_messages_name_the_file_when_given():
+    with pytest.raises(InputError, match=r"^s.csv: 1 of 2 points have NaN"):
+        drop_nonfinite([[0.0, 0.0, 1.0], [np.nan, 0.0, 0.0]], refuse=True, source="s.csv")
 
 
 def test_check_extent_uses_largest_side():

@@ -588,8 +588,70 @@ def test_polar_bad_options(tmp_path, option, value, message):
 
 def test_polar_negative_distance(tmp_path):
     path = write(tmp_path, "ts.txt", "# station 1\n0 90 1\n0 90 -2.5\n")
-    with pytest.raises(InputError, match=r"line 3: slope distance is -2.5, expected >= 0"):
+    with pytest.raises(InputError, match=r"line 3: slope distance is -2.5 m, expected > 0"):
         read_total_station(path)
+
+
+def test_polar_zero_distance(tmp_path):
+    path = write(tmp_path, "ts.txt", "0 90 1\n0 90 0\n")
+    before = path.read_bytes()
+    with pytest.raises(InputError) as info:
+        read_total_station(path, distance_units="mm")
+    assert str(info.value) == (
+        f"{path} line 2: slope distance is 0 mm, expected > 0 (a point the instrument measured)"
+    )
+    assert path.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("text", "options", "message"),
+    [
+        (
+            "hz v sd\n10 90 5\n20 380 5\n",
+            {},
+            r"line 3: vertical angle \('v'\) is 380 deg, expected 0 to 360 deg for vertical "
+            r"angles with vertical='zenith' \(1 of 2 rows are outside\); in gon\? pass "
+            r"angle_unit='gon'$",
+        ),
+        (
+            "10 90 5\n370 90 5\n",
+            {},
+            r"line 2: horizontal angle is 370 deg, expected -360 to 360 deg for horizontal angles "
+            r"\(1 of 2 rows are outside\); in gon\? pass angle_unit='gon'$",
+        ),
+        (
+            "10 90 5\n450 90 5\n",
+            {"angle_unit": "gon"},
+            r"line 2: horizontal angle is 450 gon, expected -400 to 400 gon for horizontal angles",
+        ),
+        (
+            "10 85 5\n20 95 5\n",
+            {"vertical": "elevation"},
+            r"line 2: vertical angle is 95 deg, expected -90 to 90 deg for vertical angles with "
+            r"vertical='elevation' \(1 of 2 rows are outside\); zenith angles\? pass "
+            r"vertical='zenith'$",
+        ),
+        (
+            "10 -105 5\n",
+            {"vertical": "elevation", "angle_unit": "gon"},
+            r"line 1: vertical angle is -105 gon, expected -100 to 100 gon",
+        ),
+        ("10 -1 5\n", {}, r"line 1: vertical angle is -1 deg, expected 0 to 360 deg"),
+    ],
+)
+def test_polar_impossible_angles_are_refused_naming_the_line(tmp_path, text, options, message):
+    path = write(tmp_path, "ts.txt", text)
+    with pytest.raises(InputError, match=message) as info:
+        read_total_station(path, **options)
+    assert str(info.value).startswith(str(path)) and "\n" not in str(info.value)
+
+
+def test_polar_face_two_readings_and_nonfinite_angles_are_kept(tmp_path):
+    # Face II: Hz + 180 deg, V = 360 deg - V(face I): the same point.
+    path = write(tmp_path, "ts.txt", "30 80 10\n210 280 10\nnan 90 10\n10 inf 10\n")
+    result = read_total_station(path)
+    np.testing.assert_allclose(result.points_m[0], result.points_m[1], rtol=0, atol=1e-12)
+    assert (~np.isfinite(result.points_m[2:])).any(axis=1).all()  # dropped later, as today
 
 
 def test_polar_parse_error_uses_table_messages(tmp_path):

@@ -17,7 +17,9 @@ from dishsurf.errors import InputError
 __all__ = ["check_extent", "drop_nonfinite"]
 
 
-def drop_nonfinite(points_m: ArrayLike, *, refuse: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def drop_nonfinite(
+    points_m: ArrayLike, *, refuse: bool = False, source: str | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Remove the points that have a NaN or infinite coordinate.
 
     Parameters
@@ -26,6 +28,8 @@ def drop_nonfinite(points_m: ArrayLike, *, refuse: bool = False) -> tuple[np.nda
         Point coordinates (any length unit). Not modified.
     refuse : bool, optional
         Raise instead of dropping when any point is non-finite.
+    source : str, optional
+        The file the points came from, named at the start of a message.
 
     Returns
     -------
@@ -53,18 +57,25 @@ def drop_nonfinite(points_m: ArrayLike, *, refuse: bool = False) -> tuple[np.nda
     if refuse and n_bad:
         first = int(np.flatnonzero(~kept)[0])
         raise InputError(
-            f"{n_bad} of {kept.size} points have NaN or inf coordinates (first at row {first}, "
-            f"counting from 0); fix the input or let them be dropped"
+            f"{_prefix(source)}{n_bad} of {kept.size} points have NaN or inf coordinates (first "
+            f"at row {first}, counting from 0); fix the input or let them be dropped"
         )
     return points[kept], kept
 
 
-def check_extent(points_m: ArrayLike, *, min_m: float = 1e-3, max_m: float = 2000.0) -> None:
+def check_extent(
+    points_m: ArrayLike,
+    *,
+    min_m: float = 0.3,
+    max_m: float = 2000.0,
+    accept_units: bool = False,
+    source: str | None = None,
+) -> None:
     """Check that the points span a plausible size for a reflector, in metres.
 
     The span is the largest side of the axis-aligned bounding box of the
     finite points. A span above `max_m` usually means millimetres were read as
-    metres; one below `min_m` the opposite.
+    metres; one below `min_m` (30 cm: no reflector is smaller) the opposite.
 
     Parameters
     ----------
@@ -74,37 +85,50 @@ def check_extent(points_m: ArrayLike, *, min_m: float = 1e-3, max_m: float = 200
         Smallest plausible span, in metres.
     max_m : float, optional
         Largest plausible span, in metres.
+    accept_units : bool, optional
+        Accept a span outside ``[min_m, max_m]`` (the points are what they are).
+    source : str, optional
+        The file the points came from, named at the start of a message.
 
     Raises
     ------
     InputError
-        If the span is outside ``[min_m, max_m]``, if there is no finite point,
+        If the span is outside ``[min_m, max_m]`` (unless `accept_units`; a span
+        of zero is refused always), if there is no finite point,
         if `points_m` is not an (N, 3) array of real numbers, or if the bounds
         are not ``0 < min_m < max_m``.
     """
     _check_bounds(min_m, max_m)
     points = _as_points(points_m)
+    at = _prefix(source)
     if points.shape[0] == 0:
-        raise InputError("there are no points, expected at least one")
+        raise InputError(f"{at}there are no points, expected at least one")
     finite = points[np.all(np.isfinite(points), axis=1)]
     if finite.shape[0] == 0:
-        raise InputError(f"none of the {points.shape[0]} points is finite, expected some")
+        raise InputError(f"{at}none of the {points.shape[0]} points is finite, expected some")
     span = float(np.max(np.ptp(finite, axis=0)))
-    if span > max_m:
-        raise InputError(
-            f"the points span {span:.6g} m, more than any reflector ({max_m:g} m); "
-            f"were they in mm? (use --units mm)"
-        )
     if span == 0.0:
         raise InputError(
-            f"all {finite.shape[0]} finite points are at one position, expected a span of at "
-            f"least {min_m:g} m"
+            f"{at}all {finite.shape[0]} finite points are at one position, expected a span of "
+            f"at least {min_m:g} m"
+        )
+    if accept_units:
+        return
+    if span > max_m:
+        raise InputError(
+            f"{at}the points span {span:.6g} m, more than any reflector ({max_m:g} m); "
+            f"were they in mm? (use --units mm, or --accept-units)"
         )
     if span < min_m:
         raise InputError(
-            f"the points span {span:.6g} m, less than any reflector ({min_m:g} m); "
-            f"were they in m, read as mm?"
+            f"{at}the points span {span:.6g} m, less than any reflector ({min_m:g} m); "
+            f"were they in m, read as mm? (use --units m, or --accept-units)"
         )
+
+
+def _prefix(source: str | None) -> str:
+    """'FILE: ' for a message, or nothing."""
+    return "" if source is None else f"{source}: "
 
 
 def _as_points(points_m: ArrayLike) -> np.ndarray:

@@ -309,8 +309,13 @@ def read_total_station(
     Raises
     ------
     InputError
-        For anything :func:`read_table` rejects, a bad option, or a negative
-        slope distance.
+        For anything :func:`read_table` rejects, a bad option, a slope distance
+        that is zero or negative, or a finite angle beyond its range: a
+        horizontal angle beyond +-400 gon (+-360 deg), a zenith angle outside
+        0-400 gon (0-360 deg: face-II readings over half a circle are
+        converted correctly), an elevation outside +-100 gon (+-90 deg). The
+        message names the line and the likely mistake (gon read as deg, zenith
+        angles read as elevations).
 
     Warns
     -----
@@ -324,7 +329,8 @@ def read_total_station(
     source = str(path)
     table = _read_columns(path, columns=columns, delimiter=delimiter, axes=_POLAR_AXES)
     _warn_on_polar_header(source, table.names, angle_unit, vertical, distance_units)
-    _check_distances(source, table.values[:, 2], table.line_numbers)
+    _check_distances(source, table.values[:, 2], table.line_numbers, distance_units)
+    _check_angles(source, table, angle_unit, vertical)
     points = _polar_to_xyz(
         table.values[:, 0],
         table.values[:, 1],
@@ -891,14 +897,59 @@ def _warn_on_polar_header(
 # --------------------------------------------------------------------------- polar data
 
 
-def _check_distances(source: str, distances: np.ndarray, line_numbers: np.ndarray) -> None:
-    """Refuse negative slope distances (NaN is left to the cleaning step)."""
-    negative = np.flatnonzero(distances < 0)
-    if negative.size:
-        row = int(negative[0])
+def _check_distances(
+    source: str, distances: np.ndarray, line_numbers: np.ndarray, units: str
+) -> None:
+    """Refuse zero and negative slope distances (NaN is left to the cleaning step)."""
+    bad = np.flatnonzero(distances <= 0)
+    if bad.size:
+        row = int(bad[0])
         raise InputError(
-            f"{source} line {line_numbers[row]}: slope distance is {distances[row]:g}, "
-            f"expected >= 0"
+            f"{source} line {line_numbers[row]}: slope distance is {distances[row]:g} {units}, "
+            f"expected > 0 (a point the instrument measured)"
+        )
+
+
+# The full circle in each angle unit.
+_FULL_CIRCLE = {"deg": 360.0, "gon": 400.0}
+
+
+def _angle_range(angle_unit: str, which: str) -> tuple[float, float]:
+    """The possible values of the horizontal angle or of a kind of vertical angle.
+
+    A horizontal angle is a circle reading, in -full to +full; a zenith angle is a
+    vertical-circle reading, 0 to full (over half a circle in face II, which the
+    conversion handles); an elevation lies within +-a quarter circle.
+    """
+    full = _FULL_CIRCLE[angle_unit]
+    return {
+        "horizontal": (-full, full),
+        "zenith": (0.0, full),
+        "elevation": (-full / 4, full / 4),
+    }[which]
+
+
+def _check_angles(source: str, table: _Columns, angle_unit: str, vertical: str) -> None:
+    """Refuse finite angles beyond their range (non-finite ones are left to cleaning)."""
+    for k, which, what in ((0, "horizontal", "horizontal"), (1, vertical, "vertical")):
+        lo, hi = _angle_range(angle_unit, which)
+        v = table.values[:, k]
+        bad = np.flatnonzero(np.isfinite(v) & ((v < lo) | (v > hi)))
+        if not bad.size:
+            continue
+        row = int(bad[0])
+        value = float(v[row])
+        name = f" ({table.names[k]!r})" if table.names is not None else ""
+        hint = ""
+        if which == "elevation" and 0 <= value <= _FULL_CIRCLE[angle_unit] / 2:
+            hint = "; zenith angles? pass vertical='zenith'"
+        elif angle_unit == "deg" and abs(value) <= _FULL_CIRCLE["gon"] and which != "elevation":
+            hint = "; in gon? pass angle_unit='gon'"
+        raise InputError(
+            f"{source} line {table.line_numbers[row]}: {what} angle{name} is {value:g} "
+            f"{angle_unit}, expected {lo:g} to {hi:g} {angle_unit} for {what} angles"
+            + (f" with vertical={vertical!r}" if k == 1 else "")
+            + f" ({bad.size} of {v.size} rows are outside){hint}"
         )
 
 
