@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 
 from dishsurf.geometry.frames import DishPose
 from dishsurf.simulate.points import paraboloid_cloud
@@ -22,3 +23,13 @@ def paper_case():
     pts, err = dish_points(rng, 1000, 8.75, 25.0, error_m=0.5e-3)
     pose = DishPose(np.radians(-30.0), np.radians(-45.0), np.array([1.0, 2.0, 3.0]))
     return pose.from_dish(pts), pose, err
+
+
+# Hypothesis profiles for the readers' fuzz tests (tests/fuzz): "ci" in the suite,
+# "thorough" with HYPOTHESIS_PROFILE=thorough. Only tests that ask for one use it.
+settings.register_profile(
+    "ci", max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "thorough", max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)

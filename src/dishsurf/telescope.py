@@ -414,12 +414,16 @@ class Telescope:
             b[0] < self.optics.hub_radius_m - 1e-9 or b[-1] > self.optics.diameter_m / 2 + 1e-9
         ):
             raise ValueError(
-                f"panel boundaries span {b[0]}-{b[-1]} m, outside the surface "
-                f"({self.optics.hub_radius_m}-{self.optics.diameter_m / 2} m)"
+                f"panels.boundaries_m: the panel boundaries span {b[0]}-{b[-1]} m, outside the "
+                f"surface, expected them within {self.optics.hub_radius_m}-"
+                f"{self.optics.diameter_m / 2} m (optics.hub_radius_m to the rim)"
             )
-        for c in self.cameras:
+        for i, c in enumerate(self.cameras):
             if c.units != "all" and not all(1 <= u <= self.units.count for u in c.units):
-                raise ValueError(f"camera {c.name}: units must be within 1-{self.units.count}")
+                raise ValueError(
+                    f"cameras[{i}].units = {list(c.units)}: expected units within "
+                    f"1-{self.units.count} (units.count)"
+                )
         return self
 
     # ---- geometry -------------------------------------------------------------------
@@ -893,18 +897,31 @@ def check_physics(tel, *, source="<dict>"):
                     f"[{seen[row.id]}] too, expected unique target ids"
                 )
             seen[row.id] = k
-    try:
-        # Derived geometry is built, and so validated, on load, not on first use.
-        layout, targets, mounted = tel.layout, tel.target_table, tel.cameras_mounted
-        references = tel.reference_table
-    except InputError as exc:
-        raise InputError(f"{source}: {exc}") from None
+    # Derived geometry is built, and so validated, on load, not on first use; an error
+    # there is named by the section it comes from.
+    layout = _derived(source, "panels", lambda: tel.layout)
+    targets = _derived(source, "targets", lambda: tel.target_table)
+    for i, spec in enumerate(tel.cameras):
+        # Every unit's camera is the first one's turned about the axis.
+        units = (1,) if spec.units == "all" else spec.units[:1]
+        for unit in units:
+            _derived(source, f"cameras[{i}]", lambda spec=spec, unit=unit: tel._mount(spec, unit))
+    mounted = _derived(source, "cameras", lambda: tel.cameras_mounted)
+    references = _derived(source, "reference_targets", lambda: tel.reference_table)
     _targets_on_dish(tel, targets, source)
     _unique_ids(tel, layout, targets, mounted, references, source)
     for i, spec in enumerate(tel.cameras):
         mc = next((m for m in mounted if m.spec is spec), None)
         if mc is not None:
             _camera_sees_dish(tel, i, spec, mc, source)
+
+
+def _derived(source, key, build):
+    """``build()``, with an InputError from it named by file and key."""
+    try:
+        return build()
+    except InputError as exc:
+        raise InputError(f"{source}: {key}: {exc}") from None
 
 
 def _targets_on_dish(tel, targets, source):
@@ -1048,4 +1065,6 @@ def _first_error(exc):
         msg = "unknown field" + (f" (did you mean {close[0]}?)" if close else "")
     shown = "" if isinstance(value, dict) else f" = {value!r}"
     more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
-    return f"{loc or 'file'}{shown}: {msg}{more}"
+    if not loc:  # a check of the whole description, which names its keys itself
+        return f"{msg}{more}"
+    return f"{loc}{shown}: {msg}{more}"
