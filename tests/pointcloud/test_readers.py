@@ -792,3 +792,56 @@ def test_unreadable_file_reported_as_input_error(tmp_path, monkeypatch):
     with pytest.raises(InputError) as info:
         read_points(path)
     assert str(info.value) == f"cannot read {path}: Permission denied"
+
+
+# ---------------------------------------------------------------- as `dishsurf fit` runs them
+
+
+def _fit_cli(*args):
+    from typer.testing import CliRunner
+
+    from dishsurf.cli.main import app
+
+    result = CliRunner().invoke(app, ["fit", *map(str, args)])
+    return result.exit_code, result.stderr
+
+
+@pytest.mark.parametrize(
+    ("text", "args", "message"),
+    [
+        (
+            "hz v sd\n10 90 5\n20 380 5\n",
+            ("--format", "polar"),
+            "line 3: vertical angle ('v') is 380",
+        ),
+        ("hz v sd\n10 90 5\n20 95 0\n", ("--format", "polar"), "line 3: slope distance is 0 m"),
+        (
+            "hz v sd\n10 85 5\n20 95 5\n",
+            ("--format", "polar", "--vertical", "elevation"),
+            "line 3: vertical angle ('v') is 95 deg, expected -90 to 90 deg",
+        ),
+    ],
+)
+def test_fit_refuses_impossible_polar_data_in_one_line(tmp_path, text, args, message):
+    path = write(tmp_path, "ts.txt", text)
+    before = path.read_bytes()
+    code, err = _fit_cli(path, *args)
+    assert code == 2
+    assert err.startswith(f"error: {path} {message}") and err.count("\n") == 1, err
+    assert path.read_bytes() == before
+
+
+def test_fit_refuses_metres_given_as_mm(tmp_path):
+    # A 25 m dish in metres, read with --units mm: a "dish" of 25 mm (issue 9).
+    rng = np.random.default_rng(11)
+    r, phi = 12.5 * np.sqrt(rng.uniform(0, 1, 200)), rng.uniform(0, 2 * np.pi, 200)
+    x, y = r * np.cos(phi), r * np.sin(phi)
+    xyz = np.column_stack([x, y, (x**2 + y**2) / (4 * 8.75)])
+    path = write(tmp_path, "s.csv", "x,y,z\n" + rows(xyz, ","))
+    before = path.read_bytes()
+    code, err = _fit_cli(path, "--units", "mm")
+    assert code == 2
+    assert "the points span 0.02" in err and "less than any reflector (0.3 m)" in err
+    assert err.count("\n") == 1 and path.read_bytes() == before
+    code, err = _fit_cli(path)
+    assert code == 0, err
