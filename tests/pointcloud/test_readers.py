@@ -646,6 +646,21 @@ def test_polar_impossible_angles_are_refused_naming_the_line(tmp_path, text, opt
     assert str(info.value).startswith(str(path)) and "\n" not in str(info.value)
 
 
+def test_polar_bom_crlf_and_latin1_read_alike(tmp_path):
+    text = "Hz [\u00b0];V [\u00b0];SD [m]\n10.5;80.25;12.5\n200.125;95.5;30.25\n"
+    expected = read_total_station(write(tmp_path, "a.txt", text)).points_m
+    for k, data in enumerate(
+        (
+            b"\xef\xbb\xbf" + text.encode(),
+            text.replace("\n", "\r\n").encode(),
+            text.encode("latin-1"),
+        )
+    ):
+        path = tmp_path / f"b{k}.txt"
+        path.write_bytes(data)
+        np.testing.assert_array_equal(read_total_station(path).points_m, expected)
+
+
 def test_polar_face_two_readings_and_nonfinite_angles_are_kept(tmp_path):
     # Face II: Hz + 180 deg, V = 360 deg - V(face I): the same point.
     path = write(tmp_path, "ts.txt", "30 80 10\n210 280 10\nnan 90 10\n10 inf 10\n")
