@@ -94,5 +94,7 @@ def test_mutated_actuator_maps_read_or_are_refused_in_one_line(seeds, tmp_path_f
         try:
             _read(path, column, travel, accept)
         except InputError as exc:
-            assert_one_line_naming(exc, name, fields=(column,), whole_file=("no header line",))
+            assert_one_line_naming(
+                exc, name, fields=(column.rpartition("_")[0],), whole_file=("no header line",)
+            )
     assert path.read_bytes() == bad
