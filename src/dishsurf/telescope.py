@@ -1062,7 +1062,10 @@ def _first_error(exc):
     if err["type"] in _UNKNOWN:
         missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing"]
         close = difflib.get_close_matches(str(err["loc"][-1]), missing, n=1)
-        msg = "unknown field" + (f" (did you mean {close[0]}?)" if close else "")
+        if close:
+            msg = f"unknown field (did you mean {close[0]}?)"
+        else:
+            msg = "unknown field" + (f"; missing: {', '.join(missing)}" if missing else "")
     shown = "" if isinstance(value, dict) else f" = {value!r}"
     more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
     if not loc:  # a check of the whole description, which names its keys itself

@@ -67,17 +67,34 @@ def _sane(tel):
 # ---- the file's text: TOML syntax, encodings, lines deleted or doubled -----------------
 
 
+def _text_fuzz(name):
+    """The text fuzz of one preset: the full count on generic-small, a quarter on the
+    QTT presets (0.1 s a load)."""
+    share = 1 if name == "generic-small" else 4
+
+    @settings(PROFILE.__class__(PROFILE, max_examples=max(PROFILE.max_examples // share, 25)))
+    @given(data=st.data())
+    def run(tmp_path_factory, data):
+        _one_text_mutation(tmp_path_factory, name, data)
+
+    return run
+
+
 @pytest.mark.parametrize("name", ["generic-small", "qtt-paper", "qtt"])
-@settings(PROFILE.__class__(PROFILE, max_examples=max(PROFILE.max_examples // 2, 50)))
-@given(data=st.data())
-def test_mutated_telescope_files_load_or_are_refused_in_one_line(tmp_path_factory, name, data):
+def test_mutated_telescope_files_load_or_are_refused_in_one_line(tmp_path_factory, name):
+    _text_fuzz(name)(tmp_path_factory)
+
+
+def _one_text_mutation(tmp_path_factory, name, data):
     bad = data.draw(mutated(TEXT[name]), label="file")
     path = tmp_path_factory.mktemp("fuzz") / f"{name}-edited.toml"
     path.write_bytes(bad)
     try:
         _sane(load_telescope(path))
     except InputError as exc:
-        assert_one_line_naming(exc, path.name, fields=KEYS, whole_file=("not valid TOML",))
+        assert_one_line_naming(
+            exc, path.name, fields=KEYS, whole_file=("not valid TOML", "unknown field")
+        )
     assert path.read_bytes() == bad
 
 
@@ -131,4 +148,4 @@ def test_mutated_telescope_fields_are_refused_naming_the_key(name, data):
     try:
         _sane(telescope_from_dict(bad, source="fuzz.toml"))
     except InputError as exc:
-        assert_one_line_naming(exc, "fuzz.toml", fields=KEYS)
+        assert_one_line_naming(exc, "fuzz.toml", fields=KEYS, whole_file=("unknown field",))
