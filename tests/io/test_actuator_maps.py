@@ -74,7 +74,7 @@ def test_a_metadata_number_may_carry_its_keys_unit(tmp_path, value):
         ("# time_utc=yesterday", r"line 1: time_utc is 'yesterday', expected an ISO 8601 time"),
         (
             "# elevation_deg=50\n# elevation_deg=51",
-            r"line 2: elevation_deg again \(first on line 1\)",
+            r"line 2: elevation_deg again, with another value \(first on line 1\)",
         ),
     ],
 )

@@ -181,13 +181,14 @@ def _split(name, lines):
             key = key.strip()
             if not eq or not key:
                 continue  # a free comment
-            if key in meta_line:
+            parsed = _meta_value(name, number, key, value.strip())
+            if key in meta_line and meta[key] != parsed:
                 raise InputError(
-                    f"{name} line {number}: {key} again (first on line {meta_line[key]}), "
-                    f"expected each metadata key once"
+                    f"{name} line {number}: {key} again, with another value (first on line "
+                    f"{meta_line[key]}), expected each metadata key once"
                 )
-            meta_line[key] = number
-            meta[key] = _meta_value(name, number, key, value.strip())
+            meta_line.setdefault(key, number)
+            meta[key] = parsed
             continue
         if "\x00" in line:
             raise InputError(
@@ -289,6 +290,8 @@ def _check_plausible(name, values_mm, lines, ids, what, travel_mm, accept_units)
     """Refuse unit mistakes and positions beyond the travel (or warn, if accepted)."""
     unit = what.rpartition("_")[2]
     shown = 1e-3 * {"mm": 1e3, "um": 1e6, "m": 1.0}[unit]  # mm -> the column's unit
+    if not values_mm.size:
+        return
     problems = []
     big = np.abs(values_mm)
     k = int(np.argmax(big))
