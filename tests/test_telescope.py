@@ -269,6 +269,8 @@ def test_a_file_named_like_a_preset_is_never_swapped_for_it(tmp_path, monkeypatc
         load_telescope(edited)
     # A bare name that is a preset and a file here: ambiguous; ./name and preset:name decide.
     monkeypatch.chdir(tmp_path)
+    (tmp_path / "qtt").mkdir()  # an output folder named after a telescope is no rival
+    assert resolve_telescope("qtt").preset == "qtt"
     (tmp_path / "generic-small").write_text(BASE)
     with pytest.raises(InputError, match=r"'generic-small' is both a preset and the file"):
         load_telescope("generic-small")

@@ -652,7 +652,8 @@ def resolve_telescope(name_or_path):
 
     A path (anything with a suffix or a folder, or an existing file) is a file; a
     bare preset name is the preset; ``preset:NAME`` is always the preset. A bare name
-    that is a preset and also an existing file here is ambiguous and refused.
+    that is a preset and also a file here is ambiguous and refused (a folder of that
+    name is not a description, so the preset is meant).
 
     Parameters
     ----------
@@ -682,7 +683,8 @@ def resolve_telescope(name_or_path):
     path = Path(text)
     bare = not path.suffix and len(path.parts) == 1 and "/" not in text and "\\" not in text
     if bare and text in PRESETS:
-        if path.exists():
+        # A folder of that name (an output named after the telescope) is no rival.
+        if path.is_file():
             raise InputError(
                 f"{text!r} is both a preset and the file {path.resolve()}, expected one: "
                 f"write ./{text} for the file or {_PRESET_PREFIX}{text} for the preset"
