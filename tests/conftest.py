@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 
 from dishsurf.geometry.frames import DishPose
 from dishsurf.simulate.points import paraboloid_cloud
@@ -34,3 +35,13 @@ def epochs(tmp_path_factory):
     from cli.epochs_support import simulate_epochs
 
     return simulate_epochs(tmp_path_factory.mktemp("epochs"))
+
+
+# Hypothesis profiles for the readers' fuzz tests (tests/fuzz): "ci" in the suite,
+# "thorough" with HYPOTHESIS_PROFILE=thorough. Only tests that ask for one use it.
+settings.register_profile(
+    "ci", max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "thorough", max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
