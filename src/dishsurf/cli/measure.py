@@ -213,6 +213,14 @@ def measure_command(
         bool,
         typer.Option("--force", help="Replace a non-empty --out folder whole (never an input)."),
     ] = False,
+    accept_units: Annotated[
+        bool,
+        typer.Option(
+            "--accept-units",
+            help="Take actuator values implausible in mm (or beyond the travel) as given, "
+            "with a warning.",
+        ),
+    ] = False,
     accept_geometry: Annotated[
         bool,
         typer.Option(
@@ -236,6 +244,7 @@ def measure_command(
         "actuators_now": actuators_now,
         "as_json": as_json,
         "accept_geometry": accept_geometry,
+        "accept_units": accept_units,
     }
     if no_plot:
         _measure(reference_dir, epoch_dir, out, figure=None, **options)
@@ -260,6 +269,7 @@ def _measure(
     figure,
     as_json,
     accept_geometry,
+    accept_units,
 ):
     """The body of ``dishsurf measure``; ``figure``: the FigureProcess, None for none."""
     from rich.console import Console
@@ -285,7 +295,9 @@ def _measure(
     ids = actuator_ids(tel.layout)
     ref_map = now = None
     if reference_map is not None:
-        ref_map, meta = read_actuator_values(reference_map, ids, column="deviation_mm")
+        ref_map, meta = read_actuator_values(
+            reference_map, ids, column="deviation_mm", accept_units=accept_units
+        )
         el_map, el_ref = meta.get("elevation_deg"), reference.meta.get("elevation_deg")
         if el_map is None:
             console.print(
@@ -301,7 +313,10 @@ def _measure(
             "reference map: none given, the surface at the reference epoch is taken as perfect"
         )
     if actuators_now is not None:
-        now, _ = read_actuator_values(actuators_now, ids, column="position_mm")
+        travel = (tel.actuators.stroke_min_mm, tel.actuators.stroke_max_mm)
+        now, _ = read_actuator_values(
+            actuators_now, ids, column="position_mm", travel_mm=travel, accept_units=accept_units
+        )
     # A bar on a terminal only: piped or redirected, stderr holds the warnings alone.
     with CommandProgress(console, enabled=sys.stderr.isatty()) as bar:
         with warnings.catch_warnings(record=True) as caught:
