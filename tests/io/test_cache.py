@@ -1,11 +1,12 @@
-"""The on-disk JSON cache: hits, misses, invalidation, damage and switching it off."""
+"""The on-disk JSON cache: hits, misses, invalidation, damage, and off unless asked."""
 
 import json
 import types
 
 import pytest
 
-from dishsurf.io.cache import CACHE_ENV, cache_dir, cache_key, cached_json, source_fingerprint
+from dishsurf import cache
+from dishsurf.cache import CACHE_ENV, cache_dir, cache_key, cached_json, source_fingerprint
 
 
 @pytest.fixture
@@ -107,10 +108,31 @@ def test_an_unwritable_folder_leaves_the_result_uncached(tmp_path, monkeypatch):
     assert compute.calls == 2
 
 
-def test_default_folder_follows_xdg(monkeypatch, tmp_path):
+def test_without_the_variable_there_is_no_disk_cache(monkeypatch, tmp_path):
+    # Nothing is written to the user's home unless asked (issue 10, item 4).
     monkeypatch.delenv(CACHE_ENV, raising=False)
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    assert cache_dir() == tmp_path / "dishsurf"
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.chdir(tmp_path)
+    compute = Counter([3])
+    assert cache_dir() is None
+    assert cached_json("thing", {}, compute) == [3]
+    assert cached_json("thing", {}, compute) == [3]
+    assert compute.calls == 2 and not list(tmp_path.iterdir())
+
+
+def test_an_explicit_folder_needs_no_variable(monkeypatch, tmp_path):
+    monkeypatch.delenv(CACHE_ENV, raising=False)
+    compute = Counter({"x": 1})
+    cached_json("thing", {}, compute, folder=tmp_path / "c")
+    assert cached_json("thing", {}, compute, folder=tmp_path / "c") == {"x": 1}
+    assert compute.calls == 1 and cache_dir(tmp_path / "c") == tmp_path / "c"
+
+
+def test_io_cache_re_exports_the_same_functions():
+    from dishsurf.io import cache as io_cache
+
+    assert all(getattr(io_cache, name) is getattr(cache, name) for name in io_cache.__all__)
 
 
 def test_source_fingerprint_changes_with_the_source(tmp_path):

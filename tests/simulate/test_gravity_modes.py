@@ -1,22 +1,23 @@
-"""Unit gravity modes: built once, cached on disk exactly, remembered at recent points."""
+"""Unit gravity modes: built once, cached on disk exactly when asked, remembered at points."""
 
 import dataclasses
+import pickle
 
 import numpy as np
 import pytest
 
+from dishsurf.cache import CACHE_ENV
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
-from dishsurf.io.cache import CACHE_ENV
-from dishsurf.simulate import loads
-from dishsurf.simulate.deformation import (
-    NormalField,
-    SumField,
-    TangentialField,
-    ZernikePattern,
-    normal_component,
+from dishsurf.structure import loads
+from dishsurf.structure.fields import NormalField, SumField, TangentialField, normal_component
+from dishsurf.structure.loads import (
+    GravityLoad,
+    RememberingField,
+    field_rms_m,
+    unit_gravity_modes,
 )
-from dishsurf.simulate.loads import GravityLoad, RememberingField, field_rms_m, unit_gravity_modes
+from dishsurf.structure.zernike import ZernikePattern
 
 F, R, HUB = 36.3, 55.0, 6.0
 
@@ -68,6 +69,37 @@ def test_modes_from_the_disk_cache_equal_a_fresh_build(cache):
     assert path.exists()
 
 
+def test_without_a_cache_folder_nothing_is_written(tmp_path, monkeypatch):
+    # No DISHSURF_CACHE_DIR: the modes are built in memory, nothing lands in the home.
+    monkeypatch.delenv(CACHE_ENV, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.chdir(tmp_path)
+    unit_gravity_modes.cache_clear()
+    try:
+        gravity = GravityLoad(F, R, 45.0, hub_radius_m=HUB, seed=3)
+        modes = unit_gravity_modes(gravity, n_points=2000)
+    finally:
+        unit_gravity_modes.cache_clear()
+    assert len(modes) == 2 and not list(tmp_path.iterdir())
+
+
+def test_an_explicit_cache_folder_is_used(tmp_path, monkeypatch):
+    monkeypatch.delenv(CACHE_ENV, raising=False)
+    unit_gravity_modes.cache_clear()
+    try:
+        gravity = GravityLoad(F, R, 45.0, hub_radius_m=HUB, seed=3)
+        built = unit_gravity_modes(gravity, n_points=2000, cache_dir=tmp_path)
+        assert len(list(tmp_path.glob("gravity-modes-*.json"))) == 1
+        unit_gravity_modes.cache_clear()
+        read = unit_gravity_modes(gravity, n_points=2000, cache_dir=tmp_path)
+    finally:
+        unit_gravity_modes.cache_clear()
+    pts = _points()
+    for a, b in zip(built, read, strict=True):
+        assert np.array_equal(a.displacement(pts), b.displacement(pts))
+
+
 def test_another_load_or_sample_misses_the_cache(cache):
     base = GravityLoad(F, R, 45.0, hub_radius_m=HUB, seed=3)
     unit_gravity_modes(base, n_points=2000)
@@ -86,7 +118,7 @@ def test_a_stale_file_of_other_code_is_not_used(cache, monkeypatch):
     unit_gravity_modes(gravity, n_points=2000)
     # Code that builds the modes differently has another fingerprint: a new entry.
     unit_gravity_modes.cache_clear()
-    monkeypatch.setattr("dishsurf.io.cache.source_fingerprint", lambda *m: "other code")
+    monkeypatch.setattr("dishsurf.cache.source_fingerprint", lambda *m: "other code")
     unit_gravity_modes(gravity, n_points=2000)
     assert len(list(cache.glob("gravity-modes-*.json"))) == 2
 
@@ -94,7 +126,7 @@ def test_a_stale_file_of_other_code_is_not_used(cache, monkeypatch):
 def test_the_mirrored_random_patterns_are_drawn_as_before():
     # _mirrored_random draws its base modes as RandomSmoothPattern.draw does; the
     # same seed must give the same wavevectors and phases.
-    from dishsurf.simulate.deformation import RandomSmoothPattern
+    from dishsurf.structure.patterns import RandomSmoothPattern
 
     kw = {"correlation_length_m": 13.75, "radius_m": R}
     drawn = RandomSmoothPattern.draw(
@@ -168,3 +200,27 @@ def test_remembering_field_does_not_keep_very_large_point_sets():
     assert inner.calls == 2
     with pytest.raises(InputError):
         RememberingField(object())
+
+
+def test_remembering_field_pickles_without_its_memory():
+    gravity = GravityLoad(F, R, 45.0, hub_radius_m=HUB, seed=3)
+    (mode, _) = unit_gravity_modes(gravity, n_points=2000)
+    pts = _points()
+    before = mode.displacement(pts)  # now remembered
+    back = pickle.loads(pickle.dumps(mode))
+    assert isinstance(back, RememberingField) and not back._memo
+    assert np.array_equal(back.displacement(pts), before)
+    assert np.array_equal(back.normal_component(pts, F), mode.normal_component(pts, F))
+
+
+def test_the_simulate_modules_re_export_the_structure():
+    from dishsurf.simulate import deformation as sim_deformation
+    from dishsurf.simulate import loads as sim_loads
+    from dishsurf.structure import fields
+
+    assert sim_loads.GravityLoad is GravityLoad
+    assert sim_loads.unit_gravity_modes is unit_gravity_modes
+    assert sim_loads.FocalChange is fields.FocalChange
+    assert sim_deformation.NormalField is NormalField
+    for module in (sim_deformation, sim_loads):
+        assert all(hasattr(module, name) for name in module.__all__)

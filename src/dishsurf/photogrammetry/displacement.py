@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dishsurf.design.sensitivity import sensitivity
+from dishsurf.photogrammetry.sensitivity import sensitivity
 
 __all__ = ["NormalReading", "ThreeDReading", "read_normal", "solve_3d"]
 

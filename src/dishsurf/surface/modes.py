@@ -29,15 +29,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from dishsurf.errors import InputError
-from dishsurf.simulate.deformation import (
-    ConstantPattern,
+from dishsurf.structure.fields import (
     DeformationField,
     NormalField,
     TangentialField,
-    ZernikePattern,
     normal_component,
 )
-from dishsurf.simulate.loads import GravityLoad, unit_gravity_modes
+from dishsurf.structure.loads import GravityLoad, unit_gravity_modes
+from dishsurf.structure.patterns import ConstantPattern
+from dishsurf.structure.zernike import ZernikePattern
 from dishsurf.validate import positive as _positive
 from dishsurf.validate import surface_points as _points
 
@@ -67,7 +67,7 @@ class LinearRigidMode:
     ``axis`` 0, 1, 2 is x, y, z. A translation gives ``d = e_axis`` (m per m); a
     rotation gives ``d = e_axis x p`` (m per rad), about the vertex. Linear in the
     coefficient by construction, unlike
-    :class:`~dishsurf.simulate.deformation.RigidMotion`, which is exact.
+    :class:`~dishsurf.structure.fields.RigidMotion`, which is exact.
 
     Parameters
     ----------
@@ -118,7 +118,7 @@ class FocalPattern:
     At fixed ``(x, y)`` the surface ``z = r**2 / (4 F)`` drops by ``r**2 dF / (4 F**2)``
     when ``F`` grows (the dish flattens); along the focus-side unit normal that is
     ``-n_z r**2 dF / (4 F**2)``, ``n_z = 1 / sqrt(1 + r**2 / (4 F**2))``. This matches
-    :class:`~dishsurf.simulate.loads.FocalChange` to first order in ``dF``.
+    :class:`~dishsurf.structure.fields.FocalChange` to first order in ``dF``.
 
     Parameters
     ----------
@@ -425,7 +425,7 @@ def load_modes(tel, *, seed=0):
     rigging elevation, hub, mirror convention and ``seed``), each scaled to unit normal
     RMS on the equal-area sample of the surface (hub excluded). They keep their
     in-surface and paraboloid parts: a load mode is the whole 3-D response. Built
-    once per optics and seed (:func:`dishsurf.simulate.loads.unit_gravity_modes`),
+    once per optics and seed (:func:`dishsurf.structure.loads.unit_gravity_modes`),
     and each remembers its values at the points it was last evaluated at.
 
     Parameters

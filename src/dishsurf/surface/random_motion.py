@@ -14,7 +14,7 @@ smooth on scales of a few panels and comes in two kinds the cameras see differen
 
 :class:`MotionPrior` states both fields by an RMS and a correlation length (a
 Gaussian covariance, as :func:`dishsurf.simulate.deformation.random_smooth_field`
-draws). Their image-offset covariance is::
+draws a truth). Their image-offset covariance is::
 
     C[(k,a), (l,b)] = s_n**2 c_n(k,l) g_n[k,a] g_n[l,b]
                     + s_t**2 / 2 c_t(k,l) (g_r[k,a] g_r[l,b] + g_p[k,a] g_p[l,b])
@@ -43,7 +43,7 @@ from scipy.spatial.distance import cdist
 
 from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.geometry.paraboloid import normals
-from dishsurf.simulate.deformation import tangent_frame
+from dishsurf.structure.fields import tangent_frame
 from dishsurf.validate import positive_float
 
 __all__ = ["KrigedNormal", "MotionPrior", "ReadingGains", "fit_motion_prior"]
@@ -107,7 +107,7 @@ class MotionPrior:
 
         For a 110 m dish: 0.05 mm RMS of normal motion beyond the modes over 12 m and
         0.1 mm of in-surface motion over 15 m, about a fifth of the random and
-        in-surface parts of the gravity response in :mod:`dishsurf.simulate.loads`
+        in-surface parts of the gravity response in :mod:`dishsurf.structure.loads`
         (what a load model off by ~20 % leaves); no setting error (state it when
         the panels' setting errors are known: on simulated qtt epochs, 0.02 mm of
         it raised the error where there was none from 0.015 to 0.018 mm, and cut

@@ -1,0 +1,16 @@
+"""The structure of the dish: the physics the measurement model and the simulator share.
+
+* :mod:`~dishsurf.structure.patterns`: scalar patterns on the aperture (constant,
+  smooth random) and the fixed aperture sample random patterns are normalised on;
+* :mod:`~dishsurf.structure.zernike`: Zernike polynomials, unit RMS on the disc;
+* :mod:`~dishsurf.structure.fields`: 3-D displacement fields (normal, in-surface,
+  rigid, focal change, sums and scalings) and their normal and in-surface parts;
+* :mod:`~dishsurf.structure.description`: fields to JSON-ready dicts and back;
+* :mod:`~dishsurf.structure.loads`: the load laws (gravity against elevation,
+  temperature, wind) and the unit gravity modes a solver fits.
+
+A measurement takes its modes from here (:mod:`dishsurf.surface.modes`); the truth it is
+tested against is drawn in :mod:`dishsurf.simulate` from other seeds and shapes.
+"""
+
+__all__ = []
