@@ -125,3 +125,17 @@ def test_measure_succeeds_with_a_read_only_home_and_writes_nothing_there(tmp_pat
     assert (tmp_path / "out" / "actuators.csv").exists()
     # Run as root the mode bits do not stop a write, so look for one too.
     assert written == []
+
+
+def test_the_library_leaves_blas_threads_alone_and_the_command_line_sets_one():
+    code = (
+        "import os, sys; import dishsurf.pipeline; a = os.environ.get('OPENBLAS_NUM_THREADS'); "
+        "import dishsurf.cli.main; print(a, os.environ.get('OPENBLAS_NUM_THREADS'))"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    ).stdout
+    # The command line's call comes after numpy was loaded here, so it sets the
+    # variable for the processes it starts; run as `dishsurf` it comes first.
+    assert out.split() == ["None", "1"]

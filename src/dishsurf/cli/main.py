@@ -1,17 +1,18 @@
 """The ``dishsurf`` command line: a few lines over the library per command."""
 
+# The imports below follow single_blas_thread(), which must run before numpy loads.
+# ruff: noqa: E402
+
 from __future__ import annotations
 
-import os
 from typing import Annotated
 
-# One BLAS thread unless the user asks for more, set before numpy loads OpenBLAS. The
-# command line's matrices are small (a qtt epoch: a 704 x 704 Cholesky factor, SVDs of
-# 704 x 34): a second thread gains nothing on them, and on a 2-core machine whose
-# other core is busy, OpenBLAS's first threaded call stalled `dishsurf measure` for
-# 0.1-1.0 s (measured: first Cholesky of 704 x 704 0.13-1.0 s with 2 threads, 0.01 s
-# with 1). The library itself leaves the setting alone.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from dishsurf.threads import single_blas_thread
+
+# One BLAS thread unless the user asks for more, set before numpy loads OpenBLAS (the
+# reasons and the measurements are in dishsurf.threads). Importing the library
+# leaves the setting alone; this is the command line asking for it.
+single_blas_thread()
 
 import typer
 
