@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
 
 from dishsurf.errors import InputError
 from dishsurf.plot.measurement import plot_measurement
@@ -71,11 +72,21 @@ def test_plot_measurement_writes_a_png(tmp_path, measurement):
         title="Synthetic 55 m dish",
         summary_lines=("RMS 0.21 mm after best fit", "315 of 320 targets"),
     )
-    assert out == path
-    assert set(plt.get_fignums()) == before  # the figure was closed
+    assert isinstance(out, Figure) and out.axes  # the figure, for a caller to use
+    assert set(plt.get_fignums()) == before  # pyplot's figure list is left alone
     data = path.read_bytes()
     assert data.startswith(PNG_SIGNATURE)
     assert len(data) > 50_000
+
+
+def test_plot_measurement_without_a_path_only_returns_the_figure(tmp_path, measurement):
+    from io import BytesIO
+
+    fig = plot_measurement(None, **measurement)
+    assert isinstance(fig, Figure) and not list(tmp_path.iterdir())
+    buf = BytesIO()
+    fig.savefig(buf, format="png")
+    assert buf.getvalue().startswith(PNG_SIGNATURE)
 
 
 def test_plot_measurement_tolerates_nan_and_flags(tmp_path, measurement):

@@ -39,5 +39,6 @@ def _study(rule):
 
 def test_plot_writes_a_png(tmp_path):
     path = tmp_path / "count.png"
-    plot_pipeline_count(path, [_study("rings"), _study("lines")])
+    fig = plot_pipeline_count(path, [_study("rings"), _study("lines")])
     assert path.read_bytes()[:4] == b"\x89PNG"
+    assert fig.axes[0].get_xscale() == "log"  # the figure comes back to the caller

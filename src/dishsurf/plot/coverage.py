@@ -50,26 +50,32 @@ def plot_coverage(path, tel, cov):
 
     Parameters
     ----------
-    path : str or Path
-        Output image.
+    path : str or Path or None
+        Output image; None only returns the figure.
     tel : dishsurf.telescope.Telescope
         The description.
     cov : dishsurf.design.coverage.Coverage
         Its coverage.
-    """
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure (saved to ``path`` unless that is None).
+    """
+    # matplotlib is imported here: only figures need it. A bare Figure draws with Agg
+    # and leaves pyplot's global state (its figure list, the backend) alone.
+    import matplotlib
+    from matplotlib.figure import Figure
 
     tt = tel.target_table
     rim = tel.optics.diameter_m / 2
-    fig, ax = plt.subplots(figsize=(9.0, 9.0), layout="constrained")
+    fig = Figure(figsize=(9.0, 9.0), layout="constrained")
+    ax = fig.subplots()
     phi = np.linspace(0, 2 * np.pi, 361)
     for r in (tel.optics.hub_radius_m, rim):
         ax.plot(r * np.cos(phi), r * np.sin(phi), color="0.6", lw=0.8)
     kinds = sorted({mc.spec.name for mc in tel.cameras_mounted})
-    colours = dict(zip(kinds, plt.cm.tab10.colors, strict=False))
+    colours = dict(zip(kinds, matplotlib.colormaps["tab10"].colors, strict=False))
     for mc in tel.cameras_mounted:
         fp = footprint(mc.camera, tel.focal_length_m, rim_radius_m=rim)
         ax.fill(fp[:, 0], fp[:, 1], color=colours[mc.spec.name], alpha=0.12, lw=0)
@@ -112,5 +118,6 @@ def plot_coverage(path, tel, cov):
         if np.isfinite(rms)
         else f"{tel.name}: {len(cov.unseen)} of {len(tt)} targets seen by no camera"
     )
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig

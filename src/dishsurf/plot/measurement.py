@@ -40,8 +40,8 @@ def plot_measurement(
 
     Parameters
     ----------
-    path : str or Path
-        Output image (PNG, PDF or SVG by extension).
+    path : str or Path or None
+        Output image (PNG, PDF or SVG by extension); None only returns the figure.
     dish_radius_m : float
         Rim radius of the aperture (m).
     hub_radius_m : float
@@ -73,8 +73,8 @@ def plot_measurement(
 
     Returns
     -------
-    path
-        The ``path`` given, once the figure is written.
+    matplotlib.figure.Figure
+        The figure (written to ``path`` unless that is None).
 
     Raises
     ------
@@ -255,8 +255,9 @@ def plot_measurement(
             )
     if title:
         fig.suptitle(title)
-    fig.savefig(path, dpi=120)
-    return path
+    if path is not None:
+        fig.savefig(path, dpi=120)
+    return fig
 
 
 def _panel_rects():

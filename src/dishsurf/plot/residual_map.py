@@ -16,28 +16,30 @@ def plot_residual_map(path, points_m, fit, *, title=None):
 
     Parameters
     ----------
-    path : str or Path
-        Output image (PNG, PDF or SVG by extension).
+    path : str or Path or None
+        Output image (PNG, PDF or SVG by extension); None only returns the figure.
     points_m : (N, 3) ndarray
         The fitted points in the input frame.
     fit : SurfaceFit
         The fit of those points.
     title : str, optional
         Figure title; by default the method, F and RMS.
-    """
-    # matplotlib is imported here: it costs ~1 s and only figures need it.
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure (saved to ``path`` unless that is None).
+    """
+    # matplotlib is imported here: it costs ~1 s and only figures need it. A bare
+    # Figure draws with Agg and leaves pyplot's global state alone.
+    from matplotlib.figure import Figure
 
     dish = fit.to_dish_frame(points_m)
     dn_mm = fit.residuals_m * 1e3
     keep = fit.inliers
     limit = _nice_limit(float(np.percentile(np.abs(dn_mm[keep]), 99)))
-    fig, (ax, hist) = plt.subplots(
-        1, 2, figsize=(10.0, 6.0), layout="constrained", width_ratios=(3, 1)
-    )
+    fig = Figure(figsize=(10.0, 6.0), layout="constrained")
+    ax, hist = fig.subplots(1, 2, width_ratios=(3, 1))
     x, y, v = dish[keep, 0], dish[keep, 1], np.clip(dn_mm[keep], -limit, limit)
     levels = np.linspace(-limit, limit, 21)
     if np.count_nonzero(keep) >= 50:
@@ -78,8 +80,9 @@ def plot_residual_map(path, points_m, fit, *, title=None):
     hist.set_xlabel("points")
     hist.set_ylabel("normal residual (mm)")
     hist.set_title(f"{np.count_nonzero(keep)} retained")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    if path is not None:
+        fig.savefig(path, dpi=120)
+    return fig
 
 
 def _nice_limit(value):

@@ -24,8 +24,8 @@ def plot_target_count(path, studies, *, title=None, measure="normal", points="co
 
     Parameters
     ----------
-    path : str or Path
-        Output image (PNG, PDF or SVG by extension).
+    path : str or Path or None
+        Output image (PNG, PDF or SVG by extension); None only returns the figure.
     studies : sequence of TargetCountStudy
         The curves to draw, e.g. whole-dish zpoly, per-unit zpoly and rigid.
     title : str, optional
@@ -34,6 +34,11 @@ def plot_target_count(path, studies, *, title=None, measure="normal", points="co
         Offsets along the surface normal, or along z as the paper measured them.
     points : {"corners", "actuators"}
         Evaluate over the panel corner points (the paper's) or the actuator points.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure (saved to ``path`` unless that is None).
     """
     studies = list(studies)
     if not studies:
@@ -42,54 +47,51 @@ def plot_target_count(path, studies, *, title=None, measure="normal", points="co
         raise InputError(f"measure must be one of {', '.join(_MEASURES)}, got {measure!r}")
     if points not in _POINTS:
         raise InputError(f"points must be one of {', '.join(_POINTS)}, got {points!r}")
-    # matplotlib is imported here: it costs ~1 s and only figures need it.
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # matplotlib is imported here: it costs ~1 s and only figures need it. A bare
+    # Figure draws with Agg and leaves pyplot's global state alone.
+    from matplotlib.figure import Figure
 
     suffix = f"{points}_axial_m" if measure == "axial" else f"{points}_m"
-    fig, ax = plt.subplots(figsize=(7.5, 5.0), layout="constrained")
-    try:
-        for i, study in enumerate(studies):
-            counts = np.asarray(study.counts, dtype=float)
-            rms_mm = getattr(study, f"rms_{suffix}") * 1e3
-            band_mm = getattr(study, f"band_{suffix}") * 1e3
-            # Whole-dish zpoly and rigid nearly coincide: distinct markers keep both seen.
-            marker = _MARKERS[i % len(_MARKERS)]
-            (line,) = ax.plot(counts, rms_mm, marker=marker, ms=5, mfc="none", label=study.label)
-            lo, hi = study.band_percentiles
-            ax.fill_between(
-                counts,
-                band_mm[:, 0],
-                band_mm[:, 1],
-                color=line.get_color(),
-                alpha=0.2,
-                lw=0,
-                label=f"{lo:g}-{hi:g} % of trials" if study is studies[0] else None,
-            )
-        ax.axhline(
-            PAPER_CLAIM_RMS_M * 1e3,
-            ls="--",
-            color="k",
-            lw=1,
-            label=f"paper: < {PAPER_CLAIM_RMS_M * 1e3:g} mm above {PAPER_CLAIM_COUNT} targets",
+    fig = Figure(figsize=(7.5, 5.0), layout="constrained")
+    ax = fig.subplots()
+    for i, study in enumerate(studies):
+        counts = np.asarray(study.counts, dtype=float)
+        rms_mm = getattr(study, f"rms_{suffix}") * 1e3
+        band_mm = getattr(study, f"band_{suffix}") * 1e3
+        # Whole-dish zpoly and rigid nearly coincide: distinct markers keep both seen.
+        marker = _MARKERS[i % len(_MARKERS)]
+        (line,) = ax.plot(counts, rms_mm, marker=marker, ms=5, mfc="none", label=study.label)
+        lo, hi = study.band_percentiles
+        ax.fill_between(
+            counts,
+            band_mm[:, 0],
+            band_mm[:, 1],
+            color=line.get_color(),
+            alpha=0.2,
+            lw=0,
+            label=f"{lo:g}-{hi:g} % of trials" if study is studies[0] else None,
         )
-        ax.axvline(PAPER_CLAIM_COUNT, ls=":", color="0.4", lw=1)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("number of targets")
-        where = "panel corner points" if points == "corners" else "actuator points"
-        ax.set_ylabel(f"RMS fitted - true surface, {measure} (mm), over {where}")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(loc="upper right", fontsize="small")
-        if title is None:
-            s = studies[0]
-            title = (
-                f"Target count: {s.noise_m * 1e3:g} mm normal noise, {s.trials} trials, "
-                f"{measure} error"
-            )
-        ax.set_title(title)
+    ax.axhline(
+        PAPER_CLAIM_RMS_M * 1e3,
+        ls="--",
+        color="k",
+        lw=1,
+        label=f"paper: < {PAPER_CLAIM_RMS_M * 1e3:g} mm above {PAPER_CLAIM_COUNT} targets",
+    )
+    ax.axvline(PAPER_CLAIM_COUNT, ls=":", color="0.4", lw=1)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("number of targets")
+    where = "panel corner points" if points == "corners" else "actuator points"
+    ax.set_ylabel(f"RMS fitted - true surface, {measure} (mm), over {where}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper right", fontsize="small")
+    if title is None:
+        s = studies[0]
+        title = (
+            f"Target count: {s.noise_m * 1e3:g} mm normal noise, {s.trials} trials, {measure} error"
+        )
+    ax.set_title(title)
+    if path is not None:
         fig.savefig(path)
-    finally:
-        plt.close(fig)
+    return fig
