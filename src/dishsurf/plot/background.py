@@ -84,8 +84,7 @@ class FigureProcess:
                 if proc.returncode == 0:
                     return None
             except (OSError, subprocess.TimeoutExpired):
-                proc.kill()
-                proc.wait()
+                _stop(proc)
         # The other process could not draw it (or never started): draw it here, where
         # a real error (a bad argument, a full disk) is raised as it would have been.
         return _resolve(self.target)(*args, **kwargs)
@@ -94,8 +93,18 @@ class FigureProcess:
         """Stop the process if it was not used."""
         proc, self._proc = self._proc, None
         if proc is not None:
-            proc.kill()
-            proc.wait()
+            _stop(proc)
+
+
+def _stop(proc):
+    """Kill a figure process and close its pipes (left open, they leak descriptors)."""
+    proc.kill()
+    proc.wait()
+    for stream in (proc.stdin, proc.stderr):
+        try:
+            stream.close()
+        except OSError:  # a pipe to a killed process may refuse the last flush
+            pass
 
 
 def _main(target):
