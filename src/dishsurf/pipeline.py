@@ -25,14 +25,14 @@ from __future__ import annotations
 import functools
 import time
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from dishsurf.actuators.corrections import stroke_table
-from dishsurf.actuators.panels import actuator_axes, actuator_normals, solve_strokes
+from dishsurf.actuators.correction import correct_surface
+from dishsurf.actuators.panels import actuator_axes, actuator_normals, influence_matrix
 from dishsurf.errors import DishsurfWarning, InputError
-from dishsurf.geometry.paraboloid import half_path_factor, normals, sag
+from dishsurf.geometry.paraboloid import normals, sag
 from dishsurf.photogrammetry.epoch import target_displacements
 from dishsurf.surface.image_solve import (
     Readings,
@@ -41,7 +41,6 @@ from dishsurf.surface.image_solve import (
     reading_jacobians,
     solve_image_space,
 )
-from dishsurf.surface.metrics import efficiency_table, illumination_weights
 from dishsurf.surface.modes import (
     combine,
     focal_mode,
@@ -64,11 +63,6 @@ __all__ = [
 # (and two normal readings that therefore disagree) is what the image solve models.
 USABLE_FLAGS = frozenset({"not-normal", "inconsistent"})
 _PARABOLOID = ("tx", "ty", "tz", "rx", "ry")
-ARCSEC = np.pi / 180 / 3600
-WAVELENGTHS_M = (3e-3, 7e-3, 13e-3)
-# An actuator whose deviation is this many times more uncertain than the median is
-# flagged "uncertain".
-UNCERTAIN_FACTOR = 3.0
 
 
 @dataclass(frozen=True)
@@ -418,79 +412,50 @@ def measure_epoch(
     names = _PARABOLOID + (("focal",) if free_focal else ())
     # The reference map is known at the actuators; on the panels it is what the panel
     # model makes of it (the same bilinear interpolation the strokes use).
-    from dishsurf.actuators.panels import influence_matrix
-
     g = influence_matrix(layout, f, samples)
     moved = influence_matrix(layout, f, samples, axes=axes) @ now
-    total_samples = sol.normal(s_xyz) + g @ ref_map + moved
-    removed, dev_samples = _best_fit(basis, s_xyz, total_samples, names)
-    coef = np.array([removed[k] for k in names])
-    sub = basis.subset(names)
     an = np.einsum("ij,ij->i", axes, actuator_normals(layout, f))
-    dev_act = sol.normal(act_xyz) + ref_map + now * an - sub.normal(act_xyz).T @ coef
+    sub = basis.subset(names)
     # Sigmas from the covariance, inflated by the misfit when the model is short of
     # the data (reduced chi-square above 1: motion the basis does not hold).
     inflate = float(np.sqrt(max(1.0, sol.reduced_chi2)))
     # The sigma of what is left after the best-fit paraboloid (fitted over the
     # actuators here, over the panel samples for the deviations: nearly the same).
+    # Correlated, so the stage takes it as it is rather than from the samples.
     sig_act = sol.normal_sigma(act_xyz, remove=sub) * inflate
-    tt = tel.target_table
-    dev_targets = sol.normal(tt.xyz_m) - sub.normal(tt.xyz_m).T @ coef
-    limits = (tel.actuators.stroke_min_mm * 1e-3, tel.actuators.stroke_max_mm * 1e-3)
-    stroke_limits = (limits[0] - now, limits[1] - now)
-    strokes = solve_strokes(layout, f, samples, dev_samples, limits_m=stroke_limits, axes=axes)
-    table = stroke_table(layout, strokes, actuators_now_m=now, limits_m=limits)
-    table = _with_sigma(table, sig_act / an)
     # Where the cameras see little (a failed camera's region, the rims), the strokes
-    # are as uncertain as their surface: flag them rather than apply them silently.
-    uncertain = (sig_act > UNCERTAIN_FACTOR * np.median(sig_act)) | _uncovered(
-        tel, act_xyz, readings
+    # are as uncertain as their surface: flagged rather than applied silently.
+    corr = correct_surface(
+        tel,
+        s_xyz,
+        sol.normal(s_xyz) + g @ ref_map + moved,
+        free_focal=free_focal,
+        actuators_now_m=now,
+        actuator_deviation_m=sol.normal(act_xyz) + ref_map + now * an,
+        actuator_sigma_m=sig_act,
+        uncovered=_uncovered(tel, act_xyz, readings),
     )
-    table = replace(
-        table,
-        flags=tuple(
-            (fl + ";" if fl else "") + "uncertain" if u else fl
-            for fl, u in zip(table.flags, uncertain, strict=True)
-        ),
-    )
+    removed = corr.removed
+    tt = tel.target_table
+    dev_targets = sol.normal(tt.xyz_m) - corr.paraboloid_normal(tt.xyz_m)
     t3 = time.perf_counter()
-    r = np.hypot(samples[:, 0], samples[:, 1])
-    w = illumination_weights(
-        r, diameter_m=tel.optics.diameter_m, edge_taper_db=tel.optics.edge_taper_db
-    )
-    half = strokes.residual_m * half_path_factor(r, f)
-    # What the correction leaves: the panel model's misfit to the solved surface and
-    # the solved surface's own uncertainty (the strokes copy its errors).
-    # The sigma at the sample points from that at the actuators through the panel
-    # model's weights (the variance interpolated as the strokes interpolate the
-    # surface; on qtt within -1.6 % to +0.9 % of the sigma computed at the samples,
-    # at a fraction of the cost).
-    sig_samples = np.sqrt(np.clip(g @ sig_act**2, 0.0, None))
-    sig_half = sig_samples * half_path_factor(r, f)
-    half_rms = float(np.sqrt(np.average(half**2 + sig_half**2, weights=w)))
-    pointing = np.array([removed["rx"], removed["ry"]]) / ARCSEC
-    # The focus of the moved paraboloid: the vertex moved by t, the axis turned by
-    # (rx, ry), the focal length changed by dF.
-    omega = np.array([removed["rx"], removed["ry"], 0.0])
-    t = np.array([removed["tx"], removed["ty"], removed["tz"]])
-    feed = t + np.cross(omega, [0.0, 0.0, f]) + np.array([0.0, 0.0, removed.get("focal", 0.0)])
     return EpochMeasurement(
         targets=targets,
         solution=sol,
         actuator_xyz_m=act_xyz,
-        deviation_m=dev_act,
+        deviation_m=corr.actuator_deviation_m,
         sigma_m=sig_act,
-        strokes=table,
+        strokes=corr.strokes,
         removed=removed,
-        pointing_arcsec=pointing,
-        feed_correction_m=feed,
+        pointing_arcsec=corr.pointing_arcsec,
+        feed_correction_m=corr.feed_correction_m,
         rms_targets_m=float(np.sqrt(np.mean(dev_targets**2))),
-        rms_actuators_m=float(np.sqrt(np.mean(dev_act**2))),
-        residual_half_path_rms_m=half_rms,
-        efficiency_after=efficiency_table(half_rms, WAVELENGTHS_M),
+        rms_actuators_m=float(np.sqrt(np.mean(corr.actuator_deviation_m**2))),
+        residual_half_path_rms_m=corr.residual_half_path_rms_m,
+        efficiency_after=corr.efficiency_after,
         n_used=len(readings),
         n_flagged=n_flagged,
-        focal_length_m=f + removed.get("focal", 0.0),
+        focal_length_m=corr.focal_length_m,
         timings_s={
             "targets_s": t1 - t0,
             "image_solve_s": t2 - t1,
@@ -498,7 +463,7 @@ def measure_epoch(
             "total_s": time.perf_counter() - t0,
         },
         sample_xy_m=samples,
-        sample_deviation_m=dev_samples,
+        sample_deviation_m=corr.deviation_m,
     )
 
 
@@ -516,10 +481,6 @@ def _uncovered(tel, act_xyz, readings):
     d_used, _ = cKDTree(used).query(act_xyz[:, :2])
     d_design, _ = cKDTree(design).query(act_xyz[:, :2])
     return d_used > 2.0 * np.maximum(d_design, 1e-3) + 0.5
-
-
-def _with_sigma(table, sigma_m):
-    return replace(table, sigma_mm=np.asarray(sigma_m, dtype=float) * 1e3)
 
 
 def truth_after_best_fit(tel, displacement_m, *, free_focal=False, samples_per_side=2):

@@ -1,0 +1,569 @@
+"""The one correction stage: deviation samples -> best-fit paraboloid -> strokes.
+
+Every measurement path ends here (DESIGN.md s1): points on the dish with a signed
+normal deviation each, with uncertainties or weights. :func:`correct_surface`
+
+1. removes the best-fit paraboloid of the design focal length: a weighted linear
+   least-squares fit of the normal components of the five rigid motions that move a
+   paraboloid of revolution (``tx, ty, tz`` in m, ``rx, ry`` in rad about the
+   vertex; the rotation about the axis moves nothing) and, with ``free_focal``, a
+   focal change ``focal`` (m), all to first order (:func:`paraboloid_terms`); the
+   removed terms are reported as a pointing offset and a feed correction;
+2. solves the strokes that cancel what is left through the panel model, shared
+   corners together (:func:`~dishsurf.actuators.panels.solve_strokes`), within the
+   stroke limits;
+3. tabulates them with flags (:func:`~dishsurf.actuators.corrections.stroke_table`,
+   plus ``uncertain`` and ``uncovered``) and predicts the result: the panel model's
+   misfit, the illumination-weighted half-path RMS after the correction and the Ruze
+   efficiencies.
+
+:func:`correct_cloud` is the stage for a point cloud in any frame: the points are
+brought into the dish frame by the rigid fit of the design paraboloid (or taken as
+already in it), and their normal distances from the design surface become the
+samples.
+
+All lengths are metres, angles radians, unless a name says otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dishsurf.actuators.corrections import stroke_table
+from dishsurf.actuators.panels import (
+    actuator_axes,
+    actuator_normals,
+    influence_matrix,
+    solve_strokes,
+)
+from dishsurf.errors import InputError
+from dishsurf.geometry.paraboloid import half_path_factor, normal_distance, normals
+from dishsurf.surface.metrics import efficiency_table, illumination_weights
+
+__all__ = [
+    "PARABOLOID_TERMS",
+    "UNCERTAIN_FACTOR",
+    "WAVELENGTHS_M",
+    "CloudCorrection",
+    "SurfaceCorrection",
+    "correct_cloud",
+    "correct_surface",
+    "paraboloid_terms",
+]
+
+# The rigid motions that move a paraboloid of revolution (the rotation about its axis
+# does not), in the order of the removed terms.
+PARABOLOID_TERMS = ("tx", "ty", "tz", "rx", "ry")
+# Wavelengths of the reported Ruze efficiencies, m.
+WAVELENGTHS_M = (3e-3, 7e-3, 13e-3)
+# An actuator whose deviation is this many times more uncertain than the median is
+# flagged "uncertain".
+UNCERTAIN_FACTOR = 3.0
+_ARCSEC = np.pi / 180 / 3600
+
+
+@dataclass(frozen=True)
+class SurfaceCorrection:
+    """What one correction stage found; SI units.
+
+    Attributes
+    ----------
+    strokes : StrokeTable
+        One row per actuator; flags ``clipped``, ``undetermined`` (no sample on its
+        panels), ``uncertain`` (its deviation ``UNCERTAIN_FACTOR`` times as uncertain
+        as the median, or uncovered) and ``uncovered`` (no measurement near it),
+        joined by ``;``.
+    solution : StrokeSolution
+        The stroke solve itself (strokes, their propagated sigma, the residual).
+    terms : tuple of str
+        Names of the removed terms, :data:`PARABOLOID_TERMS` (+ ``"focal"``).
+    removed : dict
+        The best-fit paraboloid's terms by name, m and rad.
+    pointing_arcsec : (2,) ndarray
+        Tilt of the best-fit paraboloid's axis about x and y.
+    feed_correction_m : (3,) ndarray
+        Where the best-fit focus moved (move the feed or subreflector by this).
+    focal_length_m : float
+        Of the best-fit paraboloid (the design value unless ``free_focal``).
+    sample_xyz_m : (N, 3) ndarray
+        The samples, on the design surface.
+    deviation_m : (N,) ndarray
+        Normal deviation of the samples after the best fit.
+    misfit_m : (N,) ndarray
+        What the strokes leave at each sample, ``deviation + influence @ strokes``:
+        the panel model's misfit (and the samples' own noise); samples off the
+        panels keep their deviation.
+    misfit_rms_m : float
+        RMS of ``misfit_m`` over the samples on the panels (unweighted).
+    actuator_xyz_m : (A, 3) ndarray
+    actuator_deviation_m, actuator_sigma_m : (A,) ndarray
+        Normal deviation at each actuator after the best fit, and its 1-sigma (NaN
+        when no sigma was given or propagated).
+    uncovered : (A,) bool ndarray
+        No measurement near the actuator.
+    residual_half_path_rms_m : float
+        Predicted illumination-weighted half-path RMS after the strokes over the
+        samples on the panels (see :func:`correct_surface`).
+    efficiency_after : dict
+        ``{"wavelength_mm": [...], "efficiency": [...]}`` at that RMS.
+    """
+
+    strokes: object
+    solution: object
+    terms: tuple
+    removed: dict
+    pointing_arcsec: np.ndarray
+    feed_correction_m: np.ndarray
+    focal_length_m: float
+    sample_xyz_m: np.ndarray
+    deviation_m: np.ndarray
+    misfit_m: np.ndarray
+    misfit_rms_m: float
+    actuator_xyz_m: np.ndarray
+    actuator_deviation_m: np.ndarray
+    actuator_sigma_m: np.ndarray
+    uncovered: np.ndarray
+    residual_half_path_rms_m: float
+    efficiency_after: dict
+
+    def paraboloid_normal(self, xyz_m):
+        """Normal displacement of the removed best-fit paraboloid at points.
+
+        Parameters
+        ----------
+        xyz_m : (K, 3) array_like, m
+            Points on the design surface, dish frame.
+
+        Returns
+        -------
+        (K,) ndarray, m
+            Subtract it from a deviation measured there to put it on this fit.
+        """
+        coef = np.array([self.removed[k] for k in self.terms])
+        free = "focal" in self.terms
+        f = self.focal_length_m - self.removed.get("focal", 0.0)
+        return paraboloid_terms(xyz_m, f, free_focal=free).T @ coef
+
+    def summary(self):
+        """A JSON-ready dict of the figures, units in the key names."""
+        s = self.strokes.stroke_mm
+        flagged = sum(1 for fl in self.strokes.flags if fl)
+        return {
+            "n_actuators": len(s),
+            "stroke_rms_mm": float(np.sqrt(np.mean(s**2))),
+            "stroke_min_mm": float(s.min()),
+            "stroke_max_mm": float(s.max()),
+            "n_flagged": flagged,
+            "n_uncovered": int(np.count_nonzero(self.uncovered)),
+            "rms_after_best_fit_mm": float(np.sqrt(np.mean(self.deviation_m**2)) * 1e3),
+            "misfit_rms_mm": self.misfit_rms_m * 1e3,
+            "residual_half_path_rms_mm": self.residual_half_path_rms_m * 1e3,
+            "efficiency_after": self.efficiency_after,
+            "pointing_arcsec": [float(v) for v in self.pointing_arcsec],
+            "feed_correction_mm": [float(v) * 1e3 for v in self.feed_correction_m],
+            "focal_length_m": self.focal_length_m,
+        }
+
+
+@dataclass(frozen=True)
+class CloudCorrection:
+    """A point cloud's correction and how its points were placed in the dish frame.
+
+    Attributes
+    ----------
+    correction : SurfaceCorrection
+        The stage run on the cloud's normal deviations.
+    fit : SurfaceFit or None
+        The fixed-focal fit that placed the cloud in the dish frame (None when the
+        points were taken as already in it).
+    used : (N,) bool ndarray
+        The input points that became samples (the fit's inliers).
+    """
+
+    correction: SurfaceCorrection
+    fit: object
+    used: np.ndarray
+
+
+def paraboloid_terms(xyz_m, focal_length_m, *, free_focal=False):
+    """Normal displacement of the best-fit paraboloid's terms per unit coefficient.
+
+    The rigid motions ``d = t + omega x p`` (about the vertex, linearised) seen along
+    the design normal ``n``: ``n . e_k`` for ``tx, ty, tz`` (m/m) and ``n . (e_k x p)``
+    for ``rx, ry`` (m/rad); with ``free_focal`` the focal change ``focal`` (m/m),
+    ``-n_z r**2 / (4 F**2)`` (at fixed ``(x, y)`` the surface drops by
+    ``r**2 dF / (4 F**2)``). The same fields as
+    :func:`dishsurf.surface.modes.rigid_modes` and
+    :func:`~dishsurf.surface.modes.focal_mode`, written here so that the stage needs
+    no modal basis.
+
+    Parameters
+    ----------
+    xyz_m : (N, 3) array_like, m
+        Points on the design surface, dish frame.
+    focal_length_m : float, m
+        Design focal length ``F``.
+    free_focal : bool
+        Add the focal term.
+
+    Returns
+    -------
+    (M, N) ndarray
+        Rows in the order of :data:`PARABOLOID_TERMS` (+ ``"focal"``).
+
+    Examples
+    --------
+    >>> paraboloid_terms([[0.0, 0.0, 0.0]], 10.0)[:, 0].tolist()
+    [0.0, 0.0, 1.0, 0.0, 0.0]
+    """
+    pts = _xyz_points(xyz_m)
+    f = float(focal_length_m)
+    n = normals(pts[:, 0], pts[:, 1], f)
+    rows = [n[:, 0], n[:, 1], n[:, 2]]
+    for axis in (0, 1):
+        e = np.zeros(3)
+        e[axis] = 1.0
+        rows.append(np.einsum("ij,ij->i", n, np.cross(e, pts)))
+    if free_focal:
+        r2 = pts[:, 0] * pts[:, 0] + pts[:, 1] * pts[:, 1]
+        n_z = 1.0 / np.sqrt(1.0 + r2 / (4.0 * f * f))
+        rows.append(-n_z * r2 / (4.0 * f * f))
+    return np.array(rows)
+
+
+def _xyz_points(xyz_m):
+    pts = np.asarray(xyz_m, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"points must be an (N, 3) array of x, y, z in m, got shape {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise InputError("points must be finite")
+    return pts
+
+
+def _per_item(values, n, name, *, positive=False):
+    if values is None:
+        return None
+    x = np.broadcast_to(np.asarray(values, dtype=float), (n,)) if np.ndim(values) == 0 else None
+    x = np.asarray(values, dtype=float) if x is None else x.copy()
+    if x.shape != (n,):
+        raise InputError(f"{name} must give {n} values, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise InputError(f"{name} must be finite")
+    if positive and not np.all(x > 0):
+        raise InputError(f"{name} must be > 0")
+    return x
+
+
+def _layout(tel):
+    if not tel.panels.boundaries_m or not tel.panels.panels_per_ring:
+        raise InputError(f"telescope {tel.name!r} has no panel rings: no actuators to set")
+    return tel.layout
+
+
+def correct_surface(
+    tel,
+    xyz_m,
+    deviation_m,
+    *,
+    sigma_m=None,
+    weights=None,
+    free_focal=False,
+    actuators_now_m=None,
+    actuator_deviation_m=None,
+    actuator_sigma_m=None,
+    uncovered=None,
+    near_m=None,
+    regularisation=1e-3,
+):
+    """Remove the best-fit paraboloid from deviation samples and solve the strokes.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        Its design focal length, panels, actuator axes and limits, and illumination.
+    xyz_m : (N, 3) array_like, m
+        Sample points on the design surface, dish frame (from any measurement: a
+        solved surface, a point cloud's foot points, a holography map).
+    deviation_m : (N,) array_like, m
+        Normal deviation at the samples (> 0 toward the focus), before the best fit.
+    sigma_m : float or (N,) array_like, m, optional
+        1-sigma of each deviation, independent between samples (> 0). Weights the
+        fit by ``1 / sigma**2`` (unless ``weights``) and is propagated to the strokes.
+    weights : (N,) array_like, optional
+        Weights (>= 0) of the samples' squared misfits in the best fit and the stroke
+        solve; default ``1 / sigma**2``, else equal.
+    free_focal : bool
+        Remove the best-fit focal change too (default: the design focal length).
+    actuators_now_m : (A,) array_like, m, optional
+        Actuator positions now (default zero): the strokes are increments from them
+        and the limits apply to the positions.
+    actuator_deviation_m : (A,) array_like, m, optional
+        Normal deviation at the actuators before the best fit, where the caller knows
+        it better than the samples (an image solve evaluates its surface there); the
+        same best fit is removed from it. Default: the deviation the strokes cancel,
+        ``-stroke * (a . n)``.
+    actuator_sigma_m : (A,) array_like, m, optional
+        1-sigma of the deviation at the actuators after the best fit (e.g. from a
+        correlated covariance); used for the table's sigma, the ``uncertain`` flag
+        and the predicted residual. Default: the strokes' sigma propagated from
+        ``sigma_m`` times ``a . n``.
+    uncovered : (A,) bool array_like, optional
+        Actuators no measurement checks (e.g. a failed camera's region, known to the
+        caller). Default: those with no sample within ``near_m``.
+    near_m : float, m, optional
+        The distance for the default ``uncovered``: by default each actuator's
+        distance to its nearest neighbouring actuator.
+    regularisation : float
+        Of the stroke solve (:func:`~dishsurf.actuators.panels.solve_strokes`).
+
+    Returns
+    -------
+    SurfaceCorrection
+
+    Notes
+    -----
+    *Best fit.* ``min sum w (d - A c)**2`` over the samples, ``A`` from
+    :func:`paraboloid_terms`; the pointing is ``(rx, ry)`` and the feed correction
+    ``t + omega x (0, 0, F) + (0, 0, dF)``, the focus of the moved paraboloid.
+
+    *Sigma.* The strokes' sigma is the exact propagation of ``sigma_m`` through the
+    linear stroke estimator (its regulariser included) of the unbounded solve. It
+    leaves out: the best-fit removal's share (the removed terms are taken as known;
+    their error, correlated over the dish, is ~ ``sqrt(M / A)`` of a stroke's sigma
+    when the samples spread evenly, a few % for qtt), any correlation between the
+    samples, whatever placed the samples (e.g. the rigid fit of a cloud), and the
+    panel model's misfit, which is a bias.
+
+    *Predicted residual.* ``sqrt(<h**2> + <sigma_h**2>)`` over the samples on the
+    panels, weighted by the illumination taper (:func:`illumination_weights`, samples
+    taken as spread evenly over the area): ``h`` the half-path misfit the strokes
+    leave, ``sigma_h`` the half-path sigma of the corrected surface, interpolated
+    from the actuators' variances by the panel model's weights (the strokes copy the
+    measured surface's errors). With ``sigma_m`` the misfit holds the samples' own
+    noise, which is not on the surface: its expected share,
+    ``(1 - p / N) <(sigma * hpf)**2>`` with ``p`` the fitted unknowns, is taken out
+    (floor 0). Surface beyond the samples' basis (none here) and actuator errors are
+    not in it.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from dishsurf.telescope import load_telescope
+    >>> tel = load_telescope("generic-small")
+    >>> xyz = tel.layout.actuators.xyz(tel.focal_length_m)  # one sample per actuator
+    >>> c = correct_surface(tel, xyz, np.full(len(xyz), 1e-3))  # a 1 mm lift: tz
+    >>> round(c.removed["tz"] * 1e3, 6), float(abs(c.strokes.stroke_mm).max()) < 1e-6
+    (1.0, True)
+    """
+    layout = _layout(tel)
+    f = tel.focal_length_m
+    pts = _xyz_points(xyz_m)
+    n_samples = len(pts)
+    dev_in = _per_item(deviation_m, n_samples, "deviation_m")
+    sigma = _per_item(sigma_m, n_samples, "sigma_m", positive=True)
+    w = _per_item(weights, n_samples, "weights")
+    if w is not None and np.any(w < 0):
+        raise InputError("weights must be >= 0")
+    terms = PARABOLOID_TERMS + (("focal",) if free_focal else ())
+    if n_samples < len(terms):
+        raise InputError(
+            f"the best-fit paraboloid has {len(terms)} terms; {n_samples} samples are too few"
+        )
+    n_act = len(layout.actuators)
+    now = _per_item(
+        np.zeros(n_act) if actuators_now_m is None else actuators_now_m, n_act, "actuators_now_m"
+    )
+    axes = actuator_axes(layout, f, axis=tel.actuators.axis)
+    an = np.einsum("ij,ij->i", axes, actuator_normals(layout, f))
+    act_xyz = layout.actuators.xyz(f)
+
+    # 1. The best-fit paraboloid.
+    a = paraboloid_terms(pts, f, free_focal=free_focal).T
+    fit_w = w if w is not None else (None if sigma is None else sigma**-2)
+    if fit_w is None:
+        coef, *_ = np.linalg.lstsq(a, dev_in, rcond=None)
+    else:
+        sw = np.sqrt(fit_w)
+        coef, *_ = np.linalg.lstsq(a * sw[:, None], dev_in * sw, rcond=None)
+    removed = dict(zip(terms, (float(c) for c in coef), strict=True))
+    dev = dev_in - a @ coef
+
+    # 2. The strokes, within the limits of the positions.
+    limits = (tel.actuators.stroke_min_mm * 1e-3, tel.actuators.stroke_max_mm * 1e-3)
+    sol = solve_strokes(
+        layout,
+        f,
+        pts[:, :2],
+        dev,
+        weights=w,
+        sigma_m=sigma,
+        regularisation=regularisation,
+        limits_m=(limits[0] - now, limits[1] - now),
+        axes=axes,
+    )
+    table = stroke_table(layout, sol, actuators_now_m=now, limits_m=limits)
+
+    # 3. The actuators' deviations and sigmas, the flags.
+    if actuator_deviation_m is None:
+        dev_act = -sol.strokes_m * an
+    else:
+        given = _per_item(actuator_deviation_m, n_act, "actuator_deviation_m")
+        dev_act = given - paraboloid_terms(act_xyz, f, free_focal=free_focal).T @ coef
+    if actuator_sigma_m is None:
+        sig_act = sol.sigma_m * an
+    else:
+        sig_act = _per_item(actuator_sigma_m, n_act, "actuator_sigma_m")
+        table = replace(table, sigma_mm=sig_act / an * 1e3)
+    if uncovered is None:
+        uncovered = _far_from_samples(layout, act_xyz, pts, near_m)
+    else:
+        uncovered = np.asarray(uncovered, dtype=bool)
+        if uncovered.shape != (n_act,):
+            raise InputError(f"uncovered must give {n_act} values, got shape {uncovered.shape}")
+    known = np.isfinite(sig_act)
+    uncertain = uncovered.copy()
+    if known.any():
+        uncertain[known] |= sig_act[known] > UNCERTAIN_FACTOR * np.median(sig_act[known])
+    table = replace(
+        table,
+        flags=tuple(
+            ";".join(x for x, on in ((fl, bool(fl)), ("uncertain", u), ("uncovered", c)) if on)
+            for fl, u, c in zip(table.flags, uncertain, uncovered, strict=True)
+        ),
+    )
+
+    # 4. What the correction leaves.
+    g = influence_matrix(layout, f, pts[:, :2])
+    on = np.diff(g.indptr) > 0
+    r = np.hypot(pts[on, 0], pts[on, 1])
+    ill = illumination_weights(
+        r, diameter_m=tel.optics.diameter_m, edge_taper_db=tel.optics.edge_taper_db
+    )
+    hpf = half_path_factor(r, f)
+    half = sol.residual_m[on] * hpf
+    # The variance at the samples from that at the actuators through the panel model's
+    # weights: the variance interpolated as the strokes interpolate the surface.
+    sig_samples = np.sqrt(np.clip(g[on] @ np.where(known, sig_act, 0.0) ** 2, 0.0, None))
+    sig_half = sig_samples * hpf
+    if sigma is None:
+        half_rms = float(np.sqrt(np.average(half**2 + sig_half**2, weights=ill)))
+    else:
+        p = int(np.count_nonzero(sol.determined)) + len(terms)
+        noise = (1.0 - min(p, on.sum()) / on.sum()) * np.average(
+            (sigma[on] * hpf) ** 2, weights=ill
+        )
+        misfit_ms = max(0.0, float(np.average(half**2, weights=ill)) - noise)
+        half_rms = float(np.sqrt(misfit_ms + np.average(sig_half**2, weights=ill)))
+    pointing = np.array([removed["rx"], removed["ry"]]) / _ARCSEC
+    # The focus of the moved paraboloid: the vertex moved by t, the axis turned by
+    # (rx, ry), the focal length changed by dF.
+    omega = np.array([removed["rx"], removed["ry"], 0.0])
+    t = np.array([removed["tx"], removed["ty"], removed["tz"]])
+    feed = t + np.cross(omega, [0.0, 0.0, f]) + np.array([0.0, 0.0, removed.get("focal", 0.0)])
+    return SurfaceCorrection(
+        strokes=table,
+        solution=sol,
+        terms=terms,
+        removed=removed,
+        pointing_arcsec=pointing,
+        feed_correction_m=feed,
+        focal_length_m=f + removed.get("focal", 0.0),
+        sample_xyz_m=pts,
+        deviation_m=dev,
+        misfit_m=sol.residual_m,
+        misfit_rms_m=sol.rms_after_m,
+        actuator_xyz_m=act_xyz,
+        actuator_deviation_m=dev_act,
+        actuator_sigma_m=sig_act,
+        uncovered=uncovered,
+        residual_half_path_rms_m=half_rms,
+        efficiency_after=efficiency_table(half_rms, WAVELENGTHS_M),
+    )
+
+
+def _far_from_samples(layout, act_xyz, pts, near_m):
+    """Actuators with no sample within ``near_m`` (default: the actuator spacing)."""
+    xy = act_xyz[:, :2]
+    if near_m is None:
+        spacing, _ = cKDTree(xy).query(xy, k=2)
+        near = spacing[:, 1]
+    else:
+        if not (np.isfinite(near_m) and near_m > 0):
+            raise InputError(f"near_m must be a positive distance in m, got {near_m}")
+        near = np.full(len(xy), float(near_m))
+    d, _ = cKDTree(pts[:, :2]).query(xy)
+    return d > near
+
+
+def correct_cloud(
+    tel,
+    points_m,
+    *,
+    dish_frame=False,
+    sigma_m=None,
+    free_focal=False,
+    robust=False,
+    max_iterations=200,
+):
+    """Strokes from a point cloud of the reflector (laser tracker, scanner, V-STARS).
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The telescope the cloud measured.
+    points_m : (N, 3) array_like, m
+        Measured surface points, finite.
+    dish_frame : bool
+        Take the points as already in the dish frame (vertex at the origin, +z to the
+        focus, +x along the elevation axis): the best fit then reports the dish's
+        pointing and feed offsets. By default they are placed in it by the
+        fixed-focal rigid fit of the design paraboloid
+        (:func:`~dishsurf.surface.fit.fit_paraboloid`, ``method="fixed-focal"``, the
+        telescope's F), which fixes the axis and the vertex but not the azimuth:
+        the cloud's x axis must then lie along the dish's +x (the panels are placed
+        by azimuth), and the removed terms are those left after that fit (~0).
+    sigma_m : float or (N,) array_like, m, optional
+        1-sigma normal noise of each point, propagated to the strokes.
+    free_focal : bool
+        Remove the best-fit focal change in the stage (the placing fit keeps the
+        design F).
+    robust : bool
+        Reject outliers in the placing fit (railings, feed legs, ground); they are
+        then left out of the samples too.
+    max_iterations : int
+        Of the placing fit.
+
+    Returns
+    -------
+    CloudCorrection
+        The samples are the foot points of the used points on the design surface,
+        with their signed normal distances from it as deviations.
+    """
+    from dishsurf.surface.fit import fit_paraboloid
+
+    pts = _xyz_points(points_m)
+    sigma = _per_item(sigma_m, len(pts), "sigma_m", positive=True)
+    fit = None
+    used = np.ones(len(pts), dtype=bool)
+    if not dish_frame:
+        fit = fit_paraboloid(
+            pts,
+            method="fixed-focal",
+            focal_length=tel.focal_length_m,
+            robust=robust,
+            max_iterations=max_iterations,
+        )
+        used = np.asarray(fit.inliers, dtype=bool)
+        pts = fit.to_dish_frame(pts)
+    dn, foot, _ = normal_distance(pts[used], tel.focal_length_m, return_foot=True)
+    correction = correct_surface(
+        tel,
+        foot,
+        dn,
+        sigma_m=None if sigma is None else sigma[used],
+        free_focal=free_focal,
+    )
+    return CloudCorrection(correction=correction, fit=fit, used=used)
