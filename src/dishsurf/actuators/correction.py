@@ -216,8 +216,8 @@ def paraboloid_terms(xyz_m, focal_length_m, *, free_focal=False):
 
     Examples
     --------
-    >>> paraboloid_terms([[0.0, 0.0, 0.0]], 10.0)[:, 0].tolist()
-    [0.0, 0.0, 1.0, 0.0, 0.0]
+    >>> paraboloid_terms([[0.0, 0.0, 0.0]], 10.0)[:, 0].tolist()  # the vertex: only tz
+    [-0.0, -0.0, 1.0, 0.0, 0.0]
     """
     pts = _xyz_points(xyz_m)
     f = float(focal_length_m)
@@ -354,7 +354,8 @@ def correct_surface(
     >>> from dishsurf.telescope import load_telescope
     >>> tel = load_telescope("generic-small")
     >>> xyz = tel.layout.actuators.xyz(tel.focal_length_m)  # one sample per actuator
-    >>> c = correct_surface(tel, xyz, np.full(len(xyz), 1e-3))  # a 1 mm lift: tz
+    >>> lift = 1e-3 * paraboloid_terms(xyz, tel.focal_length_m)[2]  # the dish 1 mm up
+    >>> c = correct_surface(tel, xyz, lift)
     >>> round(c.removed["tz"] * 1e3, 6), float(abs(c.strokes.stroke_mm).max()) < 1e-6
     (1.0, True)
     """
