@@ -257,12 +257,6 @@ def _per_item(values, n, name, *, positive=False):
     return x
 
 
-def _layout(tel):
-    if not tel.panels.boundaries_m or not tel.panels.panels_per_ring:
-        raise InputError(f"telescope {tel.name!r} has no panel rings: no actuators to set")
-    return tel.layout
-
-
 def correct_surface(
     tel,
     xyz_m,
@@ -359,7 +353,7 @@ def correct_surface(
     >>> round(c.removed["tz"] * 1e3, 6), float(abs(c.strokes.stroke_mm).max()) < 1e-6
     (1.0, True)
     """
-    layout = _layout(tel)
+    layout = tel.layout
     f = tel.focal_length_m
     pts = _xyz_points(xyz_m)
     n_samples = len(pts)

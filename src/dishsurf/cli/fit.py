@@ -124,6 +124,29 @@ def fit_command(
     as_json: Annotated[
         bool, typer.Option("--json", help="Print one JSON object instead of the table.")
     ] = False,
+    telescope: Annotated[
+        str | None,
+        typer.Option(
+            "--telescope",
+            "-t",
+            help="Preset or file: compute its actuator strokes (see --strokes).",
+        ),
+    ] = None,
+    strokes: Annotated[
+        Path | None,
+        typer.Option(help="Write the telescope's stroke table (CSV) that corrects this surface."),
+    ] = None,
+    dish_frame: Annotated[
+        bool,
+        typer.Option(
+            "--dish-frame",
+            help="Points already in the dish frame (default: placed by the fixed-focal fit).",
+        ),
+    ] = False,
+    sigma_mm: Annotated[
+        float | None,
+        typer.Option("--sigma-mm", help="1-sigma normal noise of the points, mm, for the strokes."),
+    ] = None,
 ):
     """Fit the best paraboloid to measured points and report how far the surface is from it."""
     # Imported here, not with the command line: `dishsurf measure` needs none of them.
@@ -160,6 +183,18 @@ def fit_command(
         )
     for w in caught:
         console.print(f"warning: {w.message}")
+    from dishsurf.cli.fit_strokes import strokes_from_cloud
+
+    strokes_from_cloud(
+        pts,
+        telescope=telescope,
+        out=strokes,
+        dish_frame=dish_frame,
+        sigma_mm=sigma_mm,
+        robust=robust,
+        source=points,
+        console=console,
+    )
     if residuals is not None:
         from dishsurf.io.residuals import write_residuals
 
