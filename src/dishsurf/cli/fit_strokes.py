@@ -95,14 +95,13 @@ def strokes_from_cloud(points_m, *, telescope, out, dish_frame, sigma_mm, robust
             s["efficiency_after"]["wavelength_mm"], s["efficiency_after"]["efficiency"], strict=True
         )
     )
-    noise = " (the points' noise included)" if sigma_mm is None else ""
     lines = [
         f"strokes for {tel.name} from {int(result.used.sum())} points placed {placed}:",
         f"  {s['n_actuators']} actuators, stroke RMS {s['stroke_rms_mm']:.4f} mm, "
         f"range {s['stroke_min_mm']:+.4f} to {s['stroke_max_mm']:+.4f} mm; "
         f"{s['n_flagged']} flagged ({s['n_uncovered']} uncovered)",
         f"  surface after best fit {s['rms_after_best_fit_mm']:.4f} mm RMS; panel-model misfit "
-        f"{s['misfit_rms_mm']:.4f} mm RMS{noise}",
+        f"{s['misfit_rms_mm']:.4f} mm RMS (the points' noise included)",
         f"  predicted residual {s['residual_half_path_rms_mm']:.4f} mm half-path RMS; Ruze {eff}",
     ]
     if dish_frame:
