@@ -246,8 +246,9 @@ def _xyz_points(xyz_m):
 def _per_item(values, n, name, *, positive=False):
     if values is None:
         return None
-    x = np.broadcast_to(np.asarray(values, dtype=float), (n,)) if np.ndim(values) == 0 else None
-    x = np.asarray(values, dtype=float) if x is None else x.copy()
+    x = np.asarray(values, dtype=float)
+    if x.ndim == 0:  # one value for every item
+        x = np.full(n, float(x))
     if x.shape != (n,):
         raise InputError(f"{name} must give {n} values, got shape {x.shape}")
     if not np.all(np.isfinite(x)):
@@ -327,7 +328,7 @@ def correct_surface(
     linear stroke estimator (its regulariser included) of the unbounded solve. It
     leaves out: the best-fit removal's share (the removed terms are taken as known;
     their error, correlated over the dish, is ~ ``sqrt(M / A)`` of a stroke's sigma
-    when the samples spread evenly, a few % for qtt), any correlation between the
+    when the samples spread evenly, ~5 % for qtt's 2048), any correlation between the
     samples, whatever placed the samples (e.g. the rigid fit of a cloud), and the
     panel model's misfit, which is a bias.
 
@@ -413,7 +414,7 @@ def correct_surface(
         sig_act = _per_item(actuator_sigma_m, n_act, "actuator_sigma_m")
         table = replace(table, sigma_mm=sig_act / an * 1e3)
     if uncovered is None:
-        uncovered = _far_from_samples(layout, act_xyz, pts, near_m)
+        uncovered = _far_from_samples(act_xyz, pts, near_m)
     else:
         uncovered = np.asarray(uncovered, dtype=bool)
         if uncovered.shape != (n_act,):
@@ -479,7 +480,7 @@ def correct_surface(
     )
 
 
-def _far_from_samples(layout, act_xyz, pts, near_m):
+def _far_from_samples(act_xyz, pts, near_m):
     """Actuators with no sample within ``near_m`` (default: the actuator spacing)."""
     xy = act_xyz[:, :2]
     if near_m is None:
