@@ -59,8 +59,9 @@ def offset_cloud(small, tmp_path_factory):
 
 
 def _read(path):
+    """The table's column names and rows, after its ``# key=value`` lines."""
     with path.open() as fh:
-        rows = list(csv.reader(fh))
+        rows = [r for r in csv.reader(fh) if not r[0].startswith("#")]
     return rows[0], rows[1:]
 
 
@@ -118,7 +119,7 @@ def test_dish_frame_and_sigma_options(offset_cloud, tmp_path):
         (["--sigma-mm", "0.1"], "need --telescope"),
         (["--telescope", "no-such-dish", "--strokes", "{tmp}/s.csv"], "no-such-dish"),
         (["--telescope", "{tmp}/nopanels.toml", "--strokes", "{tmp}/s.csv"], "panel boundaries"),
-        (["--telescope", "generic-small", "--strokes", "{cloud}"], "is the input file"),
+        (["--telescope", "generic-small", "--strokes", "{cloud}"], "that is the input"),
         (["--telescope", "generic-small", "--sigma-mm", "-1"], "--sigma-mm must be > 0"),
     ],
 )
@@ -127,7 +128,9 @@ def test_bad_input_gets_one_line_and_exit_2(offset_cloud, tmp_path, extra, messa
     # A telescope without actuators: no panel rings.
     text = (files("dishsurf.data") / "telescopes" / "generic-small.toml").read_text()
     lines = [
-        "boundaries_m = []"
+        'name = "no-panels"'
+        if ln.startswith('name = "generic-small"')
+        else "boundaries_m = []"
         if ln.startswith("boundaries_m")
         else "panels_per_ring = []"
         if ln.startswith("panels_per_ring")

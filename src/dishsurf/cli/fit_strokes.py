@@ -6,30 +6,14 @@ options, writes the stroke table and prints a short summary.
 
 from __future__ import annotations
 
-import os
 import warnings
 from pathlib import Path
 
+from dishsurf.actuators.corrections import stroke_csv_text
 from dishsurf.errors import InputError
+from dishsurf.io.atomic import check_output_file, write_text
 
 __all__ = ["strokes_from_cloud"]
-
-
-def _write_atomic(path, table):
-    """Write the stroke CSV beside ``path`` and rename it into place.
-
-    TODO: use ``dishsurf.io.atomic.write_text`` once it lands on main.
-    """
-    from dishsurf.actuators.corrections import write_stroke_csv
-
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        write_stroke_csv(tmp, table)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
 
 
 def strokes_from_cloud(points_m, *, telescope, out, dish_frame, sigma_mm, robust, source, console):
@@ -63,8 +47,8 @@ def strokes_from_cloud(points_m, *, telescope, out, dish_frame, sigma_mm, robust
         if out is None and not dish_frame and sigma_mm is None:
             return None
         raise InputError("--strokes, --dish-frame and --sigma-mm need --telescope")
-    if out is not None and Path(out).resolve() == Path(source).resolve():
-        raise InputError(f"--strokes {out} is the input file: refusing to write over it")
+    if out is not None:
+        check_output_file(out, inputs=[source], option="--strokes")
     if sigma_mm is not None and not sigma_mm > 0:
         raise InputError(f"--sigma-mm must be > 0, got {sigma_mm}")
     from dishsurf.actuators.correction import correct_cloud
@@ -112,7 +96,8 @@ def strokes_from_cloud(points_m, *, telescope, out, dish_frame, sigma_mm, robust
             + " mm"
         )
     if out is not None:
-        _write_atomic(out, c.strokes)
+        header = {"source": f"dishsurf fit {Path(source).name}"}
+        write_text(out, stroke_csv_text(c.strokes, header=header), option="--strokes")
         lines.append(f"  written to {out}")
     console.print("\n".join(lines), highlight=False, soft_wrap=True)
     return result
