@@ -202,7 +202,6 @@ def test_result_is_frozen(paper_case):
 @pytest.mark.parametrize(
     ("points", "message"),
     [
-        (np.zeros((4, 3)) + np.arange(4)[:, None], "points cannot determine"),
         (np.column_stack([np.arange(10.0), 2 * np.arange(10.0), np.zeros(10)]), "line"),
         (np.column_stack([np.random.default_rng(0).uniform(-1, 1, (50, 2)), np.ones(50)]), "plane"),
         (

@@ -44,7 +44,13 @@ from dishsurf.errors import DishsurfWarning, FitError, InputError
 from dishsurf.geometry.frames import DishPose, axis_angles, pose_matrix, pose_matrix_derivatives
 from dishsurf.geometry.paraboloid import normal_distance
 
-__all__ = ["METHODS", "SurfaceFit", "fit_paraboloid"]
+__all__ = [
+    "CONDITION_LIMIT",
+    "FOCAL_LENGTH_RELATIVE_SIGMA_LIMIT",
+    "METHODS",
+    "SurfaceFit",
+    "fit_paraboloid",
+]
 
 METHODS = ("rigid", "fixed-focal", "quadric", "linear", "zpoly")
 
@@ -93,11 +99,16 @@ class SurfaceFit:
     iterations : int
     converged : bool
     condition_number : float
-        Of the column-scaled Jacobian: large values mean nearly dependent parameters
-        (the rotation about the centre of curvature of a shallow dish).
+        Of the column-scaled Jacobian in the solvers' centred, scaled frame (so it
+        does not depend on where the cloud sits): large values mean nearly dependent
+        parameters (the rotation about the centre of curvature of a shallow dish).
+        Beyond :data:`CONDITION_LIMIT` the fit is undetermined.
     message : str
     extra : mapping
-        Method-specific values (e.g. the ``zpoly`` coefficients).
+        Method-specific values (e.g. the ``zpoly`` coefficients, in the input frame).
+    determined : bool
+        False only for a result returned with ``strict=False`` that is undetermined
+        (its uncertainties are then not meaningful).
     """
 
     method: str
@@ -124,6 +135,7 @@ class SurfaceFit:
     condition_number: float
     message: str
     extra: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    determined: bool = True
 
     @property
     def translation_m(self):
@@ -206,6 +218,7 @@ class _Solution:
     iterations: int
     converged: bool
     condition_number: float
+    null_direction: np.ndarray  # of the column-scaled Jacobian of `params`
     message: str
     extra: dict
 
@@ -215,20 +228,24 @@ class _Solution:
 
 
 def _covariance(jac, residuals, n_dof):
-    """Parameter covariance ``s^2 (J^T J)^-1`` via the SVD, and the condition number.
+    """Parameter covariance ``s^2 (J^T J)^-1`` via the SVD, condition number, null direction.
 
     ``jac`` and ``residuals`` are already weighted. The condition number is that of
-    the column-scaled Jacobian, so it does not depend on the units of the parameters.
+    the column-scaled Jacobian, so it does not depend on the units of the parameters;
+    the null direction is its right singular vector of the smallest singular value
+    (in column-scaled units), which names the parameters that are nearly dependent.
+    Directions the data do not constrain get an infinite or NaN variance, which
+    :func:`fit_paraboloid` refuses as undetermined.
     """
     norms = np.linalg.norm(jac, axis=0)
     norms[norms == 0] = 1.0
     _, s, vt = np.linalg.svd(jac / norms, full_matrices=False)
     cond = float(s[0] / s[-1]) if s[-1] > 0 else np.inf
     variance = float(residuals @ residuals) / n_dof if n_dof > 0 else np.nan
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv_s2 = np.where(s > s[0] * 1e-15, 1.0 / (s * s), np.inf)
-    cov = (vt.T * inv_s2) @ vt / np.outer(norms, norms) * variance
-    return cov, cond
+        cov = (vt.T * inv_s2) @ vt / np.outer(norms, norms) * variance
+    return cov, cond, vt[-1]
 
 
 def _propagate(func, x, cov, *, rel_step=1e-7):
@@ -434,7 +451,7 @@ def _solve_rigid(
     # Uncertainties always from the orthogonal distances, whatever was minimised.
     dn, j = _orthogonal_model(points, a, b, t, f)
     j = j[:, :5] if fixed else j
-    cov, cond = _covariance(sw[:, None] * j, sw * dn, len(points) - p.size)
+    cov, cond, null = _covariance(sw[:, None] * j, sw * dn, len(points) - p.size)
     geometry = np.r_[a, b, t, f]
     geometry_cov = np.zeros((6, 6))
     geometry_cov[: p.size, : p.size] = cov
@@ -449,6 +466,7 @@ def _solve_rigid(
         iterations=int(sol.nfev),
         converged=bool(sol.status > 0),
         condition_number=cond,
+        null_direction=null,
         message=str(sol.message),
         extra={"residual": residual},
     )
@@ -511,7 +529,7 @@ def _solve_quadric(points, weights, *, max_iterations, **_):
         max_nfev=max_iterations,
     )
     q = sol.x
-    cov, cond = _covariance(sol.jac, sol.fun, len(points) - q.size)
+    cov, cond, null = _covariance(sol.jac, sol.fun, len(points) - q.size)
     geometry, vertex_rot = _quadric_to_geometry(q)
     geometry_cov = _propagate(lambda v: _quadric_to_geometry(v)[0], q, cov)
     a, b, t, f = geometry[0], geometry[1], geometry[2:5], geometry[5]
@@ -525,6 +543,7 @@ def _solve_quadric(points, weights, *, max_iterations, **_):
         iterations=int(sol.nfev),
         converged=bool(sol.status > 0),
         condition_number=cond,
+        null_direction=null,
         message=str(sol.message),
         extra={"translation_rotated_frame_m": vertex_rot},
     )
@@ -540,7 +559,7 @@ def _solve_linear(points, weights, *, focal_length, **_):
     step, *_ = np.linalg.lstsq(sw[:, None] * j, -sw * dn0, rcond=None)
     geometry = np.r_[step[:5], focal_length + step[5]]
     predicted = dn0 + j @ step
-    cov, cond = _covariance(sw[:, None] * j, sw * predicted, len(points) - 6)
+    cov, cond, null = _covariance(sw[:, None] * j, sw * predicted, len(points) - 6)
     surface = _Paraboloid(geometry[0], geometry[1], geometry[2:5], geometry[5])
     actual = surface.distances(points)[0]
     predicted_rms = float(np.sqrt(np.average(predicted**2, weights=weights)))
@@ -558,6 +577,7 @@ def _solve_linear(points, weights, *, focal_length, **_):
         iterations=1,
         converged=valid,
         condition_number=cond,
+        null_direction=null,
         message="linear solve"
         if valid
         else (
@@ -588,7 +608,7 @@ def _solve_zpoly(points, weights, **_):
     sol, *_ = np.linalg.lstsq(design * sw[:, None] / norms, z * sw, rcond=None)
     c = sol / norms
     resid = sw * (z - design @ c)
-    cov, cond = _covariance(design * sw[:, None], resid, len(points) - 6)
+    cov, cond, null = _covariance(design * sw[:, None], resid, len(points) - 6)
     if not abs(c[4] + c[5]) > 0 or abs(4 * c[4] * c[5] - c[3] ** 2) == 0:
         raise FitError("the six-term polynomial has no vertex: the points are not dish-shaped")
     vertex_f = _zpoly_geometry(c)
@@ -607,6 +627,7 @@ def _solve_zpoly(points, weights, **_):
         iterations=1,
         converged=True,
         condition_number=cond,
+        null_direction=null,
         message="linear solve",
         extra={
             "coefficients": c,
@@ -623,6 +644,178 @@ _SOLVERS = {
     "zpoly": _solve_zpoly,
 }
 _N_PARAMS = {"rigid": 6, "fixed-focal": 5, "quadric": 6, "linear": 6, "zpoly": 6}
+
+# Beyond this condition number of the column-scaled Jacobian (in the centred, scaled
+# frame the solvers work in) a fit is undetermined: J^T J then has a condition number
+# beyond 1e16, the end of double precision, and two or more parameters are one and the
+# same to the data. Real dishes sit far below it: about 40 for the QTT, 1e3 at f/D = 2,
+# 1e4 for a patch of 2 % of the diameter; a noisy plane or a cloud fitted far from the
+# origin without centring lands at 1e11 to 1e16.
+CONDITION_LIMIT = 1e8
+
+# A focal length is undetermined when its 1-sigma uncertainty exceeds a third of it:
+# the 3-sigma interval of the curvature 1 / (4F) then includes zero, so F has no upper
+# bound (the points are as good a plane as a paraboloid).
+FOCAL_LENGTH_RELATIVE_SIGMA_LIMIT = 1.0 / 3.0
+
+
+# --------------------------------------------------------------------------------------
+# The frame the solvers work in, and back.
+#
+# The solvers see ``(X - centre) / scale``: the cloud centred on its mean and scaled to
+# unit RMS radius. A cloud on a site grid (kilometres from the origin) or in
+# millimetre-sized numbers then poses the same numerical problem as one at the origin
+# in metres: the start's design matrices, the Jacobians and the condition number do not
+# depend on where the cloud sits. Results are mapped back to the user's frame exactly
+# (the vertex by ``centre + scale * v``, lengths by ``scale``, covariances by the
+# Jacobian of that map). ``linear`` is the exception: its question is the small motion
+# of the dish from the design paraboloid whose vertex is the origin of the input frame,
+# so that origin is part of the question and the method works in the input frame.
+
+
+@dataclass(frozen=True)
+class _Normalised:
+    """A surface found in the solvers' frame, measured in the user's."""
+
+    surface: object
+    centre: np.ndarray
+    scale: float
+
+    def distances(self, points):
+        dn, factor = self.surface.distances((points - self.centre) / self.scale)
+        return dn * self.scale, factor
+
+
+def _solver_frame(points, method):
+    """Centre (3,) and scale of the solvers' frame for these (retained) points."""
+    if method == "linear":
+        return np.zeros(3), 1.0
+    centre = points.mean(axis=0)
+    scale = float(np.sqrt(np.mean(np.sum((points - centre) ** 2, axis=1))))
+    return centre, scale
+
+
+def _length_scales(n, scale):
+    """Per-parameter factor of the geometry (alpha, beta, T, F): angles stay, lengths scale."""
+    return np.r_[1.0, 1.0, np.full(n - 2, scale)]
+
+
+def _quadric_to_user(q, centre, scale):
+    """Quadric parameters of the solvers' frame to the user's, and the map's Jacobian.
+
+    With ``X_r = R^T X`` and ``k = R^T centre``, ``x'_r^2 + y'_r^2 + b'.X'_r + c' = 0``
+    for ``X' = (X - centre) / scale`` is, times ``scale^2``,
+    ``x_r^2 + y_r^2 + b.X_r + c = 0`` with ``b = s b' - 2 (k_x, k_y, 0)`` and
+    ``c = s^2 c' + k_x^2 + k_y^2 - s b'.k``.
+    """
+    alpha, beta, bq, cq = q[0], q[1], np.asarray(q[2:5]), q[5]
+    k = pose_matrix(alpha, beta).T @ centre
+    dr_da, dr_db = pose_matrix_derivatives(alpha, beta)
+    dk = np.column_stack([dr_da.T @ centre, dr_db.T @ centre])  # (3, 2)
+    mask = np.array([1.0, 1.0, 0.0])
+    b = scale * bq - 2.0 * mask * k
+    c = scale * scale * cq + k[0] ** 2 + k[1] ** 2 - scale * bq @ k
+    jac = np.zeros((6, 6))
+    jac[0, 0] = jac[1, 1] = 1.0
+    jac[2:5, 0:2] = -2.0 * mask[:, None] * dk
+    jac[2:5, 2:5] = scale * np.eye(3)
+    jac[5, 0:2] = 2.0 * (k[0] * dk[0] + k[1] * dk[1]) - scale * bq @ dk
+    jac[5, 2:5] = -scale * k
+    jac[5, 5] = scale * scale
+    return np.r_[alpha, beta, b, c], jac
+
+
+def _zpoly_to_user(c, centre, scale):
+    """Coefficients of ``z' = P'(x', y')`` in the solvers' frame to the user's, and the map.
+
+    ``z = z0 + s P'((x - x0) / s, (y - y0) / s)`` expanded: linear in ``c'``.
+    """
+    x0, y0, z0 = centre
+    s = scale
+    m = np.zeros((6, 6))
+    m[0] = [s, -x0, -y0, x0 * y0 / s, x0 * x0 / s, y0 * y0 / s]
+    m[1] = [0.0, 1.0, 0.0, -y0 / s, -2.0 * x0 / s, 0.0]
+    m[2] = [0.0, 0.0, 1.0, -x0 / s, 0.0, -2.0 * y0 / s]
+    m[3, 3] = m[4, 4] = m[5, 5] = 1.0 / s
+    return m @ np.asarray(c) + np.r_[z0, 0.0, 0.0, 0.0, 0.0, 0.0], m
+
+
+def _to_user_frame(method, sol, centre, scale):
+    """A :class:`_Solution` of the solvers' frame as one of the user's frame."""
+    if method == "linear":
+        return sol
+    d = _length_scales(6, scale)
+    geometry = sol.geometry * d
+    geometry[2:5] += centre
+    geometry_cov = sol.geometry_covariance * np.outer(d, d)
+    extra = dict(sol.extra)
+    if method in ("rigid", "fixed-focal"):
+        n = sol.params.size
+        params = geometry[:n].copy()
+        cov = sol.covariance * np.outer(d[:n], d[:n])
+    elif method == "quadric":
+        params, jac = _quadric_to_user(sol.params, centre, scale)
+        cov = jac @ sol.covariance @ jac.T
+        # The paper's rotated-frame translation R^T T, with the R that completed the
+        # square (the axis flipped when b3 > 0).
+        flip = np.pi if sol.params[4] > 0 else 0.0
+        rot = pose_matrix(sol.params[0] + flip, sol.params[1])
+        extra["translation_rotated_frame_m"] = rot.T @ centre + scale * np.asarray(
+            extra["translation_rotated_frame_m"]
+        )
+    else:  # zpoly
+        params, jac = _zpoly_to_user(sol.params, centre, scale)
+        cov = jac @ sol.covariance @ jac.T
+        extra["coefficients"] = params
+        extra["astigmatism_per_m"] = float(np.hypot(params[4] - params[5], params[3]))
+    return _Solution(
+        surface=_Normalised(sol.surface, centre, scale),
+        param_names=sol.param_names,
+        params=params,
+        covariance=cov,
+        geometry=geometry,
+        geometry_covariance=geometry_cov,
+        iterations=sol.iterations,
+        converged=sol.converged,
+        condition_number=sol.condition_number,
+        null_direction=sol.null_direction,
+        message=sol.message,
+        extra=extra,
+    )
+
+
+def _undetermined(method, sol, n_dof):
+    """Why a solution is not a result (one line), or None when it is determined."""
+    if n_dof <= 0:
+        return (
+            f"the {method} fit is undetermined: {n_dof + len(sol.params)} points leave "
+            f"no degrees of freedom for its {len(sol.params)} parameters"
+        )
+    if not sol.condition_number <= CONDITION_LIMIT:
+        weak = [
+            name
+            for name, v in zip(sol.param_names, sol.null_direction, strict=True)
+            if abs(v) >= 0.3
+        ]
+        return (
+            f"the {method} fit is undetermined: condition number "
+            f"{sol.condition_number:.2g} is beyond {CONDITION_LIMIT:.0e} "
+            f"({', '.join(weak)} nearly dependent: a flat or too small patch?)"
+        )
+    sigmas = np.sqrt(np.abs(np.diag(sol.covariance)))
+    gsig = np.sqrt(np.abs(np.diag(sol.geometry_covariance)))
+    values = np.r_[sol.params, sigmas, sol.geometry, gsig]
+    if not np.isfinite(values).all():
+        bad = [n for n, v in zip(sol.param_names, sigmas, strict=True) if not np.isfinite(v)]
+        what = f"the sigma of {', '.join(bad)} is" if bad else "the result has values that are"
+        return f"the {method} fit is undetermined: {what} not finite"
+    f, sf = sol.geometry[5], gsig[5]
+    if method != "fixed-focal" and not sf <= FOCAL_LENGTH_RELATIVE_SIGMA_LIMIT * f:
+        return (
+            f"the {method} fit is undetermined: F = {f:.4g} m +- {sf:.2g} m, a curvature "
+            "within 3 sigma of a plane (a flat or too small patch?)"
+        )
+    return None
 
 
 # --------------------------------------------------------------------------------------
@@ -658,9 +851,12 @@ def _validated_weights(weights, n):
 
 def _check_shape(points, n_params):
     n = len(points)
-    if n < n_params:
-        raise InputError(
-            f"{n} points cannot determine {n_params} parameters; need at least {n_params}"
+    if n <= n_params:
+        # Zero or negative degrees of freedom: even where the points fix the surface,
+        # nothing is left to say how well.
+        raise FitError(
+            f"{n} points cannot determine {n_params} parameters and their uncertainties; "
+            f"need at least {n_params + 1}"
         )
     centred = points - points.mean(axis=0)
     s = np.linalg.svd(centred, compute_uv=False)
@@ -694,6 +890,13 @@ def fit_paraboloid(
 ):
     """Fit the best paraboloid to measured points.
 
+    The solvers work on the cloud centred on its mean and scaled to unit RMS radius,
+    so a cloud on a site grid (offsets of kilometres) gives the same answer, to
+    rounding, as the same cloud at the origin; results are in the input frame.
+    ``linear`` is the exception (it linearises about the design paraboloid at the
+    input frame's origin) and ``zpoly`` keeps its axis along the input z, so it is
+    invariant under translations but not tilts.
+
     Parameters
     ----------
     points : (N, 3) array_like, m
@@ -701,8 +904,8 @@ def fit_paraboloid(
     method : {"rigid", "fixed-focal", "quadric", "linear", "zpoly"}
         See the module docstring.
     focal_length : float, m, optional
-        Required for "fixed-focal" (the fixed value) and "linear" (the design value
-        about which it linearises); "rigid" with a focal length is "fixed-focal".
+        Required by "fixed-focal" (the fixed value) and "linear" (the design value
+        about which it linearises); refused by the methods that fit F.
     weights : (N,) array_like, optional
         Relative weights, ~ 1 / sigma_i^2 (the residual variance sets the scale).
     robust : bool
@@ -714,12 +917,13 @@ def fit_paraboloid(
         What the rigid methods minimise: true orthogonal distances, or the paper's
         algebraic residual of its eq. 17. Reported residuals are always orthogonal.
     start : tuple (alpha, beta, vertex, focal_length), optional
-        Start of the rigid methods; by default found from the data.
+        Start of the rigid methods, in the input frame; by default found from the data.
     max_iterations : int
         Limit on function evaluations of the iterative methods.
     strict : bool
-        Raise :class:`~dishsurf.errors.FitError` when the fit did not converge,
-        rather than return a result with ``converged=False``.
+        Raise :class:`~dishsurf.errors.FitError` when the fit did not converge or is
+        undetermined, rather than warn and return a result with ``converged=False``
+        or ``determined=False``.
 
     Returns
     -------
@@ -728,10 +932,12 @@ def fit_paraboloid(
     Raises
     ------
     InputError
-        Bad points, weights or options; fewer points than parameters; a degenerate
-        cloud (line, plane, single ring).
+        Bad points, weights or options; a degenerate cloud (line, plane, single ring).
     FitError
-        No start found, no convergence (with ``strict``), a non-dish result.
+        No start found, no convergence, a non-dish result, or an undetermined one
+        (with ``strict``): no degrees of freedom left, a condition number beyond
+        :data:`CONDITION_LIMIT`, a sigma that is not finite, or a focal length whose
+        sigma exceeds :data:`FOCAL_LENGTH_RELATIVE_SIGMA_LIMIT` of it.
 
     Examples
     --------
@@ -742,37 +948,48 @@ def fit_paraboloid(
     >>> fit = fit_paraboloid(pts)
     >>> round(fit.focal_length_m, 6), fit.rms_normal_m < 1e-9
     (4.0, True)
+    >>> site = fit_paraboloid(pts + [5000.0, 5000.0, 1800.0])  # a site grid
+    >>> round(site.focal_length_m, 6), site.vertex_m.round(6).tolist()
+    (4.0, [5000.0, 5000.0, 1800.0])
     """
     if method not in _SOLVERS:
         raise InputError(f"unknown fit method {method!r}; expected one of {', '.join(METHODS)}")
     if residual not in ("orthogonal", "algebraic"):
         raise InputError(f"residual must be 'orthogonal' or 'algebraic', got {residual!r}")
-    if method == "rigid" and focal_length is not None:
-        method = "fixed-focal"
-    if method == "fixed-focal" and focal_length is None:
-        raise InputError("the fixed-focal method needs a focal length (--focal-length)")
     if focal_length is not None and not (np.isfinite(focal_length) and focal_length > 0):
         raise InputError(f"focal length must be a positive number of metres, got {focal_length}")
+    if method in ("rigid", "quadric", "zpoly") and focal_length is not None:
+        raise InputError(
+            f"the {method} method fits the focal length, so it takes none; give it to "
+            "method 'fixed-focal' to hold it fixed or 'linear' as the design value"
+        )
+    if method == "fixed-focal" and focal_length is None:
+        raise InputError("the fixed-focal method needs a focal length (--focal-length)")
     if not rejection_sigma > 0:
         raise InputError(f"rejection_sigma must be > 0, got {rejection_sigma}")
     pts = _validated_points(points)
     w = _validated_weights(weights, len(pts))
     n_params = _N_PARAMS[method]
-    _check_shape(pts[w > 0], n_params)
+    keep = w > 0
+    _check_shape(pts[keep], n_params)
+    centre, scale = _solver_frame(pts[keep], method)
+    local = (pts - centre) / scale
+    if start is not None:
+        a0, b0, t0, f0 = start
+        start = (a0, b0, (np.asarray(t0, dtype=float) - centre) / scale, f0 / scale)
     options = {
-        "focal_length": focal_length if method in ("fixed-focal", "linear") else None,
+        "focal_length": None if focal_length is None else focal_length / scale,
         "residual": residual,
         "start": start,
         "max_iterations": max_iterations,
         "loss": "linear",
     }
-    keep = w > 0
     if robust:
         solution, keep, rounds = _robust_solve(
-            method, pts, w, keep, n_params, rejection_sigma, options
+            method, local, w, keep, n_params, rejection_sigma, options
         )
     else:
-        solution, rounds = _SOLVERS[method](pts[keep], w[keep], **options), 1
+        solution, rounds = _SOLVERS[method](local[keep], w[keep], **options), 1
     if not solution.converged and strict:
         if method == "linear":
             raise FitError(f"the linear fit is not valid here: {solution.message}")
@@ -784,7 +1001,13 @@ def fit_paraboloid(
         warnings.warn(
             f"the {method} fit did not converge: {solution.message}", DishsurfWarning, stacklevel=2
         )
-    return _result(method, solution, pts, w, keep, rounds)
+    solution = _to_user_frame(method, solution, centre, scale)
+    problem = _undetermined(method, solution, int(np.count_nonzero(keep)) - n_params)
+    if problem is not None and strict:
+        raise FitError(f"{problem}; the result is not usable")
+    if problem is not None:
+        warnings.warn(problem, DishsurfWarning, stacklevel=2)
+    return _result(method, solution, pts, w, keep, rounds, determined=problem is None)
 
 
 def _robust_scale(r):
@@ -820,9 +1043,10 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
         centre = float(np.median(r[keep]))
         scale = max(_robust_scale(r[keep]), floor)
         new_keep = (np.abs(r - centre) <= k * scale) & (w > 0)
-        if np.count_nonzero(new_keep) < n_params:
+        if np.count_nonzero(new_keep) <= n_params:
             raise FitError(
-                f"robust rejection left {np.count_nonzero(new_keep)} points, fewer than {n_params}"
+                f"robust rejection left {np.count_nonzero(new_keep)} points, too few for "
+                f"{n_params} parameters and their uncertainties"
             )
         if fitted_on is not None and np.array_equal(new_keep, fitted_on):
             return solution, keep, rounds
@@ -835,7 +1059,7 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
     return solution, keep, rounds
 
 
-def _result(method, solution, pts, w, keep, rounds):
+def _result(method, solution, pts, w, keep, rounds, *, determined=True):
     dn, factor = solution.surface.distances(pts)
     wk = w[keep]
 
@@ -872,4 +1096,5 @@ def _result(method, solution, pts, w, keep, rounds):
         condition_number=solution.condition_number,
         message=solution.message,
         extra=MappingProxyType(extra),
+        determined=determined,
     )
