@@ -23,6 +23,7 @@ UNITLESS = {
     "n_rejected",
     "n_dropped_nonfinite",
     "converged",
+    "determined",
     "iterations",
     "condition_number",
     "parameters",
@@ -95,11 +96,18 @@ def test_millimetre_files(tmp_path, paper_case):
 
 
 def test_every_method_runs(cloud_csv, tmp_path):
-    for method in ("rigid", "fixed-focal", "quadric", "zpoly"):
+    for method in ("rigid", "fixed-focal", "quadric"):
         extra = ["--focal-length", "8.75"] if method in ("fixed-focal", "linear") else []
         code, out, err = run("fit", cloud_csv, "--method", method, "--json", *extra)
         assert code == 0, err
         assert json.loads(out)["method"] == method
+    # zpoly keeps its axis along z: on the tilted cloud its 0.4 m RMS is refused...
+    code, _, err = run("fit", cloud_csv, "--method", "zpoly")
+    assert code == 2 and "--method zpoly cannot follow" in err and "--accept-units" in err
+    # ... unless asked for.
+    code, out, err = run("fit", cloud_csv, "--method", "zpoly", "--json", "--accept-units")
+    assert code == 0, err
+    assert json.loads(out)["rms_normal_m"] > 0.3  # m
     # The linear method: refused on the tilted cloud, fine near the design pose.
     code, _, err = run("fit", cloud_csv, "--method", "linear", "--focal-length", "8.75")
     assert code == 3 and "too large for the linear method" in err
@@ -145,7 +153,7 @@ def test_robust_flag_reports_rejections(tmp_path, paper_case):
     [
         (None, [], "no such file", 2),
         ("x,y,z\n1,2,3\n4,5,oops\n", [], "line 3", 2),
-        ("1,2,3\n4,5,6\n7,8,9\n", [], "points cannot determine", 2),
+        ("1,2,3\n4,5,6\n7,8,9\n", [], "points cannot determine", 3),
         ("".join(f"{i % 7},{i // 7},1.5\n" for i in range(49)), [], "plane", 2),
         (None, ["--max-iterations", "2"], "did not converge", 3),
         (None, ["--units", "km"], "units", 2),

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-import json
+import contextlib
+import os
+import uuid
 import warnings
 from enum import StrEnum
 from pathlib import Path
@@ -14,6 +16,7 @@ from rich.console import Console
 from rich.table import Table
 
 from dishsurf.cli.errors import friendly
+from dishsurf.errors import InputError
 
 __all__ = ["fit_command", "fit_table"]
 
@@ -38,26 +41,51 @@ class Format(StrEnum):
     polar = "polar"
 
 
+# What a reflector can plausibly be; beyond these a unit mistake is the likely cause
+# (metres read as millimetres or the reverse), and `--accept-units` overrides.
+PLAUSIBLE_FOCAL_LENGTH_M = (0.1, 1000.0)
+PLAUSIBLE_EXTENT_M = (0.3, 2000.0)
+PLAUSIBLE_RMS_OF_EXTENT = 0.01
+
+
+def _pm(sigma, unit_scale, fmt, unit, fit):
+    """'± sigma unit', or 'undetermined' for a sigma that is not a number."""
+    if not fit.determined or sigma is None or not np.isfinite(sigma):
+        return "± undetermined"
+    return f"± {sigma * unit_scale:{fmt}} {unit}".rstrip()
+
+
 def fit_table(fit, *, title):
-    """A short rich table of a fit for people: F, vertex, axis, RMS, efficiency."""
+    """A short rich table of a fit for people: F, vertex, axis, RMS, efficiency.
+
+    A sigma that is not determined prints as "undetermined", never as a number.
+    """
     from dishsurf.io.fit_json import fit_summary
 
     s = fit_summary(fit)
     t = Table(title=title, show_header=False, box=None, pad_edge=False)
     t.add_column(style="bold")
     t.add_column()
-    sig = s["focal_length_sigma_m"] or 0.0
-    t.add_row("focal length", f"{fit.focal_length_m:.6f} m ± {sig * 1e3:.3f} mm")
+    f_sigma = (
+        "(held fixed)"
+        if fit.method == "fixed-focal"
+        else _pm(fit.focal_length_sigma_m, 1e3, ".3f", "mm", fit)
+    )
+    t.add_row("focal length", f"{fit.focal_length_m:.6f} m {f_sigma}")
     v, vs = fit.vertex_m, fit.vertex_sigma_m
     t.add_row(
         "vertex",
-        "  ".join(f"{a:.5f}±{b * 1e3:.2f}mm" for a, b in zip(v, vs, strict=True)) + "  (m)",
+        "  ".join(f"{a:.5f} {_pm(b, 1e3, '.2f', 'mm', fit)}" for a, b in zip(v, vs, strict=True))
+        + "  (m)",
     )
     t.add_row("axis", "  ".join(f"{a:+.7f}" for a in fit.axis))
-    sx, sy = np.degrees(fit.rotation_sigma_rad) * 3600.0
+    sx, sy = (
+        _pm(v, np.degrees(1.0) * 3600.0, ".2f", "", fit).removeprefix("± ")
+        for v in fit.rotation_sigma_rad
+    )
     t.add_row(
         "rotation x, y",
-        f"{fit.rotation_x_rad:+.7f}, {fit.rotation_y_rad:+.7f} rad (± {sx:.2f}, {sy:.2f} arcsec)",
+        f"{fit.rotation_x_rad:+.7f}, {fit.rotation_y_rad:+.7f} rad (± {sx}, {sy} arcsec)",
     )
     t.add_row(
         "RMS (mm)",
@@ -78,6 +106,110 @@ def fit_table(fit, *, title):
     return t
 
 
+def _same_file(a, b):
+    """Whether two paths name one file (also through links or another spelling)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return Path(a).resolve() == Path(b).resolve()
+
+
+def _check_outputs(points, outputs):
+    """Refuse, before any work, an output that would replace the input or cannot be written.
+
+    ``outputs`` maps the option typed (``"--residuals"``) to its path or None.
+    """
+    given = {opt: p for opt, p in outputs.items() if p is not None}
+    for opt, path in given.items():
+        if _same_file(path, points):
+            raise InputError(
+                f"{opt} {path} is the input file {points}; give the output another name"
+            )
+        if path.is_dir():
+            raise InputError(f"{opt} {path} is a folder; expected a file name")
+        if not path.parent.is_dir():
+            raise InputError(f"{opt} {path}: the folder {path.parent} does not exist")
+    names = list(given.items())
+    for i, (opt_a, a) in enumerate(names):
+        for opt_b, b in names[i + 1 :]:
+            if _same_file(a, b):
+                raise InputError(f"{opt_a} {a} and {opt_b} {b} are one file; give two names")
+    plot = outputs.get("--plot")
+    if plot is not None:
+        from dishsurf.plot.residual_map import figure_formats
+
+        ext = plot.suffix.lower().lstrip(".")
+        if ext not in figure_formats():
+            got = f"'.{ext}'" if ext else "no extension"
+            raise InputError(
+                f"--plot {plot}: {got} is not a figure format; expected one of "
+                + ", ".join(figure_formats())
+            )
+
+
+@contextlib.contextmanager
+def _written_aside(path):
+    """Yield a temporary sibling of ``path`` (same suffix) and move it into place after.
+
+    On an exception the sibling is removed and ``path`` is left as it was.
+    TODO: switch to the shared atomic writer, dishsurf.io.atomic.atomic_path (lead).
+    """
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+
+def _unit_hint(units, *, too_small):
+    """The likely unit mistake behind a cloud or a focal length that is too small or large."""
+    if too_small:
+        return "were metres read as --units mm?" if units == "mm" else "is the file in km?"
+    return "were millimetres read as metres? (use --units mm)" if units == "m" else "is it in um?"
+
+
+def _check_extent(pts, units):
+    """Refuse a cloud whose largest bounding-box side is implausible for a reflector."""
+    span = float(np.max(np.ptp(pts, axis=0))) if len(pts) else 0.0
+    low, high = PLAUSIBLE_EXTENT_M
+    if 0 < span < low or span > high:
+        small = span < low
+        raise InputError(
+            f"the points span {span:.4g} m with --units {units}, "
+            f"{'less' if small else 'more'} than any reflector "
+            f"({low if small else high:g} m): {_unit_hint(units, too_small=small)} "
+            "(--accept-units to fit them as they are)"
+        )
+
+
+def _check_fit(fit, pts, units):
+    """Refuse a fitted focal length or RMS that is implausible for a reflector."""
+    low, high = PLAUSIBLE_FOCAL_LENGTH_M
+    f = fit.focal_length_m
+    if not low <= f <= high:
+        small = f < low
+        raise InputError(
+            f"the fitted focal length {f:.4g} m is {'below' if small else 'above'} "
+            f"{low if small else high:g} m, implausible for a reflector: "
+            f"{_unit_hint(units, too_small=small)} (--accept-units to accept it)"
+        )
+    span = float(np.max(np.ptp(pts[fit.inliers], axis=0)))
+    if fit.rms_normal_m > PLAUSIBLE_RMS_OF_EXTENT * span:
+        causes = (
+            "a column in other units or the wrong --columns, polar angles in the wrong "
+            "--angle-unit, or outliers that --robust would drop?"
+        )
+        if fit.method == "zpoly":
+            causes = "a tilted cloud, which --method zpoly cannot follow (its axis is z), " + causes
+        raise InputError(
+            f"the RMS residual {fit.rms_normal_m * 1e3:.4g} mm is over "
+            f"{PLAUSIBLE_RMS_OF_EXTENT:.0%} of the {span:.4g} m extent: not one dish in one "
+            f"unit ({causes}) (--accept-units to accept it)"
+        )
+
+
 @friendly
 def fit_command(
     points: Annotated[
@@ -90,7 +222,10 @@ def fit_command(
     focal_length: Annotated[
         float | None,
         typer.Option(
-            "--focal-length", help="Focal length, m: fixed for fixed-focal, design for linear."
+            "--focal-length",
+            help="Focal length, m (no default): held fixed by --method fixed-focal, the "
+            "design value that --method linear linearises about. The other methods fit F "
+            "and refuse it.",
         ),
     ] = None,
     units: Annotated[
@@ -118,19 +253,38 @@ def fit_command(
         int, typer.Option(min=1, help="Limit on evaluations of the iterative methods.")
     ] = 200,
     residuals: Annotated[
-        Path | None, typer.Option(help="Write per-point residuals to this CSV.")
+        Path | None,
+        typer.Option(help="Write per-point residuals (mm) to this CSV; never the input file."),
     ] = None,
-    plot: Annotated[Path | None, typer.Option(help="Draw the residual map to this image.")] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(help="Draw the residual map to this image; the extension names the format."),
+    ] = None,
+    accept_units: Annotated[
+        bool,
+        typer.Option(
+            "--accept-units",
+            help="Fit and report values implausible for a reflector (extent under 0.3 m or "
+            "over 2 km, F under 0.1 m or over 1 km, RMS over 1 % of the extent) instead of "
+            "refusing them as a likely unit mistake.",
+        ),
+    ] = False,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print one JSON object instead of the table.")
     ] = False,
 ):
     """Fit the best paraboloid to measured points and report how far the surface is from it."""
     # Imported here, not with the command line: `dishsurf measure` needs none of them.
-    from dishsurf.io.fit_json import fit_summary
-    from dishsurf.pointcloud import check_extent, drop_nonfinite, read_points
+    from dishsurf.io.fit_json import fit_json_text
+    from dishsurf.pointcloud import drop_nonfinite, read_points
     from dishsurf.surface.fit import fit_paraboloid
 
+    if focal_length is not None and method.value in ("rigid", "quadric", "zpoly"):
+        raise InputError(
+            f"--focal-length is not used by --method {method.value}, which fits F; use "
+            "--method fixed-focal to hold F fixed, or drop --focal-length"
+        )
+    _check_outputs(points, {"--residuals": residuals, "--plot": plot})
     options = {}
     if fmt == Format.polar:
         options = {"angle_unit": angle_unit, "vertical": vertical}
@@ -150,7 +304,8 @@ def fit_command(
             console.print(f"dropped {n_dropped} of {kept.size} points with NaN or inf coordinates")
         if pointset.n_no_return:
             console.print(f"dropped {pointset.n_no_return} scanner no-return points (0, 0, 0)")
-        check_extent(pts)
+        if not accept_units:
+            _check_extent(pts, units.value)
         fit = fit_paraboloid(
             pts,
             method=method.value,
@@ -158,18 +313,23 @@ def fit_command(
             robust=robust,
             max_iterations=max_iterations,
         )
+        if not accept_units:
+            _check_fit(fit, pts, units.value)
     for w in caught:
         console.print(f"warning: {w.message}")
-    if residuals is not None:
-        from dishsurf.io.residuals import write_residuals
+    # Every product is drawn aside first and moved into place only when all are ready,
+    # so a failure leaves the old files as they were, never half of a new set.
+    with contextlib.ExitStack() as stack:
+        if residuals is not None:
+            from dishsurf.io.residuals import write_residuals
 
-        write_residuals(residuals, pts, fit)
-    if plot is not None:
-        from dishsurf.plot.residual_map import plot_residual_map
+            write_residuals(stack.enter_context(_written_aside(residuals)), pts, fit)
+        if plot is not None:
+            from dishsurf.plot.residual_map import plot_residual_map
 
-        plot_residual_map(plot, pts, fit)
+            plot_residual_map(stack.enter_context(_written_aside(plot)), pts, fit)
     if as_json:
-        print(json.dumps(fit_summary(fit, n_dropped_nonfinite=n_dropped)))
+        print(fit_json_text(fit, n_dropped_nonfinite=n_dropped))
     else:
         console.print(
             fit_table(fit, title=f"{method.value} fit of {len(pts)} points from {points}")

@@ -2,15 +2,20 @@
 
 Every key carries its unit in its name (``_m``, ``_rad``, ``_mm``, ``_per_m``);
 counts and flags have none. Later stages (``dishsurf measure``) write the same schema.
+No output holds NaN or Infinity, which are not JSON: a number that is not finite (an
+undetermined sigma) is ``null``, and :func:`json_text` refuses anything else.
 """
 
 from __future__ import annotations
+
+import json
+import math
 
 import numpy as np
 
 from dishsurf.surface.metrics import DEFAULT_WAVELENGTHS_M, efficiency_table, shortest_wavelength
 
-__all__ = ["PARAMETER_UNITS", "fit_summary"]
+__all__ = ["PARAMETER_UNITS", "finite_or_none", "fit_json_text", "fit_summary", "json_text"]
 
 # Units of each method's own parameters, appended to their names in the JSON.
 PARAMETER_UNITS = {
@@ -33,16 +38,41 @@ PARAMETER_UNITS = {
 }
 
 
-def _plain(value):
-    """numpy scalars and arrays to JSON-ready Python values."""
+def finite_or_none(value):
+    """Python and numpy values as JSON-ready ones, recursively; non-finite floats -> None.
+
+    Examples
+    --------
+    >>> finite_or_none({"a": np.array([1.0, np.inf]), "b": (np.float64("nan"), 2)})
+    {'a': [1.0, None], 'b': [None, 2]}
+    """
+    if isinstance(value, dict):
+        return {str(k): finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_or_none(v) for v in value]
     if isinstance(value, np.ndarray):
-        return [_plain(v) for v in value.tolist()] if value.ndim else _plain(value.item())
-    if isinstance(value, (np.floating, float)):
+        return finite_or_none(value.tolist())
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
         v = float(value)
-        return v if np.isfinite(v) else None
-    if isinstance(value, (np.integer, np.bool_)):
-        return value.item()
+        return v if math.isfinite(v) else None
     return value
+
+
+# TODO: the lead's dishsurf.io.atomic.json_text (same name and meaning) replaces this
+# one when it lands; every command's JSON then goes through one helper.
+def json_text(doc, *, indent=None):
+    """``doc`` as strict JSON text (one line unless ``indent``), NaN and inf as ``null``.
+
+    Examples
+    --------
+    >>> json_text({"sigma_m": float("inf")})
+    '{"sigma_m": null}'
+    """
+    return json.dumps(finite_or_none(doc), indent=indent, allow_nan=False)
 
 
 def fit_summary(fit, *, wavelengths_m=DEFAULT_WAVELENGTHS_M, n_dropped_nonfinite=0):
@@ -60,7 +90,7 @@ def fit_summary(fit, *, wavelengths_m=DEFAULT_WAVELENGTHS_M, n_dropped_nonfinite
     Returns
     -------
     dict
-        JSON-serialisable; non-finite numbers become ``null``.
+        JSON-serialisable, all the way down; non-finite numbers become ``None``.
     """
     params = {
         f"{name}_{PARAMETER_UNITS[name]}": {"value": float(v), "sigma": float(s)}
@@ -89,9 +119,15 @@ def fit_summary(fit, *, wavelengths_m=DEFAULT_WAVELENGTHS_M, n_dropped_nonfinite
         "n_rejected": fit.n_rejected,
         "n_dropped_nonfinite": int(n_dropped_nonfinite),
         "converged": fit.converged,
+        "determined": fit.determined,
         "iterations": fit.iterations,
         "condition_number": fit.condition_number,
         "parameters": params,
         **{k: v for k, v in fit.extra.items()},
     }
-    return {k: _plain(v) for k, v in out.items()}
+    return finite_or_none(out)
+
+
+def fit_json_text(fit, **kwargs):
+    """The fit's JSON object (:func:`fit_summary`) as strict JSON text, one line."""
+    return json_text(fit_summary(fit, **kwargs))

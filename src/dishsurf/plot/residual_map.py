@@ -4,7 +4,29 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_residual_map"]
+__all__ = ["figure_formats", "plot_residual_map"]
+
+
+def figure_formats():
+    """File extensions (no dot, sorted) that :func:`plot_residual_map` can write.
+
+    Those of matplotlib's canvas, less ``pgf`` when its TeX engine is not installed
+    (matplotlib needs it to measure text).
+
+    Examples
+    --------
+    >>> "png" in figure_formats() and "txt" not in figure_formats()
+    True
+    """
+    import shutil
+
+    import matplotlib
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    formats = set(FigureCanvasBase.get_supported_filetypes())
+    if shutil.which(matplotlib.rcParams["pgf.texsystem"]) is None:
+        formats.discard("pgf")
+    return sorted(formats)
 
 
 def plot_residual_map(path, points_m, fit, *, title=None):
@@ -17,7 +39,7 @@ def plot_residual_map(path, points_m, fit, *, title=None):
     Parameters
     ----------
     path : str or Path
-        Output image (PNG, PDF or SVG by extension).
+        Output image; its extension names the format, one of :func:`figure_formats`.
     points_m : (N, 3) ndarray
         The fitted points in the input frame.
     fit : SurfaceFit
