@@ -90,24 +90,31 @@ def fit_summary(fit, *, wavelengths_m=DEFAULT_WAVELENGTHS_M, n_dropped_nonfinite
     Returns
     -------
     dict
-        JSON-serialisable, all the way down; non-finite numbers become ``None``.
+        JSON-serialisable, all the way down; non-finite numbers become ``None``, and so
+        does every sigma of an undetermined fit (``determined`` false), whose
+        uncertainties mean nothing.
     """
+
+    def sigma(value):
+        # NaN of the same shape, so that the schema keeps its lists: null in JSON.
+        return value if fit.determined else np.full(np.shape(value), np.nan)
+
     params = {
-        f"{name}_{PARAMETER_UNITS[name]}": {"value": float(v), "sigma": float(s)}
+        f"{name}_{PARAMETER_UNITS[name]}": {"value": float(v), "sigma": sigma(float(s))}
         for name, v, s in zip(fit.param_names, fit.params, fit.param_sigmas, strict=True)
     }
     out = {
         "method": fit.method,
         "focal_length_m": fit.focal_length_m,
-        "focal_length_sigma_m": fit.focal_length_sigma_m,
+        "focal_length_sigma_m": sigma(fit.focal_length_sigma_m),
         "vertex_m": fit.vertex_m,
-        "vertex_sigma_m": fit.vertex_sigma_m,
+        "vertex_sigma_m": sigma(fit.vertex_sigma_m),
         "axis": fit.axis,
         "focus_m": fit.focus_m,
         "rotation_x_rad": fit.rotation_x_rad,
-        "rotation_x_sigma_rad": fit.rotation_sigma_rad[0],
+        "rotation_x_sigma_rad": sigma(fit.rotation_sigma_rad[0]),
         "rotation_y_rad": fit.rotation_y_rad,
-        "rotation_y_sigma_rad": fit.rotation_sigma_rad[1],
+        "rotation_y_sigma_rad": sigma(fit.rotation_sigma_rad[1]),
         "translation_m": fit.translation_m,
         "rms_normal_m": fit.rms_normal_m,
         "rms_axial_m": fit.rms_axial_m,

@@ -386,6 +386,13 @@ def _initial_paraboloid(points, weights, focal_length=None):
 
 _SUBSAMPLE = 20_000  # points used to find the start of a large cloud
 
+# Tolerances of the iterative solvers (relative, in the solvers' unit-scale frame).
+# 1e-10 stops one step before the rounding floor: the parameters are then within
+# 1e-10 of the optimum (far inside any sigma), and whether to stop no longer depends on
+# the rounding of the cloud. At 1e-12 the last evaluations chased rounding noise, so a
+# moved cloud took 3, 4 or 5 evaluations for the same answer.
+_TOLERANCE = 1e-10
+
 
 def _solve_rigid(
     points, weights, *, focal_length, residual, start, max_iterations, loss="linear", f_scale=1.0
@@ -437,9 +444,9 @@ def _solve_rigid(
         loss=loss,
         f_scale=f_scale,
         x_scale="jac",
-        xtol=1e-12,
-        ftol=1e-12,
-        gtol=1e-12,
+        xtol=_TOLERANCE,
+        ftol=_TOLERANCE,
+        gtol=_TOLERANCE,
         max_nfev=max_iterations,
     )
     p = sol.x
@@ -523,9 +530,9 @@ def _solve_quadric(points, weights, *, max_iterations, **_):
         jac=jac,
         method="lm",
         x_scale="jac",
-        xtol=1e-12,
-        ftol=1e-12,
-        gtol=1e-12,
+        xtol=_TOLERANCE,
+        ftol=_TOLERANCE,
+        gtol=_TOLERANCE,
         max_nfev=max_iterations,
     )
     q = sol.x
