@@ -192,3 +192,203 @@ def test_demo_fit_prints_the_paper_tables():
     assert code == 0
     for word in ("Table 1", "Table 2", "paper rigid", "ours rigid", "linear", "zpoly", "Near-null"):
         assert word in out
+
+
+# --------------------------------------------------------------------------------------
+# Issue 9: nothing lost, nothing guessed. Each case: the exit code, one line naming the
+# option and what was expected, and the user's files byte-identical afterwards.
+
+
+def refused(args, *files):
+    """Run ``dishsurf fit ARGS``; return (exit code, the one error line), files unchanged."""
+    before = {f: f.read_bytes() for f in files}
+    code, out, err = run("fit", *args)
+    assert "Traceback" not in out + err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: ")
+    for f, content in before.items():
+        assert f.read_bytes() == content, f"{f} changed"
+    return code, lines[0]
+
+
+def _csv(path, points):
+    np.savetxt(path, points, delimiter=",", header="x,y,z", comments="")
+    return path
+
+
+def test_a_site_grid_cloud_fits_as_at_the_origin(tmp_path, paper_case):
+    # Before: F = 1.26e12 m "± 0.000 mm", 1291 mm RMS, "converged", exit 0.
+    site = _csv(tmp_path / "site.csv", paper_case[0] + [5000.0, 5000.0, 1800.0])
+    code, out, err = run("fit", site, "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    assert abs(data["focal_length_m"] - 8.75) < 3 * data["focal_length_sigma_m"]
+    assert np.allclose(data["vertex_m"], [5001.0, 5002.0, 1803.0], atol=2e-3)  # m
+    assert data["rms_normal_m"] == pytest.approx(0.28e-3, rel=0.02)
+    assert data["condition_number"] < 100
+
+
+def test_a_noisy_plane_is_undetermined_exit_3(tmp_path):
+    # Before: F = 665 km (424 km in the issue's case), condition number 2e11-2e15, exit 0.
+    rng = np.random.default_rng(1)
+    plane = np.column_stack([rng.uniform(-10, 10, (500, 2)), rng.normal(0, 0.3e-3, 500)])
+    path = _csv(tmp_path / "plane.csv", plane)
+    for method in ("rigid", "quadric", "zpoly"):
+        code, line = refused([path, "--method", method, "--json"], path)
+        assert code == 3
+        assert "undetermined" in line or "did not converge" in line
+    # Not a unit mistake: --accept-units does not make it a result.
+    code, line = refused([path, "--accept-units"], path)
+    assert code == 3 and "condition number" in line
+
+
+def test_no_degrees_of_freedom_exit_3(tmp_path, paper_case):
+    path = _csv(tmp_path / "six.csv", paper_case[0][::170][:6])
+    code, line = refused([path], path)
+    assert code == 3 and "6 points cannot determine 6 parameters" in line
+
+
+def test_undetermined_sigmas_print_as_such_and_are_null_in_json():
+    from dishsurf.cli.fit import fit_table
+    from dishsurf.io.fit_json import fit_json_text
+    from dishsurf.surface.fit import fit_paraboloid
+
+    rng = np.random.default_rng(1)
+    plane = np.column_stack([rng.uniform(-10, 10, (500, 2)), rng.normal(0, 0.3e-3, 500)])
+    with pytest.warns(UserWarning, match="undetermined"):
+        fit = fit_paraboloid(plane, strict=False)
+    text = fit_json_text(fit)
+    assert "NaN" not in text and "Infinity" not in text
+    data = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    assert data["determined"] is False
+    assert data["focal_length_sigma_m"] is None
+    assert data["vertex_sigma_m"] == [None, None, None]
+    assert all(p["sigma"] is None for p in data["parameters"].values())
+    from rich.console import Console
+
+    console = Console(width=200, record=True)
+    console.print(fit_table(fit, title="plane"))
+    table = console.export_text()
+    assert "± undetermined" in table and "0.000 mm" not in table
+
+
+@pytest.mark.parametrize(
+    ("scale", "args", "code", "message"),
+    [
+        # metres given as --units mm: a 21 mm "dish" with efficiency 1.000, before.
+        (1.0, ["--units", "mm"], 2, "were metres read as --units mm?"),
+        (1.0, ["--units", "mm", "--accept-units"], 0, None),
+        # millimetres read as metres: a 21 km cloud.
+        (1e3, [], 2, "(use --units mm)"),
+    ],
+)
+def test_implausible_extent_is_a_unit_mistake(tmp_path, paper_case, scale, args, code, message):
+    path = tmp_path / "cloud.txt"
+    np.savetxt(path, paper_case[0] * scale)
+    if message is None:
+        rc, out, err = run("fit", path, *args, "--json")
+        assert rc == code, err
+        assert json.loads(out)["focal_length_m"] == pytest.approx(8.75e-3, rel=1e-4)
+        return
+    rc, line = refused([path, *args], path)
+    assert rc == code and message in line and "--accept-units" in line
+
+
+def test_implausible_focal_length_is_a_unit_mistake(tmp_path):
+    rng = np.random.default_rng(6)
+    # A 1.8 m dish of F = 1.2 m written in mm and read as metres: 1800 m across (still
+    # under the 2 km extent limit), F = 1.2 km.
+    big, _ = dish_points(rng, 300, 1.2, 1.8, error_m=0.1e-3)
+    path = tmp_path / "mm.txt"
+    np.savetxt(path, big * 1e3)
+    code, line = refused([path], path)
+    assert code == 2 and "above 1000 m" in line and "--units mm" in line
+    assert "--accept-units" in line
+    code, out, _ = run("fit", path, "--accept-units", "--json")
+    assert code == 0 and json.loads(out)["focal_length_m"] == pytest.approx(1200, rel=1e-3)
+    # A deep 0.4 m dish with F = 5 cm: below 0.1 m.
+    small, _ = dish_points(rng, 300, 0.05, 0.4, error_m=1e-6)
+    path = _csv(tmp_path / "small.csv", small)
+    code, line = refused([path], path)
+    assert code == 2 and "below 0.1 m" in line
+
+
+def test_rms_beyond_one_percent_of_the_extent_is_refused(tmp_path, paper_case):
+    pts = paper_case[0].copy()
+    pts[::2, 2] += 1.0  # half the points 1 m off: two scans badly joined
+    path = _csv(tmp_path / "mixed.csv", pts)
+    code, line = refused([path], path)
+    assert code == 2 and "over 1% of the" in line and "--accept-units" in line
+
+
+@pytest.mark.parametrize("method", ["rigid", "quadric", "zpoly"])
+def test_focal_length_with_a_method_that_fits_it_is_refused(cloud_csv, method):
+    # Before: rigid with --focal-length silently became fixed-focal, the table said "rigid".
+    code, line = refused([cloud_csv, "--method", method, "--focal-length", "8.75"], cloud_csv)
+    assert code == 2
+    assert f"--focal-length is not used by --method {method}" in line
+    assert "--method fixed-focal" in line
+
+
+def test_residuals_onto_the_input_are_refused(cloud_csv, tmp_path):
+    # Before: exit 0, and the point cloud was replaced by the residual table.
+    code, line = refused([cloud_csv, "--residuals", cloud_csv], cloud_csv)
+    assert code == 2 and line.count(str(cloud_csv)) == 2 and "--residuals" in line
+    # The same file by another spelling or through a link.
+    other = tmp_path / "sub" / ".." / cloud_csv.name
+    (tmp_path / "sub").mkdir()
+    link = tmp_path / "link.csv"
+    link.symlink_to(cloud_csv)
+    for alias in (other, link):
+        code, line = refused([cloud_csv, "--residuals", alias], cloud_csv)
+        assert code == 2 and "is the input file" in line
+    code, line = refused([cloud_csv, "--plot", tmp_path / "cloud.png", "--residuals", link])
+    assert code == 2
+
+
+def test_unsupported_figure_extension_is_refused_before_fitting(cloud_csv, tmp_path):
+    # Before: a traceback, after the fit (and after writing the residuals).
+    res = tmp_path / "res.csv"
+    code, line = refused([cloud_csv, "--plot", tmp_path / "x.txt", "--residuals", res], cloud_csv)
+    assert code == 2 and "--plot" in line and "'.txt' is not a figure format" in line
+    assert "png" in line and "pdf" in line and "svg" in line
+    assert not res.exists()
+    code, line = refused([cloud_csv, "--plot", tmp_path / "noext"], cloud_csv)
+    assert code == 2 and "no extension" in line
+
+
+def test_outputs_into_a_missing_folder_or_onto_each_other_are_refused(cloud_csv, tmp_path):
+    code, line = refused([cloud_csv, "--residuals", tmp_path / "no" / "res.csv"], cloud_csv)
+    assert code == 2 and "--residuals" in line and "does not exist" in line
+    code, line = refused([cloud_csv, "--residuals", tmp_path], cloud_csv)
+    assert code == 2 and "is a folder" in line
+    same = tmp_path / "out.svg"
+    code, line = refused([cloud_csv, "--residuals", same, "--plot", same], cloud_csv)
+    assert code == 2 and "are one file" in line
+
+
+def test_a_failing_figure_leaves_the_old_outputs_as_they_were(cloud_csv, tmp_path, monkeypatch):
+    res, png = tmp_path / "res.csv", tmp_path / "map.png"
+    res.write_text("old residuals\n")
+    png.write_bytes(b"old figure")
+
+    def broken(path, *args, **kwargs):
+        path.write_bytes(b"half a fig")
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr("dishsurf.plot.residual_map.plot_residual_map", broken)
+    code, line = refused([cloud_csv, "--residuals", res, "--plot", png], cloud_csv, res, png)
+    assert code == 2 and "No space left" in line
+    # Neither the new residuals nor half a figure beside the old ones; no leftovers.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.csv", "map.png", "res.csv"]
+
+
+def test_outputs_replace_old_ones_whole(cloud_csv, tmp_path):
+    res, png = tmp_path / "res.csv", tmp_path / "map.png"
+    res.write_text("old residuals\n")
+    code, _, err = run("fit", cloud_csv, "--residuals", res, "--plot", png)
+    assert code == 0, err
+    assert res.read_text().startswith("index,x_m")
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.csv", "map.png", "res.csv"]
