@@ -29,6 +29,13 @@ X_dish + T``, active rotations, ``T`` the vertex.
 Residuals are signed normal distances (m, positive toward the focus) of every input
 point, rejected ones included; RMS values are over the retained points. Parameter
 uncertainties are 1 sigma from the Jacobian and the residual variance.
+
+The solvers work on the cloud centred on its mean and scaled to unit RMS radius, so a
+cloud on a site grid fits as it would at the origin; every result is mapped back to the
+input frame (``linear`` excepted, whose design vertex is the input frame's origin). A
+fit that is undetermined (no degrees of freedom, a condition number beyond
+:data:`CONDITION_LIMIT`, a sigma that is not finite, a focal length not bounded above)
+raises :class:`~dishsurf.errors.FitError` rather than return numbers.
 """
 
 from __future__ import annotations
