@@ -166,8 +166,12 @@ def _written_aside(path):
 def _unit_hint(units, *, too_small):
     """The likely unit mistake behind a cloud or a focal length that is too small or large."""
     if too_small:
-        return "were metres read as --units mm?" if units == "mm" else "is the file in km?"
-    return "were millimetres read as metres? (use --units mm)" if units == "m" else "is it in um?"
+        if units == "mm":
+            return "were metres read as --units mm?"
+        return "is the file in another unit than --units m (km?), or not a reflector?"
+    if units == "m":
+        return "were millimetres read as metres? (use --units mm)"
+    return "is the file in another unit than --units mm (um?)"
 
 
 def _check_extent(pts, units):
