@@ -379,7 +379,8 @@ def test_a_failing_figure_leaves_the_old_outputs_as_they_were(cloud_csv, tmp_pat
 
     monkeypatch.setattr("dishsurf.plot.residual_map.plot_residual_map", broken)
     code, line = refused([cloud_csv, "--residuals", res, "--plot", png], cloud_csv, res, png)
-    assert code == 2 and "No space left" in line
+    assert code == 2 and line.startswith(f"error: --plot {png}: could not write it")
+    assert "No space left on device" in line and "no output was changed" in line
     # Neither the new residuals nor half a figure beside the old ones; no leftovers.
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.csv", "map.png", "res.csv"]
 

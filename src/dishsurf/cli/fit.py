@@ -163,6 +163,17 @@ def _written_aside(path):
             tmp.unlink()
 
 
+@contextlib.contextmanager
+def _naming(option, path):
+    """Report a failed write by the option and file the user named, not the temporary."""
+    try:
+        yield
+    except OSError as exc:
+        raise InputError(
+            f"{option} {path}: could not write it ({exc.strerror or exc}); no output was changed"
+        ) from None
+
+
 def _unit_hint(units, *, too_small):
     """The likely unit mistake behind a cloud or a focal length that is too small or large."""
     if too_small:
@@ -327,11 +338,13 @@ def fit_command(
         if residuals is not None:
             from dishsurf.io.residuals import write_residuals
 
-            write_residuals(stack.enter_context(_written_aside(residuals)), pts, fit)
+            with _naming("--residuals", residuals):
+                write_residuals(stack.enter_context(_written_aside(residuals)), pts, fit)
         if plot is not None:
             from dishsurf.plot.residual_map import plot_residual_map
 
-            plot_residual_map(stack.enter_context(_written_aside(plot)), pts, fit)
+            with _naming("--plot", plot):
+                plot_residual_map(stack.enter_context(_written_aside(plot)), pts, fit)
     if as_json:
         print(fit_json_text(fit, n_dropped_nonfinite=n_dropped))
     else:
