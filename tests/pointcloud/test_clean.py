@@ -127,20 +127,20 @@ def test_check_extent_accepts_a_dish():
 def test_check_extent_mm_read_as_m():
     points = np.array([[0.0, 0.0, 0.0], [110000.0, 5.0, 3.0]])
     with pytest.raises(InputError) as info:
-        check_extent(points)
+        check_extent(points, units="m")
     assert str(info.value) == (
-        "the points span 110000 m, more than any reflector (2000 m); were they in mm? "
-        "(use --units mm, or --accept-units)"
+        "the points span 110000 m with --units m, more than any reflector (2000 m): were "
+        "millimetres read as metres? (use --units mm) (--accept-units to take them as they are)"
     )
 
 
 def test_check_extent_m_read_as_mm():
     points = np.array([[0.0, 0.0, 0.0], [0.0005, 0.0001, 0.0002]])
     with pytest.raises(InputError) as info:
-        check_extent(points)
+        check_extent(points, units="mm")
     assert str(info.value) == (
-        "the points span 0.0005 m, less than any reflector (0.3 m); were they in m, read as mm? "
-        "(use --units m, or --accept-units)"
+        "the points span 0.0005 m with --units mm, less than any reflector (0.3 m): were "
+        "metres read as --units mm? (--accept-units to take them as they are)"
     )
 
 

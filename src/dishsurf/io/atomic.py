@@ -43,7 +43,6 @@ Examples
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import shutil
 import signal
@@ -53,6 +52,7 @@ from glob import escape as glob_escape
 from pathlib import Path
 
 from dishsurf.errors import InputError
+from dishsurf.io.strict_json import json_text
 
 __all__ = [
     "FAULT_AT_ENV",
@@ -243,36 +243,9 @@ def write_text(path, text, *, option=None):
     return write_bytes(path, text.encode("utf-8"), option=option)
 
 
-def _finite_or_none(value):
-    """Python and numpy values as JSON-ready ones; non-finite floats become None."""
-    import math
-
-    import numpy as np
-
-    if isinstance(value, dict):
-        return {str(k): _finite_or_none(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite_or_none(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _finite_or_none(value.tolist())
-    if isinstance(value, np.bool_):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating | float) and not isinstance(value, bool):
-        v = float(value)
-        return v if math.isfinite(v) else None
-    return value
-
-
-def json_text(doc, *, indent=None):
-    """``doc`` as strict JSON text: NaN and infinities become ``null``, never ``NaN``."""
-    return json.dumps(_finite_or_none(doc), indent=indent, allow_nan=False) + "\n"
-
-
 def write_json(path, doc, *, indent=1, option=None):
     """Write ``doc`` as strict JSON (non-finite numbers as ``null``) atomically."""
-    return write_text(path, json_text(doc, indent=indent), option=option)
+    return write_text(path, json_text(doc, indent=indent) + "\n", option=option)
 
 
 # -- folders -------------------------------------------------------------------------
@@ -510,7 +483,7 @@ class FolderWriter:
 
     def write_json(self, name, doc, *, indent=1):
         """Write ``doc`` as strict JSON (non-finite numbers as ``null``)."""
-        return self.write_text(name, json_text(doc, indent=indent))
+        return self.write_text(name, json_text(doc, indent=indent) + "\n")
 
     def _check_name(self, name):
         if self.staging is None:

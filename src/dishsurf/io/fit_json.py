@@ -2,15 +2,19 @@
 
 Every key carries its unit in its name (``_m``, ``_rad``, ``_mm``, ``_per_m``);
 counts and flags have none. Later stages (``dishsurf measure``) write the same schema.
+No output holds NaN or Infinity, which are not JSON: a number that is not finite (an
+undetermined sigma) is ``null``, and :func:`~dishsurf.io.strict_json.json_text`
+refuses anything else.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from dishsurf.io.strict_json import finite_or_none, json_text
 from dishsurf.surface.metrics import DEFAULT_WAVELENGTHS_M, efficiency_table, shortest_wavelength
 
-__all__ = ["PARAMETER_UNITS", "fit_summary"]
+__all__ = ["PARAMETER_UNITS", "fit_json_text", "fit_summary"]
 
 # Units of each method's own parameters, appended to their names in the JSON.
 PARAMETER_UNITS = {
@@ -33,18 +37,6 @@ PARAMETER_UNITS = {
 }
 
 
-def _plain(value):
-    """numpy scalars and arrays to JSON-ready Python values."""
-    if isinstance(value, np.ndarray):
-        return [_plain(v) for v in value.tolist()] if value.ndim else _plain(value.item())
-    if isinstance(value, (np.floating, float)):
-        v = float(value)
-        return v if np.isfinite(v) else None
-    if isinstance(value, (np.integer, np.bool_)):
-        return value.item()
-    return value
-
-
 def fit_summary(fit, *, wavelengths_m=DEFAULT_WAVELENGTHS_M, n_dropped_nonfinite=0):
     """The JSON object of one fit.
 
@@ -60,24 +52,31 @@ def fit_summary(fit, *, wavelengths_m=DEFAULT_WAVELENGTHS_M, n_dropped_nonfinite
     Returns
     -------
     dict
-        JSON-serialisable; non-finite numbers become ``null``.
+        JSON-serialisable, all the way down; non-finite numbers become ``None``, and so
+        does every sigma of an undetermined fit (``determined`` false), whose
+        uncertainties mean nothing.
     """
+
+    def sigma(value):
+        # NaN of the same shape, so that the schema keeps its lists: null in JSON.
+        return value if fit.determined else np.full(np.shape(value), np.nan)
+
     params = {
-        f"{name}_{PARAMETER_UNITS[name]}": {"value": float(v), "sigma": float(s)}
+        f"{name}_{PARAMETER_UNITS[name]}": {"value": float(v), "sigma": sigma(float(s))}
         for name, v, s in zip(fit.param_names, fit.params, fit.param_sigmas, strict=True)
     }
     out = {
         "method": fit.method,
         "focal_length_m": fit.focal_length_m,
-        "focal_length_sigma_m": fit.focal_length_sigma_m,
+        "focal_length_sigma_m": sigma(fit.focal_length_sigma_m),
         "vertex_m": fit.vertex_m,
-        "vertex_sigma_m": fit.vertex_sigma_m,
+        "vertex_sigma_m": sigma(fit.vertex_sigma_m),
         "axis": fit.axis,
         "focus_m": fit.focus_m,
         "rotation_x_rad": fit.rotation_x_rad,
-        "rotation_x_sigma_rad": fit.rotation_sigma_rad[0],
+        "rotation_x_sigma_rad": sigma(fit.rotation_sigma_rad[0]),
         "rotation_y_rad": fit.rotation_y_rad,
-        "rotation_y_sigma_rad": fit.rotation_sigma_rad[1],
+        "rotation_y_sigma_rad": sigma(fit.rotation_sigma_rad[1]),
         "translation_m": fit.translation_m,
         "rms_normal_m": fit.rms_normal_m,
         "rms_axial_m": fit.rms_axial_m,
@@ -89,9 +88,15 @@ def fit_summary(fit, *, wavelengths_m=DEFAULT_WAVELENGTHS_M, n_dropped_nonfinite
         "n_rejected": fit.n_rejected,
         "n_dropped_nonfinite": int(n_dropped_nonfinite),
         "converged": fit.converged,
+        "determined": fit.determined,
         "iterations": fit.iterations,
         "condition_number": fit.condition_number,
         "parameters": params,
         **{k: v for k, v in fit.extra.items()},
     }
-    return {k: _plain(v) for k, v in out.items()}
+    return finite_or_none(out)
+
+
+def fit_json_text(fit, **kwargs):
+    """The fit's JSON object (:func:`fit_summary`) as strict JSON text, one line."""
+    return json_text(fit_summary(fit, **kwargs))

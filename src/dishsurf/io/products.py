@@ -41,7 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from dishsurf.errors import InputError
-from dishsurf.io.atomic import FolderWriter, json_text, require_complete, write_text
+from dishsurf.io.atomic import FolderWriter, require_complete, write_text
+from dishsurf.io.strict_json import json_text
 
 __all__ = [
     "ACTUATORS_CSV",
@@ -366,7 +367,7 @@ def write_measurement(out, tel, m, *, provenance, draw_figure=None, progress=Non
             "source": f"dishsurf measure, epoch {provenance['epoch']['content_id']}",
         }
         write_stroke_csv(w.path(ACTUATORS_CSV), m.strokes, header=header)
-        w.write_text(FIT_JSON, json_text(fit_summary(_solved_surface_fit(tel, m))))
+        w.write_text(FIT_JSON, json_text(fit_summary(_solved_surface_fit(tel, m))) + "\n")
         if draw_figure is not None:
             report("figure")
             draw_figure(w.path(FIGURE_PNG))
@@ -376,7 +377,7 @@ def write_measurement(out, tel, m, *, provenance, draw_figure=None, progress=Non
             "cameras": _camera_entries(m.targets),
             "provenance": provenance,
         }
-        w.write_text(SUMMARY_JSON, json_text(doc))
+        w.write_text(SUMMARY_JSON, json_text(doc) + "\n")
     return Path(out)
 
 

@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike
 
 from dishsurf.errors import InputError
 
-__all__ = ["check_extent", "drop_nonfinite"]
+__all__ = ["check_extent", "drop_nonfinite", "unit_hint"]
 
 
 def drop_nonfinite(
@@ -70,6 +70,7 @@ def check_extent(
     max_m: float = 2000.0,
     accept_units: bool = False,
     source: str | None = None,
+    units: str | None = None,
 ) -> None:
     """Check that the points span a plausible size for a reflector, in metres.
 
@@ -89,6 +90,9 @@ def check_extent(
         Accept a span outside ``[min_m, max_m]`` (the points are what they are).
     source : str, optional
         The file the points came from, named at the start of a message.
+    units : {"m", "mm"}, optional
+        The unit the file was read in (``--units``), for the hint at the likely
+        mistake.
 
     Raises
     ------
@@ -114,16 +118,39 @@ def check_extent(
         )
     if accept_units:
         return
-    if span > max_m:
+    if span > max_m or span < min_m:
+        small = span < min_m
         raise InputError(
-            f"{at}the points span {span:.6g} m, more than any reflector ({max_m:g} m); "
-            f"were they in mm? (use --units mm, or --accept-units)"
+            f"{at}the points span {span:.6g} m"
+            + (f" with --units {units}" if units else "")
+            + f", {'less' if small else 'more'} than any reflector "
+            f"({min_m if small else max_m:g} m): {unit_hint(units, too_small=small)} "
+            "(--accept-units to take them as they are)"
         )
-    if span < min_m:
-        raise InputError(
-            f"{at}the points span {span:.6g} m, less than any reflector ({min_m:g} m); "
-            f"were they in m, read as mm? (use --units m, or --accept-units)"
-        )
+
+
+def unit_hint(units, *, too_small):
+    """The likely unit mistake behind a size too small or too large for a reflector.
+
+    Parameters
+    ----------
+    units : {"m", "mm"} or None
+        The unit the file was read in.
+    too_small : bool
+        Whether the size is below the plausible range (else above it).
+
+    Returns
+    -------
+    str
+        A short question naming the mistake, e.g. "were metres read as --units mm?".
+    """
+    if too_small:
+        if units == "m":
+            return "is the file in another unit than --units m (km?), or not a reflector?"
+        return "were metres read as --units mm?"
+    if units == "mm":
+        return "is the file in another unit than --units mm (um?)"
+    return "were millimetres read as metres? (use --units mm)"
 
 
 def _prefix(source: str | None) -> str:
