@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from typing import Annotated
 
 # One BLAS thread unless the user asks for more, set before numpy loads OpenBLAS. The
@@ -21,7 +22,7 @@ from dishsurf.cli.fit import fit_command
 from dishsurf.cli.measure import measure_command
 from dishsurf.cli.targets import targets_command
 
-__all__ = ["app", "run"]
+__all__ = ["app", "main", "run"]
 
 app = typer.Typer(
     name="dishsurf",
@@ -59,6 +60,25 @@ app.command("targets")(targets_command)
 app.command("measure")(measure_command)
 
 
+def main(argv=None):
+    """Run the command line on ``argv`` and return the exit code; nothing escapes.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments after the program name; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit code (the table in :mod:`dishsurf.cli.errors`).
+    """
+    from dishsurf.cli.errors import run_command
+
+    args = sys.argv[1:] if argv is None else list(argv)
+    return run_command(typer.main.get_command(app), args, prog_name="dishsurf")
+
+
 def run():
-    """Console-script entry point."""
-    app()
+    """Console-script entry point: every failure is one line on stderr and an exit code."""
+    sys.exit(main())

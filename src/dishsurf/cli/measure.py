@@ -13,7 +13,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from dishsurf.cli.errors import friendly
+from dishsurf.cli.errors import friendly, look_if, misfit_reason
 
 __all__ = ["measure_command", "measure_with_progress", "write_measurement"]
 
@@ -305,8 +305,11 @@ def _measure(
         console.print(f"warning: {w.message}")
     summary = m.summary()
     summary["timings_s"] = {**summary["timings_s"], "whole_s": time.perf_counter() - t0}
+    # Done, but look (exit 4, after the output): the misfit before any sigma inflation.
+    look = misfit_reason(summary["reduced_chi2"], m.solution.dof)
     if as_json:
         print(json.dumps(summary))
+        look_if(look)
         return
     c = Console()
     c.print(
@@ -354,3 +357,4 @@ def _measure(
         f"wrote {out}/targets.csv, fit.json, actuators.csv, summary.json"
         + ("" if figure is None else ", measure.png")
     )
+    look_if(look)

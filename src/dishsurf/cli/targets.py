@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from dishsurf.cli.errors import friendly
+from dishsurf.cli.errors import friendly, look_if
 
 __all__ = ["targets_command", "write_targets_csv"]
 
@@ -126,8 +126,16 @@ def targets_command(
         data = _summary(result)
         data["timings_s"] = timings
         print(json.dumps(data))
-        return
-    _print(result, timings)
+    else:
+        _print(result, timings)
+    # Done, but look (exit 4): nothing measured.
+    if not any(r.ok for r in result.rows):
+        failed = [c for c in result.cameras if not c.ok]
+        first = f" (first: {failed[0].reason})" if failed else ""
+        look_if(
+            f"nothing measured: no usable reading, {len(failed)} of {len(result.cameras)} "
+            f"cameras failed{first}"
+        )
 
 
 def _print(result, timings):
