@@ -21,7 +21,7 @@ from dishsurf.geometry.frames import DishPose
 from dishsurf.simulate.points import paraboloid_cloud
 from dishsurf.surface.fit import fit_paraboloid
 
-__all__ = ["PAPER_TABLE_1", "PAPER_TABLE_2", "demo_fit"]
+__all__ = ["MIN_POINTS", "PAPER_TABLE_1", "PAPER_TABLE_2", "demo_fit"]
 
 # seeds/003 Table 1 (free focal length) and Table 2 (fixed), in the paper's own
 # (passive) convention: (rms, F, dx, dy, dz, alpha, beta), m and rad.
@@ -31,6 +31,8 @@ PAPER_TABLE_1 = {
     "rigid": (0.000265, 8.750016, 1.000136, 2.000733, 2.999485, 0.523554, 0.785384),
 }
 PAPER_TABLE_2 = {"fixed-focal": (0.000265, 8.75, 1.000128, 2.000709, 2.999490, 0.523556, 0.785384)}
+# The quadric has 10 coefficients (9 free): a few more points than that for every method.
+MIN_POINTS = 20
 ROWS = ("RMS (m)", "F (m)", "dx (m)", "dy (m)", "dz (m)", "alpha (rad)", "beta (rad)")
 
 
@@ -72,8 +74,18 @@ def _sigma_row(fit, truth):
 
 @friendly
 def demo_fit(
-    seed: Annotated[int, typer.Option(help="Seed of the simulated errors.")] = 2010,
-    n_points: Annotated[int, typer.Option("--points", help="Number of simulated points.")] = 1000,
+    seed: Annotated[
+        int, typer.Option(min=0, help="Seed of the simulated errors, dimensionless.")
+    ] = 2010,
+    n_points: Annotated[
+        int,
+        typer.Option(
+            "--points",
+            min=MIN_POINTS,
+            help=f"Simulated points, count (at least {MIN_POINTS}: every method must be "
+            "overdetermined).",
+        ),
+    ] = 1000,
 ):
     """Simulate the rigid-body paper's case and fit it with every method."""
     # Wide enough for the side-by-side tables even when not on a terminal.

@@ -24,10 +24,14 @@ __all__ = ["demo_measure"]
 
 @friendly
 def demo_measure(
-    elevation_deg: Annotated[float, typer.Option(help="Elevation of the deformed epoch.")] = 20.0,
-    exposures: Annotated[int, typer.Option(min=1, help="Exposures per epoch.")] = 8,
-    seed: Annotated[int, typer.Option(help="Seed of the simulation.")] = 1,
-    out: Annotated[str | None, typer.Option(help="Also write the results here.")] = None,
+    elevation_deg: Annotated[
+        float, typer.Option(help="Elevation of the deformed epoch, deg (0-90).")
+    ] = 20.0,
+    exposures: Annotated[int, typer.Option(min=1, help="Exposures per epoch, count.")] = 8,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the simulation, dimensionless.")] = 1,
+    out: Annotated[
+        str | None, typer.Option(help="Also write the results here (default: print only).")
+    ] = None,
 ):
     """Simulate a reference and a deformed QTT epoch, measure, and compare with the truth."""
     from dishsurf.pipeline import USABLE_FLAGS, measure_epoch, truth_after_best_fit

@@ -10,6 +10,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from dishsurf.cli.checks import ELEVATION_DEG, in_range
 from dishsurf.cli.errors import friendly
 from dishsurf.design import paper
 from dishsurf.design.coverage import coverage as coverage_of
@@ -27,6 +28,9 @@ TelescopeOpt = Annotated[str, typer.Option("--telescope", "-t", help="Preset nam
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
 
 
+_POSITIVE_MM = in_range(unit="mm", low=0.0, low_open=True)
+
+
 def _wide_console():
     return Console(width=max(Console().width, 130))
 
@@ -39,8 +43,14 @@ def tables(
         bool,
         typer.Option("--paper-compatible", help="The paper's normal (slope x/8F) and f_min rule."),
     ] = False,
-    dl_mm: Annotated[float, typer.Option(help="Camera accuracy dL for Table 1, mm.")] = 0.05,
-    ds_mm: Annotated[float, typer.Option(help="Normal accuracy dS for Table 2, mm.")] = 0.05,
+    dl_mm: Annotated[
+        float,
+        typer.Option(callback=_POSITIVE_MM, help="Camera accuracy dL for Table 1, mm."),
+    ] = 0.05,
+    ds_mm: Annotated[
+        float,
+        typer.Option(callback=_POSITIVE_MM, help="Normal accuracy dS for Table 2, mm."),
+    ] = 0.05,
     as_json: JsonOpt = False,
 ):
     """Tables 1-3 of seeds/000: normal sensitivity, camera accuracy, focal lengths."""
@@ -171,7 +181,8 @@ def tables(
 def coverage(
     telescope: TelescopeOpt = "qtt",
     plot: Annotated[
-        str | None, typer.Option(help="Draw footprints and targets to this image.")
+        str | None,
+        typer.Option(help="Draw footprints and targets to this image (default: no figure)."),
     ] = None,
     strict: Annotated[
         bool, typer.Option("--strict", help="Exit 1 when the design fails a check.")
@@ -322,8 +333,22 @@ def _print_coverage(tel, cov, checks):
 @app.command("ruze")
 @friendly
 def ruze(
-    wavelength_mm: Annotated[list[float] | None, typer.Option(help="Wavelength(s), mm.")] = None,
-    efficiency: Annotated[float, typer.Option(help="Efficiency the surface must keep.")] = 0.5,
+    wavelength_mm: Annotated[
+        list[float] | None,
+        typer.Option(
+            callback=_POSITIVE_MM,
+            help="Wavelength, mm; repeat for more (default: 3, 7 and 13 mm).",
+        ),
+    ] = None,
+    efficiency: Annotated[
+        float,
+        typer.Option(
+            callback=in_range(
+                unit="dimensionless", low=0.0, high=1.0, low_open=True, high_open=True
+            ),
+            help="Aperture efficiency the surface must keep, dimensionless (between 0 and 1).",
+        ),
+    ] = 0.5,
     as_json: JsonOpt = False,
 ):
     """Ruze's law (seeds/000 eq. 1): efficiency at lambda/20, /16, /10 and the RMS needed."""
@@ -363,17 +388,27 @@ def ruze(
 @friendly
 def target_count(
     telescope: TelescopeOpt = "qtt-paper",
-    trials: Annotated[int, typer.Option(min=1, help="Monte Carlo trials per count.")] = 1000,
+    trials: Annotated[
+        int, typer.Option(min=1, help="Monte Carlo trials per target count, count.")
+    ] = 1000,
     noise_mm: Annotated[
-        float, typer.Option(help="Normal noise of each target, 1 sigma, mm.")
+        float,
+        typer.Option(callback=_POSITIVE_MM, help="Normal noise of each target, 1 sigma, mm."),
     ] = 0.05,
     method: Annotated[str, typer.Option(help="zpoly (the paper's six terms) or rigid.")] = "zpoly",
     per_unit: Annotated[bool, typer.Option("--per-unit", help="A separate fit per unit.")] = False,
     counts: Annotated[
-        list[int] | None, typer.Option("--count", help="Target counts to try.")
+        list[int] | None,
+        typer.Option(
+            "--count",
+            min=1,
+            help="Target count to try, count; repeat for more (default: 32, 48, ... 960).",
+        ),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the noise.")] = 0,
-    plot: Annotated[str | None, typer.Option(help="Draw RMS against count to this image.")] = None,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the noise, dimensionless.")] = 0,
+    plot: Annotated[
+        str | None, typer.Option(help="Draw RMS against count to this image (default: no figure).")
+    ] = None,
     as_json: JsonOpt = False,
 ):
     """Fig. 3 of seeds/000: fitted-surface error at the panel corners against target count."""
@@ -485,18 +520,28 @@ def pipeline_count(
     telescope: TelescopeOpt = "qtt",
     counts: Annotated[
         str | None,
-        typer.Option(help="Target counts, comma-separated (default 1/16, 1/8, ... all)."),
+        typer.Option(
+            help="Target counts, comma-separated, count (default: 1/16, 1/8, ... all of them)."
+        ),
     ] = None,
     rule: Annotated[
         str, typer.Option(help="How a count is spread: rings, lines, or rings,lines.")
     ] = "rings",
-    trials: Annotated[int, typer.Option(help="Subsets per count and draw.")] = 3,
-    draws: Annotated[int, typer.Option(help="Simulated truths (epoch pairs).")] = 1,
-    exposures: Annotated[int, typer.Option(help="Exposures per camera and epoch.")] = 4,
-    elevation_deg: Annotated[float, typer.Option(help="Elevation of the deformed epoch.")] = 20.0,
-    seed: Annotated[int, typer.Option(help="Seed of the simulation.")] = 0,
+    trials: Annotated[int, typer.Option(help="Target subsets per count and draw, count.")] = 3,
+    draws: Annotated[int, typer.Option(help="Simulated truths (epoch pairs), count.")] = 1,
+    exposures: Annotated[int, typer.Option(help="Exposures per camera and epoch, count.")] = 4,
+    elevation_deg: Annotated[
+        float,
+        typer.Option(
+            callback=ELEVATION_DEG,
+            help="Elevation of the deformed epoch, deg (0-90): gravity is simulated there, "
+            "against the reference at the rigging elevation.",
+        ),
+    ] = 20.0,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the simulation, dimensionless.")] = 0,
     plot: Annotated[
-        str | None, typer.Option(help="Draw error against count to this image.")
+        str | None,
+        typer.Option(help="Draw error against count to this image (default: no figure)."),
     ] = None,
     as_json: JsonOpt = False,
 ):

@@ -17,6 +17,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import typer
 
 from dishsurf.cli import design, simulate, telescope
+from dishsurf.cli.checks import ELEVATION_DEG
 from dishsurf.cli.demo import demo_fit
 from dishsurf.cli.fit import fit_command
 from dishsurf.cli.measure import measure_command
@@ -40,10 +41,20 @@ demo.command("fit")(demo_fit)
 @demo.callback(invoke_without_command=True)
 def _demo(
     ctx: typer.Context,
-    elevation_deg: Annotated[float, typer.Option(help="Elevation of the deformed epoch.")] = 20.0,
-    exposures: Annotated[int, typer.Option(min=1, help="Exposures per epoch.")] = 8,
-    seed: Annotated[int, typer.Option(help="Seed of the simulation.")] = 1,
-    out: Annotated[str | None, typer.Option(help="Also write the results here.")] = None,
+    elevation_deg: Annotated[
+        float,
+        typer.Option(
+            callback=ELEVATION_DEG,
+            help="Elevation of the deformed epoch, deg (0-90): gravity is simulated there, "
+            "against the reference at the rigging elevation.",
+        ),
+    ] = 20.0,
+    exposures: Annotated[int, typer.Option(min=1, help="Exposures per epoch, count.")] = 8,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the simulation, dimensionless.")] = 1,
+    out: Annotated[
+        str | None,
+        typer.Option(help="Also write the results to this folder (default: print only)."),
+    ] = None,
 ):
     """The main job: simulate a reference and a deformed QTT epoch and measure it."""
     if ctx.invoked_subcommand is None:

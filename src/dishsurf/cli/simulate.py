@@ -11,6 +11,7 @@ import numpy as np
 import typer
 
 from dishsurf.camera.drift import ARCSEC, CameraDrift
+from dishsurf.cli.checks import ELEVATION_DEG, in_range
 from dishsurf.cli.errors import friendly
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
@@ -161,28 +162,46 @@ def epoch(
         str,
         typer.Option("--telescope", "-t", help=f"A preset ({', '.join(PRESETS)}) or a TOML file."),
     ],
-    elevation_deg: Annotated[float, typer.Option(help="Elevation of the epoch, deg (0-90).")],
+    elevation_deg: Annotated[
+        float,
+        typer.Option(
+            callback=ELEVATION_DEG,
+            help="Elevation recorded in epoch.json, deg (0-90). Recorded only: it does not "
+            "deform the dish (no gravity is simulated here); the dish moves by --deformation.",
+        ),
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Epoch directory to write.")],
     reference: Annotated[
         bool, typer.Option("--reference", help="The reference epoch: no deformation, no drift.")
     ] = False,
-    seed: Annotated[int, typer.Option(help="Seed of the deformation, drift and noise.")] = 0,
+    seed: Annotated[
+        int, typer.Option(min=0, help="Seed of the deformation, drift and noise, dimensionless.")
+    ] = 0,
     deformation: Annotated[
         list[str] | None,
         typer.Option(
             "--deformation",
             help="Deformation since the reference, e.g. normal:rms_mm=0.3,corr_m=15 or "
-            "rigid:dz_mm=1; repeat to add.",
+            "rigid:dz_mm=1 (units in the key names); repeat to add (default: none).",
         ),
     ] = None,
     drift_rot_arcsec: Annotated[
-        float, typer.Option(help="Camera drift: RMS of each rotation component, arcsec.")
+        float,
+        typer.Option(
+            callback=in_range(unit="arcsec", low=0.0),
+            help="Camera drift: RMS of each rotation component, arcsec.",
+        ),
     ] = 0.0,
     drift_scale_ppm: Annotated[
-        float, typer.Option(help="Camera drift: RMS of the scale change (P x N(0, 1)), ppm.")
+        float,
+        typer.Option(
+            callback=in_range(unit="ppm", low=0.0),
+            help="Camera drift: RMS of the scale change (P x N(0, 1)), ppm.",
+        ),
     ] = 0.0,
     exposures: Annotated[
-        int | None, typer.Option(min=1, help="Exposures per camera (default: the camera's).")
+        int | None,
+        typer.Option(min=1, help="Exposures per camera, count (default: the camera's)."),
     ] = None,
     roi: Annotated[
         bool | None,
@@ -193,10 +212,17 @@ def epoch(
     ] = None,
     reference_dir: Annotated[
         Path | None,
-        typer.Option(help="Reference epoch whose ROI origins and exposure scales to reuse."),
+        typer.Option(
+            help="Reference epoch whose ROI origins and exposure scales to reuse "
+            "(default: none, from the geometry)."
+        ),
     ] = None,
     temperature_c: Annotated[
-        float | None, typer.Option(help="Air temperature to record, deg C.")
+        float | None,
+        typer.Option(
+            callback=in_range(unit="deg C", low=-90.0, high=60.0),
+            help="Air temperature to record in epoch.json, deg C (default: not recorded).",
+        ),
     ] = None,
 ):
     """Render one epoch of every camera's frames, with its truth, into a directory."""
