@@ -233,10 +233,12 @@ def _where(exc):
 
 
 def _file_in_play(exc, args):
-    """The file named on the command line that the failing code was working on, if any.
+    """The path named on the command line that the failing code was working on, or None.
 
-    The frames of the traceback, innermost first, are searched for a local variable
-    holding one of the command line's existing paths.
+    The frames of the traceback are searched, innermost first, for local variables
+    holding paths given on the command line; the first frame holding any decides.
+    Only an unambiguous answer is given: the one path there, or the one file among
+    them (a reference map beside two epoch folders); else None.
     """
     given = {}
     for a in args:
@@ -254,6 +256,7 @@ def _file_in_play(exc, args):
         frames.append(tb.tb_frame)
         tb = tb.tb_next
     for frame in reversed(frames):
+        found = set()
         for v in frame.f_locals.values():
             if isinstance(v, str | os.PathLike):
                 try:
@@ -261,7 +264,13 @@ def _file_in_play(exc, args):
                 except (OSError, ValueError, TypeError):
                     continue
                 if p in given:
-                    return given[p]
+                    found.add(p)
+        if not found:
+            continue
+        files = [p for p in found if p.is_file()]
+        if len(found) == 1 or len(files) == 1:
+            return given[(files or list(found))[0]]
+        return None
     return None
 
 

@@ -1,8 +1,12 @@
 """The ``dishsurf`` command line: a few lines over the library per command."""
 
+# The imports below come after the BLAS setting and the Ctrl-C handler of the loading.
+# ruff: noqa: E402
+
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from typing import Annotated
 
@@ -14,6 +18,18 @@ from typing import Annotated
 # with 1). The library itself leaves the setting alone.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+
+def _interrupted_while_loading(signum, frame):
+    # Ctrl-C during the imports below (1-2 s): one line, no traceback, nothing to undo.
+    os.write(2, b"interrupted\n")
+    os._exit(130)
+
+
+try:
+    _sigint = signal.signal(signal.SIGINT, _interrupted_while_loading)
+except ValueError:  # imported outside the main thread: signals are not ours to set
+    _sigint = None
+
 import typer
 
 from dishsurf.cli import design, simulate, telescope
@@ -22,6 +38,10 @@ from dishsurf.cli.demo import demo_fit
 from dishsurf.cli.fit import fit_command
 from dishsurf.cli.measure import measure_command
 from dishsurf.cli.targets import targets_command
+
+# From here Ctrl-C is a KeyboardInterrupt again: commands unwind, run_command says so.
+if _sigint is not None:
+    signal.signal(signal.SIGINT, _sigint)
 
 __all__ = ["app", "main", "run"]
 
