@@ -57,8 +57,10 @@ def test_design_tables_json_schema():
 
 
 def test_design_coverage_fails_for_the_paper_and_passes_for_qtt(tmp_path):
-    code, out, _ = run("design", "coverage", "-t", "qtt-paper", "--json", "--strict")
-    assert code == 1
+    code, out, err = run("design", "coverage", "-t", "qtt-paper", "--json", "--strict")
+    assert code == 4
+    assert err.startswith("look: the design fails 3 of 4 checks: every target on a sensor (")
+    assert len(err.splitlines()) == 1
     data = json.loads(out)
     assert data["n_unseen"] > 280 and data["predicted_rms_normal_mm"] is None
     assert not data["checks"]["every_target_on_a_sensor"]

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import typer
+from _cli_epochs import small_epochs_root
 
 from dishsurf.cli.main import app, main
 
@@ -42,6 +43,12 @@ ROOT = Path(__file__).resolve().parents[2]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 VERBATIM = os.environ.get("DISHSURF_DOCS_VERBATIM") == "1"
 FAST_TELESCOPE = "generic-small"
+
+
+@pytest.fixture(scope="module")
+def small_epochs(tmp_path_factory):
+    """ref and e1 of generic-small (read-only), made once per session."""
+    return small_epochs_root(tmp_path_factory)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _cli_epochs import small_epochs_root
 from scipy import stats
 
 from dishsurf.cli import design as design_cli
@@ -25,6 +26,12 @@ from dishsurf.cli.errors import misfit_reason
 from dishsurf.cli.main import main
 
 SRC = Path(__file__).resolve().parents[2] / "src"
+
+
+@pytest.fixture(scope="module")
+def small_epochs(tmp_path_factory):
+    """ref and e1 of generic-small (read-only), made once per session."""
+    return small_epochs_root(tmp_path_factory)
 
 
 def run(capsys, *args):

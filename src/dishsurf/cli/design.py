@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from dishsurf.cli.checks import ELEVATION_DEG, in_range
-from dishsurf.cli.errors import friendly
+from dishsurf.cli.errors import friendly, look_if
 from dishsurf.design import paper
 from dishsurf.design.coverage import coverage as coverage_of
 from dishsurf.design.tables import design_tables
@@ -185,7 +185,8 @@ def coverage(
         typer.Option(help="Draw footprints and targets to this image (default: no figure)."),
     ] = None,
     strict: Annotated[
-        bool, typer.Option("--strict", help="Exit 1 when the design fails a check.")
+        bool,
+        typer.Option("--strict", help="Exit 4 (done, but look) when the design fails a check."),
     ] = False,
     as_json: JsonOpt = False,
 ):
@@ -241,8 +242,9 @@ def coverage(
         )
     else:
         _print_coverage(tel, cov, checks)
-    if strict and not all(ok for ok, _ in checks.values()):
-        raise typer.Exit(1)
+    failed = [f"{name.replace('_', ' ')} ({text})" for name, (ok, text) in checks.items() if not ok]
+    if strict and failed:
+        look_if(f"the design fails {len(failed)} of {len(checks)} checks: " + "; ".join(failed))
 
 
 def _finite_or_none(v):

@@ -1,17 +1,21 @@
-"""Epochs of the small preset shared by the command-line tests of this folder."""
+"""Epochs of the small preset shared by the command-line tests of this folder.
 
-import pytest
+Not a conftest.py: ``tests/conftest.py`` is imported as ``conftest`` by other tests.
+A test module's fixture calls :func:`small_epochs_root`; the epochs are made once per
+session, whichever module asks first.
+"""
 
 from dishsurf.cli.main import main
 
 
-@pytest.fixture(scope="session")
-def small_epochs(tmp_path_factory):
+def small_epochs_root(tmp_path_factory):
     """A reference and a deformed epoch of ``generic-small`` (ref, e1), seeds 1 and 2.
 
     Read-only: tests that change an epoch copy it first.
     """
-    root = tmp_path_factory.mktemp("small-epochs")
+    root = tmp_path_factory.getbasetemp() / "small-epochs"
+    if (root / "e1" / "epoch.json").is_file():
+        return root
     common = ["simulate", "epoch", "-t", "generic-small", "--elevation-deg", "50"]
     assert main([*common, "--reference", "--seed", "1", "--out", str(root / "ref")]) == 0
     deformed = ["--seed", "2", "--deformation", "normal:rms_mm=0.5,corr_m=3"]
