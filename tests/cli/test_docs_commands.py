@@ -250,6 +250,10 @@ NOT_RUN = [
     (r"^(\.venv/bin/)?dishsurf demo\s*(#|$)", "two qtt epochs and a measurement: ~40 s"),
     (r"--motion-prior fit", "fitting the motion prior takes ~15 s even on generic-small"),
     (r"--zernike-order cv", "cross-validating the order takes ~10 s even on generic-small"),
+    (
+        r"pipeline-count --rule rings,lines --draws 3",
+        "1.5 min verbatim and ~10 s small; README.md's pipeline-count runs the study small",
+    ),
 ]
 
 
