@@ -178,6 +178,25 @@ def test_any_exception_is_one_line_and_a_report(capsys, reports, monkeypatch):
     assert "argv: ['dishsurf', 'design', 'ruze']" in Path(m["report"]).read_text()
 
 
+def test_a_warning_no_command_caught_is_one_line(capsys, monkeypatch):
+    import warnings
+
+    from dishsurf.errors import DishsurfWarning
+
+    real = design_cli.ruze_efficiency
+
+    def warns(*args, **kwargs):
+        warnings.warn("the surface is\nodd", DishsurfWarning, stacklevel=1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(design_cli, "ruze_efficiency", warns)
+    with warnings.catch_warnings():
+        warnings.simplefilter("once")
+        code, out, err = run(capsys, "design", "ruze", "--wavelength-mm", "3")
+    assert code == 0 and "needs a half-path RMS" in out
+    assert err == ["warning: the surface is odd"]
+
+
 def test_ctrl_c_is_one_line_interrupted(capsys, monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

@@ -36,6 +36,7 @@ import re
 import sys
 import tempfile
 import traceback
+import warnings
 from pathlib import Path
 
 import typer
@@ -360,6 +361,17 @@ def run_command(command, args, *, prog_name="dishsurf"):
         The exit code.
     """
     args = [str(a) for a in args]
+    with warnings.catch_warnings():
+        # A warning no command caught is one line too (not Python's two, with source).
+        warnings.showwarning = _show_warning
+        return _run(command, args, prog_name)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    print(f"warning: {one_line(message)}", file=sys.stderr if file is None else file)
+
+
+def _run(command, args, prog_name):
     try:
         with command.make_context(prog_name, args) as ctx:
             command.invoke(ctx)
