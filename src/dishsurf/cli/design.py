@@ -557,10 +557,17 @@ def pipeline_count(
     from dishsurf.validate import positive_int
 
     tel = load_telescope(telescope)
+    from dishsurf.errors import InputError
+
     rules = tuple(r.strip() for r in rule.split(","))
+    if not rules or any(r not in ("rings", "lines") for r in rules):
+        raise InputError(f"--rule {rule!r}: expected rings, lines or rings,lines")
     # Every check before the simulation, which takes seconds per draw.
     asked = None if counts is None else _csv_ints(counts, "--counts")
-    asked = {r: check_counts(tel, asked, rule=r) for r in rules}
+    try:
+        asked = {r: check_counts(tel, asked, rule=r) for r in rules}
+    except InputError as exc:
+        raise InputError(f"--counts {counts}: {exc}") from None
     trials = positive_int(trials, "--trials")
     draws = positive_int(draws, "--draws")
     exposures = positive_int(exposures, "--exposures")
