@@ -85,6 +85,22 @@ def test_a_missing_argument_is_one_line(capsys):
 @pytest.mark.parametrize(
     ("args", "line"),
     [
+        (["--rule", "ring"], "error: --rule 'ring': expected rings, lines or rings,lines"),
+        (
+            ["--counts", "1000"],
+            "error: --counts 1000: target count must be from 1 to 48 (the targets of "
+            "generic-small), got 1000",
+        ),
+    ],
+)
+def test_pipeline_count_refuses_before_simulating(capsys, args, line):
+    code, out, err = run(capsys, "design", "pipeline-count", "-t", "generic-small", *args)
+    assert (code, out, err) == (2, "", [line])
+
+
+@pytest.mark.parametrize(
+    ("args", "line"),
+    [
         (
             ["demo", "fit", "--points", "-5"],
             "error: Invalid value for '--points': Input should be greater than or equal to "
@@ -154,22 +170,6 @@ def test_a_missing_argument_is_one_line(capsys):
         ),
     ],
 )
-@pytest.mark.parametrize(
-    ("args", "line"),
-    [
-        (["--rule", "ring"], "error: --rule 'ring': expected rings, lines or rings,lines"),
-        (
-            ["--counts", "1000"],
-            "error: --counts 1000: target count must be from 1 to 48 (the targets of "
-            "generic-small), got 1000",
-        ),
-    ],
-)
-def test_pipeline_count_refuses_before_simulating(capsys, args, line):
-    code, out, err = run(capsys, "design", "pipeline-count", "-t", "generic-small", *args)
-    assert (code, out, err) == (2, "", [line])
-
-
 def test_bad_values_name_the_option_typed_in_its_units(capsys, tmp_path, monkeypatch, args, line):
     monkeypatch.chdir(tmp_path)
     code, out, err = run(capsys, *args)
