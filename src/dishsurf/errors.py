@@ -20,6 +20,7 @@ code  meaning
 4     done, but look: the outputs are written, the :class:`Look` says why to look
 70    internal error: a bug; one line and a report file with the traceback
 130   interrupted (Ctrl-C)
+141   the reader of the output went away (``dishsurf ... | head``)
 ====  ==========================================================================
 """
 
