@@ -387,11 +387,11 @@ def test_the_commands_of_a_doc_run(doc, tmp_path, capsys, doc_epochs):
             skipped.append(f"{cmd.where} not run: {why}")
             continue
         code, err, seconds = _run(cmd, args, tmp_path, capsys)
+        # Printed, not asserted (a shared machine's load would make it flaky): a
+        # command verbatim here above ~5 s belongs in FASTER.
         timings.append(f"{seconds:5.1f} s  {cmd.where}")
         if code != 0:
             shown = "" if why is None else f" (run as `dishsurf {shlex.join(args)}`: {why})"
             failures.append(f"{cmd.where}: `{cmd.text}`{shown} exited {code}: {err.strip()}")
-        elif why is None and seconds > 10 and not VERBATIM:
-            failures.append(f"{cmd.where}: `{cmd.text}` took {seconds:.1f} s: add it to FASTER")
     print("\n".join(skipped + timings))
     assert not failures, "\n".join(failures)
