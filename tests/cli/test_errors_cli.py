@@ -17,6 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from _cli_epochs import small_epochs_root
 from scipy import stats
@@ -51,7 +52,7 @@ def reports(tmp_path, monkeypatch):
 
 
 INTERNAL = re.compile(
-    r"^error: internal error(?: while reading (?P<file>\S+))?: (?P<what>.+?)"
+    r"^error: internal error(?: while (?P<verb>reading|writing) (?P<file>\S+))?: (?P<what>.+?)"
     r"(?: at (?P<where>\S+:\d+ in \S+))?; report: (?P<report>\S+)$"
 )
 
@@ -327,6 +328,24 @@ def test_a_bad_reference_map_is_an_input_error_naming_file_and_line(
     )
     assert code == 2 and len(err) == 1
     assert re.match(r"^error: holo\.csv (line|row) 1\b", err[0]), err[0]
+
+
+def test_a_figure_with_an_unknown_suffix_is_one_line(capsys, reports, tmp_path, monkeypatch):
+    from dishsurf.simulate.points import paraboloid_cloud
+
+    monkeypatch.chdir(tmp_path)
+    cloud = paraboloid_cloud(300, 8.75, 25.0, error_m=2e-4, rng=np.random.default_rng(0))
+    np.savetxt("scan.csv", cloud.points_m, delimiter=",", header="x,y,z", comments="")
+    code, _, err = run(capsys, "fit", "scan.csv", "--plot", "x.txt")
+    assert len(err) == 1
+    if code == 2:  # cli/fit.py refuses it at the door (issue 9, another engineer)
+        assert "--plot" in err[0] and "x.txt" in err[0]
+        return
+    assert code == 70
+    m = _check_report(err[0], reports)
+    assert (m["verb"], m["file"]) == ("writing", "x.txt")
+    assert m["what"].startswith("ValueError: Format 'txt' is not supported")
+    assert not (tmp_path / "x.txt").exists()
 
 
 def _integer_camera_id(small_epochs, tmp_path):

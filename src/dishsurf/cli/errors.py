@@ -233,8 +233,17 @@ def _where(exc):
     return None
 
 
+def _is_number(text):
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _file_in_play(exc, args):
-    """The path named on the command line that the failing code was working on, or None.
+    """``reading X`` or ``writing X``: the path on the command line the failing code was
+    working on, or None.
 
     The frames of the traceback are searched, innermost first, for local variables
     holding paths given on the command line; the first frame holding any decides.
@@ -247,7 +256,9 @@ def _file_in_play(exc, args):
         try:
             p = Path(value)
             if p.exists():
-                given[p.resolve()] = value
+                given[p.resolve()] = f"reading {value}"
+            elif (p.suffix or "/" in value) and not _is_number(value):
+                given[p.resolve()] = f"writing {value}"  # an output, not there yet
         except (OSError, ValueError):
             continue
     if not given:
@@ -290,7 +301,8 @@ def report_internal_error(exc, args, *, prog_name="dishsurf"):
     Returns
     -------
     line : str
-        ``internal error ...: Type: message (...) at file:line; report: PATH``,
+        ``internal error [while reading|writing FILE]: Type: message (...) at
+        file:line; report: PATH``,
         one line.
     path : pathlib.Path or None
         The report (in :func:`tempfile.gettempdir`), None when it could not be
@@ -330,7 +342,7 @@ def report_internal_error(exc, args, *, prog_name="dishsurf"):
         tail = f"; report: {path}"
     line = "internal error"
     if file is not None:
-        line += f" while reading {file}"
+        line += f" while {file}"
     line += f": {type(exc).__name__}: {one_line(exc) or '(no message)'}"
     if expected is not None:
         line += f" ({expected})"
