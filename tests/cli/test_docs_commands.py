@@ -11,7 +11,8 @@ README.md and docs/*.md, with its ``\\`` continuation lines, is
    input files the docs take as given, such as ``scan.csv``, come from
    :func:`_inputs`). Those that finish in a few seconds run verbatim; the others run
    with the changes in :data:`FASTER` (``generic-small``, small counts), and those in
-   :data:`NOT_RUN` are not run, each with its reason.
+   :data:`NOT_RUN` are not run, each with its reason. Each must exit 0, or with the
+   code its comment declares (``# exit 4: ...``: done, but look).
 
 Commands in inline code (```dishsurf measure --out DIR```) are checked more loosely:
 the command exists and every option it names exists.
@@ -60,6 +61,12 @@ class DocCommand:
     text: str  # as shown, continuations joined
     args: tuple[str, ...]  # after "dishsurf"
     stdout_to: str | None = None  # "> FILE"
+
+    @property
+    def declared_exit(self):
+        """The exit code its comment declares (``# ... exit 4 ...``), or 0."""
+        m = re.search(r"#.*\bexits? (\d+)\b", self.text)
+        return 0 if m is None else int(m[1])
 
     @property
     def where(self):
@@ -390,7 +397,10 @@ def test_the_commands_of_a_doc_run(doc, tmp_path, capsys, doc_epochs):
         # Printed, not asserted (a shared machine's load would make it flaky): a
         # command verbatim here above ~5 s belongs in FASTER.
         timings.append(f"{seconds:5.1f} s  {cmd.where}")
-        if code != 0:
+        # A command whose comment declares an exit code (`# exit 4: ...`) exits with it
+        # verbatim; here, on generic-small's data, it may also exit 0.
+        ok = {cmd.declared_exit} if VERBATIM else {0, cmd.declared_exit}
+        if code not in ok:
             shown = "" if why is None else f" (run as `dishsurf {shlex.join(args)}`: {why})"
             failures.append(f"{cmd.where}: `{cmd.text}`{shown} exited {code}: {err.strip()}")
     print("\n".join(skipped + timings))
