@@ -478,17 +478,24 @@ def test_the_console_script_gives_one_line_and_the_exit_code(tmp_path):
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child process")
-@pytest.mark.parametrize("delay_s", [0.3, 6.0], ids=["while-importing", "while-simulating"])
+@pytest.mark.parametrize("delay_s", [0.5, 8.0], ids=["while-importing", "while-simulating"])
 def test_a_real_ctrl_c_is_interrupted_and_130(tmp_path, delay_s):
-    # The demo simulates two qtt epochs first: tens of seconds.
+    # What `python -m dishsurf demo` runs, after a line that says the interpreter is up
+    # (under load its own start-up, before dishsurf is imported, takes a while; the
+    # imports then take >1 s, the demo's simulation of two qtt epochs tens of seconds).
+    code = (
+        "import sys; print('ready', flush=True); sys.argv[1:] = ['demo', '--exposures', '1']; "
+        "from dishsurf.cli.main import run; run()"
+    )
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dishsurf", "demo", "--exposures", "1"],
+        [sys.executable, "-c", code],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=_env(),
         cwd=tmp_path,
     )
+    assert proc.stdout.readline() == "ready\n"
     time.sleep(delay_s)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
