@@ -310,7 +310,7 @@ def test_a_latin1_reference_map_is_one_line(capsys, reports, tmp_path, small_epo
 )
 @pytest.mark.parametrize("header", ["# elevation_deg=50 deg\n", "# operator=José\n"])
 def test_a_bad_reference_map_is_an_input_error_naming_file_and_line(
-    capsys, tmp_path, small_epochs, actuator_ids, header
+    capsys, reports, tmp_path, small_epochs, actuator_ids, header
 ):
     holo = tmp_path / "holo.csv"
     holo.write_bytes(_map(actuator_ids, header).encode("latin-1"))
@@ -367,7 +367,9 @@ def test_an_integer_camera_id_is_one_line(capsys, reports, tmp_path, small_epoch
 @pytest.mark.xfail(
     strict=True, reason="io/epoch.py (another engineer, issue 9 item 3) accepts the integer"
 )
-def test_an_integer_camera_id_is_an_input_error_naming_the_field(capsys, tmp_path, small_epochs):
+def test_an_integer_camera_id_is_an_input_error_naming_the_field(
+    capsys, reports, tmp_path, small_epochs
+):
     bad = _integer_camera_id(small_epochs, tmp_path)
     code, _, err = run(capsys, "targets", small_epochs / "ref", bad)
     assert code == 2 and len(err) == 1
