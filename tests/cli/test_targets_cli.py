@@ -7,6 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from dishsurf.cli.main import app
+from dishsurf.io.products import TARGET_COLUMNS
 
 
 def run(*args):
@@ -59,7 +60,7 @@ def test_targets_json_has_the_schema_and_matches_truth(epochs, tmp_path):
         true_rot = truth["drift"][c["id"]]["rotation_arcsec"]
         assert np.abs(np.subtract(c["drift_rot_arcsec"], true_rot)).max() < 1.5
     lines = csv.read_text().splitlines()
-    assert lines[0] == "id,camera,du_px,dv_px,dn_mm,sigma_mm,perp_px,flags"
+    assert tuple(lines[0].split(",")) == TARGET_COLUMNS
     assert len(lines) == len(data["targets"]) + 1
 
 

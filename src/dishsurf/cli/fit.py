@@ -196,7 +196,10 @@ def fit_command(
     ] = None,
     columns: Annotated[
         str | None,
-        typer.Option(help="Three columns to read, by name or 0-based index: 'x,y,z' or '1,2,3'."),
+        typer.Option(
+            help="Three columns to read, by name or 0-based index: 'x,y,z' or '1,2,3' "
+            "(default: x, y, z by name, else the first three)."
+        ),
     ] = None,
     angle_unit: Annotated[str, typer.Option(help="Polar data: deg or gon.")] = "deg",
     vertical: Annotated[
@@ -210,15 +213,20 @@ def fit_command(
         typer.Option("--refuse-nonfinite", help="Fail on NaN/inf rows instead of dropping them."),
     ] = False,
     max_iterations: Annotated[
-        int, typer.Option(min=1, help="Limit on evaluations of the iterative methods.")
+        int, typer.Option(min=1, help="Limit on evaluations of the iterative methods, count.")
     ] = 200,
     residuals: Annotated[
         Path | None,
-        typer.Option(help="Write per-point residuals (mm) to this CSV; never the input file."),
+        typer.Option(
+            help="Write per-point residuals (mm) to this CSV; never the input file (default: none)."
+        ),
     ] = None,
     plot: Annotated[
         Path | None,
-        typer.Option(help="Draw the residual map to this image; the extension names the format."),
+        typer.Option(
+            help="Draw the residual map to this image; the extension names the format "
+            "(default: no figure)."
+        ),
     ] = None,
     accept_units: Annotated[
         bool,
@@ -237,12 +245,16 @@ def fit_command(
         typer.Option(
             "--telescope",
             "-t",
-            help="Preset or file: compute its actuator strokes (see --strokes).",
+            help="Preset or file: compute its actuator strokes (see --strokes; default: "
+            "no strokes).",
         ),
     ] = None,
     strokes: Annotated[
         Path | None,
-        typer.Option(help="Write the telescope's stroke table (CSV) that corrects this surface."),
+        typer.Option(
+            help="Write the telescope's stroke table (CSV) that corrects this surface "
+            "(default: none)."
+        ),
     ] = None,
     dish_frame: Annotated[
         bool,
@@ -253,7 +265,11 @@ def fit_command(
     ] = False,
     sigma_mm: Annotated[
         float | None,
-        typer.Option("--sigma-mm", help="1-sigma normal noise of the points, mm, for the strokes."),
+        typer.Option(
+            "--sigma-mm",
+            help="1-sigma normal noise of the points, mm, for the strokes' sigmas "
+            "(default: none propagated).",
+        ),
     ] = None,
 ):
     """Fit the best paraboloid to measured points and report how far the surface is from it."""

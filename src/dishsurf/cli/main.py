@@ -1,10 +1,14 @@
 """The ``dishsurf`` command line: a few lines over the library per command."""
 
-# The imports below follow single_blas_thread(), which must run before numpy loads.
+# The imports below come after the BLAS setting (single_blas_thread() must run before
+# numpy loads) and the Ctrl-C handler of the loading.
 # ruff: noqa: E402
 
 from __future__ import annotations
 
+import os
+import signal
+import sys
 from typing import Annotated
 
 from dishsurf.threads import single_blas_thread
@@ -14,15 +18,32 @@ from dishsurf.threads import single_blas_thread
 # leaves the setting alone; this is the command line asking for it.
 single_blas_thread()
 
+
+def _interrupted_while_loading(signum, frame):
+    # Ctrl-C during the imports below (1-2 s): one line, no traceback, nothing to undo.
+    os.write(2, b"interrupted\n")
+    os._exit(130)
+
+
+try:
+    _sigint = signal.signal(signal.SIGINT, _interrupted_while_loading)
+except ValueError:  # imported outside the main thread: signals are not ours to set
+    _sigint = None
+
 import typer
 
 from dishsurf.cli import design, simulate, telescope
+from dishsurf.cli.checks import ELEVATION_DEG
 from dishsurf.cli.demo import demo_fit
 from dishsurf.cli.fit import fit_command
 from dishsurf.cli.measure import measure_command
 from dishsurf.cli.targets import targets_command
 
-__all__ = ["app", "run"]
+# From here Ctrl-C is a KeyboardInterrupt again: commands unwind, run_command says so.
+if _sigint is not None:
+    signal.signal(signal.SIGINT, _sigint)
+
+__all__ = ["app", "main", "run"]
 
 app = typer.Typer(
     name="dishsurf",
@@ -40,10 +61,20 @@ demo.command("fit")(demo_fit)
 @demo.callback(invoke_without_command=True)
 def _demo(
     ctx: typer.Context,
-    elevation_deg: Annotated[float, typer.Option(help="Elevation of the deformed epoch.")] = 20.0,
-    exposures: Annotated[int, typer.Option(min=1, help="Exposures per epoch.")] = 8,
-    seed: Annotated[int, typer.Option(help="Seed of the simulation.")] = 1,
-    out: Annotated[str | None, typer.Option(help="Also write the results here.")] = None,
+    elevation_deg: Annotated[
+        float,
+        typer.Option(
+            callback=ELEVATION_DEG,
+            help="Elevation of the deformed epoch, deg (0-90): gravity is simulated there, "
+            "against the reference at the rigging elevation.",
+        ),
+    ] = 20.0,
+    exposures: Annotated[int, typer.Option(min=1, help="Exposures per epoch, count.")] = 8,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the simulation, dimensionless.")] = 1,
+    out: Annotated[
+        str | None,
+        typer.Option(help="Also write the results to this folder (default: print only)."),
+    ] = None,
 ):
     """The main job: simulate a reference and a deformed QTT epoch and measure it."""
     if ctx.invoked_subcommand is None:
@@ -60,6 +91,25 @@ app.command("targets")(targets_command)
 app.command("measure")(measure_command)
 
 
+def main(argv=None):
+    """Run the command line on ``argv`` and return the exit code; nothing escapes.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments after the program name; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit code (the table in :mod:`dishsurf.cli.errors`).
+    """
+    from dishsurf.cli.errors import run_command
+
+    args = sys.argv[1:] if argv is None else list(argv)
+    return run_command(typer.main.get_command(app), args, prog_name="dishsurf")
+
+
 def run():
-    """Console-script entry point."""
-    app()
+    """Console-script entry point: every failure is one line on stderr and an exit code."""
+    sys.exit(main())
