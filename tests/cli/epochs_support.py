@@ -22,11 +22,15 @@ def ok(result):
 
 
 def simulate_epochs(d):
-    """A reference, epochs of seeds 2 and 3, their measurements and target tables."""
+    """A reference, epochs of seeds 2 and 3, their measurements and target tables.
+
+    ``e1`` is another name of ``e2`` (a link), for the tests that want one epoch.
+    """
     ok(cli("simulate", "epoch", *TEL, "--reference", "--out", d / "ref"))
     for seed in (2, 3):
         args = ["--seed", seed, *DEFORM, "--reference-dir", d / "ref", "--out", d / f"e{seed}"]
         ok(cli("simulate", "epoch", *TEL, *args))
+    (d / "e1").symlink_to("e2", target_is_directory=True)
     ok(cli("measure", d / "ref", d / "e2", "--out", d / "old-result", "--no-plot"))
     ok(cli("measure", d / "ref", d / "e3", "--out", d / "new-result", "--no-plot"))
     ok(cli("targets", d / "ref", d / "e2", "--out", d / "old.csv"))

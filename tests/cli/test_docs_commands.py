@@ -36,7 +36,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import typer
-from _cli_epochs import small_epochs_root
 
 from dishsurf.cli.main import app, main
 
@@ -47,9 +46,9 @@ FAST_TELESCOPE = "generic-small"
 
 
 @pytest.fixture(scope="module")
-def small_epochs(tmp_path_factory):
-    """ref and e1 of generic-small (read-only), made once per session."""
-    return small_epochs_root(tmp_path_factory)
+def small_epochs(epochs):
+    """ref and e1 of generic-small (read-only): the session's ``epochs``."""
+    return epochs
 
 
 @dataclass(frozen=True)

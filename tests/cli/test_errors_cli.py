@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _cli_epochs import small_epochs_root
 from scipy import stats
 
 from dishsurf.cli import design as design_cli
@@ -30,9 +29,9 @@ SRC = Path(__file__).resolve().parents[2] / "src"
 
 
 @pytest.fixture(scope="module")
-def small_epochs(tmp_path_factory):
-    """ref and e1 of generic-small (read-only), made once per session."""
-    return small_epochs_root(tmp_path_factory)
+def small_epochs(epochs):
+    """ref and e1 of generic-small (read-only): the session's ``epochs``."""
+    return epochs
 
 
 def run(capsys, *args):
