@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 import pytest
 from _mutate import PROFILE, assert_one_line_naming, mutated_text
-from hypothesis import assume, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dishsurf.cli.measure import _motion_prior
@@ -39,19 +37,6 @@ def _deform(specs):
 @given(data=st.data())
 def test_mutated_deformation_specs_are_refused_in_one_line(seed, data):
     spec = data.draw(mutated_text(seed), label="spec")
-    # Known (issue 9, reported): parse_deformation does not bound n_modes, so a huge
-    # count escapes as numpy's ValueError and a few thousand take seconds; see
-    # test_a_huge_mode_count_is_refused. Until it does, such specs are not drawn.
-    # Also known: a rotation of 1e300 arcsec overflows (RuntimeWarning) instead of
-    # being refused; see test_an_absurd_rotation_is_refused.
-    count = re.search(r"n_modes\s*=\s*([^,]*)", spec)
-    if count:
-        try:
-            assume(int(count.group(1).strip()) <= 100)
-        except ValueError:
-            pass
-    for number in re.findall(r"[-+]?\d[\d.]*e[-+]?\d+", spec, flags=re.IGNORECASE):
-        assume(abs(float(number)) < 1e100)
     try:
         _deform([spec])
     except InputError as exc:
@@ -75,21 +60,11 @@ def test_mutated_motion_priors_are_refused_in_one_line(seed, data):
         )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=ValueError,
-    reason="parse_deformation does not bound n_modes (simulate/deformation.py, not ours)",
-)
 def test_a_huge_mode_count_is_refused():
     with pytest.raises(InputError, match="n_modes"):
         _deform(["normal:rms_mm=0.2,corr_m=10,n_modes=99999999999999999999"])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=RuntimeWarning,
-    reason="parse_deformation accepts any finite rotation (simulate/deformation.py, not ours)",
-)
 def test_an_absurd_rotation_is_refused():
     with pytest.raises(InputError, match="rx_arcsec"):
         _deform(["rigid:rx_arcsec=2e300"])

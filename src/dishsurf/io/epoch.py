@@ -382,11 +382,20 @@ def _load_meta(directory):
     require_complete(directory, EPOCH_JSON, what="epoch")
     path = directory / EPOCH_JSON
     try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read {path}: {exc}") from None
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise InputError(
+            f"{path} line {line}: byte 0x{data[exc.start]:02x} is not UTF-8; expected UTF-8 JSON"
+        ) from None
+    try:
+        meta = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
+        raise InputError(f"{path} line {exc.lineno}: not valid JSON ({exc.msg})") from None
     if not isinstance(meta, dict):
         raise InputError(f"{path}: expected a JSON object")
     fmt = meta.get("format")

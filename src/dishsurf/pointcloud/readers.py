@@ -426,6 +426,8 @@ def read_ptx(path: PathLike, *, units: str = "m") -> PointSet:
         with np.errstate(invalid="ignore"):  # inf * 0 in a non-finite point is fine: it stays NaN
             blocks.append(scanner_xyz[returned] @ header.rotation + header.translation)
         start = stop
+    if not blocks:  # nothing but a byte-order mark, blanks or comments
+        raise InputError(f"{source}: no scan in the file, expected a PTX header on line 1")
     points = np.concatenate(blocks)
     if points.shape[0] == 0:
         raise InputError(f"{source}: none of the {n_no_return} points has a return, expected some")

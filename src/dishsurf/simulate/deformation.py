@@ -170,6 +170,18 @@ _SPEC_KEYS = {
     ),
 }
 _INT_KEYS = {"n", "m", "n_modes"}
+# What a reflector's deformation can be: beyond these a value is a typo or a unit
+# mistake (and 1e300 arcsec overflows, 1e20 modes exhaust memory).
+_RANGES = {
+    "n_modes": (1, 1000),
+    "rms_mm": (-math.inf, 1000.0),  # a negative one is refused below, by name
+    "corr_m": (1e-3, 1e4),
+    "n": (0, 30),
+    "m": (-30, 30),
+    **{f"d{a}_mm": (-1e4, 1e4) for a in "xyz"},
+    **{f"r{a}_arcsec": (-36000.0, 36000.0) for a in "xyz"},
+    **{f"p{a}_m": (-1e4, 1e4) for a in "xyz"},
+}
 
 
 def _parse_one(spec):
@@ -204,6 +216,9 @@ def _parse_one(spec):
             raise InputError(f"{key} in {spec!r} must be {kind_of}, got {text!r}") from None
         if not math.isfinite(values[key]):
             raise InputError(f"{key} in {spec!r} must be finite, got {text!r}")
+        low, high = _RANGES.get(key, (-math.inf, math.inf))
+        if not low <= values[key] <= high:
+            raise InputError(f"{key}={text} in {spec!r}: expected {low:g} to {high:g}")
     missing = [k for k in required if k not in seen]
     if missing:
         raise InputError(f"{kind!r} in {spec!r} needs {', '.join(missing)}")
