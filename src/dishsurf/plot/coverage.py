@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from dishsurf.plot.save import save_figure
+
 __all__ = ["footprint", "plot_coverage"]
 
 
@@ -119,5 +121,5 @@ def plot_coverage(path, tel, cov):
         else f"{tel.name}: {len(cov.unseen)} of {len(tt)} targets seen by no camera"
     )
     if path is not None:
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path, dpi=110)
     return fig

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dishsurf.errors import InputError
+from dishsurf.plot.save import save_figure
 
 __all__ = ["plot_measurement"]
 
@@ -256,7 +257,7 @@ def plot_measurement(
     if title:
         fig.suptitle(title)
     if path is not None:
-        fig.savefig(path, dpi=120)
+        save_figure(fig, path, dpi=120)
     return fig
 
 

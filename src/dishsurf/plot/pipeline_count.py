@@ -6,6 +6,7 @@ import numpy as np
 
 from dishsurf.design.pipeline_count import GOAL_RMS_M
 from dishsurf.errors import InputError
+from dishsurf.plot.save import save_figure
 
 __all__ = ["plot_pipeline_count"]
 
@@ -123,5 +124,5 @@ def plot_pipeline_count(path, studies, *, design=None, title=None):
         )
     ax.set_title(title, fontsize="medium")
     if path is not None:
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path, dpi=110)
     return fig

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from dishsurf.plot.save import save_figure
+
 __all__ = ["figure_formats", "plot_residual_map"]
 
 
@@ -104,7 +106,7 @@ def plot_residual_map(path, points_m, fit, *, title=None):
     hist.set_ylabel("normal residual (mm)")
     hist.set_title(f"{np.count_nonzero(keep)} retained")
     if path is not None:
-        fig.savefig(path, dpi=120)
+        save_figure(fig, path, dpi=120)
     return fig
 
 

@@ -6,6 +6,7 @@ import numpy as np
 
 from dishsurf.design.target_count import PAPER_CLAIM_COUNT, PAPER_CLAIM_RMS_M
 from dishsurf.errors import InputError
+from dishsurf.plot.save import save_figure
 
 __all__ = ["plot_target_count"]
 
@@ -93,5 +94,5 @@ def plot_target_count(path, studies, *, title=None, measure="normal", points="co
         )
     ax.set_title(title)
     if path is not None:
-        fig.savefig(path)
+        save_figure(fig, path)
     return fig
