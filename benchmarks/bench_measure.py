@@ -8,10 +8,14 @@ into a folder, then times, with medians of repeats:
 * in process, warm file cache, without the figure: ``read_epoch`` x 2 +
   ``measure_epoch``, per stage (its ``timings_s``) and scaled to 32 cameras; the
   first call (which also builds the telescope's modal basis) separately;
-* in a fresh process: the load modes (``surface.modes.load_modes``) from the disk
-  cache and built (``DISHSURF_CACHE_DIR=off``), and importing ``dishsurf.cli.main``;
+* in a fresh process: the load modes (``surface.modes.load_modes``) from a disk
+  cache (``DISHSURF_CACHE_DIR`` set to a warmed temporary folder) and as a plain
+  ``dishsurf`` process gets them (no cache variable: built, since the cache is
+  opt-in), and importing ``dishsurf.cli.main``;
 * the whole ``dishsurf measure REF EPOCH --out OUT --json`` process, with the figure
-  and with ``--no-plot``.
+  and with ``--no-plot`` (``OUT`` removed before each run; exit 0 or 4 both count);
+* a speed probe: a 3-million-step Python loop, so that figures of different days
+  and machines compare (divide by it).
 
 OpenBLAS runs one thread, as in ``dishsurf`` itself, unless ``OPENBLAS_NUM_THREADS``
 is set (``OPENBLAS_NUM_THREADS=2`` is this machine's OpenBLAS default). The JSON also
@@ -29,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -72,8 +77,9 @@ def _simulate(tel, folder, exposures):
         )
 
 
-def _child_seconds(code, repeats, **env):
-    """Median of what a fresh interpreter running ``code`` prints (seconds)."""
+def _child_seconds(code, repeats, *, drop=(), **env):
+    """Median of what a fresh interpreter running ``code`` prints (seconds); ``drop``
+    names environment variables the child does not get."""
     times = []
     for _ in range(repeats):
         out = subprocess.run(
@@ -81,20 +87,36 @@ def _child_seconds(code, repeats, **env):
             check=True,
             capture_output=True,
             text=True,
-            env={**os.environ, **env},
+            env={**{k: v for k, v in os.environ.items() if k not in drop}, **env},
         )
         times.append(float(out.stdout.split()[-1]))
     return statistics.median(times)
 
 
-def _process_seconds(cmd, repeats):
-    """Median wall time of running ``cmd`` to completion."""
+def _process_seconds(cmd, repeats, out_dir):
+    """Median and minimum wall time of running ``cmd`` to completion, ``out_dir`` removed
+    before each run; exit 0 or 4 ("done, but look") are both a finished measurement."""
     times = []
     for _ in range(repeats):
+        shutil.rmtree(out_dir, ignore_errors=True)
         t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
+        done = subprocess.run(cmd, capture_output=True, check=False)
         times.append(time.perf_counter() - t0)
+        if done.returncode not in (0, 4):
+            raise SystemExit(f"{' '.join(cmd)} exited {done.returncode}: {done.stderr[-300:]}")
     return statistics.median(times), min(times)
+
+
+def _probe_s(repeats=3):
+    """Median seconds of a 3-million-step Python loop: the machine's speed today."""
+
+    def loop():
+        total = 0
+        for i in range(3_000_000):
+            total += i
+        return total
+
+    return median_time(loop, repeats)[0]
 
 
 def _median_stages(runs):
@@ -142,15 +164,19 @@ def main():
         "from dishsurf.surface.modes import load_modes; tel = load_telescope('qtt'); "
         + py.format("load_modes(tel)")
     )
+    probe = _probe_s()
     import_s = _child_seconds(py.format("import dishsurf.cli.main"), args.repeats)
-    load_modes_s = _child_seconds(load_code, max(1, args.repeats // 2))
-    load_modes_built_s = _child_seconds(
-        load_code, max(1, args.repeats // 2), DISHSURF_CACHE_DIR="off"
-    )
+    with tempfile.TemporaryDirectory() as cache:
+        _child_seconds(load_code, 1, DISHSURF_CACHE_DIR=cache)  # warm it
+        load_modes_s = _child_seconds(
+            load_code, max(1, args.repeats // 2), DISHSURF_CACHE_DIR=cache
+        )
+    plain = {k: v for k, v in os.environ.items() if k != "DISHSURF_CACHE_DIR"}
+    load_modes_plain_s = _child_seconds(load_code, max(1, args.repeats // 2), **plain)
     cmd = [sys.executable, "-m", "dishsurf", "measure", str(folder / "ref")]
     cmd += [str(folder / "epoch"), "--out", str(folder / "result"), "--json"]
-    proc, proc_min = _process_seconds(cmd, args.repeats)
-    proc_np, proc_np_min = _process_seconds([*cmd, "--no-plot"], args.repeats)
+    proc, proc_min = _process_seconds(cmd, args.repeats, folder / "result")
+    proc_np, proc_np_min = _process_seconds([*cmd, "--no-plot"], args.repeats, folder / "result")
     out = {
         "telescope": tel.name,
         "cameras": n_cam,
@@ -161,11 +187,15 @@ def main():
         "measure_epoch_warm_per_32_cameras_s": warm * 32 / n_cam,
         "measure_epoch_stages_s": _median_stages(runs),
         "targets_stages_s": _median_stages(target_runs),
-        "load_modes_fresh_process_s": {"disk_cache": load_modes_s, "built": load_modes_built_s},
+        "load_modes_fresh_process_s": {
+            "disk_cache": load_modes_s,
+            "no_cache_variable": load_modes_plain_s,
+        },
         "import_cli_main_s": import_s,
         "dishsurf_measure_process_s": {"median": proc, "min": proc_min},
         "dishsurf_measure_no_plot_process_s": {"median": proc_np, "min": proc_np_min},
         "goals_s": GOALS_S,
+        "speed_probe_3m_loop_s": probe,
         # The machine is shared: its load while this ran says how far to trust it.
         "load_average_1_5_15_min": [round(v, 2) for v in os.getloadavg()],
         "openblas_num_threads": os.environ["OPENBLAS_NUM_THREADS"],
