@@ -5,8 +5,8 @@
 1. every camera's target offsets, with drift removed
    (:func:`dishsurf.photogrammetry.epoch.target_displacements`);
 2. one weighted least-squares solve in image space for the dish's rigid motion
-   relative to the hub, a focal change and surface modes (the load cases of
-   :mod:`dishsurf.simulate.loads` and Zernike terms), from both image axes of every
+   relative to the hub, a focal change and surface modes (the gravity responses of
+   :mod:`dishsurf.structure.loads` and Zernike terms), from both image axes of every
    usable reading (:mod:`dishsurf.surface.image_solve`);
 3. the solved surface relative to the best-fit paraboloid of the design focal length
    (free focal length as an option), the removed rigid terms reported as a pointing
