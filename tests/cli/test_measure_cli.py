@@ -156,7 +156,9 @@ def test_model_options(epochs, tmp_path):
     [
         ("--motion-prior", "0.1,2", "--motion-prior '0.1,2': expected"),
         ("--motion-prior", "lots", "--motion-prior 'lots': expected"),
-        ("--motion-prior", "-0.1,2,0.1,3", "normal_rms_m"),
+        ("--motion-prior", "-0.1,2,0.1,3", "NORMAL_MM = -0.1, expected a finite > 0"),
+        ("--motion-prior", "0.1,2,0.1,nan", "INPLANE_M = nan, expected a finite > 0"),
+        ("--motion-prior", "0.1,2,0.1,3,-1", "SETTING_MM = -1, expected a finite >= 0"),
         ("--zernike-order", "six", "--zernike-order 'six': expected an integer"),
         ("--zernike-order", "-1", "--zernike-order '-1'"),
     ],

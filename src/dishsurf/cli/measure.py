@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 import warnings
@@ -171,6 +172,13 @@ def _motion_prior(text):
         raise InputError(f"--motion-prior {text!r}: {expected}") from None
     if len(values) not in (4, 5):
         raise InputError(f"--motion-prior {text!r}: {expected}")
+    names = ("NORMAL_MM", "NORMAL_M", "INPLANE_MM", "INPLANE_M", "SETTING_MM")
+    for name, v in zip(names, values, strict=False):
+        # In the user's words: the library would name normal_rms_m in metres.
+        ok = math.isfinite(v) and (v >= 0 if name == "SETTING_MM" else v > 0)
+        if not ok:
+            bound = ">= 0" if name == "SETTING_MM" else "> 0"
+            raise InputError(f"--motion-prior {text!r}: {name} = {v:g}, expected a finite {bound}")
     setting_mm = values[4] if len(values) == 5 else 0.0
     return MotionPrior(
         values[0] * 1e-3, values[1], values[2] * 1e-3, values[3], setting_rms_m=setting_mm * 1e-3
