@@ -56,15 +56,24 @@ def read_epoch_state_aside(folder):
     return json.loads((folder / EPOCH_JSON).read_text())["content_id"]
 
 
+def _source(tree):
+    """The content id of the epoch a measurement folder measured (its summary parses)."""
+    import json
+
+    return json.loads(tree["summary.json"])["provenance"]["epoch"]["content_id"]
+
+
 def _measure_state(out, old, new):
+    """'old', 'new' or 'aside', told by the epoch measured (numbers may differ in the
+    last digit between an in-process run and a child's, whose BLAS runs one thread)."""
     if out.exists():
         tree = _tree(out)
         assert tree.keys() == new.keys()  # whole, and no stale file of the old run
-        assert tree["actuators.csv"] in (old["actuators.csv"], new["actuators.csv"])
-        return "old" if tree["actuators.csv"] == old["actuators.csv"] else "new"
+        assert _source(tree) in (_source(old), _source(new))
+        return "old" if _source(tree) == _source(old) else "new"
     olds = list(out.parent.glob(out.name + ".old-*"))
     assert len(olds) == 1
-    assert _tree(olds[0])["actuators.csv"] == old["actuators.csv"]
+    assert _source(_tree(olds[0])) == _source(old)
     return "aside"
 
 
@@ -144,9 +153,9 @@ def test_measure_interrupted_at_every_operation(epochs, tmp_path, monkeypatch):
     def state():
         if out.exists() and "measure.png" in _tree(out):
             assert _tree(out).keys() == old.keys()
-            assert _tree(out)["actuators.csv"] == old["actuators.csv"]
+            assert _source(_tree(out)) == _source(old)
             return "old"
-        if out.exists() and _tree(out)["actuators.csv"] == old["actuators.csv"]:
+        if out.exists() and _source(_tree(out)) == _source(old):
             return "old-result"  # restored after a failure in the clean-up
         return _measure_state(out, old, new)
 
