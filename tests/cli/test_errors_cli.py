@@ -237,7 +237,7 @@ def test_an_unwritable_output_is_one_line(capsys, tmp_path):
         target,
     )
     assert code == 2
-    assert err == [f"error: {target}: No such file or directory"]
+    assert err == [f"error: {target}: the folder {target.parent} does not exist; create it first"]
 
 
 @pytest.fixture(scope="module")

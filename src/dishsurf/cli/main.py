@@ -39,10 +39,6 @@ from dishsurf.cli.fit import fit_command
 from dishsurf.cli.measure import measure_command
 from dishsurf.cli.targets import targets_command
 
-# From here Ctrl-C is a KeyboardInterrupt again: commands unwind, run_command says so.
-if _sigint is not None:
-    signal.signal(signal.SIGINT, _sigint)
-
 __all__ = ["app", "main", "run"]
 
 app = typer.Typer(
@@ -89,6 +85,11 @@ app.add_typer(design.app, name="design")
 app.add_typer(simulate.app, name="simulate")
 app.command("targets")(targets_command)
 app.command("measure")(measure_command)
+
+# From here (the app built: typer's option objects are made at definition time too)
+# Ctrl-C is a KeyboardInterrupt again: commands unwind, run_command says so.
+if _sigint is not None:
+    signal.signal(signal.SIGINT, _sigint)
 
 
 def main(argv=None):
