@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -289,68 +288,48 @@ def _measure(
     """The body of ``dishsurf measure``; ``figure``: the FigureProcess, None for none."""
     from rich.console import Console
 
-    from dishsurf.actuators.corrections import actuator_ids
     from dishsurf.cli.progress import CommandProgress
-    from dishsurf.io.actuator_maps import read_actuator_values
-    from dishsurf.io.epoch import read_epoch, read_epoch_meta
+    from dishsurf.io.inputs import read_measurement_inputs
     from dishsurf.io.products import measurement_provenance
-    from dishsurf.photogrammetry.epoch import check_pair
-    from dishsurf.telescope import load_telescope
+    from dishsurf.io.strict_json import json_text
 
     t0 = time.perf_counter()
     console = Console(stderr=True, soft_wrap=True)
-    tel = load_telescope(telescope or read_epoch_meta(epoch_dir)["telescope"])
-    with warnings.catch_warnings(record=True) as caught_reading:
-        warnings.simplefilter("always")
-        reference = read_epoch(reference_dir, telescope=tel, accept_geometry=accept_geometry)
-        epoch = read_epoch(epoch_dir, telescope=tel, accept_geometry=accept_geometry)
-        check_pair(tel, reference, epoch)  # before any note: refused pairs say one line
-    for w in caught_reading:
-        console.print(f"warning: {w.message}")
-    ids = actuator_ids(tel.layout)
-    ref_map = now = None
-    if reference_map is not None:
-        ref_map, meta = read_actuator_values(
-            reference_map, ids, column="deviation_mm", accept_units=accept_units
-        )
-        el_map, el_ref = meta.get("elevation_deg"), reference.meta.get("elevation_deg")
-        if el_map is None:
-            console.print(
-                "warning: the reference map does not say at which elevation it was measured"
-            )
-        elif el_ref is not None and abs(float(el_map) - float(el_ref)) > 1.0:
-            console.print(
-                f"warning: the reference map was measured at {float(el_map):g} deg elevation, "
-                f"the reference epoch at {float(el_ref):g} deg: gravity differs between them"
-            )
-    else:
+    given = read_measurement_inputs(
+        reference_dir,
+        epoch_dir,
+        telescope=telescope,
+        reference_map=reference_map,
+        actuators_now=actuators_now,
+        accept_geometry=accept_geometry,
+        accept_units=accept_units,
+    )
+    for note in given.notes:
+        console.print(f"warning: {note}")
+    if reference_map is None:
         console.print(
             "reference map: none given, the surface at the reference epoch is taken as perfect"
         )
-    if actuators_now is not None:
-        travel = (tel.actuators.stroke_min_mm, tel.actuators.stroke_max_mm)
-        now, _ = read_actuator_values(
-            actuators_now, ids, column="position_mm", travel_mm=travel, accept_units=accept_units
-        )
+    tel = given.telescope
     # A bar on a terminal only: piped or redirected, stderr holds the warnings alone.
     with CommandProgress(console, enabled=sys.stderr.isatty()) as bar:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             m = measure_with_progress(
                 tel,
-                reference,
-                epoch,
+                given.reference,
+                given.epoch,
                 bar.update,
                 zernike_order=zernike_order,
                 motion_prior=motion_prior,
                 free_focal=free_focal,
-                reference_map=ref_map,
-                actuators_now_m=now,
+                reference_map=given.reference_map_m,
+                actuators_now_m=given.actuators_now_m,
             )
         provenance = measurement_provenance(
             tel,
-            reference,
-            epoch,
+            given.reference,
+            given.epoch,
             m,
             options={"zernike_order": zernike_order, "free_focal": free_focal},
             reference_map=reference_map,
@@ -369,13 +348,16 @@ def _measure(
         console.print(f"warning: {w.message}")
     summary = m.summary()
     summary["timings_s"] = {**summary["timings_s"], "whole_s": time.perf_counter() - t0}
-    # Done, but look (exit 4, after the output): the misfit before any sigma inflation.
-    look = misfit_reason(summary["reduced_chi2"], m.solution.dof)
     if as_json:
-        print(json.dumps(summary))
-        look_if(look)
-        return
-    c = Console()
+        print(json_text(summary))
+    else:
+        _print_summary(Console(), summary, m, out, figure is not None)
+    # Done, but look (exit 4, after the output): the misfit before any sigma inflation.
+    look_if(misfit_reason(summary["reduced_chi2"], m.solution.dof))
+
+
+def _print_summary(c, summary, m, out, plotted):
+    """The human summary of a measurement, a few lines on ``c``."""
     c.print(
         f"{summary['n_targets_used']} readings used, {summary['n_targets_flagged']} flagged; "
         f"cameras failed: {', '.join(summary['cameras_failed']) or 'none'}"
@@ -419,6 +401,5 @@ def _measure(
     c.print("timings: " + ", ".join(f"{k} {v:.2f}" for k, v in summary["timings_s"].items()))
     c.print(
         f"wrote {out}/targets.csv, fit.json, actuators.csv, summary.json"
-        + ("" if figure is None else ", measure.png")
+        + ("" if not plotted else ", measure.png")
     )
-    look_if(look)
