@@ -14,38 +14,16 @@ import numpy as np
 import pytest
 
 from dishsurf.cache import CACHE_ENV
-from dishsurf.io.epoch import epoch_in_memory
+from dishsurf.io.epoch import read_epoch
 from dishsurf.pipeline import measure_epoch
-from dishsurf.simulate.deformation import parse_deformation
-from dishsurf.simulate.frames import render_epoch
 from dishsurf.telescope import load_telescope
 
 
 @pytest.fixture(scope="module")
-def small():
-    # As tests/cli/test_measure_progress.py: a cheap generic-small pair, two exposures.
+def small(epochs):
+    """The session's generic-small reference and epoch (tests/conftest.py), read."""
     tel = load_telescope("generic-small")
-    rng = np.random.default_rng(11)
-    field = parse_deformation(
-        ["zernike:n=3,m=1,rms_mm=0.5"],
-        focal_length_m=tel.focal_length_m,
-        radius_m=tel.optics.diameter_m / 2,
-        rng=rng,
-    )
-    ref = render_epoch(tel, exposures=2, rng=rng)
-    ep = render_epoch(
-        tel,
-        displacement_m=field.displacement(tel.target_table.xyz_m),
-        plan=ref.plan,
-        exposures=2,
-        rng=rng,
-    )
-    meta = {"elevation_deg": 50.0}
-    return (
-        tel,
-        epoch_in_memory(tel.name, ref.frames, meta=meta),
-        epoch_in_memory(tel.name, ep.frames, meta=meta),
-    )
+    return tel, read_epoch(epochs / "ref", telescope=tel), read_epoch(epochs / "e2", telescope=tel)
 
 
 def _same(a, b, path="result"):

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import warnings
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -48,6 +47,7 @@ import numpy as np
 
 from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.io.atomic import FolderWriter, recover, require_complete
+from dishsurf.io.strict_json import finite_or_none, json_text
 from dishsurf.photogrammetry.frames import RoiFrames, TiffFrames
 
 __all__ = [
@@ -76,24 +76,6 @@ _OWN_KEYS = ("format", "telescope", "cameras", "files", "content_id", "geometry_
 _DECIMALS = 6
 
 
-def _plain(value):
-    """numpy values to JSON-ready Python values; non-finite floats become None."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, np.bool_ | bool):
-        return bool(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.floating | float):
-        v = float(value)
-        return v if math.isfinite(v) else None
-    return value
-
-
 def _sha256(path):
     """SHA-256 of a file, hex, read in 1 MiB blocks."""
     h = hashlib.sha256()
@@ -105,7 +87,8 @@ def _sha256(path):
 
 def _canonical(doc):
     """``doc`` as canonical JSON bytes: sorted keys, no spaces, non-finite as null."""
-    return json.dumps(_plain(doc), sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+    plain = finite_or_none(doc)
+    return json.dumps(plain, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
 def content_id(doc):
@@ -309,7 +292,7 @@ def write_epoch(
                 record(entry["file"])
                 record(entry["origins_file"])
         if truth is not None:
-            w.write_text(TRUTH_JSON, json.dumps(_plain(truth), indent=1, allow_nan=False) + "\n")
+            w.write_text(TRUTH_JSON, json_text(truth, indent=1) + "\n")
             record(TRUTH_JSON)
         doc = {
             "format": EPOCH_FORMAT,
@@ -327,7 +310,7 @@ def write_epoch(
         doc["cameras"] = [entry for entry, _ in prepared]
         doc["files"] = files
         doc["content_id"] = content_id(doc)
-        w.write_text(EPOCH_JSON, json.dumps(_plain(doc), indent=1, allow_nan=False) + "\n")
+        w.write_text(EPOCH_JSON, json_text(doc, indent=1) + "\n")
     return out / EPOCH_JSON
 
 
