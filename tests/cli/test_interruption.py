@@ -278,7 +278,7 @@ def test_real_signals_at_random_moments(epochs, tmp_path, sig):
             time.sleep(rng.uniform(0.5, 4.0))
             proc.send_signal(sig)
             _, err = proc.communicate(timeout=120)
-            assert b"Traceback" not in err  # Ctrl-C: one line, exit 130
+            assert b"Traceback" not in err, err.decode(errors="replace")[-800:]  # one line, 130
             check()
             recover(out, marker=EPOCH_JSON, report=lambda line: None)
             recover(result, marker="summary.json", report=lambda line: None)

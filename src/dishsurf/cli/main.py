@@ -105,10 +105,17 @@ def main(argv=None):
     int
         The exit code (the table in :mod:`dishsurf.cli.errors`).
     """
-    from dishsurf.cli.errors import run_command
+    try:
+        from dishsurf.cli.errors import run_command
 
+        # Building the click command takes a moment on a busy machine: Ctrl-C there
+        # is one line too.
+        command = typer.main.get_command(app)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130  # EXIT_INTERRUPTED (its module may not be imported yet)
     args = sys.argv[1:] if argv is None else list(argv)
-    return run_command(typer.main.get_command(app), args, prog_name="dishsurf")
+    return run_command(command, args, prog_name="dishsurf")
 
 
 def run():
