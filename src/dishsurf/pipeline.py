@@ -55,6 +55,7 @@ __all__ = [
     "USABLE_FLAGS",
     "EpochMeasurement",
     "measure_epoch",
+    "measurement_basis",
     "panel_sample_points",
     "truth_after_best_fit",
 ]
@@ -156,6 +157,27 @@ def panel_sample_points(layout, *, per_side=3):
     r = p.r_inner_m[:, None] + (p.r_outer_m - p.r_inner_m)[:, None] * u.ravel()[None]
     phi = p.phi_start_rad[:, None] + (p.phi_end_rad - p.phi_start_rad)[:, None] * v.ravel()[None]
     return np.column_stack([(r * np.cos(phi)).ravel(), (r * np.sin(phi)).ravel()])
+
+
+def measurement_basis(tel, *, zernike_order=6, tangential_order=-1):
+    """The modes :func:`measure_epoch` fits for a telescope (same arguments).
+
+    Rigid motion, the focal change, the load modes, Zernike normal modes up to
+    ``zernike_order`` and in-surface modes up to ``tangential_order``: what a
+    simulated truth is projected on to say how much of it lies outside the model.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description.
+    zernike_order, tangential_order : int
+        As :func:`measure_epoch` takes them.
+
+    Returns
+    -------
+    dishsurf.surface.modes.ModalBasis
+    """
+    return _basis(tel, int(zernike_order), int(tangential_order))
 
 
 @functools.lru_cache(maxsize=8)
