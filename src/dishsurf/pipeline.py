@@ -5,9 +5,10 @@
 1. every camera's target offsets, with drift removed
    (:func:`dishsurf.photogrammetry.epoch.target_displacements`);
 2. one weighted least-squares solve in image space for the dish's rigid motion
-   relative to the hub, a focal change and surface modes (the gravity responses of
-   :mod:`dishsurf.structure.loads` and Zernike terms), from both image axes of every
-   usable reading (:mod:`dishsurf.surface.image_solve`);
+   relative to the hub, a focal change and surface modes (the load cases of the
+   telescope's structure model, :mod:`dishsurf.structure.model`, and Zernike terms),
+   with the motion beyond them as random fields (the telescope's motion prior), from
+   both image axes of every usable reading (:mod:`dishsurf.surface.image_solve`);
 3. the solved surface relative to the best-fit paraboloid of the design focal length
    (free focal length as an option), the removed rigid terms reported as a pointing
    offset and a feed correction, plus the absolute state at the reference epoch
@@ -22,7 +23,8 @@ epoch must come from elsewhere (holography, a laser scan, the last setting).
 
 from __future__ import annotations
 
-import functools
+import os
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -42,10 +44,11 @@ from dishsurf.surface.image_solve import (
     solve_image_space,
 )
 from dishsurf.surface.modes import (
+    cases_in_span,
     combine,
     focal_mode,
-    load_modes,
     rigid_modes,
+    structure_modes,
     zernike_normal_modes,
     zernike_tangential_modes,
 )
@@ -54,9 +57,11 @@ from dishsurf.surface.random_motion import MotionPrior, ReadingGains, fit_motion
 __all__ = [
     "USABLE_FLAGS",
     "EpochMeasurement",
+    "default_motion_prior",
     "measure_epoch",
     "measurement_basis",
     "panel_sample_points",
+    "resolve_structure",
     "truth_after_best_fit",
 ]
 
@@ -121,6 +126,8 @@ class EpochMeasurement:
     timings_s: dict = field(default_factory=dict)
     sample_xy_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     sample_deviation_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    structure: dict | None = None
+    notes: tuple = ()
 
     def summary(self):
         """The JSON object of ``dishsurf measure --json`` (units in the key names)."""
@@ -145,6 +152,8 @@ class EpochMeasurement:
             "motion_prior": (
                 None if self.solution.kriged is None else self.solution.kriged.prior.as_dict_mm()
             ),
+            "structure": self.structure,
+            "notes": list(self.notes),
             "timings_s": self.timings_s,
         }
 
@@ -159,17 +168,21 @@ def panel_sample_points(layout, *, per_side=3):
     return np.column_stack([(r * np.cos(phi)).ravel(), (r * np.sin(phi)).ravel()])
 
 
-def measurement_basis(tel, *, zernike_order=6, tangential_order=-1):
+def measurement_basis(tel, *, structure=None, zernike_order=6, tangential_order=-1):
     """The modes :func:`measure_epoch` fits for a telescope (same arguments).
 
-    Rigid motion, the focal change, the load modes, Zernike normal modes up to
-    ``zernike_order`` and in-surface modes up to ``tangential_order``: what a
-    simulated truth is projected on to say how much of it lies outside the model.
+    Rigid motion, the focal change, the structure model's load cases (those the other
+    modes do not already hold, :func:`~dishsurf.surface.modes.cases_in_span`),
+    Zernike normal modes up to ``zernike_order`` and in-surface modes up to
+    ``tangential_order``: what a simulated truth is projected on to say how much of
+    it lies outside the model.
 
     Parameters
     ----------
     tel : dishsurf.telescope.Telescope
         The description.
+    structure : StructureModel, path or "none", optional
+        As :func:`measure_epoch` takes it (default: the telescope's).
     zernike_order, tangential_order : int
         As :func:`measure_epoch` takes them.
 
@@ -177,40 +190,153 @@ def measurement_basis(tel, *, zernike_order=6, tangential_order=-1):
     -------
     dishsurf.surface.modes.ModalBasis
     """
-    return _basis(tel, int(zernike_order), int(tangential_order))
+    model = resolve_structure(tel, structure)
+    return _basis(tel, int(zernike_order), int(tangential_order), model).basis
 
 
-@functools.lru_cache(maxsize=8)
-def _basis(tel, zernike_order, tangential_order):
-    # Cached: the load modes of a telescope take ~1 s to build and never change.
+def resolve_structure(tel, structure=None):
+    """The structure model a measurement uses, or None for none.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description (its ``[structure] file`` is the default).
+    structure : StructureModel, str, os.PathLike or None
+        None: the telescope's; ``"none"``: no model (rigid, focal and Zernike modes
+        and the motion prior only); a path: a ``dishsurf-structure/1`` folder or
+        manifest; or a model already read.
+
+    Returns
+    -------
+    dishsurf.structure.model.StructureModel or None
+    """
+    from dishsurf.structure.model import StructureModel, read_structure
+
+    if structure is None:
+        return tel.structure_model
+    if isinstance(structure, StructureModel):
+        return structure
+    if isinstance(structure, str) and structure.strip().lower() == "none":
+        return None
+    if isinstance(structure, str | os.PathLike):
+        return read_structure(structure)
+    raise InputError(
+        f"structure must be a StructureModel, a path or 'none', got {type(structure).__name__}"
+    )
+
+
+def _structure_key(structure):
+    # A model read from files is known by its content; one built in memory by itself
+    # (the cached _Built holds it, so its id is not reused while cached).
+    if structure is None:
+        return None
+    return structure.sha256 or ("memory", id(structure))
+
+
+# Bases built per (telescope, orders, structure): the interpolated load cases and the
+# span check cost a fraction of a second and never change within a process.
+_BASES = {}
+_BASES_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class _Built:
+    """A measurement basis and which of its modes are which."""
+
+    basis: object
+    zernike: tuple
+    tangential: tuple
+    loads: tuple
+    held: dict
+    structure: object
+
+
+def _basis(tel, zernike_order, tangential_order, structure):
+    """The :class:`_Built` basis for these orders and this structure model (or None)."""
+    key = (tel, zernike_order, tangential_order, _structure_key(structure))
+    with _BASES_LOCK:
+        if key in _BASES:
+            return _BASES[key]
     f = tel.focal_length_m
     radius = tel.optics.diameter_m / 2
-    parts = [rigid_modes(focal_length_m=f), focal_mode(f), load_modes(tel)]
+    parts = [rigid_modes(focal_length_m=f), focal_mode(f)]
+    zern = tang = ()
     if zernike_order >= 2:
-        parts.append(zernike_normal_modes(radius, zernike_order, focal_length_m=f))
+        z = zernike_normal_modes(radius, zernike_order, focal_length_m=f)
+        parts.append(z)
+        zern = z.names
     if tangential_order >= 0:
         # In-surface motion the basis lacks would be read as normal motion.
-        parts.append(zernike_tangential_modes(radius, tangential_order, focal_length_m=f))
-    return combine(*parts)
+        t = zernike_tangential_modes(radius, tangential_order, focal_length_m=f)
+        parts.append(t)
+        tang = t.names
+    held, loads = {}, ()
+    if structure is not None:
+        others = combine(*parts)
+        clash = set(structure.names) & set(others.names)
+        if clash:
+            raise InputError(
+                f"structure case {sorted(clash)[0]!r} has the name of a mode of the solve, "
+                f"expected another name (taken: {', '.join(others.names[:7])}, Z..., T...)"
+            )
+        held = cases_in_span(structure, others)
+        load_basis = structure_modes(
+            structure, f, names=[n for n in structure.names if n not in held]
+        )
+        parts.insert(2, load_basis)
+        loads = load_basis.names
+    out = _Built(combine(*parts), zern, tang, loads, held, structure)
+    with _BASES_LOCK:
+        if len(_BASES) >= 16:
+            _BASES.pop(next(iter(_BASES)))
+        _BASES[key] = out
+    return out
 
 
-def _priors(basis, prior_mm):
+def _priors(built, prior_mm):
     """Zero-mean priors on the Zernike and in-surface modes (rigid, focal, loads free)."""
     normal_mm, tangential_mm = prior_mm
-    out = {}
-    for name in basis.names:
-        if name.startswith("Z"):
-            out[name] = normal_mm * 1e-3
-        elif name.startswith("T"):
-            out[name] = tangential_mm * 1e-3
-    return out
+    return {
+        **{name: normal_mm * 1e-3 for name in built.zernike},
+        **{name: tangential_mm * 1e-3 for name in built.tangential},
+    }
+
+
+def default_motion_prior(tel):
+    """The telescope's ``[motion_prior]``, or QTT's scaled by the radius when it has none.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description.
+
+    Returns
+    -------
+    tuple
+        ``(MotionPrior, note)``; the note says where the prior came from when the
+        telescope states none, else it is None.
+    """
+    data = tel.motion_prior
+    if data is None:
+        radius = tel.optics.diameter_m / 2
+        return MotionPrior.for_aperture(radius), (
+            "the telescope states no [motion_prior]: QTT's, scaled by the radius "
+            f"({radius:g} m / 55 m), is used"
+        )
+    return MotionPrior(
+        data.normal_rms_mm * 1e-3,
+        data.normal_length_m,
+        data.inplane_rms_mm * 1e-3,
+        data.inplane_length_m,
+        data.setting_rms_mm * 1e-3,
+    ), None
 
 
 def _motion_prior(tel, choice, readings, basis, priors):
     """The MotionPrior the solve uses (see :func:`measure_epoch`)."""
     if choice is None or isinstance(choice, MotionPrior):
         return choice
-    default = MotionPrior.for_aperture(tel.optics.diameter_m / 2)
+    default, _ = default_motion_prior(tel)
     if choice == "default":
         return default
     if choice == "fit":
@@ -233,17 +359,25 @@ def _motion_prior(tel, choice, readings, basis, priors):
     )
 
 
-def _order_by_cross_validation(tel, readings, choice, tangential_order, prior_mm, motion_prior):
+def _order_by_cross_validation(
+    tel, readings, choice, tangential_order, prior_mm, motion_prior, structure
+):
     """The Zernike order "cv" asks for (see :func:`measure_epoch`)."""
     if choice != "cv":
         raise InputError(f"zernike_order must be an integer >= 0 or 'cv', got {choice!r}")
     if tangential_order >= 0:
         raise InputError("zernike_order='cv' does not cross-validate in-surface modes")
-    largest = _basis(tel, 10, -1)
+    largest = _basis(tel, 10, -1, structure)
     priors = _priors(largest, prior_mm)
-    motion = _motion_prior(tel, motion_prior, readings, largest, priors)
+    motion = _motion_prior(tel, motion_prior, readings, largest.basis, priors)
     choice = choose_zernike_order(
-        readings, tel, orders=range(3, 11), rng=0, motion_prior=motion, prior_sigma=priors
+        readings,
+        tel,
+        orders=range(3, 11),
+        rng=0,
+        motion_prior=motion,
+        prior_sigma=priors,
+        loads=largest.basis.subset(largest.loads),
     )
     # The prior the orders were compared under is the one the solve then uses (a
     # fitted prior is fitted once).
@@ -318,6 +452,7 @@ def measure_epoch(
     drift=True,
     use_targets=None,
     targets=None,
+    structure=None,
     progress=None,
 ):
     """Measure an epoch against its reference and compute the correcting strokes.
@@ -376,6 +511,12 @@ def measure_epoch(
         The readings of this epoch already taken by
         :func:`dishsurf.photogrammetry.epoch.target_displacements` (``reference`` and
         ``epoch`` are then not read again).
+    structure : StructureModel, path or "none", optional
+        The structure model whose load cases are modes of the solve (default: the
+        telescope's ``[structure] file``; "none": rigid, focal and Zernike modes and
+        the motion prior only). Cases the other modes already hold are left out
+        (:func:`~dishsurf.surface.modes.cases_in_span`); the measurement records
+        which were used and the model's SHA-256.
     progress : callable, optional
         Called with (stage name, fraction done).
 
@@ -407,12 +548,14 @@ def measure_epoch(
     # along the actuator axes only, which no structural mode describes: subtract its
     # image motion, solve the structure, then add it back on the surface.
     readings = _without_actuator_motion(tel, readings, now, axes)
+    model = resolve_structure(tel, structure)
     if isinstance(zernike_order, str):
         zernike_order, motion_prior = _order_by_cross_validation(
-            tel, readings, zernike_order, tangential_order, prior_mm, motion_prior
+            tel, readings, zernike_order, tangential_order, prior_mm, motion_prior, model
         )
-    basis = _basis(tel, zernike_order, tangential_order)
-    priors = _priors(basis, prior_mm)
+    built = _basis(tel, zernike_order, tangential_order, model)
+    basis = built.basis
+    priors = _priors(built, prior_mm)
     motion = _motion_prior(tel, motion_prior, readings, basis, priors)
     sol = solve_image_space(readings, basis, prior_sigma=priors, motion_prior=motion)
     if sol.degenerate:
@@ -486,7 +629,43 @@ def measure_epoch(
         },
         sample_xy_m=samples,
         sample_deviation_m=corr.deviation_m,
+        structure=_structure_record(built),
+        notes=_notes(tel, built, motion_prior),
     )
+
+
+def _structure_record(built):
+    """What a measurement records of the structure model it used (None: none)."""
+    model = built.structure
+    if model is None:
+        return None
+    return {
+        "path": None if model.path is None else str(model.path),
+        "sha256": model.sha256,
+        "description": model.description,
+        "cases_used": list(built.loads),
+        "cases_held_by_other_modes": sorted(built.held),
+    }
+
+
+def _notes(tel, built, motion_prior):
+    """One-line notes a user should read beside the figures."""
+    out = []
+    if built.structure is None:
+        out.append(
+            "no structure model: the surface is measured with rigid, focal and Zernike "
+            "modes and the motion prior only"
+        )
+    elif built.held:
+        out.append(
+            "structure cases held by the other modes, left out of the solve: "
+            + ", ".join(sorted(built.held))
+        )
+    if motion_prior == "default" or (motion_prior == "fit"):
+        note = default_motion_prior(tel)[1]
+        if note:
+            out.append(note)
+    return tuple(out)
 
 
 def _uncovered(tel, act_xyz, readings):

@@ -52,8 +52,10 @@ from dishsurf.geometry.paraboloid import normals, sag
 __all__ = [
     "PRESETS",
     "CameraSpec",
+    "MotionPriorData",
     "MountedCamera",
     "ReferenceTable",
+    "Structure",
     "TargetTable",
     "Telescope",
     "TelescopeSource",
@@ -279,6 +281,35 @@ class CameraSpec:
 
 
 @dataclass(frozen=True, config=_CONFIG)
+class Structure:
+    """The telescope's structural response: a ``dishsurf-structure/1`` folder.
+
+    ``file`` is relative to the description's folder, or ``dishsurf:PATH`` for a model
+    shipped in the package's data folder (the presets'); it is absolute once loaded. None
+    means the dish is measured with rigid, focal and Zernike modes and the motion
+    prior only. See docs/structure.md.
+    """
+
+    file: str | None = None
+
+
+@dataclass(frozen=True, config=_CONFIG)
+class MotionPriorData:
+    """Motion beyond the modes the solve expects, as random fields (1 sigma).
+
+    What :class:`dishsurf.surface.random_motion.MotionPrior` takes, with units in the
+    names: normal motion beyond the modes and its correlation length, in-surface
+    motion and its length, and independent per-point normal motion (panel setting).
+    """
+
+    normal_rms_mm: NonNegative
+    normal_length_m: Positive
+    inplane_rms_mm: NonNegative
+    inplane_length_m: Positive
+    setting_rms_mm: NonNegative = 0.0
+
+
+@dataclass(frozen=True, config=_CONFIG)
 class Measurement:
     """Centroiding, target visibility and the accuracy budget."""
 
@@ -404,6 +435,8 @@ class Telescope:
     actuators: Actuators = Actuators()
     reference_targets: tuple[ReferenceTarget, ...] = ()
     measurement: Measurement = Measurement()
+    structure: Structure = Structure()
+    motion_prior: MotionPriorData | None = None
     notes: str = ""
 
     @model_validator(mode="after")
@@ -427,6 +460,20 @@ class Telescope:
         return self
 
     # ---- geometry -------------------------------------------------------------------
+
+    @cached_property
+    def structure_model(self):
+        """The structure model named by ``[structure] file``, read once, or None.
+
+        Returns
+        -------
+        dishsurf.structure.model.StructureModel or None
+        """
+        if self.structure.file is None:
+            return None
+        from dishsurf.structure.model import read_structure
+
+        return read_structure(self.structure.file)
 
     @property
     def focal_length_m(self):
@@ -731,7 +778,7 @@ def load_telescope(name_or_path):
                 f"name, and a command that finds the telescope from an epoch would load the "
                 f"preset)"
             )
-    return telescope_from_dict(data, source=where.path.name)
+    return telescope_from_dict(data, source=where.path.name, base_dir=where.path.parent)
 
 
 def _read_toml(path):
@@ -754,19 +801,48 @@ def _read_toml(path):
         raise InputError(f"{path.name}: not valid TOML: {_one_line(exc)}") from None
 
 
+_PACKAGE_PREFIX = "dishsurf:"
+
+
+def _structure_resolved(data, source, base_dir):
+    """``data`` with ``[structure] file`` made absolute, refused when it is missing."""
+    section = data.get("structure")
+    if not isinstance(section, dict) or not isinstance(section.get("file"), str):
+        return data  # absent, or a type error the validation names
+    text = section["file"]
+    if text.startswith(_PACKAGE_PREFIX):
+        # Shipped with the package (the presets' models): found wherever the
+        # description, or a copy of it, lives.
+        path = Path(str(resources.files("dishsurf") / "data")) / text[len(_PACKAGE_PREFIX) :]
+    else:
+        path = Path(text).expanduser()
+    if not path.is_absolute():
+        path = (Path.cwd() if base_dir is None else Path(base_dir)) / path
+    if not path.exists():
+        raise InputError(
+            f"{source}: structure.file = {section['file']!r}: no such file or folder "
+            f"({path}), expected a dishsurf-structure/1 folder (dishsurf structure "
+            f"generate writes one)"
+        )
+    return {**data, "structure": {**section, "file": str(path.resolve())}}
+
+
 def _one_line(exc):
     return " ".join(str(exc).split())
 
 
-def telescope_from_dict(data, *, source="<dict>"):
+def telescope_from_dict(data, *, source="<dict>", base_dir=None):
     """Validate a parsed description (a dict as from TOML) into a :class:`Telescope`.
 
     ``camera_defaults``, if present, fills fields missing from each ``cameras`` entry.
-    The description is then checked physically (:func:`check_physics`).
+    A relative ``[structure] file`` is taken relative to ``base_dir`` (the
+    description's folder; the working directory when None) and must exist. The
+    description is then checked physically (:func:`check_physics`).
     """
     if not isinstance(data, dict):
         raise InputError(f"{source}: expected a table of sections, got {type(data).__name__}")
     data = dict(data)
+    data = _structure_resolved(data, source, base_dir)
     defaults = data.pop("camera_defaults", {})
     if not isinstance(defaults, dict):
         raise InputError(f"{source}: camera_defaults must be a table")

@@ -151,6 +151,21 @@ def _zernike_order(text):
     return order
 
 
+def _structure_option(text):
+    """``--structure``: None (the telescope's), "none", or an existing path."""
+    from dishsurf.errors import InputError
+
+    if text is None or text.strip().lower() == "none":
+        return None
+    path = Path(text)
+    if not path.exists():
+        raise InputError(
+            f"--structure {text}: no such file or folder, expected a dishsurf-structure/1 "
+            "folder (dishsurf structure generate writes one) or 'none'"
+        )
+    return path
+
+
 def _motion_prior(text):
     """``--motion-prior``: "default", "fit", "none" or the numbers of a MotionPrior."""
     from dishsurf.errors import InputError
@@ -207,6 +222,13 @@ def measure_command(
     free_focal: Annotated[
         bool, typer.Option("--free-focal", help="Remove the best-fit focal change too.")
     ] = False,
+    structure: Annotated[
+        str | None,
+        typer.Option(
+            help="Structure model (a dishsurf-structure/1 folder) whose load cases the solve "
+            "fits, or 'none' (default: the telescope's [structure] file)."
+        ),
+    ] = None,
     reference_map: Annotated[
         Path | None,
         typer.Option(
@@ -247,13 +269,17 @@ def measure_command(
     from dishsurf.io.atomic import check_output_folder
     from dishsurf.plot.background import FigureProcess
 
-    inputs = [p for p in (reference_dir, epoch_dir, reference_map, actuators_now) if p]
+    structure_path = _structure_option(structure)
+    inputs = [
+        p for p in (reference_dir, epoch_dir, reference_map, actuators_now, structure_path) if p
+    ]
     check_output_folder(out, inputs=inputs, force=force, option="--out")
     options = {
         "telescope": telescope,
         "zernike_order": _zernike_order(zernike_order),
         "motion_prior": _motion_prior(motion_prior),
         "free_focal": free_focal,
+        "structure": structure if structure_path is None else structure_path,
         "reference_map": reference_map,
         "actuators_now": actuators_now,
         "as_json": as_json,
@@ -278,6 +304,7 @@ def _measure(
     zernike_order,
     motion_prior,
     free_focal,
+    structure,
     reference_map,
     actuators_now,
     figure,
@@ -323,6 +350,7 @@ def _measure(
                 zernike_order=zernike_order,
                 motion_prior=motion_prior,
                 free_focal=free_focal,
+                structure=structure,
                 reference_map=given.reference_map_m,
                 actuators_now_m=given.actuators_now_m,
             )
@@ -346,6 +374,8 @@ def _measure(
         )
     for w in caught:
         console.print(f"warning: {w.message}")
+    for note in m.notes:
+        console.print(f"note: {note}")
     summary = m.summary()
     summary["timings_s"] = {**summary["timings_s"], "whole_s": time.perf_counter() - t0}
     if as_json:
@@ -367,8 +397,17 @@ def _print_summary(c, summary, m, out, plotted):
         f"targets, {summary['rms_normal_actuators_mm']:.4f} mm at actuators"
     )
     mp = summary["motion_prior"]
+    st = summary["structure"]
+    loads = (
+        "no structure model"
+        if st is None
+        else (
+            f"structure {Path(st['path']).name if st['path'] else 'in memory'} "
+            f"({', '.join(st['cases_used']) or 'no cases'})"
+        )
+    )
     c.print(
-        f"model: load modes, Zernike to order {summary['zernike_order']}; "
+        f"model: {loads}, Zernike to order {summary['zernike_order']}; "
         + (
             "no motion prior"
             if mp is None

@@ -292,9 +292,9 @@ def measurement_provenance(
         "epoch": _epoch_record(epoch),
         "elevation_deg": epoch.meta.get("elevation_deg"),
         "temperature_c": epoch.meta.get("temperature_c"),
-        # The structure model behind the load modes: the built-in synthetic one until
-        # telescopes carry their own.
-        "structure_model": {"kind": "built-in synthetic gravity modes", "sha256": None},
+        # The structure model behind the load modes (path, SHA-256, the cases used),
+        # or None when the solve had none.
+        "structure_model": m.structure,
         "reference_map": file_record(reference_map),
         "actuators_now": file_record(actuators_now),
         "options": resolved,
@@ -438,6 +438,28 @@ def _input_again(record, what):
     return path
 
 
+def _structure_again(record):
+    """The structure model named in the provenance, refusing one that changed."""
+    from dishsurf.structure.model import read_structure
+
+    if record is None:
+        return "none"
+    if record.get("path") is None:
+        raise InputError(
+            "the measurement's structure model was built in memory, not read from a file: "
+            "it cannot be solved again"
+        )
+    path = Path(record["path"])
+    if not path.exists():
+        raise InputError(f"the structure model {path} named in the provenance is gone")
+    model = read_structure(path)
+    if model.sha256 != record["sha256"]:
+        raise InputError(
+            f"the structure model {path} changed since the measurement (SHA-256 differs)"
+        )
+    return model
+
+
 def solve_again(products, tel):
     """Solve a measurement again from its products, without the frames.
 
@@ -479,6 +501,7 @@ def solve_again(products, tel):
         None,
         None,
         targets=products.targets,
+        structure=_structure_again(prov.get("structure_model")),
         motion_prior=None if prior is None else MotionPrior(**prior),
         reference_map=ref_map,
         actuators_now_m=now,

@@ -582,6 +582,7 @@ def choose_zernike_order(
     rng,
     sigma_px=None,
     include_loads=True,
+    loads=None,
     rcond=_DEFAULT_RCOND,
     motion_prior=None,
     prior_sigma=None,
@@ -608,7 +609,11 @@ def choose_zernike_order(
     sigma_px : float or (K, 2) array_like, px, optional
         Offset sigmas, as for :func:`solve_image_space`.
     include_loads : bool
-        Whether the gravity load modes are in every basis.
+        Whether load modes are in every basis.
+    loads : ModalBasis, optional
+        The load modes (e.g. a structure model's,
+        :func:`~dishsurf.surface.modes.structure_modes`); default: the built-in
+        synthetic gravity modes (:func:`~dishsurf.surface.modes.load_modes`).
     rcond : float
         Rank cut, as for :func:`solve_image_space` (plain fit only).
     motion_prior : MotionPrior, optional
@@ -634,7 +639,7 @@ def choose_zernike_order(
     f = tel.focal_length_m
     parts = [rigid_modes(focal_length_m=f), focal_mode(f)]
     if include_loads:
-        parts.append(load_modes(tel))
+        parts.append(load_modes(tel) if loads is None else loads)
     fixed = combine(*parts)
     zern = zernike_normal_modes(tel.optics.diameter_m / 2.0, max(orders), focal_length_m=f)
     full = combine(fixed, zern)

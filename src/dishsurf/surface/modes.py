@@ -14,8 +14,12 @@ Builders:
 * :func:`focal_mode`: a focal-length change ``dF`` (coefficient in m), to first order;
 * :func:`zernike_normal_modes`: normal fields of unit-RMS Zernike polynomials
   (coefficient = normal RMS on the disc, m);
-* :func:`load_modes`: the telescope's gravity responses ``A`` and ``B``, each scaled to
-  unit normal RMS over the surface (coefficient = that RMS, m);
+* :func:`load_modes`: the built-in synthetic gravity responses ``A`` and ``B``, each
+  scaled to unit normal RMS over the surface (coefficient = that RMS, m);
+* :func:`structure_modes`: the load cases of a structure model read from its file
+  (:mod:`dishsurf.structure.model`), interpolated over the surface, each scaled to
+  unit normal RMS at its nodes; :func:`cases_in_span` says which of them other modes
+  already hold;
 * :func:`combine`: the concatenation of bases.
 
 :func:`remove_modes` takes a least-squares fit of some modes' normal components out
@@ -29,9 +33,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from dishsurf.errors import InputError
+from dishsurf.geometry.paraboloid import normals
 from dishsurf.structure.fields import (
     DeformationField,
     NormalField,
+    ScaledField,
     TangentialField,
     normal_component,
 )
@@ -45,11 +51,13 @@ __all__ = [
     "FocalPattern",
     "LinearRigidMode",
     "ModalBasis",
+    "cases_in_span",
     "combine",
     "focal_mode",
     "load_modes",
     "remove_modes",
     "rigid_modes",
+    "structure_modes",
     "zernike_normal_modes",
     "zernike_tangential_modes",
 ]
@@ -453,6 +461,91 @@ def load_modes(tel, *, seed=0):
     )
     fields = unit_gravity_modes(gravity, n_points=_LOAD_SAMPLE)
     return ModalBasis(("gravity_A", "gravity_B"), fields, ("m", "m"), f)
+
+
+def _case_normal_rms(structure, case, focal_length_m):
+    """RMS of a case's normal component at the model's own nodes, m."""
+    pts = structure.nodes_m
+    n = normals(pts[:, 0], pts[:, 1], focal_length_m)
+    dn = np.einsum("ij,ij->i", np.asarray(case.displacement_m, dtype=float), n)
+    return float(np.sqrt(np.mean(dn**2)))
+
+
+def structure_modes(structure, focal_length_m, *, names=None):
+    """The load cases of a structure model as modes, one per case.
+
+    Each mode is the case's 3-D displacement interpolated over the surface
+    (:meth:`~dishsurf.structure.model.StructureModel.field`), divided by the RMS of
+    its normal component at the model's nodes, so that its coefficient is that RMS
+    (m). The whole 3-D response is kept: in-surface parts are what the cameras see
+    of a load as much as its normal part.
+
+    Parameters
+    ----------
+    structure : dishsurf.structure.model.StructureModel
+        The model.
+    focal_length_m : float, m
+        Design focal length (the normals).
+    names : sequence of str, optional
+        The cases to take, in this order (default: all of them).
+
+    Returns
+    -------
+    ModalBasis
+        Modes named after the cases; coefficient = normal RMS at the nodes, m.
+    """
+    f = _positive("focal_length_m", focal_length_m)
+    names = tuple(structure.names if names is None else names)
+    fields = []
+    for name in names:
+        rms = _case_normal_rms(structure, structure.case(name), f)
+        if not rms > 0:
+            raise InputError(
+                f"structure case {name!r} has no normal displacement at its nodes, "
+                "expected a load response that moves the surface"
+            )
+        fields.append(ScaledField(structure.field(name), 1.0 / rms))
+    return ModalBasis(names, tuple(fields), ("m",) * len(names), f)
+
+
+def cases_in_span(structure, basis, *, tolerance=0.01):
+    """The cases of a structure model that other modes already hold.
+
+    A case is held when the least-squares residual of its 3-D displacement at the
+    model's nodes against the 3-D displacements of ``basis`` is below ``tolerance``
+    times its RMS (a uniform temperature change against a focal mode; a wind or
+    thermal-gradient shape of low-order Zernike terms against the Zernike modes). Such
+    a case added as a free mode would only take those modes' priors away.
+
+    Parameters
+    ----------
+    structure : dishsurf.structure.model.StructureModel
+        The model.
+    basis : ModalBasis
+        The other modes (rigid, focal, Zernike, ...).
+    tolerance : float
+        Relative residual below which a case counts as held.
+
+    Returns
+    -------
+    dict
+        Case name -> relative residual, for the held cases only.
+    """
+    pts = structure.nodes_m
+    a = basis.displacements(pts).reshape(len(basis), -1).T
+    a = a / np.maximum(np.linalg.norm(a, axis=0), 1e-300)
+    held = {}
+    for case in structure.cases:
+        d = np.asarray(case.displacement_m, dtype=float).reshape(-1)
+        size = np.linalg.norm(d)
+        if size == 0:
+            held[case.name] = 0.0
+            continue
+        coef, *_ = np.linalg.lstsq(a, d, rcond=None)
+        rel = float(np.linalg.norm(d - a @ coef) / size)
+        if rel < tolerance:
+            held[case.name] = rel
+    return held
 
 
 def combine(*bases):
