@@ -1,0 +1,85 @@
+"""Study: the error at the actuators against truths the model does not know.
+
+Two studies (dishsurf.design.accuracy), one JSON object on stdout:
+
+* ``scenarios``: the four numbered scenarios of docs/accuracy.md, each with a true
+  structure apart from the model (other shape tables and seed, p = 30 % shape error),
+  unknown in-surface motion, camera drift and a rigid shift; per scenario the error
+  at the actuators, the part of the truth outside the basis, RMS(error / sigma);
+* ``wrong_model``: the truth is the model's own structure wrong by p = 10, 30 and
+  100 %, solved with the default model, without its Zernike modes and without its
+  motion prior, so that what each of them takes is seen.
+
+Usage (from the repository root; about 15 s per draw on the two-core machine)::
+
+    .venv/bin/python scripts/study_accuracy.py --draws 10 > accuracy.json
+    .venv/bin/python scripts/study_accuracy.py --study wrong_model --draws 5
+"""
+
+import argparse
+import json
+import sys
+import time
+
+from dishsurf.design.accuracy import SCENARIOS, run_scenario, summarise
+from dishsurf.telescope import load_telescope
+
+WRONG_MODEL_SOLVES = {
+    "default": {},
+    "no_zernike": {"zernike_order": 0},
+    "no_motion_prior": {"motion_prior": None},
+}
+
+
+def _progress(label):
+    t0 = time.perf_counter()
+
+    def report(i, n):
+        print(f"{label}: draw {i}/{n}, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+
+    return report
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--study", choices=("scenarios", "wrong_model", "both"), default="both")
+    parser.add_argument("--draws", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--exposures", type=int, default=4)
+    parser.add_argument("--telescope", default="qtt")
+    parser.add_argument("--scenarios", default="1,2,3,4", help="Comma-separated numbers.")
+    args = parser.parse_args()
+    tel = load_telescope(args.telescope)
+    out = {"telescope": tel.name, "draws": args.draws, "exposures": args.exposures}
+    if args.study in ("scenarios", "both"):
+        out["scenarios"] = {}
+        for k in (int(s) for s in args.scenarios.split(",")):
+            res = run_scenario(
+                tel,
+                SCENARIOS[k],
+                draws=args.draws,
+                seed=args.seed,
+                exposures=args.exposures,
+                progress=_progress(f"scenario {k}"),
+            )
+            out["scenarios"][str(k)] = summarise(res)["default"]
+    if args.study in ("wrong_model", "both"):
+        out["wrong_model"] = {}
+        for p in (0.1, 0.3, 1.0):
+            res = run_scenario(
+                tel,
+                SCENARIOS[2],
+                draws=args.draws,
+                seed=args.seed,
+                exposures=args.exposures,
+                shape_error=p,
+                model_shapes=True,
+                solves=WRONG_MODEL_SOLVES,
+                progress=_progress(f"wrong by {p:.0%}"),
+            )
+            out["wrong_model"][f"{p:.0%}"] = summarise(res)
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,298 @@
+"""Accuracy of a measurement against truths the model does not know.
+
+The studies behind the accuracy figures of docs/accuracy.md. Each draw simulates a
+telescope whose structure is not the model's (:func:`dishsurf.simulate.truth.true_structure`:
+other shape tables and seed, a shape error of a stated fraction of each load case),
+renders a reference epoch and a deformed one with drifted cameras
+(:func:`dishsurf.simulate.scenarios.render_pair`), measures the pair with
+:func:`dishsurf.pipeline.measure_epoch`, and compares the deviation at every actuator
+with the truth after the same best-fit paraboloid. Beside the error it reports how much
+of the truth lay outside the basis the solve fits
+(:func:`dishsurf.simulate.truth.outside_basis`) and RMS(error / reported sigma).
+
+Scenarios (:data:`SCENARIOS`, numbered as in docs/accuracy.md):
+
+1. the demo at 20 deg: gravity against the 45 deg rigging elevation;
+2. gravity at 60 deg;
+3. gravity at 85 deg;
+4. a thermal gradient (0.03 and 0.01 K/m across x and y, 1 K front to back) with
+   8 m/s of wind from 30 deg, at the rigging elevation.
+
+Each adds unknown smooth in-surface motion, camera drift and a rigid shift of the dish
+relative to the hub.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dishsurf.errors import InputError
+
+__all__ = [
+    "SCENARIOS",
+    "DrawResult",
+    "Scenario",
+    "ScenarioSummary",
+    "draw_scenario",
+    "run_scenario",
+    "summarise",
+]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One observing condition of a study (loads since the reference epoch).
+
+    Parameters
+    ----------
+    title : str
+        What it is, for reports.
+    elevation_deg : float, deg
+        Elevation of the deformed epoch (the reference is at the rigging elevation).
+    gradient_k_per_m : (float, float), K/m
+        Temperature gradient across the aperture.
+    front_to_back_k : float, K
+        Front-to-back temperature difference.
+    wind_m_s : float, m/s
+        Wind speed.
+    wind_azimuth_deg : float, deg
+        Azimuth of the windward edge.
+    """
+
+    title: str
+    elevation_deg: float
+    gradient_k_per_m: tuple = (0.0, 0.0)
+    front_to_back_k: float = 0.0
+    wind_m_s: float = 0.0
+    wind_azimuth_deg: float = 0.0
+
+
+SCENARIOS = {
+    1: Scenario("the demo at 20 deg", 20.0),
+    2: Scenario("gravity at 60 deg", 60.0),
+    3: Scenario("gravity at 85 deg", 85.0),
+    4: Scenario(
+        "thermal gradient and wind at 45 deg",
+        45.0,
+        gradient_k_per_m=(0.03, 0.01),
+        front_to_back_k=1.0,
+        wind_m_s=8.0,
+        wind_azimuth_deg=30.0,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class DrawResult:
+    """One simulated epoch measured against its truth (SI units).
+
+    Attributes
+    ----------
+    error_rms_m : float
+        RMS over the actuators of measured minus true deviation after the best fit.
+    error_max_m : float
+        Largest absolute error at an actuator.
+    z : (A,) ndarray
+        Error over the reported 1-sigma at every actuator.
+    outside_rms_m : float
+        RMS at the actuators of the truth's normal part the basis cannot hold.
+    after_fit_rms_m : float
+        RMS at the actuators of the truth after the best-fit paraboloid.
+    reduced_chi2 : float
+        Of the image-space solve.
+    seconds : float
+        Wall time of the draw (rendering included).
+    """
+
+    error_rms_m: float
+    error_max_m: float
+    z: np.ndarray
+    outside_rms_m: float
+    after_fit_rms_m: float
+    reduced_chi2: float
+    seconds: float
+
+    @property
+    def outside_fraction(self):
+        """The part outside the basis as a fraction of the after-fit RMS."""
+        return self.outside_rms_m / self.after_fit_rms_m if self.after_fit_rms_m else 0.0
+
+
+@dataclass(frozen=True)
+class ScenarioSummary:
+    """Draws of one scenario pooled (mm in the dict of :meth:`as_dict`)."""
+
+    scenario: Scenario
+    draws: tuple = field(default_factory=tuple)
+
+    def as_dict(self):
+        """Figures of the draws: medians, worst, pooled RMS(error / sigma)."""
+        d = self.draws
+        err = np.array([r.error_rms_m for r in d])
+        out = np.array([r.outside_rms_m for r in d])
+        fit = np.array([r.after_fit_rms_m for r in d])
+        z = np.concatenate([r.z for r in d])
+        return {
+            "scenario": self.scenario.title,
+            "draws": len(d),
+            "error_rms_mm": {
+                "median": float(np.median(err)) * 1e3,
+                "max": float(err.max()) * 1e3,
+                "rms": float(np.sqrt(np.mean(err**2))) * 1e3,
+            },
+            "outside_basis_rms_mm": float(np.median(out)) * 1e3,
+            "after_fit_rms_mm": float(np.median(fit)) * 1e3,
+            "outside_fraction": float(np.median(out / fit)),
+            "rms_error_over_sigma": float(np.sqrt(np.mean(z**2))),
+            "reduced_chi2_median": float(np.median([r.reduced_chi2 for r in d])),
+            "seconds_per_draw": float(np.median([r.seconds for r in d])),
+        }
+
+
+def draw_scenario(
+    tel,
+    scenario,
+    *,
+    seed,
+    shape_error=0.3,
+    truth_seed=None,
+    model_shapes=False,
+    inplane_rms_m=0.05e-3,
+    exposures=4,
+    solves=None,
+):
+    """Simulate, render and measure one epoch of a scenario.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description (its structure model is what the solve fits).
+    scenario : Scenario
+        The loads.
+    seed : int
+        Seed of the draw (truth's random fields, drift, noise).
+    shape_error : float
+        Relative RMS of the true structure's shape error per load case.
+    truth_seed : int, optional
+        Seed of the true structure (default: ``1000 + seed``, never the model's 0).
+    model_shapes : bool
+        True: the truth is the model's own structure (its shape tables and seed 0)
+        plus the shape error, for "the model's file wrong by p".
+    inplane_rms_m : float, m
+        Unknown smooth in-surface motion beyond the loads.
+    exposures : int
+        Exposures per epoch.
+    solves : dict, optional
+        Name -> options of :func:`~dishsurf.pipeline.measure_epoch`: every solve is
+        made from the same readings (default: one, ``{"default": {}}``).
+
+    Returns
+    -------
+    dict
+        Solve name -> :class:`DrawResult`.
+    """
+    from dishsurf.io.epoch import epoch_in_memory
+    from dishsurf.photogrammetry.epoch import target_displacements
+    from dishsurf.pipeline import measure_epoch, measurement_basis, truth_after_best_fit
+    from dishsurf.simulate.scenarios import random_drift, render_pair
+    from dishsurf.simulate.truth import outside_basis, scenario_truth, true_structure
+
+    if not isinstance(scenario, Scenario):
+        raise InputError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    t0 = time.perf_counter()
+    solves = {"default": {}} if solves is None else dict(solves)
+    rng = np.random.default_rng(int(seed))
+    structure = true_structure(
+        tel,
+        seed=0 if model_shapes else (1000 + int(seed) if truth_seed is None else truth_seed),
+        shape_error=shape_error,
+        model_shapes=model_shapes,
+    )
+    truth = scenario_truth(
+        tel,
+        elevation_deg=scenario.elevation_deg,
+        rng=rng,
+        structure=structure,
+        gradient_k_per_m=scenario.gradient_k_per_m,
+        front_to_back_k=scenario.front_to_back_k,
+        wind_m_s=scenario.wind_m_s,
+        wind_azimuth_deg=scenario.wind_azimuth_deg,
+        inplane_rms_m=inplane_rms_m,
+    )
+    drift = random_drift(tel, rng)
+    ref, ep = render_pair(tel, truth, exposures=exposures, rng=rng, drift=drift)
+    reference = epoch_in_memory(
+        tel.name, ref.frames, meta={"elevation_deg": tel.frame.rigging_elevation_deg}
+    )
+    epoch = epoch_in_memory(tel.name, ep.frames, meta={"elevation_deg": scenario.elevation_deg})
+    targets = target_displacements(tel, reference, epoch)
+    f = tel.focal_length_m
+    act = tel.layout.actuators.xyz(f)
+    true_dev = truth_after_best_fit(tel, truth.displacement)
+    rendered = time.perf_counter() - t0
+    out = {}
+    for name, options in solves.items():
+        t1 = time.perf_counter()
+        m = measure_epoch(tel, None, None, targets=targets, **options)
+        basis = measurement_basis(
+            tel,
+            structure=options.get("structure"),
+            zernike_order=options.get("zernike_order", 6)
+            if not isinstance(options.get("zernike_order", 6), str)
+            else 10,
+            tangential_order=options.get("tangential_order", -1),
+        )
+        ob = outside_basis(truth, basis, act, f)
+        err = m.deviation_m - true_dev
+        out[name] = DrawResult(
+            error_rms_m=float(np.sqrt(np.mean(err**2))),
+            error_max_m=float(np.abs(err).max()),
+            z=err / m.sigma_m,
+            outside_rms_m=float(ob.outside_rms_m),
+            after_fit_rms_m=float(ob.after_fit_rms_m),
+            reduced_chi2=float(m.solution.reduced_chi2),
+            seconds=rendered + time.perf_counter() - t1,
+        )
+    return out
+
+
+def run_scenario(tel, scenario, *, draws=10, seed=0, progress=None, **options):
+    """Draws of one scenario: a :class:`ScenarioSummary` per solve.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description.
+    scenario : Scenario
+        The loads.
+    draws : int
+        Number of draws (seeds ``seed``, ``seed + 1``, ...).
+    seed : int
+        First seed.
+    progress : callable, optional
+        Called with (draw index, draws) after each draw.
+    **options
+        Passed to :func:`draw_scenario`.
+
+    Returns
+    -------
+    dict
+        Solve name -> ScenarioSummary.
+    """
+    if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+        raise InputError(f"draws must be an integer >= 1, got {draws!r}")
+    results = {}
+    for i in range(draws):
+        for name, r in draw_scenario(tel, scenario, seed=seed + i, **options).items():
+            results.setdefault(name, []).append(r)
+        if progress:
+            progress(i + 1, draws)
+    return {n: ScenarioSummary(scenario, tuple(rs)) for n, rs in results.items()}
+
+
+def summarise(summaries):
+    """The JSON-ready dict of :func:`run_scenario` results, solve by solve."""
+    return {name: s.as_dict() for name, s in summaries.items()}
