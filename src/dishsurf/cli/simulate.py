@@ -71,7 +71,15 @@ def _points_truth(xyz, disp, n):
     }
 
 
-def truth_document(tel, *, field, specs, drift, render, reference):
+def _true_gravity(tel, elevation_deg, reference_elevation_deg, seed, shape_error):
+    """The true structure's gravity change between two elevations, or None."""
+    from dishsurf.simulate.truth import true_structure
+
+    structure = true_structure(tel, seed=seed, shape_error=shape_error)
+    return structure.gravity_change(elevation_deg, reference_elevation_deg)
+
+
+def truth_document(tel, *, field, specs, drift, render, reference, gravity=None):
     """The ``truth.json`` of a simulated epoch.
 
     Parameters
@@ -88,6 +96,8 @@ def truth_document(tel, *, field, specs, drift, render, reference):
         The rendered epoch.
     reference : bool
         Whether this is a reference epoch.
+    gravity : dict, optional
+        The true structure's gravity in ``field`` (elevations, seed, shape error).
 
     Returns
     -------
@@ -119,7 +129,13 @@ def truth_document(tel, *, field, specs, drift, render, reference):
             "displacements are since the reference epoch, dish frame; normal components "
             "along the design surface normal, positive toward the focus side"
         ),
-        "deformation": {"specs": list(specs), "description": describe(field)},
+        "deformation": {
+            "specs": list(specs),
+            "gravity": gravity,
+            # The true structure's gravity is described by its seed and shape error
+            # (above); the rest of the field by its parts.
+            "description": describe(field.fields[1] if gravity else field),
+        },
         "targets": {
             "ids": list(tt.ids),
             **_points_truth(tt.xyz_m, field.displacement(tt.xyz_m), tt.normals),
@@ -167,8 +183,9 @@ def epoch(
         float,
         typer.Option(
             callback=ELEVATION_DEG,
-            help="Elevation recorded in epoch.json, deg (0-90). Recorded only: it does not "
-            "deform the dish (no gravity is simulated here); the dish moves by --deformation.",
+            help="Elevation of the epoch, deg (0-90): the dish sags by the true structure's "
+            "gravity between the reference epoch's elevation (--reference-dir's, else the "
+            "rigging elevation) and this one, plus --deformation.",
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Epoch directory to write.")],
@@ -218,6 +235,28 @@ def epoch(
             "(default: none, from the geometry)."
         ),
     ] = None,
+    gravity: Annotated[
+        bool,
+        typer.Option(
+            "--gravity/--no-gravity",
+            help="Deform by the true structure's gravity at --elevation-deg (default) or not.",
+        ),
+    ] = True,
+    truth_seed: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help="Seed of the true structure (its gravity's random parts and shape errors; "
+            "the preset models are seed 0, so the truth never is).",
+        ),
+    ] = 1,
+    shape_error: Annotated[
+        float,
+        typer.Option(
+            callback=in_range(unit="", low=0.0, high=1.0),
+            help="Shape error of the true structure per load case, fraction of its RMS.",
+        ),
+    ] = 0.3,
     temperature_c: Annotated[
         float | None,
         typer.Option(
@@ -246,7 +285,7 @@ def epoch(
     # The renderer (and scipy.stats under it) is imported by the command that needs
     # it, not by every `dishsurf` command.
     from dishsurf.simulate import frames as sim
-    from dishsurf.simulate.deformation import parse_deformation
+    from dishsurf.simulate.deformation import SumField, parse_deformation
 
     deform_ss, drift_ss, noise_ss = np.random.SeedSequence(seed).spawn(3)
     field = parse_deformation(
@@ -266,8 +305,11 @@ def epoch(
         )
 
     plan = {}
+    reference_elevation_deg = tel.frame.rigging_elevation_deg
     if reference_dir is not None:
         ref = read_epoch(reference_dir, telescope=tel)
+        if ref.meta.get("elevation_deg") is not None:
+            reference_elevation_deg = float(ref.meta["elevation_deg"])
         if not ref.reference:
             raise InputError(f"{reference_dir}: not a reference epoch (epoch.json reference false)")
         plan = sim.plan_from_epoch(ref)
@@ -281,6 +323,17 @@ def epoch(
                     f"the reference does not read camera {clash[0]} as {kind}: drop "
                     "--roi/--full-frames to follow the reference"
                 )
+    sag = None
+    if gravity and not reference:
+        sag = _true_gravity(tel, elevation_deg, reference_elevation_deg, truth_seed, shape_error)
+        if reference_dir is None:
+            print(
+                f"note: no --reference-dir: the reference epoch is taken at the rigging "
+                f"elevation, {reference_elevation_deg:g} deg",
+                file=sys.stderr,
+            )
+    if sag is not None:
+        field = SumField((sag, field))
     need = _frame_bytes(tel, {c: p.roi for c, p in plan.items()}, roi, exposures)
     if need > _MAX_FRAME_BYTES:
         raise InputError(f"full frames of this epoch would take {need / 2**30:.0f} GiB: use --roi")
@@ -305,6 +358,13 @@ def epoch(
         "seed": seed,
         "simulated": True,
         "deformation": specs,
+        "gravity": None
+        if sag is None
+        else {
+            "reference_elevation_deg": reference_elevation_deg,
+            "truth_seed": truth_seed,
+            "shape_error": shape_error,
+        },
         "drift_rot_arcsec": drift_rot_arcsec,
         "drift_scale_ppm": drift_scale_ppm,
         "reference_dir": None if reference_dir is None else str(reference_dir),
@@ -315,7 +375,13 @@ def epoch(
     if meta["exposures"] is None:
         raise InputError("cameras with different exposure counts: give --exposures")
     truth = truth_document(
-        tel, field=field, specs=specs, drift=drift, render=render, reference=reference
+        tel,
+        field=field,
+        specs=specs,
+        drift=drift,
+        render=render,
+        reference=reference,
+        gravity=meta["gravity"],
     )
     camera_meta = {
         cam: {"exposure_scale_dn_m2": p.exposure_scale_dn_m2} for cam, p in render.plan.items()
