@@ -7,7 +7,11 @@
   rigid, focal change, sums and scalings) and their normal and in-surface parts;
 * :mod:`~dishsurf.structure.description`: fields to JSON-ready dicts and back;
 * :mod:`~dishsurf.structure.loads`: the load laws (gravity against elevation,
-  temperature, wind) and the unit gravity modes a solver fits.
+  temperature, wind) and the unit gravity modes a solver fits;
+* :mod:`~dishsurf.structure.model`: the structure model as data: a telescope's own
+  (finite-element) response to unit loads at surface nodes, the ``dishsurf-structure/1``
+  files (read, checked, written), interpolated over the surface, and generated from
+  the load laws above.
 
 A measurement takes its modes from here (:mod:`dishsurf.surface.modes`); the truth it is
 tested against is drawn in :mod:`dishsurf.simulate` from other seeds and shapes.
