@@ -34,7 +34,8 @@ def generate(
     uncertainty: Annotated[
         float,
         typer.Option(
-            help="1-sigma relative shape uncertainty of every case, a fraction of its RMS.",
+            help="1-sigma relative shape uncertainty of every case as a fraction of its RMS, "
+            "dimensionless.",
         ),
     ] = 0.3,
     force: Annotated[
