@@ -800,6 +800,45 @@ def _parse_csv(path, data, coord_scale, disp_scale):
             f"{','.join(_COLUMNS)}, got {','.join(header)}"
         )
     col = [header.index(c) for c in _COLUMNS]
+    fast = _parse_plain(rows[1:], col, len(header))
+    if fast is not None:
+        ids, a = fast
+    else:
+        ids, a = _parse_checked(path, rows, header, col)
+    seen = set()
+    for k, i in enumerate(ids):
+        if i in seen:
+            raise InputError(f"{path}: line {rows[k + 1][0]}: node id {i} appears twice")
+        seen.add(i)
+    return ids, a[:, :3] * coord_scale, a[:, 3:] * disp_scale
+
+
+def _parse_plain(rows, col, width):
+    """(ids, values) of a plain, clean table at numpy speed, or None to check it cell by cell.
+
+    Plain: no quotes, one field per comma, every value a finite number. Anything else
+    goes through :func:`_parse_checked`, which names the line and the cell.
+    """
+    if not rows or any('"' in line for _, line in rows):
+        return None
+    cells = [line.split(",") for _, line in rows]
+    if any(len(c) != width for c in cells):
+        return None
+    table = np.array(cells, dtype=object)
+    ids = [str(v).strip() for v in table[:, col[0]]]
+    if not all(ids):
+        return None
+    try:
+        a = table[:, col[1:]].astype(float)
+    except ValueError:
+        return None
+    if not np.all(np.isfinite(a)):
+        return None
+    return ids, a
+
+
+def _parse_checked(path, rows, header, col):
+    """(ids, values) of a table read cell by cell, refusing the first bad one."""
     ids, values = [], []
     for (n, _line), cells in zip(rows[1:], csv.reader(r[1] for r in rows[1:]), strict=True):
         if len(cells) != len(header):
@@ -825,13 +864,7 @@ def _parse_csv(path, data, coord_scale, disp_scale):
         values.append(row)
     if not values:
         raise InputError(f"{path}: no nodes after the header")
-    a = np.array(values)
-    seen = set()
-    for k, i in enumerate(ids):
-        if i in seen:
-            raise InputError(f"{path}: line {rows[k + 1][0]}: node id {i} appears twice")
-        seen.add(i)
-    return ids, a[:, :3] * coord_scale, a[:, 3:] * disp_scale
+    return ids, np.array(values)
 
 
 def _read_bytes(manifest):

@@ -534,18 +534,15 @@ def cases_in_span(structure, basis, *, tolerance=0.01):
     pts = structure.nodes_m
     a = basis.displacements(pts).reshape(len(basis), -1).T
     a = a / np.maximum(np.linalg.norm(a, axis=0), 1e-300)
-    held = {}
-    for case in structure.cases:
-        d = np.asarray(case.displacement_m, dtype=float).reshape(-1)
-        size = np.linalg.norm(d)
-        if size == 0:
-            held[case.name] = 0.0
-            continue
-        coef, *_ = np.linalg.lstsq(a, d, rcond=None)
-        rel = float(np.linalg.norm(d - a @ coef) / size)
-        if rel < tolerance:
-            held[case.name] = rel
-    return held
+    # An orthonormal basis of the modes' span (rank-revealing: modes in m and rad,
+    # near-dependent ones dropped), every case projected on it at once.
+    u, sv, _ = np.linalg.svd(a, full_matrices=False)
+    q = u[:, sv > sv[0] * 1e-10]
+    d = np.stack([np.asarray(c.displacement_m, dtype=float).reshape(-1) for c in structure.cases])
+    size = np.linalg.norm(d, axis=1)
+    rest = np.linalg.norm(d - (d @ q) @ q.T, axis=1)
+    rel = np.divide(rest, size, out=np.zeros_like(rest), where=size > 0)
+    return {c.name: float(r) for c, r in zip(structure.cases, rel, strict=True) if r < tolerance}
 
 
 def combine(*bases):
