@@ -10,17 +10,20 @@ import numpy as np
 
 from dishsurf.camera.drift import ARCSEC, CameraDrift
 
-__all__ = ["demo_epochs", "demo_truth", "random_drift", "render_pair"]
+__all__ = ["demo_epochs", "demo_outside_basis", "demo_truth", "random_drift", "render_pair"]
 
 
-def demo_truth(tel, *, elevation_deg, rng, inplane_rms_m=0.05e-3):
-    """The demo's 3-D deformation of a telescope's dish.
+def demo_truth(tel, *, elevation_deg, rng, inplane_rms_m=0.05e-3, structure=None):
+    """The demo's 3-D deformation of a telescope's dish: a truth outside the model.
 
-    Gravity at ``elevation_deg`` against the rigging elevation
-    (:func:`dishsurf.simulate.loads.load_case`) with every coefficient perturbed by up
-    to 20 % (so it lies outside the load modes), smooth random in-surface motion
-    (correlation length 20 m) and a rigid shift of the dish relative to the hub (1 mm
-    axial, 0.3 mm lateral, 2 arcsec).
+    :func:`dishsurf.simulate.truth.scenario_truth` of the true structure
+    (:func:`dishsurf.simulate.truth.true_structure` ``(tel)``: other gravity shape
+    tables and seed than the model's, 30 % shape error) at ``elevation_deg`` against
+    the rigging elevation, smooth random in-surface motion (correlation length 20 m)
+    and a rigid shift of the dish relative to the hub (1 mm axial, 0.3 mm lateral,
+    2 arcsec). How much of it the solver's basis cannot hold is
+    :func:`dishsurf.simulate.truth.outside_basis`; until this truth, the demo drew
+    the model's own gravity modes with jittered amplitudes, fitted to 1e-9 mm.
 
     Parameters
     ----------
@@ -29,33 +32,46 @@ def demo_truth(tel, *, elevation_deg, rng, inplane_rms_m=0.05e-3):
     elevation_deg : float, deg
         Elevation of the deformed epoch.
     rng : numpy.random.Generator
-        Source of the perturbation and the random field.
+        Source of the random in-surface field.
     inplane_rms_m : float, m
         RMS of the in-surface motion (0 leaves it out).
+    structure : TrueStructure, optional
+        The true structure; :func:`~dishsurf.simulate.truth.true_structure` ``(tel)``.
 
     Returns
     -------
     SumField
     """
-    from dishsurf.simulate.deformation import RigidMotion, SumField, random_smooth_field
-    from dishsurf.simulate.loads import load_case, perturbed
+    from dishsurf.simulate.truth import scenario_truth
 
-    parts = [perturbed(load_case(tel, elevation_deg=elevation_deg), fraction=0.2, rng=rng)]
-    if inplane_rms_m > 0:
-        parts.append(
-            random_smooth_field(
-                rng,
-                rms_m=inplane_rms_m,
-                correlation_length_m=20,
-                radius_m=tel.optics.diameter_m / 2,
-                focal_length_m=tel.focal_length_m,
-                components="tangential",
-            )
-        )
-    parts.append(
-        RigidMotion(translation_m=(0.0, 0.3e-3, 1.0e-3), rotation_rad=(2 * ARCSEC, 0.0, 0.0))
+    return scenario_truth(
+        tel,
+        elevation_deg=elevation_deg,
+        rng=rng,
+        structure=structure,
+        inplane_rms_m=inplane_rms_m,
     )
-    return SumField(tuple(parts))
+
+
+def demo_outside_basis(tel, field):
+    """How much of a demo truth lies outside the solver's default basis, at the actuators.
+
+    Parameters
+    ----------
+    tel : Telescope
+        The description.
+    field : DeformationField
+        The truth (:func:`demo_truth`).
+
+    Returns
+    -------
+    dishsurf.simulate.truth.OutsideBasis
+    """
+    from dishsurf.pipeline import measurement_basis
+    from dishsurf.simulate.truth import outside_basis
+
+    f = tel.focal_length_m
+    return outside_basis(field, measurement_basis(tel), tel.layout.actuators.xyz(f), f)
 
 
 def random_drift(tel, rng, *, rotation_arcsec=1.0, scale=10e-6):

@@ -114,6 +114,7 @@ from dishsurf.validate import surface_points as _points
 __all__ = [
     "STEEL_EXPANSION_PER_K",
     "GravityLoad",
+    "GravityShapes",
     "RememberingField",
     "ThermalLoad",
     "WindLoad",
@@ -219,6 +220,126 @@ def _zernike_part(shape, amplitude_m, focal_length_m, radius_m):
     ]
 
 
+_PARABOLOID_KEYS = ("focal", "rot_x", "ty", "tz")
+
+
+def _symmetric(m):
+    """Whether Zernike ``(n, m)`` is mirror symmetric in x (even m >= 0 or odd m < 0)."""
+    return (m >= 0) == (m % 2 == 0)
+
+
+def _paraboloid_table(name, value):
+    items = value.items() if isinstance(value, dict) else value
+    try:
+        table = tuple((str(k), float(w)) for k, w in items)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"{name} must map focal, rot_x, ty, tz to weights, got {value!r}"
+        ) from None
+    if sorted(k for k, _ in table) != sorted(_PARABOLOID_KEYS):
+        raise InputError(f"{name} must give exactly {', '.join(_PARABOLOID_KEYS)}, got {value!r}")
+    if not all(math.isfinite(w) for _, w in table) or not any(w for _, w in table):
+        raise InputError(f"{name} weights must be finite and not all zero, got {value!r}")
+    return table
+
+
+def _zernike_table(name, value):
+    if isinstance(value, dict):
+        items = [(*k, w) for k, w in value.items()]
+    else:
+        items = list(value)
+    try:
+        table = tuple((int(n), int(m), float(w)) for n, m, w in items)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must map (n, m) to weights, got {value!r}") from None
+    if not table:
+        raise InputError(f"{name} must hold at least one term")
+    for n, m, w in table:
+        if n < 0 or abs(m) > n or (n - m) % 2 or not math.isfinite(w):
+            raise InputError(f"{name}: Zernike ({n}, {m}) with weight {w} is not a valid term")
+        if not _symmetric(m):
+            raise InputError(
+                f"{name}: Zernike ({n}, {m}) is not mirror symmetric about the y-z plane "
+                "(a gravity response needs even m >= 0 or odd m < 0)"
+            )
+    if len({(n, m) for n, m, _ in table}) != len(table) or not any(w for *_, w in table):
+        raise InputError(f"{name} must hold distinct terms, not all of weight 0, got {value!r}")
+    return table
+
+
+def _tangential_table(name, value):
+    try:
+        (nr, mr), (na, ma) = ((int(a), int(b)) for a, b in value)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"{name} must be ((n, m) radial, (n, m) azimuthal), got {value!r}"
+        ) from None
+    for n, m in ((nr, mr), (na, ma)):
+        if n < 0 or abs(m) > n or (n - m) % 2:
+            raise InputError(f"{name}: Zernike ({n}, {m}) is not a valid term")
+    if not _symmetric(mr) or _symmetric(ma):
+        raise InputError(
+            f"{name}: the radial pattern must be mirror symmetric (even m >= 0 or odd m < 0) "
+            f"and the azimuthal one antisymmetric, got {value!r}"
+        )
+    return ((nr, mr), (na, ma))
+
+
+@dataclass(frozen=True)
+class GravityShapes:
+    """The shape tables of the gravity responses ``A`` (side load) and ``B`` (axial).
+
+    The default tables are the measurement model's (module docstring); a simulated
+    truth passes others (:data:`dishsurf.simulate.truth.TRUE_GRAVITY_SHAPES`). Every
+    term must be mirror symmetric about the y-z plane, as the structure and the load
+    are; the tables are normalised to the parts' RMS by :class:`GravityLoad`, so only
+    the ratios of the weights count.
+
+    Parameters
+    ----------
+    a_paraboloid, b_paraboloid : dict or sequence of (str, float)
+        Weights of ``focal``, ``rot_x``, ``ty``, ``tz`` in the best-fit-paraboloid part.
+    a_zernike, b_zernike : dict or sequence of (int, int, float)
+        ``(n, m) -> weight`` of the Zernike residual (even m >= 0 or odd m < 0).
+    a_tangential, b_tangential : ((int, int), (int, int))
+        Zernike ``(n, m)`` of the radial (symmetric) and the azimuthal (antisymmetric)
+        low-order in-surface pattern.
+
+    Examples
+    --------
+    >>> GravityShapes() == GravityShapes(a_zernike={(2, 2): 0.6, (3, -1): 0.5,
+    ...     (3, -3): 0.3, (4, 2): 0.25, (5, -1): 0.2})
+    True
+    """
+
+    _: KW_ONLY
+    a_paraboloid: tuple = tuple(_A_PARABOLOID.items())
+    b_paraboloid: tuple = tuple(_B_PARABOLOID.items())
+    a_zernike: tuple = tuple((*k, w) for k, w in _A_ZERNIKE.items())
+    b_zernike: tuple = tuple((*k, w) for k, w in _B_ZERNIKE.items())
+    a_tangential: tuple = _A_TANGENTIAL
+    b_tangential: tuple = _B_TANGENTIAL
+
+    def __post_init__(self):
+        for name in ("a_paraboloid", "b_paraboloid"):
+            object.__setattr__(self, name, _paraboloid_table(name, getattr(self, name)))
+        for name in ("a_zernike", "b_zernike"):
+            object.__setattr__(self, name, _zernike_table(name, getattr(self, name)))
+        for name in ("a_tangential", "b_tangential"):
+            object.__setattr__(self, name, _tangential_table(name, getattr(self, name)))
+
+    def tables(self, which):
+        """``(paraboloid dict, Zernike dict, tangential pair)`` of ``"a"`` or ``"b"``."""
+        if which not in ("a", "b"):
+            raise InputError(f"which must be 'a' or 'b', got {which!r}")
+        parabola = dict(getattr(self, f"{which}_paraboloid"))
+        zernike = {(n, m): w for n, m, w in getattr(self, f"{which}_zernike")}
+        return parabola, zernike, getattr(self, f"{which}_tangential")
+
+
+_MODEL_SHAPES = GravityShapes()
+
+
 @dataclass(frozen=True)
 class GravityLoad:
     """Gravity deformation against elevation, zero at the rigging elevation.
@@ -250,6 +371,9 @@ class GravityLoad:
         Correlation length of the random parts; ``radius_m / 4`` by default.
     seed : int
         Seed of the random parts.
+    shapes : GravityShapes, optional
+        The shape tables; None (or tables equal to the default) for the measurement
+        model's own, :class:`GravityShapes` ``()``.
     x_axis_raises_elevation : bool
         True when a right-handed turn about +x raises the elevation (gravity along +y
         at the horizon); False mirrors the fields in y.
@@ -273,6 +397,7 @@ class GravityLoad:
     correlation_length_m: float | None = None
     seed: int = 0
     x_axis_raises_elevation: bool = True
+    shapes: GravityShapes | None = None
 
     def __post_init__(self):
         for name in ("focal_length_m", "radius_m"):
@@ -295,6 +420,13 @@ class GravityLoad:
             raise InputError(f"seed must be an integer, got {self.seed!r}")
         object.__setattr__(self, "seed", int(self.seed))
         object.__setattr__(self, "x_axis_raises_elevation", bool(self.x_axis_raises_elevation))
+        shapes = self.shapes
+        if isinstance(shapes, dict):  # from a description
+            shapes = GravityShapes(**shapes)
+        if shapes is not None and not isinstance(shapes, GravityShapes):
+            raise InputError(f"shapes must be GravityShapes or None, got {type(shapes).__name__}")
+        # The model's own tables are stored as None: one load, one description.
+        object.__setattr__(self, "shapes", None if shapes == _MODEL_SHAPES else shapes)
 
     def factors(self, elevation_deg):
         """The weights ``(cos el - cos el0, sin el - sin el0)`` of ``A`` and ``B``.
@@ -321,10 +453,14 @@ class GravityLoad:
         """
         rng = np.random.default_rng(self.seed)
         pts = _aperture_points(self.focal_length_m, self.radius_m, self.hub_radius_m)
-        fields = (
-            self._response(rng, pts, _A_PARABOLOID, _A_ZERNIKE, _A_TANGENTIAL),
-            self._response(rng, pts, _B_PARABOLOID, _B_ZERNIKE, _B_TANGENTIAL),
-        )
+        if self.shapes is None:  # the module's tables themselves: bit for bit as before
+            tables = (
+                (_A_PARABOLOID, _A_ZERNIKE, _A_TANGENTIAL),
+                (_B_PARABOLOID, _B_ZERNIKE, _B_TANGENTIAL),
+            )
+        else:
+            tables = (self.shapes.tables("a"), self.shapes.tables("b"))
+        fields = tuple(self._response(rng, pts, *t) for t in tables)
         if not self.x_axis_raises_elevation:
             fields = tuple(_flip_y(f) for f in fields)
         return fields
