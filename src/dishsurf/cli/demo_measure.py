@@ -1,10 +1,12 @@
 """``dishsurf demo``: the main job end to end on a simulated QTT epoch.
 
-A reference epoch and a deformed one are rendered for the ``qtt`` preset (gravity at
-a low elevation against the 45 deg rigging, perturbed by up to 20 % so that it lies
-outside the model's load modes, in-surface motion, a rigid shift of the dish relative
-to the hub, centroid noise and camera drift), measured, and the measurement is
-compared with the truth after the same best-fit paraboloid.
+A reference epoch and a deformed one are rendered for the ``qtt`` preset (the gravity
+of the simulated true structure, :mod:`dishsurf.simulate.truth`: other shape tables,
+seed and a shape error than the model's, at a low elevation against the 45 deg
+rigging; in-surface motion, a rigid shift of the dish relative to the hub, centroid
+noise and camera drift), measured, and the measurement is compared with the truth
+after the same best-fit paraboloid, beside how much of the truth lies outside the
+solver's basis.
 """
 
 from __future__ import annotations
@@ -94,6 +96,14 @@ def demo_measure(
         f"{rms(err_a[~inside]):.4f}",
     )
     console.print(t)
+    from dishsurf.simulate.scenarios import demo_outside_basis
+
+    ob = demo_outside_basis(tel, field)
+    console.print(
+        f"truth outside the model: {ob.outside_rms_m * 1e3:.4f} mm RMS at the actuators "
+        f"({100 * ob.fraction:.1f} % of {ob.after_fit_rms_m * 1e3:.3f} mm after the best fit); "
+        f"error {rms(err_a):.4f} mm"
+    )
     console.print(
         "Per-target normal readings carry the bias of in-surface and rigid motion; "
         "the image-space solve models them."

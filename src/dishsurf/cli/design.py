@@ -669,6 +669,16 @@ def _print_pipeline_count(studies, design):
         + f" mm RMS at the actuators; per-reading normal sigma {s.reading_sigma_rms_m * 1e3:.4f} "
         "mm RMS"
     )
+    if s.outside_rms_m is not None and len(s.outside_rms_m):
+        console.print(
+            "truth outside the model: "
+            + ", ".join(
+                f"{v * 1e3:.4f} mm ({100 * fr:.1f} %)"
+                for v, fr in zip(s.outside_rms_m, s.outside_fraction, strict=True)
+            )
+            + " RMS at the actuators (share of the truth after the best fit), beside the "
+            "errors above"
+        )
     if design is not None:
         console.print(
             "design level (zpoly, that noise only): "

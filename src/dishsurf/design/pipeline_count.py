@@ -11,12 +11,15 @@ the truth after the same best-fit paraboloid
 (:func:`dishsurf.pipeline.truth_after_best_fit`).
 
 Truth (one *draw*)
-    As ``dishsurf demo``: gravity at ``elevation_deg`` against the rigging elevation,
-    every coefficient perturbed by up to 20 % (so that it lies outside the model's load
-    modes), 0.05 mm RMS in-surface motion (20 m correlation length), a rigid shift of the
+    As ``dishsurf demo``: the gravity of the simulated true structure
+    (:func:`dishsurf.simulate.truth.true_structure`: other shape tables, seed and a
+    30 % shape error than the model the solver fits) at ``elevation_deg`` against the
+    rigging elevation, 0.05 mm RMS in-surface motion (20 m correlation length), a rigid shift of the
     dish relative to the hub (0.3 mm lateral, 1 mm axial, 2 arcsec about x), camera drift
     (1 arcsec per axis, 10 ppm scale, 1 sigma) and centroid noise. Each draw has its own
-    perturbation, in-surface field, drift and noise (seeded by ``[seed, draw]``).
+    in-surface field, drift and noise (seeded by ``[seed, draw]``); the true structure is
+    the same for every draw. Each draw records how much of its truth lies outside the
+    solver's basis at the actuators (:func:`dishsurf.simulate.truth.outside_basis`).
 Subsets (one *trial*)
     What a designer would leave out, so that the targets kept stay spread over the dish:
 
@@ -251,6 +254,8 @@ class SimulatedDraw:
         The true normal deviation at the actuators after the best-fit paraboloid.
     seed : tuple of int
         ``(seed, draw)``, the generator's seed.
+    outside : OutsideBasis
+        How much of the truth lies outside the solver's basis at the actuators.
     """
 
     reference: object
@@ -259,12 +264,13 @@ class SimulatedDraw:
     targets: object
     truth_m: np.ndarray
     seed: tuple
+    outside: object = None
 
 
 def _simulate_draw(tel, *, elevation_deg, exposures, seed):
     from dishsurf.photogrammetry.epoch import target_displacements
     from dishsurf.pipeline import truth_after_best_fit
-    from dishsurf.simulate.scenarios import demo_epochs
+    from dishsurf.simulate.scenarios import demo_epochs, demo_outside_basis
 
     reference, epoch, field = demo_epochs(
         tel, elevation_deg=elevation_deg, exposures=exposures, seed=seed
@@ -272,7 +278,8 @@ def _simulate_draw(tel, *, elevation_deg, exposures, seed):
     targets = target_displacements(tel, reference, epoch)
     truth = np.asarray(truth_after_best_fit(tel, field.displacement), dtype=float)
     truth.flags.writeable = False
-    return SimulatedDraw(reference, epoch, field, targets, truth, tuple(seed))
+    outside = demo_outside_basis(tel, field)
+    return SimulatedDraw(reference, epoch, field, targets, truth, tuple(seed), outside)
 
 
 def simulate_draws(tel, *, draws=1, exposures=4, elevation_deg=20.0, seed=0, progress=None):
@@ -458,6 +465,9 @@ class PipelineCountStudy:
         ``(count, run, message)`` of every warning and failure.
     truth_rms_m : (draws,) ndarray, m
         RMS at the actuators of the true deviation after the best-fit paraboloid.
+    outside_rms_m, outside_fraction : (draws,) ndarray
+        RMS at the actuators of the part of each truth outside the solver's basis
+        (m), and its share of the truth's RMS after the best-fit paraboloid.
     reading_sigma_rms_m : float
         RMS of the per-reading normal 1-sigma of the good readings (the noise a
         design-level study should be given).
@@ -487,6 +497,8 @@ class PipelineCountStudy:
     reading_sigma_rms_m: float
     n_inside: int
     n_outside: int
+    outside_rms_m: np.ndarray = None
+    outside_fraction: np.ndarray = None
 
     def median(self, name="error_m"):
         """Median over the runs of each count of one (K, R) array; NaN where all failed.
@@ -542,6 +554,10 @@ class PipelineCountStudy:
             "elevation_deg": self.elevation_deg,
             "seed": self.seed,
             "truth_rms_mm": [_mm(v) for v in self.truth_rms_m],
+            "truth_outside_basis_rms_mm": [_mm(v) for v in _or_nan(self.outside_rms_m)],
+            "truth_outside_basis_fraction": [
+                float(v) if np.isfinite(v) else None for v in _or_nan(self.outside_fraction)
+            ],
             "reading_sigma_rms_mm": _mm(self.reading_sigma_rms_m),
             "n_actuators_inside": self.n_inside,
             "n_actuators_outside": self.n_outside,
@@ -552,6 +568,10 @@ class PipelineCountStudy:
             "messages": [{"count": c, "run": r, "message": msg} for c, r, msg in self.messages],
             "runs": runs,
         }
+
+
+def _or_nan(a):
+    return [] if a is None else a
 
 
 def _stat(fn, row):
@@ -694,10 +714,16 @@ def pipeline_count_study(
         **{f: _readonly(v, bool) for f, v in flags.items()},
         messages=tuple(messages),
         truth_rms_m=_readonly([_rms(d.truth_m) for d in made]),
+        outside_rms_m=_readonly([_outside(d, "outside_rms_m") for d in made]),
+        outside_fraction=_readonly([_outside(d, "fraction") for d in made]),
         reading_sigma_rms_m=_reading_sigma_rms(made),
         n_inside=int(inside.sum()),
         n_outside=int((~inside).sum()),
     )
+
+
+def _outside(draw, name):
+    return float("nan") if draw.outside is None else float(getattr(draw.outside, name))
 
 
 def design_level_study(tel, study, *, trials=1000, seed=0):
