@@ -18,8 +18,8 @@ Scenarios (:data:`SCENARIOS`, numbered as in docs/accuracy.md):
 4. a thermal gradient (0.03 and 0.01 K/m across x and y, 1 K front to back) with
    8 m/s of wind from 30 deg, at the rigging elevation.
 
-Each adds unknown smooth in-surface motion, camera drift and a rigid shift of the dish
-relative to the hub.
+Each adds unknown smooth in-surface motion (0.05 mm over 20 m) and normal motion (0.03
+mm over 10 m), camera drift and a rigid shift of the dish relative to the hub.
 """
 
 from __future__ import annotations
@@ -60,6 +60,9 @@ class Scenario:
         Wind speed.
     wind_azimuth_deg : float, deg
         Azimuth of the windward edge.
+    random_normal_rms_m, random_normal_length_m : float, m
+        Unknown smooth normal motion beyond the loads (within the default motion
+        prior's 0.05 mm over 12 m): what no structure model holds.
     """
 
     title: str
@@ -68,6 +71,8 @@ class Scenario:
     front_to_back_k: float = 0.0
     wind_m_s: float = 0.0
     wind_azimuth_deg: float = 0.0
+    random_normal_rms_m: float = 0.03e-3
+    random_normal_length_m: float = 10.0
 
 
 SCENARIOS = {
@@ -209,7 +214,7 @@ def draw_scenario(
         tel,
         seed=0 if model_shapes else (1000 + int(seed) if truth_seed is None else truth_seed),
         shape_error=shape_error,
-        model_shapes=model_shapes,
+        shapes="model" if model_shapes else "true",
     )
     truth = scenario_truth(
         tel,
@@ -221,6 +226,8 @@ def draw_scenario(
         wind_m_s=scenario.wind_m_s,
         wind_azimuth_deg=scenario.wind_azimuth_deg,
         inplane_rms_m=inplane_rms_m,
+        random_normal_rms_m=scenario.random_normal_rms_m,
+        random_normal_length_m=scenario.random_normal_length_m,
     )
     drift = random_drift(tel, rng)
     ref, ep = render_pair(tel, truth, exposures=exposures, rng=rng, drift=drift)

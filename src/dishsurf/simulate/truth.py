@@ -59,7 +59,11 @@ Thermal and wind of the true structure
     :class:`~dishsurf.structure.loads.ThermalLoad` and
     :class:`~dishsurf.structure.loads.WindLoad` with a shape error of their own: one
     per unit gradient along x and along y (per K/m), one per kelvin front to back, and
-    one for the wind per (m/s)**2, drawn in the wind's frame and turned with it.
+    one for the wind per (m/s)**2, drawn in the wind's frame and turned with it. Their
+    correlation length is a third of the gravity's (a sixth of the radius by default,
+    9 m on the qtt): sun and wind load the panels and members locally, the bays of the
+    backup structure. (Half the gravity's put 8-14 % of scenario 4's truth outside the
+    basis over four seeds; a third, 19-22 %.)
 
 A scenario (:func:`scenario_truth`)
     The 3-D deformation since the reference epoch: the true gravity at the elevation
@@ -230,6 +234,10 @@ class TrueStructure:
         Share of a shape error's mean square in its normal component.
     in_surface : {"model", "own"}
         Whose in-surface patterns the true gravity has (module docstring).
+    shapes : {"true", "model"}
+        The gravity's shape tables: the true structure's (:data:`TRUE_GRAVITY_SHAPES`)
+        or the model's own, in-surface part included (with ``seed=0``: the model
+        itself plus the shape errors, for "the model's file wrong by p").
     """
 
     focal_length_m: float
@@ -243,6 +251,7 @@ class TrueStructure:
     shape_error_length_m: float | None = None
     normal_share: float = 0.997
     in_surface: str = "model"
+    shapes: str = "true"
 
     def __post_init__(self):
         for name in ("focal_length_m", "radius_m"):
@@ -262,6 +271,8 @@ class TrueStructure:
         object.__setattr__(self, "seed", int(self.seed))
         if self.in_surface not in ("model", "own"):
             raise InputError(f"in_surface must be 'model' or 'own', got {self.in_surface!r}")
+        if self.shapes not in ("true", "model"):
+            raise InputError(f"shapes must be 'true' or 'model', got {self.shapes!r}")
 
     # ------------------------------------------------------------------ gravity
 
@@ -281,6 +292,8 @@ class TrueStructure:
     def gravity(self):
         """The true :class:`GravityLoad` (shape tables and seed its own), without its
         in-surface part when that is the model's (``in_surface="model"``)."""
+        if self.shapes == "model":
+            return self._gravity(None, self.seed)
         if self.in_surface == "own":
             return self._gravity(TRUE_GRAVITY_SHAPES_OWN_IN_SURFACE, self.seed)
         return self._gravity(TRUE_GRAVITY_SHAPES, self.seed, tangential_rms_m=0.0)
@@ -290,11 +303,11 @@ class TrueStructure:
         x, y = normalisation_sample(self.radius_m, inner_radius_m=self.hub_radius_m)
         return (x, y), np.column_stack([x, y, sag(x, y, self.focal_length_m)])
 
-    def _shape_error(self, rng, case_rms_m, parity):
+    def _shape_error(self, rng, case_rms_m, parity, *, length_m=None):
         """A shape error of ``p case_rms_m`` RMS (3-D), drawn from ``rng``."""
         xy, _ = self._sample
         kw = {
-            "length_m": self.shape_error_length_m,
+            "length_m": self.shape_error_length_m if length_m is None else length_m,
             "radius_m": self.radius_m,
             "hub_m": self.hub_radius_m,
             "sample": xy,
@@ -335,15 +348,19 @@ class TrueStructure:
             "front_to_back": (thermal.at(0.0, front_to_back_k=1.0), +1),
             "wind": (self.wind_law.at(1.0, 0.0), 0),
         }
+        # Sun and wind load the panels and members locally: their shape errors are of
+        # a third of the gravity's scale (a sixth of the radius, 9 m on the qtt: the
+        # bays of the backup structure), where the Zernike modes hold less of them.
+        local = self.shape_error_length_m / 3.0
         for name, (field, parity) in cases.items():
-            out[name] = self._shape_error(rng, self.case_rms_m(field), parity)
+            out[name] = self._shape_error(rng, self.case_rms_m(field), parity, length_m=local)
         return out
 
     @cached_property
     def responses_without_error(self):
         """The true responses ``(A, B)`` to unit side and axial loads, before ``e``."""
         a, b = self.gravity.components
-        if self.in_surface == "own":
+        if self.in_surface == "own" or self.shapes == "model":
             return a, b
         model = self._gravity(None, 0).components
         out = []
@@ -477,6 +494,7 @@ def true_structure(
     shape_error_length_m=None,
     normal_share=0.997,
     in_surface="model",
+    shapes="true",
 ):
     """The simulated telescope's real structure (module docstring).
 
@@ -500,6 +518,8 @@ def true_structure(
     in_surface : {"model", "own"}
         The true gravity's in-surface part: the model's patterns with +-20 %
         amplitudes, or the true structure's own (beyond the solver's motion prior).
+    shapes : {"true", "model"}
+        The gravity's shape tables (:class:`TrueStructure`).
 
     Returns
     -------
@@ -518,6 +538,7 @@ def true_structure(
         ("shape_error_length_m", shape_error_length_m),
         ("normal_share", normal_share),
         ("in_surface", in_surface),
+        ("shapes", shapes),
     )
     try:
         return _structure((optics, kw))
