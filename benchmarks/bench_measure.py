@@ -1,8 +1,10 @@
 """``dishsurf measure`` on a qtt epoch: frames on disk -> the stroke table; prints JSON.
 
 Simulates a reference and a deformed epoch of the ``qtt`` preset (96 cameras, their
-readout windows, the preset's 25 exposures unless ``--exposures``; gravity at 20 deg
-against the 45 deg rigging perturbed by 20 %, a rigid shift of the dish, camera drift)
+readout windows, the preset's 25 exposures unless ``--exposures``; the simulated true
+structure's gravity at 20 deg against the 45 deg rigging, :mod:`dishsurf.simulate.truth`,
+a rigid shift of the dish, camera drift; the part of it outside the solver's basis is
+in the JSON, ``truth_outside_basis``)
 into a folder, then times, with medians of repeats:
 
 * in process, warm file cache, without the figure: ``read_epoch`` x 2 +
@@ -51,7 +53,7 @@ import numpy as np
 
 from dishsurf.io.epoch import read_epoch, write_epoch
 from dishsurf.pipeline import measure_epoch
-from dishsurf.simulate.scenarios import demo_truth, random_drift, render_pair
+from dishsurf.simulate.scenarios import demo_outside_basis, demo_truth, random_drift, render_pair
 from dishsurf.telescope import load_telescope
 from timing import median_time
 
@@ -63,7 +65,8 @@ GOALS_S = {
 
 
 def _simulate(tel, folder, exposures):
-    """Write ``folder/ref`` and ``folder/epoch``: a reference and a deformed epoch."""
+    """Write ``folder/ref`` and ``folder/epoch``: a reference and a deformed epoch;
+    returns how much of the truth lies outside the solver's basis."""
     rng = np.random.default_rng(1)
     field = demo_truth(tel, elevation_deg=20.0, rng=rng, inplane_rms_m=0.0)
     drift = random_drift(tel, rng)
@@ -75,6 +78,7 @@ def _simulate(tel, folder, exposures):
             frames=render.frames,
             meta={"reference": is_ref, "elevation_deg": 20.0, "exposures": exposures},
         )
+    return demo_outside_basis(tel, field)
 
 
 def _child_seconds(code, repeats, *, drop=(), **env):
@@ -138,9 +142,10 @@ def main():
         tmp = tempfile.TemporaryDirectory()
         folder = Path(tmp.name)
     have = read_epoch(folder / "epoch").exposures if (folder / "epoch/epoch.json").exists() else 0
+    outside = None  # epochs reused from --dir: their truth is not known here
     if have != exposures:
         t0 = time.perf_counter()
-        _simulate(tel, folder, exposures)
+        outside = _simulate(tel, folder, exposures)
         print(f"simulated in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     n_cam = len(tel.cameras_mounted)
 
@@ -195,6 +200,14 @@ def main():
         "dishsurf_measure_process_s": {"median": proc, "min": proc_min},
         "dishsurf_measure_no_plot_process_s": {"median": proc_np, "min": proc_np_min},
         "goals_s": GOALS_S,
+        # A timing benchmark, but its truth is stated: the part the solver cannot fit.
+        "truth_outside_basis": None
+        if outside is None
+        else {
+            "outside_rms_mm": outside.outside_rms_m * 1e3,
+            "after_fit_rms_mm": outside.after_fit_rms_m * 1e3,
+            "fraction": outside.fraction,
+        },
         "speed_probe_3m_loop_s": probe,
         # The machine is shared: its load while this ran says how far to trust it.
         "load_average_1_5_15_min": [round(v, 2) for v in os.getloadavg()],

@@ -8,7 +8,10 @@ Run once with the old code on the path (``save``) and once with the new (``compa
 Cases: simulated generic-small epochs (default options; free focal length with a
 reference map and actuator positions) and the qtt demo scenario (default; free focal).
 ``compare`` prints one JSON object: the largest absolute difference of every figure
-(m for lengths, arcsec for the pointing) and whether the flags are the same.
+(m for lengths, arcsec for the pointing) and whether the flags are the same, and the
+part of each case's truth outside the solver's basis (``*/truth_outside_basis_m``).
+The truth is :func:`dishsurf.simulate.scenarios.demo_truth`, the simulated true
+structure since that change: a file saved before it compares a different truth.
 """
 
 from __future__ import annotations
@@ -50,11 +53,12 @@ def _figures(m):
 
 def cases():
     small = load_telescope("generic-small")
-    ref, ep, _ = scenarios.demo_epochs(small, elevation_deg=20.0, exposures=4, seed=3)
+    ref, ep, field = scenarios.demo_epochs(small, elevation_deg=20.0, exposures=4, seed=3)
+    outside = scenarios.demo_outside_basis(small, field).outside_rms_m
     targets = target_displacements(small, ref, ep)
     n = len(small.layout.actuators)
     rng = np.random.default_rng(5)
-    yield "small", measure_epoch(small, ref, ep, targets=targets)
+    yield "small", measure_epoch(small, ref, ep, targets=targets), outside
     yield (
         "small_free_focal_map_now",
         measure_epoch(
@@ -66,20 +70,27 @@ def cases():
             reference_map=rng.normal(0, 0.2e-3, n),
             actuators_now_m=rng.normal(0, 0.5e-3, n),
         ),
+        outside,
     )
     qtt = load_telescope("qtt")
-    ref, ep, _ = scenarios.demo_epochs(qtt, elevation_deg=20.0, exposures=8, seed=1)
+    ref, ep, field = scenarios.demo_epochs(qtt, elevation_deg=20.0, exposures=8, seed=1)
+    outside = scenarios.demo_outside_basis(qtt, field).outside_rms_m
     targets = target_displacements(qtt, ref, ep)
-    yield "qtt_demo", measure_epoch(qtt, ref, ep, targets=targets)
-    yield "qtt_demo_free_focal", measure_epoch(qtt, ref, ep, targets=targets, free_focal=True)
+    yield "qtt_demo", measure_epoch(qtt, ref, ep, targets=targets), outside
+    yield (
+        "qtt_demo_free_focal",
+        measure_epoch(qtt, ref, ep, targets=targets, free_focal=True),
+        outside,
+    )
 
 
 def main(argv):
     mode, path = argv[1], argv[2]
     got = {}
-    for name, m in cases():
+    for name, m, outside in cases():
         for k, v in _figures(m).items():
             got[f"{name}/{k}"] = v
+        got[f"{name}/truth_outside_basis_m"] = np.array([outside])
     if mode == "save":
         np.savez(path, **got)
         return

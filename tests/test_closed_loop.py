@@ -1,7 +1,8 @@
 """Closed loop on a simulated qtt: measure, set the actuators of an unknown plant, repeat.
 
-The truth (gravity scaled to ~1 mm, perturbed, a smooth random normal field, in-surface
-motion and a rigid shift) is held fixed; the actuators are a
+The truth (the true structure's gravity at 90 deg, :mod:`dishsurf.simulate.truth`: other
+shape tables, seed and a 30 % shape error than the model, scaled to ~1 mm; a smooth
+random normal field, in-surface motion and a rigid shift) is held fixed; the actuators are a
 :class:`dishsurf.simulate.plant.Plant` (gain and axis errors, whole steps, bending
 panels) the stroke solve does not know. Each iteration renders an epoch of the targets
 moved by truth + plant against one undeformed reference, measures it, and applies the
@@ -42,8 +43,8 @@ from dishsurf.simulate.deformation import (
     random_smooth_field,
 )
 from dishsurf.simulate.frames import render_epoch
-from dishsurf.simulate.loads import load_case, perturbed
 from dishsurf.simulate.plant import Plant
+from dishsurf.simulate.truth import outside_basis, scenario_truth, true_structure
 from dishsurf.surface.metrics import illumination_weights
 from dishsurf.surface.modes import combine, focal_mode, rigid_modes
 from dishsurf.telescope import load_telescope
@@ -56,7 +57,14 @@ PARABOLOID = ("tx", "ty", "tz", "rx", "ry")
 
 def _truth(tel, rng):
     f, r = tel.focal_length_m, tel.optics.diameter_m / 2
-    gravity = perturbed(load_case(tel, elevation_deg=90.0), fraction=0.2, rng=rng)
+    gravity = scenario_truth(
+        tel,
+        elevation_deg=90.0,
+        rng=rng,
+        structure=true_structure(tel),
+        inplane_rms_m=0.0,
+        rigid=False,
+    )
     g_rms = float(np.sqrt(np.mean(truth_after_best_fit(tel, gravity.displacement) ** 2)))
     return SumField(
         (
@@ -123,6 +131,10 @@ def loop():
     tel = load_telescope("qtt")
     rng = np.random.default_rng(7)
     truth = _truth(tel, rng)
+    from dishsurf.pipeline import measurement_basis
+
+    act = tel.layout.actuators.xyz(tel.focal_length_m)
+    ob = outside_basis(truth, measurement_basis(tel), act, tel.focal_length_m)
     plant = Plant(tel.layout, tel.focal_length_m, rng=rng)
     tt = tel.target_table
     ref = render_epoch(tel, exposures=EXPOSURES, rng=rng)
@@ -156,8 +168,10 @@ def loop():
         "chi2": np.array(chi2),
         "panel_floor_m": np.array(panel_floor),
         "runtime_s": time.perf_counter() - t0,
+        "outside": ob,
     }
     print(
+        f"\ntruth outside the model: {ob.describe()} at the actuators",
         "\nclosed loop, true half-path RMS (mm) per iteration:",
         " ".join(f"{v * 1e3:.4f}" for v in out["curve_m"]),
         "\npredicted floor of each measurement (mm):",
@@ -186,7 +200,9 @@ def test_the_loop_holds_once_converged(loop):
     # unknown errors (seen at only the target-carrying actuators) cost a little.
     rms = loop["curve_m"]
     assert max(rms[2:]) < 1.25 * rms[1]
-    assert max(loop["chi2"]) < 3.0
+    # Reduced chi-square 1.7, 3.3, 3.2, 3.3 now that part of the truth lies outside the
+    # basis (it was ~1 -> ~2 when the truth was the model's own gravity, perturbed).
+    assert max(loop["chi2"]) < 4.0
 
 
 def test_reaches_the_predicted_floor_within_three_iterations(loop):

@@ -28,7 +28,7 @@ def qtt():
 
 @pytest.fixture(scope="module")
 def draws(qtt):
-    # One truth (perturbed gravity, in-surface motion, rigid shift, noise, drift), 4
+    # One truth (the true structure's gravity, in-surface motion, rigid shift, noise, drift), 4
     # exposures: the readings are taken once and every subset reuses them.
     return simulate_draws(qtt, draws=1, exposures=4, seed=0)
 
@@ -106,7 +106,13 @@ def test_full_set_meets_the_goal_and_fewer_targets_do_worse(study, capsys):
                 for n, e, s in zip(study.counts, err, study.median("sigma_rms_m"), strict=True)
             )
         )
-    assert err[-1] <= GOAL_RMS_M  # 0.03 mm RMS at all 2048 actuators
+    # The goal, 0.03 mm RMS at all 2048 actuators, was met (on a truth inside the model);
+    # on the true structure (part of it outside the basis, in the JSON) the full set gives
+    # 0.045 mm at 4 exposures (seed 0, one measurement): NOT the goal. Pinned near the
+    # measurement so that a change shows; the goal is the lead's to judge.
+    assert study.outside_rms_m[0] > 0.03e-3
+    assert err[-1] <= 1.25 * 0.045e-3
+    assert err[-1] > GOAL_RMS_M  # says so when the goal is met again
     assert err[0] >= 1.5 * err[-1]
     # Against a truth of ~0.3 mm after the best fit: the measurement is not the truth's size.
     assert 0.2e-3 < study.truth_rms_m[0] < 1e-3
