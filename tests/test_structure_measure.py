@@ -149,12 +149,6 @@ def test_a_model_given_by_path_is_used(tel, targets, default, seed3):
         np.testing.assert_allclose(again.strokes.stroke_mm, s, rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="src bug: pipeline._basis caches the basis by SHA-256 only, and the record is "
-    "taken from the cached basis's model, so a second copy of the same model records the "
-    "first copy's path (and solve_again then checks that copy, not the one used)",
-)
 def test_a_copy_of_a_model_records_its_own_path(tel, targets, seed3, tmp_path):
     measure_epoch(tel, None, None, targets=targets, structure=seed3)
     copy = tmp_path / "copy"

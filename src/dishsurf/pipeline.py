@@ -69,6 +69,8 @@ __all__ = [
 # (and two normal readings that therefore disagree) is what the image solve models.
 USABLE_FLAGS = frozenset({"not-normal", "inconsistent"})
 _PARABOLOID = ("tx", "ty", "tz", "rx", "ry")
+# The modes every solve has besides the structure's (rigid motion, focal change).
+_FIXED_MODES = ("tx", "ty", "tz", "rx", "ry", "rz", "focal")
 
 
 @dataclass(frozen=True)
@@ -213,16 +215,40 @@ def resolve_structure(tel, structure=None):
     from dishsurf.structure.model import StructureModel, read_structure
 
     if structure is None:
-        return tel.structure_model
-    if isinstance(structure, StructureModel):
-        return structure
-    if isinstance(structure, str) and structure.strip().lower() == "none":
+        model = tel.structure_model
+    elif isinstance(structure, StructureModel):
+        model = structure
+    elif isinstance(structure, str) and structure.strip().lower() == "none":
         return None
-    if isinstance(structure, str | os.PathLike):
-        return read_structure(structure)
-    raise InputError(
-        f"structure must be a StructureModel, a path or 'none', got {type(structure).__name__}"
-    )
+    elif isinstance(structure, str | os.PathLike):
+        model = read_structure(structure)
+    else:
+        raise InputError(
+            f"structure must be a StructureModel, a path or 'none', got {type(structure).__name__}"
+        )
+    if model is not None:
+        _check_model_fits(tel, model)
+    return model
+
+
+def _check_model_fits(tel, model):
+    """Refuse a structure model of other optics or with a case named like a solve mode."""
+    where = model.path or "the structure model"
+    f = tel.focal_length_m
+    if abs(model.focal_length_m - f) > 1e-6 * f:
+        raise InputError(
+            f"{where}: a model of a dish of focal length {model.focal_length_m:g} m, "
+            f"expected telescope {tel.name!r}'s {f:g} m (a model of another telescope?)"
+        )
+    taken = set(_FIXED_MODES)
+    # Zernike and in-surface modes are named "Z2,0", "Tr2,0": a case name (an
+    # identifier) cannot be one of them.
+    clash = [n for n in model.names if n in taken]
+    if clash:
+        raise InputError(
+            f"{where}: structure case {clash[0]!r} has the name of a mode of the solve, "
+            f"expected another name (taken: {', '.join(_FIXED_MODES)})"
+        )
 
 
 def _structure_key(structure):
@@ -549,6 +575,7 @@ def measure_epoch(
     # image motion, solve the structure, then add it back on the surface.
     readings = _without_actuator_motion(tel, readings, now, axes)
     model = resolve_structure(tel, structure)
+    asked_prior = motion_prior
     if isinstance(zernike_order, str):
         zernike_order, motion_prior = _order_by_cross_validation(
             tel, readings, zernike_order, tangential_order, prior_mm, motion_prior, model
@@ -629,14 +656,17 @@ def measure_epoch(
         },
         sample_xy_m=samples,
         sample_deviation_m=corr.deviation_m,
-        structure=_structure_record(built),
-        notes=_notes(tel, built, motion_prior),
+        structure=_structure_record(built, model),
+        notes=_notes(tel, built, asked_prior),
     )
 
 
-def _structure_record(built):
-    """What a measurement records of the structure model it used (None: none)."""
-    model = built.structure
+def _structure_record(built, model):
+    """What a measurement records of the structure model it used (None: none).
+
+    ``model`` is the one this call resolved: a cached basis may have been built from
+    another copy of the same content, whose path is not the one the user named.
+    """
     if model is None:
         return None
     return {

@@ -148,7 +148,9 @@ def test_model_options(epochs, tmp_path):
     )
     code, stdout, err = run("measure", ref, e1, "--out", tmp_path / "c", "--no-plot")
     assert code == 0, err
-    assert "model: load modes, Zernike to order 6; motion prior" in stdout
+    said = " ".join(stdout.split())  # the console wraps long lines
+    assert "model: structure generic-small (gravity_A, gravity_B, wind_0, wind_90)" in said
+    assert "Zernike to order 6; motion prior" in said
 
 
 @pytest.mark.parametrize(

@@ -402,7 +402,7 @@ def _print_summary(c, summary, m, out, plotted):
         "no structure model"
         if st is None
         else (
-            f"structure {Path(st['path']).name if st['path'] else 'in memory'} "
+            f"structure {Path(st['path']).parent.name if st['path'] else 'in memory'} "
             f"({', '.join(st['cases_used']) or 'no cases'})"
         )
     )

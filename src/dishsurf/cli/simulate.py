@@ -247,14 +247,15 @@ def epoch(
         typer.Option(
             min=1,
             help="Seed of the true structure (its gravity's random parts and shape errors; "
-            "the preset models are seed 0, so the truth never is).",
+            "the preset models are seed 0, so the truth never is), dimensionless.",
         ),
     ] = 1,
     shape_error: Annotated[
         float,
         typer.Option(
             callback=in_range(unit="", low=0.0, high=1.0),
-            help="Shape error of the true structure per load case, fraction of its RMS.",
+            help="Shape error of the true structure per load case, as a fraction of the "
+            "case's RMS, dimensionless.",
         ),
     ] = 0.3,
     temperature_c: Annotated[
