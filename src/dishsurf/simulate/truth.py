@@ -36,11 +36,15 @@ Gravity of the true structure (:func:`true_structure`)
       parts included, nothing fitted out). For the qtt's A that RMS is dominated by the
       side load's rigid sag (8.1 mm 3-D against 3.0 mm normal); B's is 3.4 mm;
     * a Gaussian covariance of correlation length ``shape_error_length_m``
-      (:func:`~dishsurf.simulate.deformation.random_smooth_field`'s ``L``; default half
-      the radius, 27.5 m on the qtt: errors of the scale of the backup structure's
-      rings and bays, an order-of-magnitude choice. A quarter of the radius, the
-      model's own random part's, put 0.09-0.27 mm of the qtt's truth at 20 deg
-      outside the basis over seeds 1-3; half the radius 0.05-0.06 mm);
+      (:func:`~dishsurf.simulate.deformation.random_smooth_field`'s ``L``; default 0.4
+      of the radius, 22 m on the qtt: errors of the scale of the backup structure's
+      rings, an order-of-magnitude choice, and the longest that leaves at least 15 %
+      of the truth after its best fit outside the solver's basis at 20, 60 and 85 deg
+      (the floor docs/accuracy.md holds a study to). Over three seeds with the study's
+      random normal motion, the part outside at 20 / 60 / 85 deg was 16.9-20.6 /
+      11.4-16.7 / 9.5-15.7 % with half the radius, 22.6-24.1 / 18.2-24.0 / 15.6-22.5 %
+      with 0.4 of it, and 21-35 % with a third; a quarter of the radius, the model's
+      own random part's, put 0.09-0.27 mm of the truth at 20 deg outside the basis);
     * ``normal_share`` of its mean square in the normal component (default 0.997),
       the rest in surface (RMS ``sqrt(0.003) = 5.5 %`` of ``RMS(e)``), split equally
       between radial and azimuthal. With ``p = 0.3`` ``e`` is ~0.67 mm RMS at 20 deg
@@ -60,10 +64,10 @@ Thermal and wind of the true structure
     :class:`~dishsurf.structure.loads.WindLoad` with a shape error of their own: one
     per unit gradient along x and along y (per K/m), one per kelvin front to back, and
     one for the wind per (m/s)**2, drawn in the wind's frame and turned with it. Their
-    correlation length is a third of the gravity's (a sixth of the radius by default,
-    9 m on the qtt): sun and wind load the panels and members locally, the bays of the
-    backup structure. (Half the gravity's put 8-14 % of scenario 4's truth outside the
-    basis over four seeds; a third, 19-22 %.)
+    correlation length is a sixth of the radius (9 m on the qtt): sun and wind load the
+    panels and members locally, the bays of the backup structure. (A quarter of the
+    radius put 8-14 % of scenario 4's truth outside the basis over four seeds; a sixth,
+    19-22 %.)
 
 A scenario (:func:`scenario_truth`)
     The 3-D deformation since the reference epoch: the true gravity at the elevation
@@ -263,7 +267,7 @@ class TrueStructure:
         )
         length = self.shape_error_length_m
         length = (
-            self.radius_m / 2.0 if length is None else _positive("shape_error_length_m", length)
+            0.4 * self.radius_m if length is None else _positive("shape_error_length_m", length)
         )
         object.__setattr__(self, "shape_error_length_m", length)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
@@ -349,9 +353,9 @@ class TrueStructure:
             "wind": (self.wind_law.at(1.0, 0.0), 0),
         }
         # Sun and wind load the panels and members locally: their shape errors are of
-        # a third of the gravity's scale (a sixth of the radius, 9 m on the qtt: the
-        # bays of the backup structure), where the Zernike modes hold less of them.
-        local = self.shape_error_length_m / 3.0
+        # the bays' scale (a sixth of the radius, 9 m on the qtt), where the Zernike
+        # modes hold less of them.
+        local = self.radius_m / 6.0
         for name, (field, parity) in cases.items():
             out[name] = self._shape_error(rng, self.case_rms_m(field), parity, length_m=local)
         return out
@@ -512,7 +516,7 @@ def true_structure(
         ``p``: each case's shape error has ``RMS(e) = p RMS(case)``, both the RMS of
         the 3-D displacement magnitude over the aperture (hub excluded) as it stands.
     shape_error_length_m : float, m, optional
-        Correlation length of the shape errors; half the radius by default.
+        Correlation length of the shape errors; 0.4 of the radius by default.
     normal_share : float
         Share (0-1) of a shape error's mean square in its normal component.
     in_surface : {"model", "own"}
