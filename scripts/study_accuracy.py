@@ -8,12 +8,16 @@ Two studies (dishsurf.design.accuracy), one JSON object on stdout:
   at the actuators, the part of the truth outside the basis, RMS(error / sigma);
 * ``wrong_model``: the truth is the model's own structure wrong by p = 10, 30 and
   100 %, solved with the default model, without its Zernike modes and without its
-  motion prior, so that what each of them takes is seen.
+  motion prior, so that what each of them takes is seen;
+* ``inplane``: scenarios 1 and 2 with 0.10 and 0.15 mm of unknown in-surface motion,
+  beyond what the default motion prior states (the case of "See what one view
+  cannot").
 
 Usage (from the repository root; about 15 s per draw on the two-core machine)::
 
     .venv/bin/python scripts/study_accuracy.py --draws 10 > accuracy.json
-    .venv/bin/python scripts/study_accuracy.py --study wrong_model --draws 5
+    .venv/bin/python scripts/study_accuracy.py --study wrong_model --draws 4
+    .venv/bin/python scripts/study_accuracy.py --study inplane --draws 5
 """
 
 import argparse
@@ -42,7 +46,9 @@ def _progress(label):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--study", choices=("scenarios", "wrong_model", "both"), default="both")
+    parser.add_argument(
+        "--study", choices=("scenarios", "wrong_model", "inplane", "all"), default="all"
+    )
     parser.add_argument("--draws", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--exposures", type=int, default=4)
@@ -51,7 +57,7 @@ def main():
     args = parser.parse_args()
     tel = load_telescope(args.telescope)
     out = {"telescope": tel.name, "draws": args.draws, "exposures": args.exposures}
-    if args.study in ("scenarios", "both"):
+    if args.study in ("scenarios", "all"):
         out["scenarios"] = {}
         for k in (int(s) for s in args.scenarios.split(",")):
             res = run_scenario(
@@ -63,7 +69,21 @@ def main():
                 progress=_progress(f"scenario {k}"),
             )
             out["scenarios"][str(k)] = summarise(res)["default"]
-    if args.study in ("wrong_model", "both"):
+    if args.study in ("inplane", "all"):
+        out["inplane"] = {}
+        for k in (1, 2):
+            for rms_mm in (0.10, 0.15):
+                res = run_scenario(
+                    tel,
+                    SCENARIOS[k],
+                    draws=args.draws,
+                    seed=args.seed,
+                    exposures=args.exposures,
+                    inplane_rms_m=rms_mm * 1e-3,
+                    progress=_progress(f"scenario {k}, {rms_mm} mm in surface"),
+                )
+                out["inplane"][f"{k}, {rms_mm:.2f} mm"] = summarise(res)["default"]
+    if args.study in ("wrong_model", "all"):
         out["wrong_model"] = {}
         for p in (0.1, 0.3, 1.0):
             res = run_scenario(
