@@ -411,7 +411,10 @@ def _load_meta(directory):
                 f"{path}: cameras[{i}].id = {entry['id']!r}, expected a camera id string"
             )
         if entry["id"] in cameras:
-            raise InputError(f"{path}: camera {entry['id']!r} is listed twice")
+            raise InputError(
+                f"{path}: cameras[{i}].id = {entry['id']!r} is listed twice, expected each "
+                "camera once"
+            )
         cameras[entry["id"]] = entry
     return meta, cameras
 
