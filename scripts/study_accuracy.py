@@ -5,7 +5,8 @@ Two studies (dishsurf.design.accuracy), one JSON object on stdout:
 * ``scenarios``: the four numbered scenarios of docs/accuracy.md, each with a true
   structure apart from the model (other shape tables and seed, p = 30 % shape error),
   unknown in-surface motion, camera drift and a rigid shift; per scenario the error
-  at the actuators, the part of the truth outside the basis, RMS(error / sigma);
+  at the actuators, the part of the truth outside the basis, RMS(error / sigma), with
+  the default Zernike order (6), order 8 and the cross-validated order;
 * ``wrong_model``: the truth is the model's own structure wrong by p = 10, 30 and
   100 %, solved with the default model, without its Zernike modes and without its
   motion prior, so that what each of them takes is seen;
@@ -28,6 +29,11 @@ import time
 from dishsurf.design.accuracy import SCENARIOS, run_scenario, summarise
 from dishsurf.telescope import load_telescope
 
+SCENARIO_SOLVES = {
+    "default": {},
+    "zernike_8": {"zernike_order": 8},
+    "zernike_cv": {"zernike_order": "cv"},
+}
 WRONG_MODEL_SOLVES = {
     "default": {},
     "no_zernike": {"zernike_order": 0},
@@ -66,9 +72,10 @@ def main():
                 draws=args.draws,
                 seed=args.seed,
                 exposures=args.exposures,
+                solves=SCENARIO_SOLVES,
                 progress=_progress(f"scenario {k}"),
             )
-            out["scenarios"][str(k)] = summarise(res)["default"]
+            out["scenarios"][str(k)] = summarise(res)
     if args.study in ("inplane", "all"):
         out["inplane"] = {}
         for k in (1, 2):
