@@ -201,7 +201,7 @@ def draw_scenario(
     """
     from dishsurf.io.epoch import epoch_in_memory
     from dishsurf.photogrammetry.epoch import target_displacements
-    from dishsurf.pipeline import measure_epoch, measurement_basis, truth_after_best_fit
+    from dishsurf.pipeline import measure_epoch, truth_after_best_fit
     from dishsurf.simulate.scenarios import random_drift, render_pair
     from dishsurf.simulate.truth import outside_basis, scenario_truth, true_structure
 
@@ -244,15 +244,8 @@ def draw_scenario(
     for name, options in solves.items():
         t1 = time.perf_counter()
         m = measure_epoch(tel, None, None, targets=targets, **options)
-        basis = measurement_basis(
-            tel,
-            structure=options.get("structure"),
-            zernike_order=options.get("zernike_order", 6)
-            if not isinstance(options.get("zernike_order", 6), str)
-            else 10,
-            tangential_order=options.get("tangential_order", -1),
-        )
-        ob = outside_basis(truth, basis, act, f)
+        # Against the basis this solve fitted (the order cross-validation chose).
+        ob = outside_basis(truth, m.solution.basis, act, f)
         err = m.deviation_m - true_dev
         out[name] = DrawResult(
             error_rms_m=float(np.sqrt(np.mean(err**2))),
