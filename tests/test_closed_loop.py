@@ -199,12 +199,12 @@ def test_the_loop_holds_once_converged(loop):
     # (pipeline: actuators_now_m), so the loop neither drifts nor diverges; the plant's
     # unknown errors (seen at only the target-carrying actuators) cost a little.
     rms = loop["curve_m"]
-    # Each later epoch measures what is left with its own error (0.0206 mm after the
-    # first correction, then 0.0270, 0.0264, 0.0267 on the true structure, whose part
+    # Each later epoch measures what is left with its own error (0.0313 mm after the
+    # first correction, then 0.0358, 0.0370, 0.0347 on the true structure, whose part
     # outside the basis no correction removes): within 1.5x of the first, not growing.
     assert max(rms[2:]) < 1.5 * rms[1]
     assert rms[-1] < 1.1 * min(rms[2:])
-    # Reduced chi-square 1.7, 3.3, 3.2, 3.3 now that part of the truth lies outside the
+    # Reduced chi-square 1.9, 3.5, 3.6, 3.5 now that part of the truth lies outside the
     # basis (it was ~1 -> ~2 when the truth was the model's own gravity, perturbed).
     assert max(loop["chi2"]) < 4.0
 

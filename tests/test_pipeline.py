@@ -53,11 +53,11 @@ def test_actuator_deviations_within_0_03_mm_of_truth(qtt, demo_epochs, measured,
             f"reported sigma {_rms(measured.sigma_m) * 1e3:.4f} mm"
         )
     assert 0.2e-3 < _rms(truth) < 1e-3  # the 0.2-1 mm after best fit
-    # 0.015 mm when the truth was inside the model; now 0.033 mm with 0.053 mm (13.6 %
-    # of the truth after the best fit) outside the basis (demo seeds 2, 3: 0.027,
-    # 0.028 mm; true-structure seeds 2, 3: 0.023, 0.053 mm).
+    # 0.015 mm when the truth was inside the model; now 0.0378 mm with 0.068 mm (14.4 %
+    # of the truth after the best fit) outside the basis (shape errors over 22 m; over
+    # 27.5 m it was 0.033 mm with 0.053 mm outside). Ten draws: docs/accuracy.md.
     assert ob.outside_rms_m > 0.03e-3
-    assert _rms(err) <= 0.045e-3
+    assert _rms(err) <= 0.047e-3
     assert int((~inside).sum()) == 160
     # The reported uncertainty is of the size of the error (not ten times smaller).
     assert 0.4 < _rms(measured.sigma_m) / _rms(err) < 3.0
