@@ -22,7 +22,7 @@ from dishsurf.io.epoch import read_epoch
 from dishsurf.io.products import read_measurement, solve_again
 from dishsurf.photogrammetry.epoch import target_displacements
 from dishsurf.pipeline import measure_epoch, measurement_basis
-from dishsurf.structure.model import read_structure
+from dishsurf.structure.model_files import read_structure
 from dishsurf.surface.random_motion import MotionPrior
 from dishsurf.telescope import load_telescope
 

@@ -212,7 +212,8 @@ def resolve_structure(tel, structure=None):
     -------
     dishsurf.structure.model.StructureModel or None
     """
-    from dishsurf.structure.model import StructureModel, read_structure
+    from dishsurf.structure.model import StructureModel
+    from dishsurf.structure.model_files import read_structure
 
     if structure is None:
         model = tel.structure_model

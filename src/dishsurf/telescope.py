@@ -471,7 +471,7 @@ class Telescope:
         """
         if self.structure.file is None:
             return None
-        from dishsurf.structure.model import read_structure
+        from dishsurf.structure.model_files import read_structure
 
         return read_structure(self.structure.file)
 

@@ -18,10 +18,9 @@ from dishsurf.structure.model import (
     StructureModel,
     gravity_factor,
     law_factor,
-    read_structure,
-    structure_files,
     synthetic_structure,
 )
+from dishsurf.structure.model_files import read_structure, structure_files
 from dishsurf.telescope import load_telescope
 
 SHIPPED = Path(str(files("dishsurf.data"))) / "structures"

@@ -46,7 +46,8 @@ def generate(
     """Write the built-in load model at the telescope's actuator points as a structure folder."""
     from dishsurf.actuators.corrections import actuator_ids
     from dishsurf.io.atomic import FolderWriter, check_output_folder
-    from dishsurf.structure.model import MANIFEST, structure_files, synthetic_structure
+    from dishsurf.structure.model import MANIFEST, synthetic_structure
+    from dishsurf.structure.model_files import structure_files
 
     if not (math.isfinite(uncertainty) and uncertainty >= 0):
         raise InputError(f"--uncertainty {uncertainty!r}: expected a number >= 0")
@@ -85,7 +86,7 @@ def check(
     ],
 ):
     """Read and check a structure model; print its cases, or the one-line refusal."""
-    from dishsurf.structure.model import read_structure
+    from dishsurf.structure.model_files import read_structure
 
     model = read_structure(path)
     print(

@@ -440,7 +440,7 @@ def _input_again(record, what):
 
 def _structure_again(record):
     """The structure model named in the provenance, refusing one that changed."""
-    from dishsurf.structure.model import read_structure
+    from dishsurf.structure.model_files import read_structure
 
     if record is None:
         return "none"

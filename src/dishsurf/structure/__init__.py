@@ -9,9 +9,10 @@
 * :mod:`~dishsurf.structure.loads`: the load laws (gravity against elevation,
   temperature, wind) and the unit gravity modes a solver fits;
 * :mod:`~dishsurf.structure.model`: the structure model as data: a telescope's own
-  (finite-element) response to unit loads at surface nodes, the ``dishsurf-structure/1``
-  files (read, checked, written), interpolated over the surface, and generated from
-  the load laws above.
+  (finite-element) response to unit loads at surface nodes, interpolated over the
+  surface, and generated from the load laws above;
+* :mod:`~dishsurf.structure.model_files`: its ``dishsurf-structure/1`` files, read,
+  checked and written.
 
 A measurement takes its modes from here (:mod:`dishsurf.surface.modes`); the truth it is
 tested against is drawn in :mod:`dishsurf.simulate` from other seeds and shapes.
