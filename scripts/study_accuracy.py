@@ -12,21 +12,31 @@ Two studies (dishsurf.design.accuracy), one JSON object on stdout:
   motion prior, so that what each of them takes is seen;
 * ``inplane``: scenarios 1 and 2 with 0.10 and 0.15 mm of unknown in-surface motion,
   beyond what the default motion prior states (the case of "See what one view
-  cannot").
+  cannot");
+* ``uncertainty``: scenarios 1-3 solved with the default motion prior and with one
+  widened by the structure file's stated uncertainty at the epoch's elevation (each
+  gravity case's ``uncertainty x |law factor| x its 3-D RMS``, over the file's
+  ``uncertainty_length_m``), the naive way a solve could use it.
 
 Usage (from the repository root; about 15 s per draw on the two-core machine)::
 
     .venv/bin/python scripts/study_accuracy.py --draws 10 > accuracy.json
     .venv/bin/python scripts/study_accuracy.py --study wrong_model --draws 4
     .venv/bin/python scripts/study_accuracy.py --study inplane --draws 5
+    .venv/bin/python scripts/study_accuracy.py --study uncertainty --draws 3
 """
 
 import argparse
 import json
+import math
 import sys
 import time
 
+import numpy as np
+
 from dishsurf.design.accuracy import SCENARIOS, run_scenario, summarise
+from dishsurf.structure.model import gravity_factor
+from dishsurf.surface.random_motion import MotionPrior
 from dishsurf.telescope import load_telescope
 
 SCENARIO_SOLVES = {
@@ -50,10 +60,28 @@ def _progress(label):
     return report
 
 
+def widened_prior(tel, elevation_deg):
+    """The telescope's motion prior widened by its structure file's gravity uncertainty."""
+    model = tel.structure_model
+    base = tel.motion_prior
+    var = (base.normal_rms_mm * 1e-3) ** 2
+    lengths = []
+    for case in model.cases:
+        if case.law.startswith("gravity") and case.uncertainty > 0:
+            k = gravity_factor(case.law, elevation_deg, model.rigging_elevation_deg)
+            rms = float(np.sqrt(np.mean(np.sum(np.asarray(case.displacement_m) ** 2, axis=1))))
+            var += (case.uncertainty * abs(k) * rms) ** 2
+            lengths.append(case.uncertainty_length_m)
+    length = max(lengths) if lengths else base.normal_length_m
+    return MotionPrior(math.sqrt(var), length, base.inplane_rms_mm * 1e-3, base.inplane_length_m)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--study", choices=("scenarios", "wrong_model", "inplane", "all"), default="all"
+        "--study",
+        choices=("scenarios", "wrong_model", "inplane", "uncertainty", "all"),
+        default="all",
     )
     parser.add_argument("--draws", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
@@ -90,6 +118,23 @@ def main():
                     progress=_progress(f"scenario {k}, {rms_mm} mm in surface"),
                 )
                 out["inplane"][f"{k}, {rms_mm:.2f} mm"] = summarise(res)["default"]
+    if args.study in ("uncertainty", "all"):
+        out["uncertainty"] = {}
+        for k in (1, 2, 3):
+            prior = widened_prior(tel, SCENARIOS[k].elevation_deg)
+            res = run_scenario(
+                tel,
+                SCENARIOS[k],
+                draws=args.draws,
+                seed=args.seed,
+                exposures=args.exposures,
+                solves={"default": {}, "widened": {"motion_prior": prior}},
+                progress=_progress(f"scenario {k}, widened prior"),
+            )
+            out["uncertainty"][str(k)] = {
+                "widened_prior_mm": prior.as_dict_mm(),
+                **summarise(res),
+            }
     if args.study in ("wrong_model", "all"):
         out["wrong_model"] = {}
         for p in (0.1, 0.3, 1.0):
