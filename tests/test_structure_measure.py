@@ -353,3 +353,86 @@ def test_a_case_named_like_a_mode_is_refused(epochs, tmp_path, tel, targets, see
     errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and f"structure case {mode!r}" in errors[0]
     assert "Traceback" not in r.output
+
+
+# ---------------------------------------------------------------- review findings
+
+
+def test_a_model_that_does_not_span_the_dish_is_refused(tel, targets):
+    from dishsurf.geometry.paraboloid import sag
+    from dishsurf.structure.model import StructureModel
+
+    model = tel.structure_model
+    nodes = model.nodes_m.copy()
+    nodes[:, :2] *= 0.5  # a dish of half the radius (or a unit mix-up), on the surface
+    nodes[:, 2] = sag(nodes[:, 0], nodes[:, 1], model.focal_length_m)
+    small = StructureModel(
+        model.node_ids, nodes, model.cases, model.rigging_elevation_deg, model.focal_length_m
+    )
+    with pytest.raises(InputError, match="nodes reach 3 m from the axis") as exc:
+        measure_epoch(tel, None, None, targets=targets, structure=small)
+    assert "\n" not in str(exc.value)
+
+
+def test_a_case_of_rigid_sag_and_a_local_bump_is_not_held(tel):
+    from dishsurf.geometry.paraboloid import normals
+    from dishsurf.pipeline import resolve_structure
+    from dishsurf.structure.model import LoadCase, StructureModel
+    from dishsurf.surface.modes import cases_in_span, combine, focal_mode, rigid_modes
+
+    model = resolve_structure(tel)
+    p = model.nodes_m
+    f = model.focal_length_m
+    bump = 1e-3 * np.exp(-((p[:, 0] - 3.0) ** 2 + (p[:, 1] - 2.0) ** 2) / (2 * 0.8**2))
+    d = np.tile([0.0, 10e-3, 0.0], (len(p), 1)) + bump[:, None] * normals(p[:, 0], p[:, 1], f)
+    case = LoadCase("sag_and_bump", "gravity_cos", d)
+    one = StructureModel(model.node_ids, p, (case,), model.rigging_elevation_deg, f)
+    others = measurement_basis(tel, structure="none")
+    # Against its whole RMS (mostly the 10 mm sag) the bump is under 1 %: the old test
+    # held the case. Against what the rigid and focal modes leave, it is not held.
+    assert "sag_and_bump" in cases_in_span(one, others)
+    rigid = combine(rigid_modes(focal_length_m=f), focal_mode(f))
+    assert cases_in_span(one, others, relative_to=rigid) == {}
+
+
+def test_a_manifest_value_of_the_wrong_type_is_refused_in_one_line(tmp_path, seed3):
+    for old, new in (('name = "gravity_A"', 'name = ["a"]'), ('law = "gravity_cos"', "law = [1]")):
+        folder = tmp_path / new.split()[0]
+        shutil.copytree(seed3, folder)
+        manifest = folder / "structure.toml"
+        manifest.write_text(manifest.read_text().replace(old, new, 1))
+        result = cli("structure", "check", folder)
+        assert result.exit_code == 2, result.output
+        assert "Traceback" not in result.output
+        with pytest.raises(InputError):
+            read_structure(folder)
+
+
+def test_a_telescope_reads_its_model_again_after_an_edit(tmp_path, seed3):
+    shutil.copytree(seed3, tmp_path / "model")
+    tel = load_telescope(telescope_file(tmp_path, structure='file = "model"'))
+    before = tel.structure_model.sha256
+    case = tmp_path / "model" / "gravity_A.csv"
+    lines = case.read_text().splitlines(keepends=True)
+    lines[-1] = lines[-1].rstrip("\n") + "0\n"  # one more digit on the last number
+    case.write_text("".join(lines))
+    assert tel.structure_model.sha256 != before
+
+
+def test_generate_writes_the_model_a_telescope_names(tmp_path):
+    path = telescope_file(tmp_path, structure='file = "mine"')
+    ok(cli("structure", "generate", "--telescope", path, "--out", tmp_path / "mine"))
+    assert load_telescope(path).structure_model.names[:2] == ("gravity_A", "gravity_B")
+
+
+@pytest.mark.parametrize("text", ['""', '"dishsurf:"'])
+def test_an_empty_structure_file_is_refused(tmp_path, text):
+    with pytest.raises(InputError, match="names no folder"):
+        load_telescope(telescope_file(tmp_path, structure=f"file = {text}"))
+
+
+def test_products_of_the_built_in_modes_are_refused_with_the_reason():
+    from dishsurf.io.products import _structure_again
+
+    with pytest.raises(InputError, match="earlier dishsurf"):
+        _structure_again({"kind": "built-in synthetic gravity modes", "sha256": None})

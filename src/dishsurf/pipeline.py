@@ -241,6 +241,17 @@ def _check_model_fits(tel, model):
             f"{where}: a model of a dish of focal length {model.focal_length_m:g} m, "
             f"expected telescope {tel.name!r}'s {f:g} m (a model of another telescope?)"
         )
+    # The nodes must span the dish: beyond them the interpolant only extrapolates (a
+    # model of a smaller dish, or coordinates in mm read as m, would pass the checks
+    # of the file alone).
+    radius = tel.optics.diameter_m / 2
+    reach = float(np.hypot(model.nodes_m[:, 0], model.nodes_m[:, 1]).max())
+    if not 0.95 * radius <= reach <= 1.2 * radius:
+        raise InputError(
+            f"{where}: its nodes reach {reach:.4g} m from the axis, expected them to span "
+            f"telescope {tel.name!r}'s dish to its {radius:g} m rim (a model of another "
+            "dish, or coordinates in another unit?)"
+        )
     taken = set(_FIXED_MODES)
     # Zernike and in-surface modes are named "Z2,0", "Tr2,0": a case name (an
     # identifier) cannot be one of them.
@@ -306,7 +317,7 @@ def _basis(tel, zernike_order, tangential_order, structure):
                 f"structure case {sorted(clash)[0]!r} has the name of a mode of the solve, "
                 f"expected another name (taken: {', '.join(others.names[:7])}, Z..., T...)"
             )
-        held = cases_in_span(structure, others)
+        held = cases_in_span(structure, others, relative_to=combine(*parts[:2]))
         load_basis = structure_modes(
             structure, f, names=[n for n in structure.names if n not in held]
         )
@@ -395,6 +406,14 @@ def _order_by_cross_validation(
     if tangential_order >= 0:
         raise InputError("zernike_order='cv' does not cross-validate in-surface modes")
     largest = _basis(tel, 10, -1, structure)
+    # Every order is scored with the load cases the lowest one keeps (a case held by
+    # Zernike terms of order 4 is a free mode at order 3).
+    lowest = _basis(tel, 3, -1, structure)
+    loads = (
+        None
+        if structure is None or not lowest.loads
+        else structure_modes(structure, tel.focal_length_m, names=lowest.loads)
+    )
     priors = _priors(largest, prior_mm)
     motion = _motion_prior(tel, motion_prior, readings, largest.basis, priors)
     choice = choose_zernike_order(
@@ -404,7 +423,8 @@ def _order_by_cross_validation(
         rng=0,
         motion_prior=motion,
         prior_sigma=priors,
-        loads=largest.basis.subset(largest.loads),
+        include_loads=loads is not None,
+        loads=loads,
     )
     # The prior the orders were compared under is the one the solve then uses (a
     # fitted prior is fitted once).
@@ -692,8 +712,10 @@ def _notes(tel, built, motion_prior):
             "structure cases held by the other modes, left out of the solve: "
             + ", ".join(sorted(built.held))
         )
-    if motion_prior == "default" or (motion_prior == "fit"):
+    if motion_prior in ("default", "fit"):
         note = default_motion_prior(tel)[1]
+        if note and motion_prior == "fit":
+            note += " as the start of the fit"
         if note:
             out.append(note)
     return tuple(out)

@@ -302,11 +302,13 @@ class MotionPriorData:
     motion and its length, and independent per-point normal motion (panel setting).
     """
 
-    normal_rms_mm: NonNegative
-    normal_length_m: Positive
-    inplane_rms_mm: NonNegative
-    inplane_length_m: Positive
-    setting_rms_mm: NonNegative = 0.0
+    # Bounded: beyond these a number is in another unit, and the solve's covariance
+    # would overflow or be singular.
+    normal_rms_mm: Annotated[float, Field(ge=0, le=100)]
+    normal_length_m: Annotated[float, Field(ge=1e-3, le=1e4)]
+    inplane_rms_mm: Annotated[float, Field(ge=0, le=100)]
+    inplane_length_m: Annotated[float, Field(ge=1e-3, le=1e4)]
+    setting_rms_mm: Annotated[float, Field(ge=0, le=100)] = 0.0
 
 
 @dataclass(frozen=True, config=_CONFIG)
@@ -461,9 +463,12 @@ class Telescope:
 
     # ---- geometry -------------------------------------------------------------------
 
-    @cached_property
+    @property
     def structure_model(self):
-        """The structure model named by ``[structure] file``, read once, or None.
+        """The structure model named by ``[structure] file``, or None.
+
+        Read once per process and content (:func:`dishsurf.structure.model_files.read_structure`
+        caches it under its path and SHA-256), so an edited file is read again.
 
         Returns
         -------
@@ -746,7 +751,7 @@ def resolve_telescope(name_or_path):
     return TelescopeSource(path)
 
 
-def load_telescope(name_or_path):
+def load_telescope(name_or_path, *, structure_must_exist=True):
     """Load a telescope description by preset name or file path.
 
     Parameters
@@ -754,6 +759,9 @@ def load_telescope(name_or_path):
     name_or_path : str or Path
         A preset (:data:`PRESETS`, or ``preset:NAME``) or a TOML file; see
         :func:`resolve_telescope`.
+    structure_must_exist : bool
+        Refuse a ``[structure] file`` that does not exist (False only for the command
+        that writes it, ``dishsurf structure generate``).
 
     Returns
     -------
@@ -778,7 +786,12 @@ def load_telescope(name_or_path):
                 f"name, and a command that finds the telescope from an epoch would load the "
                 f"preset)"
             )
-    return telescope_from_dict(data, source=where.path.name, base_dir=where.path.parent)
+    return telescope_from_dict(
+        data,
+        source=where.path.name,
+        base_dir=where.path.parent,
+        structure_must_exist=structure_must_exist,
+    )
 
 
 def _read_toml(path):
@@ -804,12 +817,17 @@ def _read_toml(path):
 _PACKAGE_PREFIX = "dishsurf:"
 
 
-def _structure_resolved(data, source, base_dir):
+def _structure_resolved(data, source, base_dir, must_exist=True):
     """``data`` with ``[structure] file`` made absolute, refused when it is missing."""
     section = data.get("structure")
     if not isinstance(section, dict) or not isinstance(section.get("file"), str):
         return data  # absent, or a type error the validation names
     text = section["file"]
+    if not text.strip() or text.strip() == _PACKAGE_PREFIX:
+        raise InputError(
+            f"{source}: structure.file = {text!r} names no folder, expected the path of a "
+            "dishsurf-structure/1 folder (or leave [structure] out)"
+        )
     if text.startswith(_PACKAGE_PREFIX):
         # Shipped with the package (the presets' models): found wherever the
         # description, or a copy of it, lives.
@@ -818,7 +836,7 @@ def _structure_resolved(data, source, base_dir):
         path = Path(text).expanduser()
     if not path.is_absolute():
         path = (Path.cwd() if base_dir is None else Path(base_dir)) / path
-    if not path.exists():
+    if must_exist and not path.exists():
         raise InputError(
             f"{source}: structure.file = {section['file']!r}: no such file or folder "
             f"({path}), expected a dishsurf-structure/1 folder (dishsurf structure "
@@ -831,18 +849,19 @@ def _one_line(exc):
     return " ".join(str(exc).split())
 
 
-def telescope_from_dict(data, *, source="<dict>", base_dir=None):
+def telescope_from_dict(data, *, source="<dict>", base_dir=None, structure_must_exist=True):
     """Validate a parsed description (a dict as from TOML) into a :class:`Telescope`.
 
     ``camera_defaults``, if present, fills fields missing from each ``cameras`` entry.
     A relative ``[structure] file`` is taken relative to ``base_dir`` (the
-    description's folder; the working directory when None) and must exist. The
-    description is then checked physically (:func:`check_physics`).
+    description's folder; the working directory when None) and must exist (unless
+    ``structure_must_exist`` is False: the command that writes it). The description is
+    then checked physically (:func:`check_physics`).
     """
     if not isinstance(data, dict):
         raise InputError(f"{source}: expected a table of sections, got {type(data).__name__}")
     data = dict(data)
-    data = _structure_resolved(data, source, base_dir)
+    data = _structure_resolved(data, source, base_dir, structure_must_exist)
     defaults = data.pop("camera_defaults", {})
     if not isinstance(defaults, dict):
         raise InputError(f"{source}: camera_defaults must be a table")

@@ -157,6 +157,8 @@ def _structure_option(text):
 
     if text is None or text.strip().lower() == "none":
         return None
+    if not text.strip():
+        raise InputError("--structure '': expected a dishsurf-structure/1 folder or 'none'")
     path = Path(text)
     if not path.exists():
         raise InputError(

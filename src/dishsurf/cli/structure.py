@@ -51,7 +51,8 @@ def generate(
 
     if not (math.isfinite(uncertainty) and uncertainty >= 0):
         raise InputError(f"--uncertainty {uncertainty!r}: expected a number >= 0")
-    tel = load_telescope(telescope)
+    # The description may name the very folder this writes.
+    tel = load_telescope(telescope, structure_must_exist=False)
     inputs = [telescope] if Path(telescope).is_file() else []
     check_output_folder(out, inputs=inputs, force=force, option="--out")
     f = tel.focal_length_m

@@ -444,6 +444,11 @@ def _structure_again(record):
 
     if record is None:
         return "none"
+    if record.get("kind") == "built-in synthetic gravity modes":
+        raise InputError(
+            "the measurement was made with the built-in synthetic gravity modes of an "
+            "earlier dishsurf, which a solve no longer uses: measure the epochs again"
+        )
     if record.get("path") is None:
         raise InputError(
             "the measurement's structure model was built in memory, not read from a file: "

@@ -122,7 +122,7 @@ def _case_file(manifest, k, case):
 
 
 def _unit(where, key, value):
-    if value not in _UNITS:
+    if not isinstance(value, str) or value not in _UNITS:
         raise InputError(f'{where}: {key} {value!r} is not a unit; expected "m" or "mm"')
     return _UNITS[value]
 
@@ -271,6 +271,9 @@ def read_structure(path):
 def _read_cached(manifest, sha):
     manifest = Path(manifest)
     doc, cases, files, sha_now = _read_bytes(manifest)
+    if sha_now != sha:
+        # Changed between the hash and this read: what is parsed must be what is named.
+        raise InputError(f"{manifest}: the structure model changed while it was read; try again")
     where = str(manifest)
     coord_scale = _unit(where, "coordinates_unit", doc.get("coordinates_unit"))
     for key in ("rigging_elevation_deg", "focal_length_m"):
@@ -295,10 +298,12 @@ def _read_cached(manifest, sha):
                 f"{cw}: unknown key {unknown[0]!r}; expected {', '.join(sorted(_CASE_KEYS))}"
             )
         name = case.get("name")
+        if not isinstance(name, str):
+            raise InputError(f"{cw}: name = {name!r}; expected the case's name as text")
         if name in names:
             raise InputError(f"{cw}: the case name {name!r} is used twice")
         names.add(name)
-        if case.get("law") not in LAWS:
+        if not isinstance(case.get("law"), str) or case.get("law") not in LAWS:
             raise InputError(
                 f"{cw} ({name}): unknown law {case.get('law')!r}; expected one of {', '.join(LAWS)}"
             )

@@ -508,14 +508,17 @@ def structure_modes(structure, focal_length_m, *, names=None):
     return ModalBasis(names, tuple(fields), ("m",) * len(names), f)
 
 
-def cases_in_span(structure, basis, *, tolerance=0.01):
+def cases_in_span(structure, basis, *, tolerance=0.01, relative_to=None):
     """The cases of a structure model that other modes already hold.
 
     A case is held when the least-squares residual of its 3-D displacement at the
     model's nodes against the 3-D displacements of ``basis`` is below ``tolerance``
-    times its RMS (a uniform temperature change against a focal mode; a wind or
+    times its size (a uniform temperature change against a focal mode; a wind or
     thermal-gradient shape of low-order Zernike terms against the Zernike modes). Such
-    a case added as a free mode would only take those modes' priors away.
+    a case added as a free mode would only take those modes' priors away. The size is
+    what is left of the case after the modes of ``relative_to`` (the rigid and focal
+    ones): a gravity case is mostly rigid sag, and 1 % of that would hide a shape the
+    other modes cannot hold. A case that ``relative_to`` holds whole is held.
 
     Parameters
     ----------
@@ -525,6 +528,9 @@ def cases_in_span(structure, basis, *, tolerance=0.01):
         The other modes (rigid, focal, Zernike, ...).
     tolerance : float
         Relative residual below which a case counts as held.
+    relative_to : ModalBasis, optional
+        Modes taken out of a case before its size is measured (default: none, the
+        size is the case's whole RMS).
 
     Returns
     -------
@@ -532,17 +538,28 @@ def cases_in_span(structure, basis, *, tolerance=0.01):
         Case name -> relative residual, for the held cases only.
     """
     pts = structure.nodes_m
+    d = np.stack([np.asarray(c.displacement_m, dtype=float).reshape(-1) for c in structure.cases])
+    whole = np.linalg.norm(d, axis=1)
+    rest = np.linalg.norm(d - _projected(d, basis, pts), axis=1)
+    size = whole
+    if relative_to is not None:
+        size = np.linalg.norm(d - _projected(d, relative_to, pts), axis=1)
+    # Nothing left after relative_to (a millionth of the whole: a focal change against
+    # the linearised focal mode leaves 1e-8): held by those modes.
+    gone = size <= 1e-6 * np.maximum(whole, 1e-300)
+    rel = np.divide(rest, size, out=np.zeros_like(rest), where=~gone)
+    return {c.name: float(r) for c, r in zip(structure.cases, rel, strict=True) if r < tolerance}
+
+
+def _projected(d, basis, pts):
+    """Rows of ``d`` (cases' 3-D displacements at ``pts``, flattened) on ``basis``'s span."""
     a = basis.displacements(pts).reshape(len(basis), -1).T
     a = a / np.maximum(np.linalg.norm(a, axis=0), 1e-300)
     # An orthonormal basis of the modes' span (rank-revealing: modes in m and rad,
     # near-dependent ones dropped), every case projected on it at once.
     u, sv, _ = np.linalg.svd(a, full_matrices=False)
     q = u[:, sv > sv[0] * 1e-10]
-    d = np.stack([np.asarray(c.displacement_m, dtype=float).reshape(-1) for c in structure.cases])
-    size = np.linalg.norm(d, axis=1)
-    rest = np.linalg.norm(d - (d @ q) @ q.T, axis=1)
-    rel = np.divide(rest, size, out=np.zeros_like(rest), where=size > 0)
-    return {c.name: float(r) for c, r in zip(structure.cases, rel, strict=True) if r < tolerance}
+    return (d @ q) @ q.T
 
 
 def combine(*bases):
