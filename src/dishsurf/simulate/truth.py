@@ -38,9 +38,10 @@ Gravity of the true structure (:func:`true_structure`)
     * a Gaussian covariance of correlation length ``shape_error_length_m``
       (:func:`~dishsurf.simulate.deformation.random_smooth_field`'s ``L``; default 0.4
       of the radius, 22 m on the qtt: errors of the scale of the backup structure's
-      rings, an order-of-magnitude choice, and the longest that leaves at least 15 %
-      of the truth after its best fit outside the solver's basis at 20, 60 and 85 deg
-      (the floor docs/accuracy.md holds a study to). Over three seeds with the study's
+      rings, an order-of-magnitude choice, and of 0.5, 0.4 and 0.33 of the radius the
+      longest that leaves at least 15 % of the truth after its best fit outside the
+      solver's basis at 20, 60 and 85 deg (the floor docs/accuracy.md holds a study
+      to). Over three seeds with the study's
       random normal motion, the part outside at 20 / 60 / 85 deg was 16.9-20.6 /
       11.4-16.7 / 9.5-15.7 % with half the radius, 22.6-24.1 / 18.2-24.0 / 15.6-22.5 %
       with 0.4 of it, and 21-35 % with a third; a quarter of the radius, the model's
