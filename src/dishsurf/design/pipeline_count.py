@@ -14,12 +14,13 @@ Truth (one *draw*)
     As ``dishsurf demo``: the gravity of the simulated true structure
     (:func:`dishsurf.simulate.truth.true_structure`: other shape tables, seed and a
     30 % shape error than the model the solver fits) at ``elevation_deg`` against the
-    rigging elevation, 0.05 mm RMS in-surface motion (20 m correlation length), a rigid shift of the
-    dish relative to the hub (0.3 mm lateral, 1 mm axial, 2 arcsec about x), camera drift
-    (1 arcsec per axis, 10 ppm scale, 1 sigma) and centroid noise. Each draw has its own
-    in-surface field, drift and noise (seeded by ``[seed, draw]``); the true structure is
-    the same for every draw. Each draw records how much of its truth lies outside the
-    solver's basis at the actuators (:func:`dishsurf.simulate.truth.outside_basis`).
+    rigging elevation, 0.05 mm RMS in-surface motion (20 m correlation length), a rigid
+    shift of the dish relative to the hub (0.3 mm lateral, 1 mm axial, 2 arcsec about x),
+    camera drift (1 arcsec per axis, 10 ppm scale, 1 sigma) and centroid noise. Each draw
+    has its own true structure (seed ``1 + draw + 1000 seed``: the demo's for the first
+    draw of seed 0, never the model's 0) and its own in-surface field, drift and noise
+    (seeded by ``[seed, draw]``). Each draw records how much of its truth lies outside
+    the solver's basis at the actuators (:func:`dishsurf.simulate.truth.outside_basis`).
 Subsets (one *trial*)
     What a designer would leave out, so that the targets kept stay spread over the dish:
 
@@ -271,9 +272,13 @@ def _simulate_draw(tel, *, elevation_deg, exposures, seed):
     from dishsurf.photogrammetry.epoch import target_displacements
     from dishsurf.pipeline import truth_after_best_fit
     from dishsurf.simulate.scenarios import demo_epochs, demo_outside_basis
+    from dishsurf.simulate.truth import true_structure
 
+    # Each draw is another true structure as well as other noise: seed (0, 0) keeps the
+    # demo's (seed 1), and no draw's is the model's (seed 0).
+    structure = true_structure(tel, seed=1 + seed[1] + 1000 * seed[0])
     reference, epoch, field = demo_epochs(
-        tel, elevation_deg=elevation_deg, exposures=exposures, seed=seed
+        tel, elevation_deg=elevation_deg, exposures=exposures, seed=seed, structure=structure
     )
     targets = target_displacements(tel, reference, epoch)
     truth = np.asarray(truth_after_best_fit(tel, field.displacement), dtype=float)

@@ -136,7 +136,7 @@ def render_pair(tel, field, *, exposures, rng, drift=None):
     return ref, ep
 
 
-def demo_epochs(tel, *, elevation_deg, exposures, seed):
+def demo_epochs(tel, *, elevation_deg, exposures, seed, structure=None):
     """The demo's reference and deformed epochs, in memory, and the true field.
 
     Parameters
@@ -148,7 +148,9 @@ def demo_epochs(tel, *, elevation_deg, exposures, seed):
     exposures : int
         Exposures per epoch.
     seed : int or sequence of int
-        Seed of everything drawn.
+        Seed of everything drawn but the true structure.
+    structure : TrueStructure, optional
+        The true structure (:func:`demo_truth`'s default when None).
 
     Returns
     -------
@@ -159,7 +161,7 @@ def demo_epochs(tel, *, elevation_deg, exposures, seed):
     from dishsurf.io.epoch import epoch_in_memory
 
     rng = np.random.default_rng(seed)
-    field = demo_truth(tel, elevation_deg=elevation_deg, rng=rng)
+    field = demo_truth(tel, elevation_deg=elevation_deg, rng=rng, structure=structure)
     drift = random_drift(tel, rng)
     ref, ep = render_pair(tel, field, exposures=exposures, rng=rng, drift=drift)
     meta = {"elevation_deg": float(elevation_deg)}
