@@ -55,7 +55,7 @@ from dishsurf.io.epoch import read_epoch, write_epoch
 from dishsurf.pipeline import measure_epoch
 from dishsurf.simulate.scenarios import demo_outside_basis, demo_truth, random_drift, render_pair
 from dishsurf.telescope import load_telescope
-from timing import median_time
+from timing import median_time, probe_seconds
 
 GOALS_S = {
     "measure_epoch_warm_per_32_cameras": 0.5,
@@ -111,18 +111,6 @@ def _process_seconds(cmd, repeats, out_dir):
     return statistics.median(times), min(times)
 
 
-def _probe_s(repeats=3):
-    """Median seconds of a 3-million-step Python loop: the machine's speed today."""
-
-    def loop():
-        total = 0
-        for i in range(3_000_000):
-            total += i
-        return total
-
-    return median_time(loop, repeats)[0]
-
-
 def _median_stages(runs):
     """Per-key median of several ``timings_s`` dicts."""
     return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
@@ -169,7 +157,7 @@ def main():
         "from dishsurf.surface.modes import load_modes; tel = load_telescope('qtt'); "
         + py.format("load_modes(tel)")
     )
-    probe = _probe_s()
+    probe = probe_seconds()
     import_s = _child_seconds(py.format("import dishsurf.cli.main"), args.repeats)
     with tempfile.TemporaryDirectory() as cache:
         _child_seconds(load_code, 1, DISHSURF_CACHE_DIR=cache)  # warm it

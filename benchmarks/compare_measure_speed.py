@@ -27,19 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from timing import median_time
-
-
-def probe_seconds(repeats=3):
-    """Median seconds of a 3-million-step Python loop: the machine's speed today."""
-
-    def loop():
-        total = 0
-        for i in range(3_000_000):
-            total += i
-        return total
-
-    return median_time(loop, repeats)[0]
+from timing import probe_seconds
 
 
 def _run(src, folder, out):

@@ -118,6 +118,7 @@ from dishsurf.structure.loads import (
     GravityShapes,
     ThermalLoad,
     WindLoad,
+    _elevation,  # the same 0-90 deg check as the laws
     paraboloid_residual,
 )
 from dishsurf.structure.patterns import RandomSmoothPattern, normalisation_sample
@@ -477,13 +478,6 @@ def _scaled_tangential(field, radial, azimuthal):
         field.azimuthal_pattern,
         focal_length_m=field.focal_length_m,
     )
-
-
-def _elevation(value):
-    v = _finite("elevation_deg", value)
-    if not 0.0 <= v <= 90.0:
-        raise InputError(f"elevation_deg must be within 0-90, got {value!r}")
-    return v
 
 
 @functools.lru_cache(maxsize=8)

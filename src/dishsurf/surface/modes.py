@@ -33,7 +33,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from dishsurf.errors import InputError
-from dishsurf.geometry.paraboloid import normals
 from dishsurf.structure.fields import (
     DeformationField,
     NormalField,
@@ -463,14 +462,6 @@ def load_modes(tel, *, seed=0):
     return ModalBasis(("gravity_A", "gravity_B"), fields, ("m", "m"), f)
 
 
-def _case_normal_rms(structure, case, focal_length_m):
-    """RMS of a case's normal component at the model's own nodes, m."""
-    pts = structure.nodes_m
-    n = normals(pts[:, 0], pts[:, 1], focal_length_m)
-    dn = np.einsum("ij,ij->i", np.asarray(case.displacement_m, dtype=float), n)
-    return float(np.sqrt(np.mean(dn**2)))
-
-
 def structure_modes(structure, focal_length_m, *, names=None):
     """The load cases of a structure model as modes, one per case.
 
@@ -498,7 +489,7 @@ def structure_modes(structure, focal_length_m, *, names=None):
     names = tuple(structure.names if names is None else names)
     fields = []
     for name in names:
-        rms = _case_normal_rms(structure, structure.case(name), f)
+        rms = structure.normal_rms_m(name)
         if not rms > 0:
             raise InputError(
                 f"structure case {name!r} has no normal displacement at its nodes, "
