@@ -463,27 +463,15 @@ def oof_command(
     ] = None,
 ):
     """Fit Zernike aperture phases, orders 1..N, to three power maps in and out of focus."""
-    from dishsurf.holography.oof import OofMaps, fit_oof
+    from dishsurf.holography.oof import fit_oof
     from dishsurf.io.atomic import check_output_file
-    from dishsurf.io.beam_map import read_power_raster
 
     _finite_positive("--frequency-ghz", frequency_ghz)
     _finite_positive("--defocus-mm", defocus_mm)
     if plot is not None:
         check_output_file(plot, inputs=[in_focus, minus, plus], option="--plot")
     tel = load_telescope(telescope)
-    rasters = [read_power_raster(p) for p in (minus, in_focus, plus)]
-    u, v, _ = rasters[0]
-    for path, (ui, vi, _) in zip((in_focus, plus), rasters[1:], strict=True):
-        if (
-            ui.shape != u.shape
-            or vi.shape != v.shape
-            or not (np.allclose(ui, u, atol=1e-7) and np.allclose(vi, v, atol=1e-7))
-        ):
-            raise InputError(f"{path}: its (u, v) grid differs from {minus}'s, expected one raster")
-    dz = defocus_mm * 1e-3
-    maps = OofMaps(u, v, np.array([r[2] for r in rasters]), np.array([-dz, 0.0, dz]),
-                   frequency_ghz * 1e9)  # fmt: skip
+    maps = _three_maps(minus, in_focus, plus, defocus_mm, frequency_ghz)
     fits = fit_oof(tel, maps, order=order, taper_db=taper_db, resample=resample,
                    rng=np.random.default_rng(0))  # fmt: skip
     doc = {
@@ -528,6 +516,139 @@ def oof_command(
     if not all(f.converged for f in fits):
         bad = [f.order for f in fits if not f.converged]
         raise typer.Exit(_not_converged(bad))
+
+
+def _three_maps(minus, in_focus, plus, defocus_mm, frequency_ghz):
+    """The three rasters as OofMaps (minus, in focus, plus), one grid or a one-line error."""
+    from dishsurf.holography.oof import OofMaps
+    from dishsurf.io.beam_map import read_power_raster
+
+    rasters = [read_power_raster(p) for p in (minus, in_focus, plus)]
+    u, v, _ = rasters[0]
+    for path, (ui, vi, _) in zip((in_focus, plus), rasters[1:], strict=True):
+        if (
+            ui.shape != u.shape
+            or vi.shape != v.shape
+            or not (np.allclose(ui, u, atol=1e-7) and np.allclose(vi, v, atol=1e-7))
+        ):
+            raise InputError(f"{path}: its (u, v) grid differs from {minus}'s, expected one raster")
+    dz = defocus_mm * 1e-3
+    return OofMaps(u, v, np.array([r[2] for r in rasters]), np.array([-dz, 0.0, dz]),
+                   frequency_ghz * 1e9)  # fmt: skip
+
+
+@app.command("retrieve")
+@friendly
+def retrieve_command(
+    in_focus: Annotated[
+        Path, typer.Option("--in-focus", help="The in-focus power map, text u rad, v rad, power.")
+    ],
+    minus: Annotated[
+        Path, typer.Option("--minus", help="The map at -defocus, text u rad, v rad, power.")
+    ],
+    plus: Annotated[
+        Path, typer.Option("--plus", help="The map at +defocus, text u rad, v rad, power.")
+    ],
+    telescope: Annotated[
+        str,
+        typer.Option(
+            "--telescope",
+            "-t",
+            help=f"A preset ({', '.join(PRESETS)}) or a TOML file (default: srt).",
+        ),
+    ] = "srt",
+    defocus_mm: Annotated[
+        float, typer.Option(help="Subreflector (feed) offset of the plus map along +z, mm.")
+    ] = 27.0,
+    frequency_ghz: Annotated[float, typer.Option(help="Observing frequency, GHz (> 0).")] = 22.23,
+    taper_db: Annotated[
+        float | None,
+        typer.Option(
+            help="Fix the Gaussian edge taper, dB (default: the one, 0-30 dB, that misfits least)."
+        ),
+    ] = None,
+    starts: Annotated[
+        int,
+        typer.Option(min=1, help="Starts: zero phase, then smooth random ones, count."),
+    ] = 5,
+    noise_draws: Annotated[
+        int,
+        typer.Option(min=0, help="Noise replicas of the maps for the sigmas, count (0: none)."),
+    ] = 10,
+    strokes: Annotated[
+        Path | None,
+        typer.Option(
+            help="Also write the actuator strokes from the map to this CSV (default: none)."
+        ),
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+):
+    """Retrieve the aperture phase from the three maps by Misell's algorithm."""
+    from dishsurf.holography.misell import retrieve_phase
+    from dishsurf.io.atomic import check_output_file
+
+    _finite_positive("--frequency-ghz", frequency_ghz)
+    _finite_positive("--defocus-mm", defocus_mm)
+    if strokes is not None:
+        check_output_file(strokes, inputs=[in_focus, minus, plus], option="--strokes")
+    tel = load_telescope(telescope)
+    maps = _three_maps(minus, in_focus, plus, defocus_mm, frequency_ghz)
+    res = retrieve_phase(tel, maps, starts=starts, noise_draws=noise_draws,
+                         taper_db="fit" if taper_db is None else taper_db)  # fmt: skip
+    doc = {
+        "telescope": tel.name,
+        "frequency_ghz": frequency_ghz,
+        "defocus_mm": [-defocus_mm, 0.0, defocus_mm],
+        "maps": [str(minus), str(in_focus), str(plus)],
+        "definitions": {
+            "misfit": "RMS of model - measured amplitude over the measured pixels, all maps, "
+            "relative to the measured",
+            "rms_path": "illumination-weighted RMS of the path error, piston and tilt removed",
+            "rms_normal": "normal surface error, dn = phi lambda sqrt(1+(r/2F)^2)/(4 pi), "
+            "F the primary's focal length, piston and tilt removed",
+            "zernike": "illumination-weighted projection of the phase on Z_nm, orders 1-5 "
+            "(Noll unit RMS), rad",
+            "sigmas": "spread over the starts within 5 % of the best misfit and over "
+            "replicas with the maps' border noise added",
+        },
+        **res.summary(),
+    }
+    if strokes is not None:
+        doc["strokes"] = _misell_strokes(tel, res, [minus, in_focus, plus], frequency_ghz, strokes)
+    if as_json:
+        print(json.dumps(doc, indent=1))
+    else:
+        best = res.starts[res.best]
+        print(
+            f"Misell: {len(best.misfit)} iterations, misfit {best.final_misfit:.4f}, taper "
+            f"{res.taper_db:.1f} dB; path RMS {res.rms_path_m * 1e6:.0f} um, normal RMS "
+            f"{res.rms_normal_m * 1e6:.0f} um, phase efficiency {res.efficiency:.3f}, "
+            f"{res.seconds:.1f} s"
+        )
+        if strokes is not None:
+            print(f"strokes: {strokes}")
+    if not res.converged:
+        import sys
+
+        print(f"error: the retrieval did not converge within {len(res.starts[res.best].misfit)} "
+              "iterations", file=sys.stderr)  # fmt: skip
+        raise typer.Exit(3)
+
+
+def _misell_strokes(tel, res, maps, frequency_ghz, path):
+    """Strokes from the retrieved normal map to ``path``; the stage's summary."""
+    from dishsurf.actuators.corrections import stroke_csv_text
+    from dishsurf.holography.handoff import correct_normal_map
+    from dishsurf.io.atomic import write_text
+
+    corr, n = correct_normal_map(tel, res)
+    header = {
+        "source": "dishsurf holo retrieve " + " ".join(Path(m).name for m in maps),
+        "telescope": tel.name,
+        "frequency_ghz": repr(float(frequency_ghz)),
+    }
+    write_text(path, stroke_csv_text(corr.strokes, header=header), option="--strokes")
+    return {"file": str(path), "n_panel_samples": n, "surface_best_fit": corr.summary()}
 
 
 def _not_converged(orders):

@@ -12,7 +12,7 @@ import numpy as np
 
 from dishsurf.errors import InputError
 
-__all__ = ["aperture_axes", "aperture_mask", "open_aperture"]
+__all__ = ["aperture_axes", "aperture_mask", "defocus_axial", "open_aperture"]
 
 
 def aperture_axes(n, du, wavelength_m):
@@ -40,6 +40,33 @@ def aperture_axes(n, du, wavelength_m):
     if not (n >= 2 and du > 0 and wavelength_m > 0):
         raise InputError(f"need n >= 2, du > 0 and a wavelength > 0, got {n}, {du}, {wavelength_m}")
     return (np.arange(n) - n // 2) * (wavelength_m / (n * du))
+
+
+def defocus_axial(tel, r):
+    """Path per metre of axial feed (or subreflector) move along +z, at aperture radius r.
+
+    ``(1 - a^2) / (1 + a^2) + (1 - b^2) / (1 + b^2)`` with ``a = r / 2F`` and
+    ``b = r / 2F_eff`` (the second term only with a subreflector): the move's projection
+    on the rays in and out of the mirror that moved.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        Its focal length and subreflector.
+    r : ndarray, m
+        Aperture radii.
+
+    Returns
+    -------
+    ndarray of r's shape, dimensionless
+    """
+    a2 = (np.asarray(r, float) / (2.0 * tel.focal_length_m)) ** 2
+    axial = (1.0 - a2) / (1.0 + a2)
+    sec = tel.optics.secondary
+    if sec is not None:
+        b2 = (np.asarray(r, float) / (2.0 * sec.effective_focal_length_m)) ** 2
+        axial = axial + (1.0 - b2) / (1.0 + b2)
+    return axial
 
 
 def aperture_mask(optics, x, y, *, margin_m=0.0):

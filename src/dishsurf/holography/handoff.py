@@ -38,7 +38,7 @@ from scipy.interpolate import RegularGridInterpolator
 
 from dishsurf.errors import InputError
 
-__all__ = ["HoloCorrection", "correct_from_map", "sample_map"]
+__all__ = ["HoloCorrection", "correct_from_map", "correct_normal_map", "sample_map"]
 
 _ARCSEC = np.pi / 180 / 3600
 
@@ -61,7 +61,10 @@ def sample_map(res, xy_m):
     xy = np.asarray(xy_m, float)
     pts = np.column_stack([xy[:, 1], xy[:, 0]])
     out = []
-    for grid in (res.normal_m, res.sigma_normal_m):
+    sigma = res.sigma_normal_m
+    if sigma is None:
+        sigma = np.full_like(res.normal_m, np.nan)
+    for grid in (res.normal_m, sigma):
         f = RegularGridInterpolator(
             (res.y_m, res.x_m), grid, method="linear", bounds_error=False, fill_value=np.nan
         )
@@ -129,6 +132,44 @@ def correct_from_map(tel, res, *, samples_per_side=2):
     InputError
         Too few panel samples inside the map's mask.
     """
+    corr, n_samples = correct_normal_map(tel, res, samples_per_side=samples_per_side)
+    r = res.removed
+    s = 1.0 if tel.frame.x_axis_raises_elevation else -1.0
+    # sky_offset_uv inverted: u = s sin(xel), v = -s sin(el).
+    pointing = np.array([np.arcsin(s * r["pointing_u"]), np.arcsin(-s * r["pointing_v"])])
+    feed_offset = np.array([r["feed_x_m"], r["feed_y_m"], r["defocus_m"]])
+    return HoloCorrection(
+        correction=corr,
+        pointing_rad=pointing,
+        feed_correction_m=corr.feed_correction_m - feed_offset,
+        n_samples=n_samples,
+    )
+
+
+def correct_normal_map(tel, res, *, samples_per_side=2):
+    """The paraboloid and stroke stage for any normal map on a regular grid.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description the map belongs to.
+    res : object
+        With ``x_m``, ``y_m`` (axes, m), ``normal_m`` (NaN outside its mask) and
+        ``sigma_normal_m`` (or None): a :class:`HoloResult`, an OOF or a Misell answer.
+    samples_per_side : int
+        Panel samples per side, as :func:`dishsurf.pipeline.measure_epoch` takes it.
+
+    Returns
+    -------
+    correction : dishsurf.actuators.correction.SurfaceCorrection
+    n_samples : int
+        Panel samples inside the map's mask.
+
+    Raises
+    ------
+    InputError
+        Too few panel samples inside the map's mask.
+    """
     from dishsurf.actuators.correction import correct_surface
     from dishsurf.pipeline import panel_sample_points
 
@@ -146,14 +187,4 @@ def correct_from_map(tel, res, *, samples_per_side=2):
     sig = sigma[keep]
     known = bool(np.all(np.isfinite(sig)) and np.all(sig > 0))
     corr = correct_surface(tel, xyz, normal[keep], sigma_m=sig if known else None)
-    r = res.removed
-    s = 1.0 if tel.frame.x_axis_raises_elevation else -1.0
-    # sky_offset_uv inverted: u = s sin(xel), v = -s sin(el).
-    pointing = np.array([np.arcsin(s * r["pointing_u"]), np.arcsin(-s * r["pointing_v"])])
-    feed_offset = np.array([r["feed_x_m"], r["feed_y_m"], r["defocus_m"]])
-    return HoloCorrection(
-        correction=corr,
-        pointing_rad=pointing,
-        feed_correction_m=corr.feed_correction_m - feed_offset,
-        n_samples=int(keep.sum()),
-    )
+    return corr, int(keep.sum())

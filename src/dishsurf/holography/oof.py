@@ -104,7 +104,7 @@ class _Model:
     """The forward model on one aperture grid (basis and DFT matrices built once)."""
 
     def __init__(self, tel, maps, order, n_grid):
-        from dishsurf.holography.aperture import open_aperture
+        from dishsurf.holography.aperture import defocus_axial, open_aperture
 
         o = tel.optics
         self.radius = o.diameter_m / 2.0
@@ -128,11 +128,7 @@ class _Model:
             ]
         )
         f = tel.focal_length_m
-        a2 = (r.ravel()[self.sel] / (2 * f)) ** 2
-        axial = (1 - a2) / (1 + a2)
-        if o.secondary is not None:
-            b2 = (r.ravel()[self.sel] / (2 * o.secondary.effective_focal_length_m)) ** 2
-            axial = axial + (1 - b2) / (1 + b2)
+        axial = defocus_axial(tel, r.ravel()[self.sel])
         self.defocus_phase = -k * np.outer(maps.defocus_m, axial)
         self.eu = np.exp(1j * k * np.outer(maps.u, x)) * step
         self.ev = np.exp(1j * k * np.outer(maps.v, x)) * step
