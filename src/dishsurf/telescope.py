@@ -22,6 +22,11 @@ lenses, pixels and actuator travel, unique ids. A bad file raises
 :class:`~dishsurf.errors.InputError` with one line naming the file, the key (such
 as ``cameras[3].centre_m``), the value and what was expected.
 
+An optional ``[calibration]`` block (:mod:`dishsurf.telescope_calibration`) holds a
+survey's result: per mounted camera its calibrated pose and lens, and the surveyed
+places of targets and reference targets, which then replace the design's. A
+description is written back to TOML by :func:`dishsurf.io.telescope_toml.write_telescope`.
+
 Examples
 --------
 >>> tel = load_telescope("qtt-paper")
@@ -32,6 +37,7 @@ Examples
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import tomllib
 from dataclasses import dataclass as std_dataclass
@@ -49,6 +55,7 @@ from dishsurf.errors import InputError
 from dishsurf.geometry.layout import PanelLayout
 from dishsurf.geometry.layout_tables import read_layout_tables
 from dishsurf.geometry.paraboloid import normals, sag
+from dishsurf.telescope_calibration import Calibration, CameraCalibration
 
 __all__ = [
     "PANEL_CORNERS",
@@ -63,6 +70,7 @@ __all__ = [
     "TelescopeSource",
     "check_physics",
     "load_telescope",
+    "package_data_dir",
     "preset_names",
     "resolve_telescope",
 ]
@@ -530,6 +538,9 @@ class TargetTable:
     radius_index : (T,) int ndarray
         Index into the rule's radii, the ring boundary a placed target sits on, or -1
         (table).
+    sigma_m : (T,) ndarray or None
+        The survey's 1-sigma of each surveyed target (NaN for the others); None
+        without surveyed targets.
     """
 
     ids: tuple
@@ -538,6 +549,7 @@ class TargetTable:
     facing: np.ndarray
     line: np.ndarray
     radius_index: np.ndarray
+    sigma_m: np.ndarray | None = None
 
     def __len__(self):
         return len(self.ids)
@@ -570,12 +582,16 @@ class ReferenceTable:
     xyz_m : (R, 3) ndarray
     facing : (R, 3) ndarray
     diameter_m : (R,) ndarray
+    sigma_m : (R,) ndarray or None
+        The survey's 1-sigma of each surveyed reference (NaN for the others); None
+        without surveyed references.
     """
 
     ids: tuple
     xyz_m: np.ndarray
     facing: np.ndarray
     diameter_m: np.ndarray
+    sigma_m: np.ndarray | None = None
 
     def __len__(self):
         return len(self.ids)
@@ -593,9 +609,12 @@ class MountedCamera:
         1-based.
     spec : CameraSpec
     camera : dishsurf.camera.model.Camera
-        Intrinsics and pose in the dish frame.
+        Intrinsics and pose in the dish frame: the calibration's when it has this
+        camera, else the design's.
     targets : (K,) int ndarray
         Rows of the telescope's TargetTable it is assigned.
+    calibration : dishsurf.telescope_calibration.CameraCalibration or None
+        The calibration's row of this camera (its pose covariance with it), or None.
     """
 
     id: str
@@ -603,6 +622,7 @@ class MountedCamera:
     spec: CameraSpec
     camera: Camera
     targets: np.ndarray
+    calibration: CameraCalibration | None = None
 
 
 @dataclass(frozen=True, config=_CONFIG)
@@ -625,6 +645,7 @@ class Telescope:
     structure: Structure = Structure()
     motion_prior: MotionPriorData | None = None
     notes: str = ""
+    calibration: Calibration | None = None
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -718,9 +739,37 @@ class Telescope:
         self._units_needed()
         return np.pi / self.units.count
 
+    @property
+    def geometry_lineage(self):
+        """Geometry digests this description's calibration descends from (parent
+        first), or ``()`` without a calibration."""
+        return () if self.calibration is None else self.calibration.lineage
+
     @cached_property
     def target_table(self):
-        """Every target (rule or placement expanded), with normals and facing directions."""
+        """Every target, with normals and facing directions: where the calibration's
+        survey put it, else on the design surface (:attr:`designed_target_table`)."""
+        design = self.designed_target_table
+        surveyed = () if self.calibration is None else self.calibration.targets
+        if not surveyed:
+            return design
+        xyz = design.xyz_m.copy()
+        sigma = np.full(len(design), np.nan)
+        for row in surveyed:
+            k = design.index(row.id)
+            xyz[k] = row.xyz_m
+            sigma[k] = row.sigma_m
+        # The method measures along the design normal at the target's (x, y).
+        n = normals(xyz[:, 0], xyz[:, 1], self.focal_length_m)
+        t = self.targets
+        tilt = _tilt_deg(t, np.hypot(xyz[:, 0], xyz[:, 1]), design.radius_index)
+        facing = _tilted_toward_hub(n, xyz, np.radians(tilt) if t.orientation == "tilted" else 0.0)
+        return dataclasses.replace(design, xyz_m=xyz, normals=n, facing=facing, sigma_m=sigma)
+
+    @cached_property
+    def designed_target_table(self):
+        """Every target (rule or placement expanded) on the design surface, with normals
+        and facing directions."""
         t = self.targets
         f = self.focal_length_m
         if t is None:
@@ -754,7 +803,21 @@ class Telescope:
 
     @cached_property
     def cameras_mounted(self):
-        """Every camera of every unit, with its pose in the dish frame."""
+        """Every camera of every unit, with its pose in the dish frame: the
+        calibration's pose and lens where it has the camera, else the design's."""
+        if self.calibration is None or not self.calibration.cameras:
+            return self.cameras_designed
+        out = []
+        for mc in self.cameras_designed:
+            row = self.calibration.camera_row(mc.id)
+            if row is not None:
+                mc = dataclasses.replace(mc, camera=row.camera(mc.camera), calibration=row)
+            out.append(mc)
+        return tuple(out)
+
+    @cached_property
+    def cameras_designed(self):
+        """Every camera of every unit with its designed pose and lens."""
         out = []
         for unit in range(1, 0 if self.units is None else self.units.count + 1):
             for spec in self.cameras:
@@ -810,10 +873,28 @@ class Telescope:
 
     @cached_property
     def reference_table(self):
-        """Reference targets: the file's explicit ones, then each camera's own.
+        """Reference targets: the file's explicit ones, then each camera's own; where
+        the calibration's survey put them, else as designed
+        (:attr:`designed_reference_table`)."""
+        design = self.designed_reference_table
+        surveyed = () if self.calibration is None else self.calibration.references
+        if not surveyed:
+            return design
+        xyz = design.xyz_m.copy()
+        sigma = np.full(len(design), np.nan)
+        for row in surveyed:
+            k = design.ids.index(row.id)  # ids are checked on load
+            xyz[k] = row.xyz_m
+            sigma[k] = row.sigma_m
+        return dataclasses.replace(design, xyz_m=xyz, sigma_m=sigma)
 
-        A camera's own reference targets sit where its ``reference_targets_uv`` say, at
-        ``reference_distance_m`` along those rays, facing the camera.
+    @cached_property
+    def designed_reference_table(self):
+        """Reference targets as designed: the file's explicit ones, then each camera's own.
+
+        A camera's own reference targets sit where its ``reference_targets_uv`` say in
+        the designed camera, at ``reference_distance_m`` along those rays, facing the
+        camera. They are on the structure, so a calibrated pose does not move them.
         """
         ids, xyz, diameter, facing = [], [], [], []
         for ref in self.reference_targets:
@@ -821,7 +902,7 @@ class Telescope:
             xyz.append(np.asarray(ref.position_m, dtype=float))
             diameter.append(ref.diameter_m)
             facing.append(np.array([0.0, 0.0, 1.0]))
-        for mc in self.cameras_mounted:
+        for mc in self.cameras_designed:
             spec, cam = mc.spec, mc.camera
             if not spec.reference_targets_uv:
                 continue
@@ -1055,7 +1136,7 @@ def load_telescope(name_or_path, *, structure_must_exist=True):
     name = data.get("name")
     if where.preset is None and isinstance(name, str) and name in PRESETS:
         preset = _read_toml(_preset_path(name))
-        if data != preset:
+        if data != preset and not _same_description(data, where.path, preset, name):
             raise InputError(
                 f"{where.path.name}: name = {name!r} is the name of a preset, but this file "
                 f"differs from the preset, expected a name of its own (epochs record the "
@@ -1068,6 +1149,15 @@ def load_telescope(name_or_path, *, structure_must_exist=True):
         base_dir=where.path.parent,
         structure_must_exist=structure_must_exist,
     )
+
+
+def _same_description(data, path, preset, name):
+    """Whether a file's description validates to the preset's (a preset written back
+    by :func:`dishsurf.io.telescope_toml.write_telescope`: same model, other text)."""
+    adapter = TypeAdapter(Telescope)
+    mine = telescope_from_dict(data, source=path.name, base_dir=path.parent)
+    theirs = telescope_from_dict(preset, source=f"{name}.toml", base_dir=_preset_path(name).parent)
+    return adapter.dump_python(mine) == adapter.dump_python(theirs)
 
 
 def _read_toml(path):
@@ -1104,14 +1194,7 @@ def _structure_resolved(data, source, base_dir, must_exist=True):
             f"{source}: structure.file = {text!r} names no folder, expected the path of a "
             "dishsurf-structure/1 folder (or leave [structure] out)"
         )
-    if text.startswith(_PACKAGE_PREFIX):
-        # Shipped with the package (the presets' models): found wherever the
-        # description, or a copy of it, lives.
-        path = Path(str(resources.files("dishsurf") / "data")) / text[len(_PACKAGE_PREFIX) :]
-    else:
-        path = Path(text).expanduser()
-    if not path.is_absolute():
-        path = (Path.cwd() if base_dir is None else Path(base_dir)) / path
+    path = _described_path(text, base_dir)
     if must_exist and not path.exists():
         raise InputError(
             f"{source}: structure.file = {section['file']!r}: no such file or folder "
@@ -1121,16 +1204,33 @@ def _structure_resolved(data, source, base_dir, must_exist=True):
     return {**data, "structure": {**section, "file": str(path.resolve())}}
 
 
+def package_data_dir():
+    """The package's data folder, which ``dishsurf:PATH`` names in a description."""
+    return Path(str(resources.files("dishsurf") / "data"))
+
+
+def _described_path(text, base_dir):
+    """A file a description names: ``dishsurf:PATH`` in the package's data folder
+    (found wherever the description, or a copy of it, lives), else relative to
+    ``base_dir`` (the working directory when None)."""
+    if text.startswith(_PACKAGE_PREFIX):
+        path = package_data_dir() / text[len(_PACKAGE_PREFIX) :]
+    else:
+        path = Path(text).expanduser()
+    if not path.is_absolute():
+        path = (Path.cwd() if base_dir is None else Path(base_dir)) / path
+    return path
+
+
 def _tables_resolved(data, source, base_dir):
-    """``data`` with ``[panels] table`` and ``[actuators] table`` made absolute paths."""
+    """``data`` with ``[panels] table`` and ``[actuators] table`` made absolute paths
+    (``dishsurf:PATH`` as for the structure)."""
     out = dict(data)
     for key in ("panels", "actuators"):
         section = data.get(key)
         if not isinstance(section, dict) or not isinstance(section.get("table"), str):
             continue
-        path = Path(section["table"]).expanduser()
-        if not path.is_absolute():
-            path = (Path.cwd() if base_dir is None else Path(base_dir)) / path
+        path = _described_path(section["table"], base_dir)
         if not path.is_file():
             raise InputError(
                 f"{source}: {key}.table = {section['table']!r}: no such file ({path}), "
@@ -1293,6 +1393,7 @@ def check_physics(tel, *, source="<dict>"):
     # Derived geometry is built, and so validated, on load, not on first use; an error
     # there is named by the section it comes from.
     layout = _derived(source, "panels", lambda: tel.layout)
+    _check_calibration(tel, source)
     targets = _derived(source, "targets", lambda: tel.target_table)
     for i, spec in enumerate(tel.cameras):
         # Every unit's camera is the first one's turned about the axis.
@@ -1304,9 +1405,51 @@ def check_physics(tel, *, source="<dict>"):
     _targets_on_dish(tel, targets, source)
     _unique_ids(tel, layout, targets, mounted, references, source)
     for i, spec in enumerate(tel.cameras):
-        mc = next((m for m in mounted if m.spec is spec), None)
+        mc = next((m for m in mounted if m.spec is spec and m.calibration is None), None)
         if mc is not None:
             _camera_sees_dish(tel, i, spec, mc, source)
+    # A calibrated camera is its own: each is checked.
+    for mc in mounted:
+        if mc.calibration is not None:
+            _camera_sees_dish(tel, tel.cameras.index(mc.spec), mc.spec, mc, source)
+
+
+def _check_calibration(tel, source):
+    """The calibration's ids name the description's cameras, targets and references,
+    and its surveyed targets lie within its tolerance of the design surface."""
+    cal = tel.calibration
+    if cal is None:
+        return
+    designed = _derived(source, "cameras", lambda: tel.cameras_designed)
+    targets = _derived(source, "targets", lambda: tel.designed_target_table)
+    references = _derived(source, "reference_targets", lambda: tel.designed_reference_table)
+    _known_ids(source, "cameras", cal.cameras, [m.id for m in designed], "mounted camera")
+    _known_ids(source, "targets", cal.targets, targets.ids, "target")
+    _known_ids(source, "references", cal.references, references.ids, "reference target")
+    f, tol = tel.focal_length_m, cal.off_surface_tolerance_m
+    for k, row in enumerate(cal.targets):
+        x, y, z = row.xyz_m
+        # Distance along the normal, to first order in the offset (the offsets allowed
+        # are millimetres on a surface curved over metres).
+        off = (z - float(sag(x, y, f))) * float(normals(np.array([x]), np.array([y]), f)[0, 2])
+        if abs(off) > tol:
+            raise InputError(
+                f"{source}: calibration.targets[{k}].xyz_m = {list(row.xyz_m)}: target "
+                f"{row.id} lies {off:+.4g} m off the design surface, expected within "
+                f"calibration.off_surface_tolerance_m = {tol:g} m"
+            )
+
+
+def _known_ids(source, key, rows, ids, what):
+    """Every row's id among ``ids``, else a one-line refusal."""
+    known = set(ids)
+    for k, row in enumerate(rows):
+        if row.id not in known:
+            shown = ", ".join(list(ids)[:4]) + (", ..." if len(ids) > 4 else "")
+            raise InputError(
+                f"{source}: calibration.{key}[{k}].id = {row.id!r}: no such {what}, expected "
+                f"an id of the description ({shown or 'it has none'})"
+            )
 
 
 def _derived(source, key, build):
@@ -1326,7 +1469,10 @@ def _targets_on_dish(tel, targets, source):
         return
     k = int(bad[0])
     t = tel.targets
-    if t.table:
+    surveyed = [] if tel.calibration is None else [p.id for p in tel.calibration.targets]
+    if targets.ids[k] in surveyed:
+        key = f"calibration.targets[{surveyed.index(targets.ids[k])}].xyz_m"
+    elif t.table:
         key = f"targets.table[{k}] (x_m, y_m) = ({t.table[k].x_m:g}, {t.table[k].y_m:g})"
     elif t.placement is not None:
         key = f"targets.placement = {t.placement!r}"
@@ -1393,24 +1539,31 @@ def _camera_sees_dish(tel, i, spec, mc, source):
     c = np.asarray(mc.camera.pose.centre_m, dtype=float)
     r_c = float(np.hypot(c[0], c[1]))
     surface = float(sag(min(r_c, rim), 0.0, f))
+    name = f"cameras[{i}]"
+    if mc.calibration is not None:
+        j = [r.id for r in tel.calibration.cameras].index(mc.id)
+        name = f"calibration.cameras[{j}]"
     if not c[2] > surface:
         where = "behind the dish" if c[2] < 0 or r_c > rim else "below the surface"
-        shown = ", ".join(f"{v:g}" for v in spec.centre_m)
+        centre = spec.centre_m if mc.calibration is None else mc.calibration.centre_m
+        shown = ", ".join(f"{v:g}" for v in centre)
         raise InputError(
-            f"{source}: cameras[{i}].centre_m = [{shown}]: the camera is {where} (z = "
+            f"{source}: {name}.centre_m = [{shown}]: the camera is {where} (z = "
             f"{c[2]:g} m at r = {r_c:g} m), expected a point in front of the reflecting surface "
             f"(z > {surface:g} m there)"
         )
     hit = _axis_hit_radius(c, np.asarray(mc.camera.pose.optical_axis, dtype=float), f, rim)
     if hit is None or hit > rim + 1e-9:
         key, value = _pointing_key(spec)
+        if mc.calibration is not None:
+            key, value = "rotation_vector_rad", mc.calibration.rotation_vector_rad
         problem = (
             "points away from the dish"
             if hit is None
             else f"meets the surface at r = {hit:g} m, beyond the rim"
         )
         raise InputError(
-            f"{source}: cameras[{i}].{key} = {value!r}: the optical axis of {mc.id} {problem}, "
+            f"{source}: {name}.{key} = {value!r}: the optical axis of {mc.id} {problem}, "
             f"expected an axis that meets the dish within r = {rim:g} m"
         )
 

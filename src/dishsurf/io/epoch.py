@@ -336,6 +336,9 @@ class Epoch:
     failed : dict
         Camera id -> one-line reason for every camera that could not be read (with a
         telescope: also its cameras that the epoch lacks).
+    notes : tuple of str
+        One-line notes of the reading, e.g. an epoch of the geometry a calibration
+        calibrates, read with the calibrated description.
     """
 
     path: Path
@@ -343,6 +346,7 @@ class Epoch:
     cameras: dict
     sources: dict
     failed: dict
+    notes: tuple = ()
 
     @property
     def reference(self):
@@ -543,7 +547,9 @@ def read_epoch(directory, *, telescope=None, verify=False, accept_geometry=False
         When given: the epoch must be of this telescope, every frame must have its
         camera's sensor size, cameras it does not know fail, and its cameras that the
         epoch lacks are listed as failed; and the epoch's geometry digest must be
-        the telescope's.
+        the telescope's, or one its calibration descends from (its parent or an
+        ancestor in ``[calibration]``: the epoch is then read with the calibrated
+        geometry, and :attr:`Epoch.notes` says so).
     verify : bool
         Check every file's SHA-256 against the manifest (reads every byte; without
         it, files are checked by size).
@@ -567,13 +573,29 @@ def read_epoch(directory, *, telescope=None, verify=False, accept_geometry=False
             f"{d}: an epoch of telescope {meta['telescope']!r}, not {telescope.name!r}"
         )
     digest = meta.get("geometry_digest")
+    notes = []
     if telescope is not None and digest is not None and not accept_geometry:
-        if digest != geometry_digest(telescope):
+        current = geometry_digest(telescope)
+        lineage = tuple(getattr(telescope, "geometry_lineage", ()))
+        if digest != current and digest in lineage:
+            k = lineage.index(digest)
+            which = "the parent" if k == 0 else f"ancestor {k}"
+            notes.append(
+                f"{d.name}: taken with geometry {digest[:12]}, {which} of calibration "
+                f"{telescope.calibration.id!r} ({telescope.calibration.date}); read with the "
+                f"calibrated geometry {current[:12]}"
+            )
+        elif digest != current:
             raise InputError(
                 f"{d}: taken with another camera and target geometry than telescope "
                 f"{telescope.name!r} describes now (geometry digest {digest[:12]}, "
-                f"expected {geometry_digest(telescope)[:12]}); pass --accept-geometry to "
-                "read it anyway"
+                f"expected {current[:12]}"
+                + (
+                    f" or one of its calibration's lineage, {len(lineage)} digests"
+                    if lineage
+                    else ""
+                )
+                + "); pass --accept-geometry to read it anyway"
             )
     known = None if telescope is None else {mc.id for mc in telescope.cameras_mounted}
     n = meta.get("exposures")
@@ -606,7 +628,7 @@ def read_epoch(directory, *, telescope=None, verify=False, accept_geometry=False
         for mc in telescope.cameras_mounted:
             if mc.id not in cameras:
                 failed[mc.id] = f"camera {mc.id}: not in {EPOCH_JSON}"
-    return Epoch(d, meta, cameras, sources, failed)
+    return Epoch(d, meta, cameras, sources, failed, tuple(notes))
 
 
 def read_epoch_meta(directory):

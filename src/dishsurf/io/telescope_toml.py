@@ -1,0 +1,141 @@
+"""Writing a telescope description back to TOML, e.g. with a calibration added.
+
+:func:`write_telescope` writes a :class:`~dishsurf.telescope.Telescope` (every field,
+defaults included, so the file says everything the model holds) or a plain dict (as
+given, after validating it) through the atomic writer: the file appears whole or not
+at all. Loading what it wrote gives the same validated model and the same
+:func:`~dishsurf.io.epoch.geometry_digest`.
+
+Files a description names are written so that the copy finds them: a file in the
+package's data folder as ``dishsurf:PATH`` (the presets' tables and structure
+models), a file in or below the output's folder relative to it, any other by its
+absolute path.
+
+The TOML is written by ``tomli-w`` (the reader is the standard library's
+``tomllib``): the writer works from the validated model, not from the source's
+text, so there are no comments to keep; a description written back has none.
+
+Examples
+--------
+>>> import tempfile, pathlib
+>>> from dishsurf.telescope import load_telescope
+>>> tel = load_telescope("generic-small")
+>>> out = pathlib.Path(tempfile.mkdtemp()) / "copy.toml"
+>>> _ = write_telescope(tel, out)
+>>> load_telescope(out) == tel
+True
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tomllib
+from pathlib import Path
+
+import tomli_w
+from pydantic import TypeAdapter
+
+from dishsurf.errors import InputError
+from dishsurf.io.atomic import write_text
+from dishsurf.telescope import Telescope, package_data_dir, telescope_from_dict
+
+__all__ = ["telescope_dict", "write_telescope"]
+
+# The sections whose ``file`` or ``table`` names a file.
+_FILE_KEYS = (("structure", "file"), ("panels", "table"), ("actuators", "table"))
+# tomli-w writes every array one item a line; an array whose items are all on single
+# lines is joined onto one line when it fits in this many characters.
+_INLINE_CHARS = 88
+_ARRAY = re.compile(r"\[\n((?:[ ]+[^\s\]][^\n]*,\n)+)[ ]*\]")
+
+
+def _compact(text):
+    """``text`` with short arrays on one line, as people write them; ``text`` itself
+    if joining changed what it parses to (a string that looked like an array)."""
+
+    def join(match):
+        items = [line.strip()[:-1] for line in match.group(1).splitlines()]
+        inline = "[" + ", ".join(items) + "]"
+        return inline if len(inline) <= _INLINE_CHARS else match.group(0)
+
+    out = text
+    while (joined := _ARRAY.sub(join, out)) != out:  # innermost arrays first
+        out = joined
+    return out if tomllib.loads(out) == tomllib.loads(text) else text
+
+
+def _portable(path, folder):
+    """How a description in ``folder`` names the absolute ``path``."""
+    path = Path(path)
+    data = package_data_dir().resolve()
+    if path.is_relative_to(data):
+        return "dishsurf:" + path.relative_to(data).as_posix()
+    if path.is_relative_to(folder):
+        return path.relative_to(folder).as_posix()
+    return str(path)
+
+
+def telescope_dict(tel, folder="."):
+    """A validated description as the dict a TOML file of it holds.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description.
+    folder : str or Path
+        Where the file will be: the files it names are written relative to it.
+
+    Returns
+    -------
+    dict
+        Every field (None ones left out: TOML has no null), tuples as lists.
+    """
+    if not isinstance(tel, Telescope):
+        raise InputError(f"expected a Telescope, got {type(tel).__name__}")
+    doc = TypeAdapter(Telescope).dump_python(tel, exclude_none=True)
+    folder = Path(folder).resolve()
+    for section, key in _FILE_KEYS:
+        if key in doc.get(section, {}):
+            doc[section][key] = _portable(doc[section][key], folder)
+    return doc
+
+
+def write_telescope(tel_or_dict, path, *, option=None):
+    """Write a telescope description to a TOML file, atomically.
+
+    Parameters
+    ----------
+    tel_or_dict : dishsurf.telescope.Telescope or dict
+        A validated description, or a dict as from TOML (for instance a preset's
+        with a ``[calibration]`` added); a dict is validated first, its relative
+        file names taken relative to ``path``'s folder, and written as given.
+    path : str or Path
+        The TOML file to write.
+    option : str, optional
+        The command-line option that named ``path``, for messages.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    InputError
+        A dict that is not a valid description (one line, as on loading).
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if isinstance(tel_or_dict, Telescope):
+        doc = telescope_dict(tel_or_dict, folder)
+    elif isinstance(tel_or_dict, dict):
+        telescope_from_dict(tel_or_dict, source=path.name, base_dir=folder)
+        doc = tel_or_dict
+    else:
+        raise InputError(
+            f"{path.name}: expected a Telescope or a dict, got {type(tel_or_dict).__name__}"
+        )
+    text = _compact(tomli_w.dumps(doc, multiline_strings=True))
+    write_text(path, text, option=option)
+    return Path(os.path.abspath(path))
