@@ -1420,11 +1420,12 @@ def _check_calibration(tel, source):
     cal = tel.calibration
     if cal is None:
         return
-    designed = _derived(source, "cameras", lambda: tel.cameras_designed)
+    # Targets first: mounting a camera assigns it the (surveyed) targets.
     targets = _derived(source, "targets", lambda: tel.designed_target_table)
-    references = _derived(source, "reference_targets", lambda: tel.designed_reference_table)
-    _known_ids(source, "cameras", cal.cameras, [m.id for m in designed], "mounted camera")
     _known_ids(source, "targets", cal.targets, targets.ids, "target")
+    designed = _derived(source, "cameras", lambda: tel.cameras_designed)
+    _known_ids(source, "cameras", cal.cameras, [m.id for m in designed], "mounted camera")
+    references = _derived(source, "reference_targets", lambda: tel.designed_reference_table)
     _known_ids(source, "references", cal.references, references.ids, "reference target")
     f, tol = tel.focal_length_m, cal.off_surface_tolerance_m
     for k, row in enumerate(cal.targets):

@@ -201,8 +201,8 @@ class Calibration:
             for k, row in enumerate(getattr(self, key)):
                 if row.id in seen:
                     raise ValueError(
-                        f"calibration.{key}[{k}].id = {row.id!r}: the id of "
-                        f"calibration.{key}[{seen[row.id]}] too, expected one row per id"
+                        f"{key}[{k}].id = {row.id!r}: the id of {key}[{seen[row.id]}] "
+                        "too, expected one row per id"
                     )
                 seen[row.id] = k
         return self
