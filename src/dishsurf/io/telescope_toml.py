@@ -98,7 +98,16 @@ def telescope_dict(tel, folder="."):
     for section, key in _FILE_KEYS:
         if key in doc.get(section, {}):
             doc[section][key] = _portable(doc[section][key], folder)
-    return doc
+    return _lists(doc)
+
+
+def _lists(value):
+    """``value`` with every tuple a list, as TOML reads arrays back."""
+    if isinstance(value, dict):
+        return {k: _lists(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_lists(v) for v in value]
+    return value
 
 
 def write_telescope(tel_or_dict, path, *, option=None):
