@@ -124,7 +124,12 @@ def read_measurement_inputs(
                 travel_mm=travel,
                 accept_units=accept_units,
             )
-    notes = [str(w.message) for w in caught] + [n for n in notes if n]
+    # An epoch of the geometry a calibration calibrates is read with a note.
+    notes = [str(w.message) for w in caught] + [
+        *reference.notes,
+        *epoch.notes,
+        *filter(None, notes),
+    ]
     return MeasurementInputs(
         telescope=tel,
         reference=reference,
