@@ -1136,13 +1136,16 @@ def load_telescope(name_or_path, *, structure_must_exist=True):
     name = data.get("name")
     if where.preset is None and isinstance(name, str) and name in PRESETS:
         preset = _read_toml(_preset_path(name))
-        if data != preset and not _same_description(data, where.path, preset, name):
+        same = data == preset or _same_description(data, where, preset, structure_must_exist)
+        if not same:
             raise InputError(
                 f"{where.path.name}: name = {name!r} is the name of a preset, but this file "
                 f"differs from the preset, expected a name of its own (epochs record the "
                 f"name, and a command that finds the telescope from an epoch would load the "
                 f"preset)"
             )
+        if isinstance(same, Telescope):
+            return same
     return telescope_from_dict(
         data,
         source=where.path.name,
@@ -1151,13 +1154,17 @@ def load_telescope(name_or_path, *, structure_must_exist=True):
     )
 
 
-def _same_description(data, path, preset, name):
-    """Whether a file's description validates to the preset's (a preset written back
-    by :func:`dishsurf.io.telescope_toml.write_telescope`: same model, other text)."""
+def _same_description(data, where, preset, structure_must_exist):
+    """The file's description if it validates to the preset's (a preset written back
+    by :func:`dishsurf.io.telescope_toml.write_telescope`: same model, other text),
+    else None."""
     adapter = TypeAdapter(Telescope)
-    mine = telescope_from_dict(data, source=path.name, base_dir=path.parent)
+    path, name = where.path, data["name"]
+    mine = telescope_from_dict(
+        data, source=path.name, base_dir=path.parent, structure_must_exist=structure_must_exist
+    )
     theirs = telescope_from_dict(preset, source=f"{name}.toml", base_dir=_preset_path(name).parent)
-    return adapter.dump_python(mine) == adapter.dump_python(theirs)
+    return mine if adapter.dump_python(mine) == adapter.dump_python(theirs) else None
 
 
 def _read_toml(path):

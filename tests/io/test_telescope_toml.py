@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from pydantic import TypeAdapter
 
+from dishsurf.camera.model import Camera, Pose
 from dishsurf.errors import InputError
 from dishsurf.io.epoch import geometry_digest
 from dishsurf.io.telescope_toml import telescope_dict, write_telescope
@@ -125,3 +126,38 @@ def test_a_preset_named_file_describing_something_else_is_still_refused(tmp_path
         load_telescope(path)
     # Validated on its own it is fine.
     assert telescope_from_dict(doc).optics.edge_taper_db == 11.0
+
+
+def test_calibrating_twice_keeps_the_whole_lineage(tmp_path):
+    from dishsurf.io.telescope_toml import calibrated_dict
+
+    base = load_telescope("generic-small")
+    data = telescope_dict(base, tmp_path)
+    data["name"] = "gs-field"
+    first = load_telescope(write_telescope(data, tmp_path / "field.toml"))
+    cam = first.camera("U04C1").camera
+    moved = Pose(cam.pose.rotation, cam.pose.centre_m + 0.02)  # 2 cm along each axis
+    k = first.target_table.ids.index("L02T03")
+    survey = {"L02T03": (first.target_table.xyz_m[k] + 1e-3, 1e-4)}
+    doc = calibrated_dict(
+        first,
+        calibration_id="c1",
+        date="2026-12-01",
+        survey_sha256="aa" * 32,
+        cameras=[Camera(cam.intrinsics, moved, id="U04C1")],
+        targets=survey,
+        folder=tmp_path,
+    )
+    one = load_telescope(write_telescope(doc, tmp_path / "c1.toml"))
+    assert np.allclose(one.camera("U04C1").camera.pose.centre_m, cam.pose.centre_m + 0.02)
+    assert np.allclose(one.target_table.xyz_m[k], survey["L02T03"][0], atol=0)
+    assert one.geometry_lineage == (geometry_digest(first),)
+    doc2 = calibrated_dict(
+        one, calibration_id="c2", date="2026-12-17", survey_sha256="bb" * 32, folder=tmp_path
+    )
+    two = load_telescope(write_telescope(doc2, tmp_path / "c2.toml"))
+    assert two.geometry_lineage == (geometry_digest(one), geometry_digest(first))
+    # c2 calibrates nothing itself: back to the design, the same geometry as the first.
+    assert geometry_digest(two) == geometry_digest(first)
+    with pytest.raises(InputError, match="survey_sha256"):
+        calibrated_dict(one, calibration_id="c3", date="2026-12-18", survey_sha256="x")

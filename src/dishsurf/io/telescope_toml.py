@@ -34,13 +34,15 @@ import tomllib
 from pathlib import Path
 
 import tomli_w
-from pydantic import TypeAdapter
+from pydantic import TypeAdapter, ValidationError
 
+from dishsurf.camera.model import Camera
 from dishsurf.errors import InputError
 from dishsurf.io.atomic import write_text
-from dishsurf.telescope import Telescope, package_data_dir, telescope_from_dict
+from dishsurf.telescope import Telescope, _first_error, package_data_dir, telescope_from_dict
+from dishsurf.telescope_calibration import Calibration, CameraCalibration, SurveyedPoint
 
-__all__ = ["telescope_dict", "write_telescope"]
+__all__ = ["calibrated_dict", "telescope_dict", "write_telescope"]
 
 # The sections whose ``file`` or ``table`` names a file.
 _FILE_KEYS = (("structure", "file"), ("panels", "table"), ("actuators", "table"))
@@ -99,6 +101,80 @@ def telescope_dict(tel, folder="."):
         if key in doc.get(section, {}):
             doc[section][key] = _portable(doc[section][key], folder)
     return _lists(doc)
+
+
+def calibrated_dict(
+    tel,
+    *,
+    calibration_id,
+    date,
+    survey_sha256,
+    cameras=(),
+    targets=None,
+    references=None,
+    folder=".",
+):
+    """A description's dict with a new ``[calibration]``, its lineage filled in.
+
+    The parent is ``tel``'s own :func:`~dishsurf.io.epoch.geometry_digest` and the
+    ancestors ``tel``'s lineage, so epochs of every earlier geometry stay readable. The
+    new calibration replaces any calibration ``tel`` has (a camera, target or reference
+    it leaves out is back to the design).
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description calibrated.
+    calibration_id : str
+        The calibration's id.
+    date : datetime.date or str
+        The survey's date (ISO 8601).
+    survey_sha256 : str
+        SHA-256 (hex) of the survey file adjusted.
+    cameras : iterable of Camera or CameraCalibration
+        Calibrated cameras, their ids the mounted cameras' (a Camera's pose covariance,
+        if wanted, comes through :meth:`CameraCalibration.from_camera`).
+    targets, references : dict, optional
+        Id -> ``(xyz_m, sigma_m)``: surveyed targets and reference targets, dish frame.
+    folder : str or Path
+        Where the file will be (see :func:`telescope_dict`).
+
+    Returns
+    -------
+    dict
+        For :func:`write_telescope`.
+    """
+    from dishsurf.io.epoch import geometry_digest
+
+    cameras = tuple(cameras)
+    if any(not isinstance(c, CameraCalibration | Camera) for c in cameras):
+        raise InputError("cameras: expected dishsurf Camera or CameraCalibration objects")
+    rows = [
+        c if isinstance(c, CameraCalibration) else CameraCalibration.from_camera(c) for c in cameras
+    ]
+
+    def points(table):
+        return tuple(
+            SurveyedPoint(id=k, xyz_m=tuple(map(float, xyz)), sigma_m=float(sig))
+            for k, (xyz, sig) in (table or {}).items()
+        )
+
+    try:
+        cal = Calibration(
+            id=calibration_id,
+            date=date,
+            survey_sha256=survey_sha256,
+            parent_geometry_digest=geometry_digest(tel),
+            ancestor_geometry_digests=tel.geometry_lineage,
+            cameras=tuple(rows),
+            targets=points(targets),
+            references=points(references),
+        )
+    except ValidationError as exc:
+        raise InputError(f"calibration: {_first_error(exc)}") from None
+    doc = telescope_dict(tel, folder)
+    doc["calibration"] = _lists(TypeAdapter(Calibration).dump_python(cal, exclude_none=True))
+    return doc
 
 
 def _lists(value):
