@@ -1317,7 +1317,11 @@ def check_physics(tel, *, source="<dict>"):
       centre in front of the reflecting surface (not behind the dish or below the
       surface), and the optical axis meeting the dish within its rim;
     * ids: unique camera names and mounted ids, target ids, reference target ids
-      (also against the cameras' own reference targets), actuator ids.
+      (also against the cameras' own reference targets), actuator ids;
+    * ``calibration``: every row's id is a mounted camera, target or reference target
+      of the description, a surveyed target lies within ``off_surface_tolerance_m``
+      of the design surface (along its normal), and each calibrated camera is in front
+      of the surface with its axis on the dish.
 
     Parameters
     ----------
