@@ -54,7 +54,7 @@ LAYERS = (
     ),
     ("dishsurf.geometry",),
     ("dishsurf.camera", "dishsurf.structure"),
-    ("dishsurf.telescope",),
+    ("dishsurf.telescope", "dishsurf.telescope_calibration"),
     (
         "dishsurf.pointcloud",
         "dishsurf.photogrammetry",
