@@ -2,6 +2,10 @@
 
 Loaded as a plugin by tests/conftest.py (a conftest.py here would take the module name
 ``conftest`` from tests/conftest.py, which other tests import helpers from).
+
+The archive is on SQLite unless a test asks for ``backend`` (parametrised over
+:data:`~service.service_support.BACKENDS`): then one PostgreSQL cluster is started for
+the session, on the first such test, and each test gets a database of its own.
 """
 
 import pytest
@@ -11,10 +15,40 @@ from dishsurf.service.audit import AuditLog
 from service.service_support import KEY, retime
 
 
+@pytest.fixture(scope="session")
+def pg_cluster():
+    """A throwaway PostgreSQL cluster (pgserver's binaries), stopped and removed at the end."""
+    from service.pg_cluster import PgCluster
+
+    cluster = PgCluster()
+    try:
+        yield cluster
+    finally:
+        cluster.stop()
+
+
 @pytest.fixture
-def archive(tmp_path):
-    """A fresh SQLite archive under ``tmp_path/root`` and its audit log."""
-    a = Archive(tmp_path / "root")
+def backend():
+    """The archive's database: ``"sqlite"`` unless a test parametrises it."""
+    return "sqlite"
+
+
+@pytest.fixture
+def database_url(backend, tmp_path, request):
+    """A URL of an empty database of ``backend`` (None: the archive's default SQLite)."""
+    if backend == "sqlite":
+        yield None
+        return
+    cluster = request.getfixturevalue("pg_cluster")
+    name, url = cluster.new_database()
+    yield url
+    cluster.drop_database(name)
+
+
+@pytest.fixture
+def archive(tmp_path, database_url):
+    """A fresh archive under ``tmp_path/root`` (database of ``backend``) and its audit log."""
+    a = Archive(tmp_path / "root", database_url)
     yield a, AuditLog(a.engine, KEY)
     a.close()
 

@@ -1,4 +1,4 @@
-"""Helpers of the service's tests: tiny fake epochs, re-timed epochs, inbox drops."""
+"""Helpers of the service's tests: tiny fake epochs, re-timed epochs, inbox drops, backends."""
 
 import json
 import shutil
@@ -9,6 +9,9 @@ import numpy as np
 from dishsurf.io.epoch import EPOCH_JSON, content_id, write_epoch
 
 KEY = b"0123456789abcdef0123456789abcdef"
+
+#: The archive's databases a test parametrises ``backend`` over (service_fixtures).
+BACKENDS = ("sqlite", "postgresql")
 
 
 def fake_epoch(folder, time_utc, *, reference=False, telescope="demo", seed=0):

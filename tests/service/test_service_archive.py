@@ -1,10 +1,21 @@
-"""The archive's schema: SQLite pragmas, alembic revisions up and down with data."""
+"""The archive's schema on SQLite and PostgreSQL: pragmas, alembic revisions up and down
+with data, the types that differ between the two."""
 
+import json
+
+import pytest
 import sqlalchemy as sa
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 
 from dishsurf.service import archive as A
+from service.service_support import BACKENDS
+
+on_both = pytest.mark.parametrize("backend", BACKENDS)
+
+
+def _engine(database_url, tmp_path):
+    return A.make_engine(database_url or f"sqlite:///{tmp_path / 'a.sqlite'}")
 
 
 def test_sqlite_is_wal_full_and_sound(archive):
@@ -16,14 +27,16 @@ def test_sqlite_is_wal_full_and_sound(archive):
         assert conn.exec_driver_sql("PRAGMA integrity_check").scalar() == "ok"
 
 
-def test_upgrade_from_empty_gives_the_schema_of_the_code(tmp_path):
-    engine = A.make_engine(f"sqlite:///{tmp_path / 'a.sqlite'}")
+@on_both
+def test_upgrade_from_empty_gives_the_schema_of_the_code(database_url, tmp_path):
+    engine = _engine(database_url, tmp_path)
     assert A.current_revision(engine) is None
     A.upgrade(engine)
     assert A.current_revision(engine) == "0002"
     with engine.connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn), A.metadata)
     assert diff == []
+    engine.dispose()
 
 
 def _epoch_row(cid, t):
@@ -39,8 +52,9 @@ def _epoch_row(cid, t):
     }
 
 
-def test_upgrade_from_the_first_revision_keeps_the_data_and_downgrades(tmp_path):
-    engine = A.make_engine(f"sqlite:///{tmp_path / 'a.sqlite'}")
+@on_both
+def test_upgrade_from_the_first_revision_keeps_the_data_and_downgrades(database_url, tmp_path):
+    engine = _engine(database_url, tmp_path)
     A.upgrade(engine, "0001")
     cols = {c["name"] for c in sa.inspect(engine).get_columns("epochs")}
     assert "attempts" not in cols
@@ -67,8 +81,10 @@ def test_upgrade_from_the_first_revision_keeps_the_data_and_downgrades(tmp_path)
         assert conn.execute(sa.text("SELECT count(*) FROM epochs")).scalar() == 2
     A.downgrade(engine, "base")
     assert set(sa.inspect(engine).get_table_names()) == {"alembic_version"}
+    engine.dispose()
 
 
+@on_both
 def test_natural_key_is_unique(archive):
     a, _ = archive
     with a.engine.begin() as conn:
@@ -93,3 +109,59 @@ def test_products_are_content_addressed(archive, tmp_path):
     assert rel == f"products/{digest[:2]}/{digest}"
     assert A.tree_digest(a.root / rel) == digest
     assert len(list((a.root / "products").rglob("summary.json"))) == 1
+
+
+@on_both
+def test_the_types_that_differ_read_back_the_same(archive, backend):
+    # Booleans (SQLite 0/1, PostgreSQL boolean), times (ISO text: no zone conversion by
+    # a server in another time zone), JSON kept as text (non-ASCII, an escaped NUL,
+    # floats to the last bit, 4 MB), floats (REAL and double precision).
+    a, _ = archive
+    times = ["2026-01-01T00:00:59.999999Z", "2026-01-01T00:01:00.000000Z", A.utc_now()]
+    summary = {
+        "note": "µm, Ø 25 m, 天线",
+        "nul": "a\u0000b",
+        "x": [0.1 + 0.2, 1e-300, -0.0, 2.0**-1074],
+        "big": "r" * (4 << 20),
+    }
+    text = json.dumps(summary)
+    with a.engine.begin() as conn:
+        for k, t in enumerate(times):
+            row = _epoch_row(f"{k}" * 64, t) | {"is_reference": k == 1, "elevation_deg": 0.1 + 0.2}
+            conn.execute(sa.insert(A.epochs).values(**row))
+        mid = conn.execute(
+            sa.insert(A.measurements).values(
+                epoch_id="0" * 64,
+                summary_json=text,
+                product_folder="products/ab/ab",
+                product_sha256="ab" * 32,
+                created_utc=times[0],
+            )
+        ).inserted_primary_key[0]
+        conn.execute(
+            sa.insert(A.camera_health),
+            [
+                {"measurement_id": mid, "camera": "C1", "ok": True},
+                {"measurement_id": mid, "camera": "C2", "ok": False, "reason": "dark"},
+            ],
+        )
+    with a.engine.connect() as conn:
+        if backend == "postgresql":
+            conn.exec_driver_sql("SET TIME ZONE 'Pacific/Chatham'")  # UTC+12:45 or +13:45
+        rows = conn.execute(sa.select(A.epochs).order_by(A.epochs.c.time_utc)).mappings().all()
+        refs = conn.scalars(
+            sa.select(A.epochs.c.content_id).where(A.epochs.c.is_reference.is_(True))
+        ).all()
+        health = dict(conn.execute(sa.select(A.camera_health.c.camera, A.camera_health.c.ok)).all())
+        stored = conn.scalar(sa.select(A.measurements.c.summary_json))
+    assert [r["time_utc"] for r in rows] == times  # text order is time order
+    assert [r["received_utc"] for r in rows] == times  # byte for byte
+    assert [type(r["is_reference"]) for r in rows] == [bool] * 3
+    assert [r["is_reference"] for r in rows] == [False, True, False]
+    assert refs == ["1" * 64]
+    assert health == {"C1": True, "C2": False} and type(health["C2"]) is bool
+    assert all(r["elevation_deg"] == 0.1 + 0.2 for r in rows)
+    assert stored == text and json.loads(stored) == summary
+    # Large binaries are not in the database on either: products stay files.
+    kinds = {type(c.type) for t in A.metadata.tables.values() for c in t.columns}
+    assert not any(issubclass(k, sa.LargeBinary) for k in kinds)

@@ -15,12 +15,13 @@ import pytest
 import sqlalchemy as sa
 
 from dishsurf.io.products import read_measurement
-from dishsurf.service.archive import Archive, audit, epochs, measurements
+from dishsurf.service.archive import Archive, audit, camera_health, epochs, measurements, timings
 from dishsurf.service.audit import AuditLog
 from dishsurf.service.ingest import Inbox, Worker, run_loop
-from service.service_support import KEY, drop, fake_epoch, retime
+from service.service_support import BACKENDS, KEY, drop, fake_epoch, retime
 
 HERE = Path(__file__).parent
+on_both = pytest.mark.parametrize("backend", BACKENDS)
 
 
 def _state(a, cid):
@@ -65,6 +66,7 @@ def test_a_generic_small_epoch_is_archived_within_5_s(archive, service_epochs, t
     assert log.verify().ok
 
 
+@on_both
 def test_a_re_drop_returns_the_same_id_and_does_nothing(archive, tmp_path):
     a, log = archive
     inbox = Inbox(a, log, tmp_path / "inbox")
@@ -80,6 +82,7 @@ def test_a_re_drop_returns_the_same_id_and_does_nothing(archive, tmp_path):
     assert not list(inbox.inbox.iterdir())
 
 
+@on_both
 def test_other_content_under_the_same_time_is_refused_and_audited(archive, tmp_path):
     a, log = archive
     inbox = Inbox(a, log, tmp_path / "inbox")
@@ -96,6 +99,7 @@ def test_other_content_under_the_same_time_is_refused_and_audited(archive, tmp_p
     assert len(list((a.root / "refused").iterdir())) == 1
 
 
+@on_both
 def test_a_folder_whose_files_do_not_check_waits_then_is_refused(archive, tmp_path):
     a, log = archive
     now = [0.0]
@@ -112,6 +116,72 @@ def test_a_folder_whose_files_do_not_check_waits_then_is_refused(archive, tmp_pa
     assert a.epochs() == []
 
 
+@on_both
+def test_a_manifest_value_longer_than_its_column_is_refused(archive, tmp_path):
+    # PostgreSQL enforces VARCHAR(40) and VARCHAR(200) where SQLite would store
+    # anything: both refuse such an epoch at the inbox, the same way, before any row.
+    a, log = archive
+    inbox = Inbox(a, log, tmp_path / "inbox", settle_s=0.0)
+    long_time = "2026-01-01T00:00:00." + "0" * 20 + "Z"  # 41 characters
+    drop(fake_epoch(tmp_path / "e1", long_time), inbox.inbox)
+    drop(fake_epoch(tmp_path / "e2", "2026-01-01T00:00:00Z", telescope="t" * 201), inbox.inbox)
+    reasons = [t.reason for t in inbox.scan() if t.outcome == "refused"]
+    assert len(reasons) == 2
+    assert "time_utc is 41 characters; expected a string of at most 40" in reasons[0]
+    assert "telescope is 201 characters; expected a string of at most 200" in reasons[1]
+    assert a.epochs() == []
+    # At the columns' lengths: taken, and read back whole.
+    drop(fake_epoch(tmp_path / "e3", long_time[:-2] + "Z", telescope="t" * 200), inbox.inbox)
+    (t,) = inbox.scan()
+    assert t.outcome == "received"
+    row = a.epoch(t.content_id)
+    assert (row["time_utc"], row["telescope"]) == (long_time[:-2] + "Z", "t" * 200)
+
+
+def _fake_measure(reference_dir, epoch_dir, out):
+    """Products as the measurement writes them, without measuring: summary.json last."""
+    out.mkdir(parents=True)
+    (out / "surface.csv").write_text("x,y\n0,0\n")
+    cameras = [{"id": "C1", "ok": True}, {"id": "C2", "ok": False, "reason": "no targets"}]
+    summary = {"epoch": Path(epoch_dir).name, "cameras": cameras, "timings_s": {"solve_s": 0.25}}
+    (out / "summary.json").write_text(json.dumps(summary))
+    return ["a note"]
+
+
+@on_both
+def test_the_worker_archives_once_with_health_timings_and_audit(archive, tmp_path):
+    a, log = archive
+    inbox = Inbox(a, log, tmp_path / "inbox")
+    drop(fake_epoch(tmp_path / "r", "2026-01-01T00:00:00Z", reference=True), inbox.inbox)
+    drop(fake_epoch(tmp_path / "e", "2026-01-01T00:01:00Z"), inbox.inbox)
+    taken = {t.folder.name: t.content_id for t in inbox.scan()}
+    worker = Worker(a, log, measure=_fake_measure)
+    assert [worker.process_one() for _ in range(3)] == [taken["r"], taken["e"], None]
+    assert a.counts() == {"received": 0, "processing": 0, "archived": 2, "rejected": 0}
+    m = a.measurement(taken["e"])
+    assert m["reference_id"] == taken["r"] and m["product_folder"].endswith(m["product_sha256"])
+    assert json.loads(m["summary_json"])["epoch"] == taken["e"]
+    with a.engine.connect() as conn:
+        health = conn.execute(
+            sa.select(camera_health.c.camera, camera_health.c.ok, camera_health.c.reason)
+            .where(camera_health.c.measurement_id == m["id"])
+            .order_by(camera_health.c.camera)
+        ).all()
+        stages = dict(
+            conn.execute(
+                sa.select(timings.c.stage, timings.c.seconds).where(
+                    timings.c.measurement_id == m["id"]
+                )
+            ).all()
+        )
+    assert [tuple(h) for h in health] == [("C1", True, None), ("C2", False, "no targets")]
+    assert stages["solve_s"] == 0.25 and stages["service_measure_s"] > 0.0
+    actions = [e["action"] for e in log.entries()]
+    assert actions.count("epoch-archived") == 2 and actions[-1] == "measurement-notes"
+    assert log.verify().ok
+
+
+@on_both
 def test_an_epoch_without_reference_is_rejected_with_its_reason(archive, tmp_path):
     a, log = archive
     inbox = Inbox(a, log, tmp_path / "inbox")
@@ -122,6 +192,7 @@ def test_an_epoch_without_reference_is_rejected_with_its_reason(archive, tmp_pat
     assert row["state"] == "rejected" and "no archived reference epoch" in row["reason"]
 
 
+@on_both
 def test_an_epoch_that_kills_the_worker_is_rejected_after_max_attempts(archive, tmp_path):
     a, log = archive
     inbox = Inbox(a, log, tmp_path / "inbox")
@@ -136,6 +207,87 @@ def test_an_epoch_that_kills_the_worker_is_rejected_after_max_attempts(archive, 
     row = a.epoch(taken["e"])
     assert row["state"] == "rejected" and "died 2 times" in row["reason"]
     assert _state(a, taken["r"]) == "archived"
+
+
+def _at_once(inboxes, folders, monkeypatch):
+    """Take one folder per inbox in threads, all past their look-ups before any insert."""
+    gate = threading.Barrier(len(inboxes), timeout=20)
+    store = Inbox._store
+
+    waited = set()
+
+    def store_then_wait(self, folder, meta):
+        store(self, folder, meta)
+        if threading.get_ident() not in waited:  # the first pass only, not a retry
+            waited.add(threading.get_ident())
+            gate.wait()  # every thread has looked the epoch up and found nothing
+
+    monkeypatch.setattr(Inbox, "_store", store_then_wait)
+    out = [None] * len(inboxes)
+
+    def take(k):
+        out[k] = inboxes[k].take(folders[k])
+
+    threads = [threading.Thread(target=take, args=(k,)) for k in range(len(inboxes))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert all(t is not None for t in out), "a taker died (see the thread's traceback)"
+    return out
+
+
+@on_both
+def test_two_ingests_of_the_same_epoch_at_once_one_wins(
+    archive, database_url, tmp_path, monkeypatch
+):
+    # Two watchers on two connections (two engines, as two processes would have) take
+    # two drops of one epoch in the same instant: one receives it, the other finds it.
+    a, log = archive
+    b = Archive(a.root, database_url)
+    try:
+        inboxes = [
+            Inbox(a, log, tmp_path / "in1"),
+            Inbox(b, AuditLog(b.engine, KEY), tmp_path / "in2"),
+        ]
+        src = fake_epoch(tmp_path / "e1", "2026-01-01T00:00:00Z")
+        folders = [drop(src, i.inbox) for i in inboxes]
+        out = _at_once(inboxes, folders, monkeypatch)
+    finally:
+        b.close()
+    assert sorted(t.outcome for t in out) == ["received", "same"]
+    assert out[0].content_id == out[1].content_id
+    assert [e["content_id"] for e in a.epochs()] == [out[0].content_id]
+    received = [e for e in log.entries() if e["action"] == "epoch-received"]
+    assert len(received) == 1
+    assert log.verify().ok
+    assert not any(list(i.inbox.iterdir()) for i in inboxes)
+    assert sorted(p.name for p in (a.root / "epochs").iterdir()) == [out[0].content_id]
+    assert not list((a.root / "staging").iterdir())
+
+
+@on_both
+def test_two_ingests_of_other_epochs_at_once_chain_the_audit(
+    archive, database_url, tmp_path, monkeypatch
+):
+    # Two epochs at once: both received, their audit entries one after the other.
+    a, log = archive
+    b = Archive(a.root, database_url)
+    try:
+        inboxes = [
+            Inbox(a, log, tmp_path / "in1"),
+            Inbox(b, AuditLog(b.engine, KEY), tmp_path / "in2"),
+        ]
+        folders = [
+            drop(fake_epoch(tmp_path / f"e{k}", f"2026-01-01T00:0{k}:00Z", seed=k), i.inbox)
+            for k, i in enumerate(inboxes)
+        ]
+        out = _at_once(inboxes, folders, monkeypatch)
+    finally:
+        b.close()
+    assert [t.outcome for t in out] == ["received", "received"]
+    assert [e["seq"] for e in log.entries()] == [1, 2]
+    assert log.verify().ok
 
 
 def _stub_run(root, seed):

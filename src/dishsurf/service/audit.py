@@ -64,6 +64,21 @@ def entry_mac(key, prev_mac, entry):
     return hmac.new(key, prev_mac.encode() + b"\n" + _canonical(entry), hashlib.sha256).hexdigest()
 
 
+def _lock_chain(conn):
+    """Hold the chain's end until the caller's transaction ends.
+
+    An entry's sequence number and link come from the last entry read, so two writers
+    must not read it at once. SQLite locks the whole database at a transaction's first
+    write: a write that changes nothing takes that lock before the read (its driver
+    would run a leading read outside the transaction). PostgreSQL locks rows only: a
+    table lock that conflicts with itself (readers pass) serialises the appends.
+    """
+    if conn.dialect.name == "postgresql":
+        conn.execute(sa.text("LOCK TABLE audit IN SHARE ROW EXCLUSIVE MODE"))
+    else:
+        conn.execute(sa.update(audit).where(sa.false()).values(seq=audit.c.seq))
+
+
 @dataclass(frozen=True)
 class ChainCheck:
     """What :meth:`AuditLog.verify` found.
@@ -114,6 +129,7 @@ class AuditLog:
         int
             The entry's sequence number.
         """
+        _lock_chain(conn)
         last = conn.execute(
             sa.select(audit.c.seq, audit.c.mac).order_by(audit.c.seq.desc()).limit(1)
         ).first()

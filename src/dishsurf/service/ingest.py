@@ -74,7 +74,8 @@ def verify_epoch_folder(folder):
     ------
     InputError
         No manifest, a manifest edited or malformed, not of format /2 (no
-        checksums), a file missing, of another size or altered, or no ``time_utc``.
+        checksums), a file missing, of another size or altered, no ``time_utc``, or a
+        ``telescope`` or ``time_utc`` longer than its column.
     """
     with warnings.catch_warnings():
         # A /1 epoch warns on reading; here it is refused (below), not warned about.
@@ -85,6 +86,15 @@ def verify_epoch_folder(folder):
         raise InputError(f"{folder}: format {meta.get('format')!r} has no checksums; expected /2")
     if not isinstance(meta.get("time_utc"), str):
         raise InputError(f"{folder}: epoch.json has no time_utc; expected the acquisition time")
+    for key in ("telescope", "time_utc"):
+        # PostgreSQL refuses a longer string than the column's; SQLite would keep it.
+        most = epochs.c[key].type.length
+        value = meta.get(key)
+        if not isinstance(value, str) or len(value) > most:
+            got = f"{len(value)} characters" if isinstance(value, str) else repr(value)
+            raise InputError(
+                f"{folder}: epoch.json {key} is {got}; expected a string of at most {most}"
+            )
     for name, rec in files.items():
         path = folder / name
         if Path(name).is_absolute() or ".." in Path(name).parts or not path.is_file():
@@ -239,7 +249,8 @@ class Inbox:
         dest = self.archive.epoch_folder(cid)
         if dest.exists():
             return  # an earlier run stored it and died before its row: complete (renamed)
-        stage = self.archive.staging_folder(f"epoch-{cid}-{os.getpid()}")
+        # Named by process and thread: two watchers may copy the same epoch at once.
+        stage = self.archive.staging_folder(f"epoch-{cid}-{os.getpid()}-{threading.get_ident()}")
         shutil.rmtree(stage, ignore_errors=True)
         stage.mkdir(parents=True)
         for name in [*meta["files"], EPOCH_JSON]:
@@ -248,7 +259,14 @@ class Inbox:
             shutil.copyfile(folder / name, target)
             _fsync(target)
         _fsync(stage)
-        os.replace(stage, dest)
+        try:
+            os.replace(stage, dest)
+        except OSError:
+            if not (dest / EPOCH_JSON).is_file():
+                raise
+            # Another watcher renamed the same content into place first: keep that one.
+            shutil.rmtree(stage)
+            return
         _fsync(dest.parent)
 
     def _refuse(self, folder, cid, reason, **detail):
