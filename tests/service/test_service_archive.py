@@ -8,7 +8,10 @@ import sqlalchemy as sa
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 
+from dishsurf.errors import InputError
 from dishsurf.service import archive as A
+from dishsurf.service.archive import open_archive
+from dishsurf.service.settings import load_settings
 from service.service_support import BACKENDS
 
 on_both = pytest.mark.parametrize("backend", BACKENDS)
@@ -165,3 +168,33 @@ def test_the_types_that_differ_read_back_the_same(archive, backend):
     # Large binaries are not in the database on either: products stay files.
     kinds = {type(c.type) for t in A.metadata.tables.values() for c in t.columns}
     assert not any(issubclass(k, sa.LargeBinary) for k in kinds)
+
+
+@on_both
+def test_the_settings_url_picks_the_database(database_url, backend, tmp_path):
+    # postgresql:// is taken as psycopg; no database_url is SQLite under the root.
+    line = "" if database_url is None else f'database_url = "{database_url}"'
+    line = line.replace("postgresql+psycopg://", "postgresql://")
+    (tmp_path / "s.toml").write_text(f'root = "root"\n{line}\n')
+    a = open_archive(load_settings(tmp_path / "s.toml"))
+    try:
+        assert a.engine.dialect.name == backend and a.engine.dialect.driver in A.DATABASES.values()
+        assert A.current_revision(a.engine) == "0002" and a.counts()["received"] == 0
+        assert (backend == "sqlite") == (tmp_path / "root" / "archive.sqlite").exists()
+    finally:
+        a.close()
+
+
+@pytest.mark.parametrize(
+    ("url", "why"),
+    [
+        ("mysql://u@h/db", "mysql is not supported"),
+        ("postgresql+psycopg2://u:secret@h/db", "psycopg2 is not supported"),
+        ("not a url", "is not a URL"),
+    ],
+)
+def test_a_database_url_of_another_kind_is_refused_at_load(tmp_path, url, why):
+    (tmp_path / "s.toml").write_text(f'root = "root"\ndatabase_url = "{url}"\n')
+    with pytest.raises(InputError, match=why) as err:
+        load_settings(tmp_path / "s.toml")
+    assert "secret" not in str(err.value) and "expected sqlite:///PATH" in str(err.value)

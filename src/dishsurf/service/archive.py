@@ -17,8 +17,14 @@ named by the SHA-256 of its files (:func:`tree_digest`), and the database holds 
 path only. An epoch's frames are kept as ``ROOT/epochs/<content id>``.
 
 SQLite runs in WAL mode with ``synchronous=FULL`` (a committed row survives a power
-cut) and foreign keys on. The schema is created and kept current by alembic
-(:func:`upgrade`), whose revisions live in ``dishsurf/service/migrations``.
+cut) and foreign keys on. PostgreSQL (driver psycopg 3) runs the same schema and the
+same statements: times are ISO 8601 text in UTC (no zone conversion by either), JSON
+is text, booleans are the dialect's, products are files (no large binaries). Where the
+two lock differently (SQLite the whole database at a transaction's first write,
+PostgreSQL rows), the code does not rely on either: the audit chain takes its own lock
+(:mod:`dishsurf.service.audit`), a claim updates only a row still ``received``, a
+second insert of one epoch fails on its key. The schema is created and kept current by
+alembic (:func:`upgrade`), whose revisions live in ``dishsurf/service/migrations``.
 """
 
 from __future__ import annotations
@@ -34,8 +40,10 @@ import sqlalchemy as sa
 from dishsurf.errors import InputError
 
 __all__ = [
+    "DATABASES",
     "EPOCH_STATES",
     "Archive",
+    "database_url",
     "metadata",
     "open_archive",
     "tree_digest",
@@ -167,22 +175,63 @@ def _sqlite_pragmas(dbapi_connection, _record):
     cur.close()
 
 
-def make_engine(url):
-    """An engine for ``url``, with the SQLite pragmas on a SQLite database.
+#: The databases the archive runs on: SQLAlchemy dialect and driver.
+DATABASES = {"sqlite": "pysqlite", "postgresql": "psycopg"}
+
+
+def database_url(url):
+    """A database URL checked: SQLite or PostgreSQL through psycopg.
 
     Parameters
     ----------
     url : str
-        A SQLAlchemy database URL (``sqlite:///PATH``, ``postgresql+psycopg://...``).
+        ``sqlite:///PATH`` or ``postgresql+psycopg://USER[:PASSWORD]@HOST[:PORT]/DATABASE``
+        (``postgresql://`` is taken as psycopg too; a Unix socket folder as
+        ``?host=/run/postgresql``).
+
+    Returns
+    -------
+    sqlalchemy.engine.URL
+
+    Raises
+    ------
+    InputError
+        Not a URL, or of another database or driver.
+    """
+    expected = "expected sqlite:///PATH or postgresql+psycopg://USER@HOST/DATABASE"
+    try:
+        parsed = sa.engine.make_url(url)
+    except (sa.exc.ArgumentError, TypeError, AttributeError):
+        raise InputError(f"database_url {url!r} is not a URL; {expected}") from None
+    shown = parsed.render_as_string(hide_password=True)
+    if parsed.drivername == "postgresql":
+        parsed = parsed.set(drivername="postgresql+psycopg")
+    if DATABASES.get(parsed.get_backend_name()) != parsed.get_driver_name():
+        raise InputError(
+            f"database_url {shown!r}: {parsed.drivername} is not supported; {expected}"
+        )
+    return parsed
+
+
+def make_engine(url):
+    """An engine for ``url`` (see :func:`database_url`), SQLite with its pragmas.
+
+    Parameters
+    ----------
+    url : str
+        A database URL.
 
     Returns
     -------
     sqlalchemy.engine.Engine
     """
-    try:
-        engine = sa.create_engine(url)
-    except (sa.exc.ArgumentError, ImportError) as exc:
-        raise InputError(f"database_url {url!r}: {exc}; expected a SQLAlchemy URL") from None
+    parsed = database_url(url)
+    options = {}
+    if parsed.get_backend_name() == "postgresql":
+        # A server restarted under a running service: a dropped connection is noticed
+        # and replaced when taken from the pool, not on the statement that needed it.
+        options["pool_pre_ping"] = True
+    engine = sa.create_engine(parsed, **options)
     if engine.dialect.name == "sqlite":
         sa.event.listen(engine, "connect", _sqlite_pragmas)
     return engine

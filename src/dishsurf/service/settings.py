@@ -4,7 +4,8 @@ Example (every key but ``root`` has a default)::
 
     root = "/data/dishsurf"              # archive root: epochs, products, database
     inbox = "/data/inbox"                # default: ROOT/inbox
-    database_url = "sqlite:///..."       # default: SQLite ROOT/archive.sqlite
+    database_url = "sqlite:///..."       # default: SQLite ROOT/archive.sqlite; or
+                                         # "postgresql+psycopg://USER@HOST/DATABASE"
     audit_key_file = "/etc/dishsurf/audit.key"   # default: ROOT/audit.key (made once)
     poll_interval_s = 1.0
     settle_s = 60.0                      # a folder whose files do not check is refused
@@ -182,8 +183,8 @@ def load_settings(path):
     Raises
     ------
     InputError
-        A file that cannot be read, no ``root``, an unknown key or a value of the
-        wrong kind.
+        A file that cannot be read, no ``root``, an unknown key, a value of the
+        wrong kind, or a ``database_url`` of neither SQLite nor PostgreSQL (psycopg).
     """
     path = Path(path)
     try:
@@ -210,4 +211,11 @@ def load_settings(path):
     for key in ("root", "inbox", "audit_key_file", "tokens_file"):
         if key in doc:
             doc[key] = where(doc[key])
+    if "database_url" in doc:
+        from dishsurf.service.archive import database_url
+
+        try:
+            database_url(doc["database_url"])
+        except InputError as exc:
+            raise InputError(f"settings {path}: {exc}") from None
     return Settings.for_root(doc.pop("root"), handoff=handoff, **doc)
