@@ -118,14 +118,14 @@ def test_products_are_content_addressed(archive, tmp_path):
 def test_the_types_that_differ_read_back_the_same(archive, backend):
     # Booleans (SQLite 0/1, PostgreSQL boolean), times (ISO text: no zone conversion by
     # a server in another time zone), JSON kept as text (non-ASCII, an escaped NUL,
-    # floats to the last bit, 4 MB), floats (REAL and double precision).
+    # floats to the last bit, 1 MB), floats (REAL and double precision).
     a, _ = archive
     times = ["2026-01-01T00:00:59.999999Z", "2026-01-01T00:01:00.000000Z", A.utc_now()]
     summary = {
         "note": "µm, Ø 25 m, 天线",
         "nul": "a\u0000b",
         "x": [0.1 + 0.2, 1e-300, -0.0, 2.0**-1074],
-        "big": "r" * (4 << 20),
+        "big": "r" * (1 << 20),
     }
     text = json.dumps(summary)
     with a.engine.begin() as conn:

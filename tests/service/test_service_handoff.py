@@ -1,6 +1,7 @@
 """The stroke hand-off: dry runs, apply once, verify, alarm and halt, rollback, audit chain."""
 
 import math
+import threading
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
@@ -19,7 +20,7 @@ from dishsurf.service.handoff import (
 )
 from dishsurf.service.sim_controller import SimulatedController
 from dishsurf.telescope import load_telescope
-from service.service_support import KEY
+from service.service_support import BACKENDS, KEY
 
 EL = math.radians(50.0)
 LIMITS = CheckLimits(
@@ -134,6 +135,36 @@ def test_apply_twice_applies_once_and_verifies_on_a_healthy_plant(archive, tel):
     assert h.row(sha)["state"] == "verified" and h.halted() == []
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_two_applies_at_once_command_once(archive, tel, monkeypatch):
+    # Both read the set "dry-run-passed" before either records it applied.
+    _, log = archive
+    h, ctl, ids = _handoff(archive, tel)
+    sha = h.propose(_set(h, ctl, ids, _smooth_strokes(tel)), actor="op")
+    h.dry_run(sha, actor="op")
+    gate = threading.Barrier(2, timeout=20)
+    need = Handoff._need
+
+    def need_then_wait(self, sha):
+        r = need(self, sha)
+        gate.wait()
+        return r
+
+    monkeypatch.setattr(Handoff, "_need", need_then_wait)
+    out = []
+    threads = [
+        threading.Thread(target=lambda: out.append(h.apply(sha, actor="op", elevation_rad=EL)))
+        for _ in range(2)
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert sorted(out) == [False, True] and ctl.commands == 1
+    assert [e["action"] for e in log.entries()].count("strokes-applied") == 1
+    assert log.verify().ok
+
+
 def test_stuck_actuators_fail_verify_alarm_and_halt_automatic_apply(archive, tel):
     ids = actuator_ids(tel.layout)
     strokes = _smooth_strokes(tel, amplitude_m=1e-3)
@@ -174,6 +205,7 @@ def test_rollback_restores_the_last_verified_set_then_zero(archive, tel):
     np.testing.assert_allclose(ctl.indicated_m(), 0.0, atol=1e-12)  # m
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_the_audit_chain_verifies_and_a_tampered_entry_is_detected(archive, tel):
     a, log = archive
     h, ctl, ids = _handoff(archive, tel)

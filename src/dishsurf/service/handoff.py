@@ -360,11 +360,22 @@ class Handoff:
             q = sa.select(alarms.c.message).where(alarms.c.cleared_utc.is_(None))
             return list(conn.scalars(q))
 
-    def _set_state(self, conn, sha, state, actor, action, detail=None, **values):
-        conn.execute(
-            sa.update(stroke_sets).where(stroke_sets.c.sha256 == sha).values(state=state, **values)
-        )
+    def _set_state(self, conn, sha, state, actor, action, detail=None, *, was=None, **values):
+        """Set a set's state and audit it; with ``was``, only from that state.
+
+        Returns
+        -------
+        bool
+            False when ``was`` was given and the set was no longer in it (another
+            caller changed it since it was read): nothing changed, nothing audited.
+        """
+        q = sa.update(stroke_sets).where(stroke_sets.c.sha256 == sha)
+        if was is not None:
+            q = q.where(stroke_sets.c.state == was)
+        if conn.execute(q.values(state=state, **values)).rowcount != 1:
+            return False
         self.log.append(conn, actor=actor, action=action, subject=sha, detail=detail)
+        return True
 
     # Steps --------------------------------------------------------------------------
 
@@ -480,16 +491,20 @@ class Handoff:
             raise HandoffRefused(f"stroke set {sha[:12]} not applied: {why}")
         with self.archive.engine.begin() as conn:
             # Recorded before the command: a crash after it leaves "applied" and a
-            # verify to run, never a moved surface with no record.
-            self._set_state(
+            # verify to run, never a moved surface with no record. Only from the
+            # state read above: of two applies at once, one commands, one returns.
+            applied = self._set_state(
                 conn,
                 sha,
                 "applied",
                 actor,
                 "strokes-applied",
                 detail={"automatic": automatic},
+                was="dry-run-passed",
                 applied_utc=utc_now(),
             )
+        if not applied:
+            return False
         self.controller.command(ss.positions_m)
         return True
 
