@@ -10,6 +10,7 @@ cluster in a fresh temporary folder, listening on a Unix socket in that folder o
 PostgreSQL refuses to run as root: as root the cluster runs as ``nobody``.
 """
 
+import atexit
 import importlib.util
 import os
 import pwd
@@ -46,15 +47,17 @@ class PgCluster:
     def __init__(self, parent=None):
         self.bin = _bin_dir()
         self.folder = Path(tempfile.mkdtemp(prefix="dishsurf-pg-", dir=parent))
-        self._as = {}
-        if os.geteuid() == 0:
-            who = pwd.getpwnam("nobody")
-            os.chown(self.folder, who.pw_uid, who.pw_gid)
-            self._as = {"user": who.pw_uid, "group": who.pw_gid, "extra_groups": []}
-            self._reachable_binaries()
         self.data = self.folder / "data"
         self.log = self.folder / "server.log"
+        self._as = {}
+        # Stopped also when the session ends without its teardown (an error outside a test).
+        atexit.register(self.stop)
         try:
+            if os.geteuid() == 0:
+                who = pwd.getpwnam("nobody")
+                os.chown(self.folder, who.pw_uid, who.pw_gid)
+                self._as = {"user": who.pw_uid, "group": who.pw_gid, "extra_groups": []}
+                self._reachable_binaries()
             self._run(
                 "initdb",
                 "-D",
@@ -83,11 +86,14 @@ class PgCluster:
                 return
         except PermissionError:
             pass
-        dest = self.folder / "pginstall"
-        shutil.copytree(self.bin.parent, dest, symlinks=True)
+        # The layout the binaries' RPATH expects: $ORIGIN/../../../pgserver.libs.
+        pkg = self.bin.parents[1]
+        dest = self.folder / "wheel"
+        shutil.copytree(pkg / "pginstall", dest / pkg.name / "pginstall", symlinks=True)
+        shutil.copytree(pkg.parent / "pgserver.libs", dest / "pgserver.libs", symlinks=True)
         for p in (dest, *dest.rglob("*")):
-            p.chmod(p.stat().st_mode | 0o055 if p.is_dir() else p.stat().st_mode | 0o044)
-        self.bin = dest / "bin"
+            p.chmod(p.stat().st_mode | (0o055 if p.is_dir() else 0o044))
+        self.bin = dest / pkg.name / "pginstall" / "bin"
 
     def _run(self, exe, *args):
         try:
@@ -129,7 +135,8 @@ class PgCluster:
             return conn.execute("SHOW server_version").fetchone()[0]
 
     def stop(self):
-        """Stop the server (immediately: nothing is kept) and remove its folder."""
+        """Stop the server (immediately: nothing is kept) and remove its folder; again: nothing."""
+        atexit.unregister(self.stop)
         if (self.data / "postmaster.pid").exists():
             subprocess.run(
                 [self.bin / "pg_ctl", "-D", str(self.data), "-m", "immediate", "-w", "stop"],
