@@ -182,6 +182,39 @@ def test_the_worker_archives_once_with_health_timings_and_audit(archive, tmp_pat
 
 
 @on_both
+def test_two_workers_claiming_at_once_take_two_epochs(archive, tmp_path, monkeypatch):
+    # Both look up the oldest received epoch (the same one) before either updates it.
+    a, log = archive
+    inbox = Inbox(a, log, tmp_path / "inbox")
+    for k in (1, 2):
+        drop(fake_epoch(tmp_path / f"e{k}", f"2026-01-01T00:0{k}:00Z", seed=k), inbox.inbox)
+    cids = [t.content_id for t in inbox.scan()]
+    gate = threading.Barrier(2, timeout=20)
+    look = Worker._oldest_received
+    waited = set()
+
+    def look_then_wait(self, conn):
+        row = look(self, conn)
+        if threading.get_ident() not in waited:
+            waited.add(threading.get_ident())
+            gate.wait()
+        return row
+
+    monkeypatch.setattr(Worker, "_oldest_received", look_then_wait)
+    out = []
+    threads = [
+        threading.Thread(target=lambda: out.append(Worker(a, log).claim())) for _ in range(2)
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert sorted(r["content_id"] for r in out) == sorted(cids)
+    assert [a.epoch(c)["attempts"] for c in cids] == [1, 1]
+    assert a.counts()["processing"] == 2
+
+
+@on_both
 def test_an_epoch_without_reference_is_rejected_with_its_reason(archive, tmp_path):
     a, log = archive
     inbox = Inbox(a, log, tmp_path / "inbox")

@@ -387,29 +387,31 @@ class Worker:
         action = "epoch-archived" if state == "archived" else "epoch-rejected"
         self.log.append(conn, actor="worker", action=action, subject=cid, detail={"reason": reason})
 
+    def _oldest_received(self, conn):
+        q = sa.select(epochs).where(epochs.c.state == "received").order_by(epochs.c.time_utc)
+        return conn.execute(q.limit(1)).mappings().first()
+
     def claim(self):
-        """Mark the oldest received epoch ``processing`` and return its row, or None."""
-        with self.archive.engine.begin() as conn:
-            row = (
-                conn.execute(
-                    sa.select(epochs)
-                    .where(epochs.c.state == "received")
-                    .order_by(epochs.c.time_utc)
-                    .limit(1)
+        """Mark the oldest received epoch ``processing`` and return its row, or None.
+
+        None only when no epoch is waiting: one that another worker claimed between
+        the look-up and the update (the update takes only a row still ``received``)
+        is passed over for the next.
+        """
+        while True:
+            with self.archive.engine.begin() as conn:
+                row = self._oldest_received(conn)
+                if row is None:
+                    return None
+                done = conn.execute(
+                    sa.update(epochs)
+                    .where(epochs.c.content_id == row["content_id"], epochs.c.state == "received")
+                    .values(
+                        state="processing", attempts=epochs.c.attempts + 1, updated_utc=utc_now()
+                    )
                 )
-                .mappings()
-                .first()
-            )
-            if row is None:
-                return None
-            done = conn.execute(
-                sa.update(epochs)
-                .where(epochs.c.content_id == row["content_id"], epochs.c.state == "received")
-                .values(state="processing", attempts=epochs.c.attempts + 1, updated_utc=utc_now())
-            )
-            if done.rowcount != 1:
-                return None
-        return dict(row)
+                if done.rowcount == 1:
+                    return dict(row)
 
     def _reference(self, row):
         with self.archive.engine.connect() as conn:
