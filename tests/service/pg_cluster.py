@@ -40,12 +40,15 @@ class PgCluster:
     Parameters
     ----------
     parent : str or Path, optional
-        Where the temporary folder is made (default: the system's temp folder). Its
-        path must be short: a Unix socket's path is limited to 107 bytes.
+        Where the temporary folder is made (default: the system's temp folder; as
+        root ``/tmp``, which ``nobody`` can reach whatever ``TMPDIR`` says). Its path
+        must be short: a Unix socket's path is limited to 107 bytes.
     """
 
     def __init__(self, parent=None):
         self.bin = _bin_dir()
+        if parent is None and os.geteuid() == 0:
+            parent = "/tmp"
         self.folder = Path(tempfile.mkdtemp(prefix="dishsurf-pg-", dir=parent))
         self.data = self.folder / "data"
         self.log = self.folder / "server.log"
