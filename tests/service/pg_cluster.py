@@ -122,10 +122,16 @@ class PgCluster:
         with psycopg.connect(host=str(self.folder), user="postgres", autocommit=True) as conn:
             conn.execute(sql)
 
-    def new_database(self):
-        """A new empty database; returns its SQLAlchemy URL."""
+    def new_database(self, template="template0"):
+        """A new database, a copy of ``template`` (default: empty).
+
+        Returns
+        -------
+        (str, str)
+            Its name and SQLAlchemy URL.
+        """
         name = f"t_{uuid.uuid4().hex[:12]}"
-        self._admin(f"CREATE DATABASE {name} TEMPLATE template0")
+        self._admin(f"CREATE DATABASE {name} TEMPLATE {template}")
         return name, self.url(name)
 
     def drop_database(self, name):

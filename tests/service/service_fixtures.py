@@ -27,6 +27,21 @@ def pg_cluster():
         cluster.stop()
 
 
+@pytest.fixture(scope="session")
+def pg_migrated(pg_cluster):
+    """The name of a database of the cluster migrated to the newest revision, to copy.
+
+    A copy (CREATE DATABASE ... TEMPLATE) costs less than running alembic per test.
+    """
+    from dishsurf.service.archive import make_engine, upgrade
+
+    name, url = pg_cluster.new_database()
+    engine = make_engine(url)
+    upgrade(engine)
+    engine.dispose()  # a template is copied only while no one is connected to it
+    return name
+
+
 @pytest.fixture
 def backend():
     """The archive's database: ``"sqlite"`` unless a test parametrises it."""
@@ -34,13 +49,20 @@ def backend():
 
 
 @pytest.fixture
-def database_url(backend, tmp_path, request):
-    """A URL of an empty database of ``backend`` (None: the archive's default SQLite)."""
+def database_url(backend, request):
+    """A URL of a database of ``backend`` (None: the archive's default SQLite).
+
+    Empty, but for a test of an ``archive``: then on PostgreSQL a copy of the migrated
+    one (the archive's migration finds it current).
+    """
     if backend == "sqlite":
         yield None
         return
     cluster = request.getfixturevalue("pg_cluster")
-    name, url = cluster.new_database()
+    template = "template0"
+    if "archive" in request.fixturenames:
+        template = request.getfixturevalue("pg_migrated")
+    name, url = cluster.new_database(template)
     yield url
     cluster.drop_database(name)
 
