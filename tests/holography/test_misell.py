@@ -76,11 +76,11 @@ def test_fitted_taper_is_the_truths(simulated):
 def test_real_srt_maps_agree_with_oof_where_the_terms_are_not_radial():
     """The SRT maps: the retrieval converges and its non-radial terms of orders 3 and 5
     (the largest on this dish) are OOF's. The taper is the one the retrieval fits
-    (9.0 dB; OOF's 9.3 dB): docs/oof.md, scripts/study_misell.py."""
+    (9.1 dB; OOF's 9.3 dB): docs/oof.md, scripts/study_misell.py."""
     res = retrieve_phase(load_telescope("srt"), srt_maps(), starts=1, taper_db=9.0)
     assert res.converged
     # OOF order 5: K(3,-3) 0.327, K(3,-1) 0.618, K(5,-5) -0.195, K(5,-1) -0.252 rad, their
-    # resampled sigmas 0.013. Measured here 0.348, 0.571, -0.200, -0.240.
+    # resampled sigmas 0.013. Measured here 0.372, 0.566, -0.194, -0.247.
     got = dict(zip(res.terms, res.zernike_rad, strict=True))
     oof = {(3, -3): 0.327, (3, -1): 0.618, (5, -5): -0.195, (5, -1): -0.252}
     for nm, value in oof.items():
