@@ -45,7 +45,16 @@ from dishsurf.holography.beammap import C_M_PER_S
 from dishsurf.holography.blas_threads import one_blas_thread
 from dishsurf.structure.zernike import ZernikePattern
 
-__all__ = ["OofFit", "OofMaps", "beam_by_fft", "fit_oof", "zernike_terms"]
+__all__ = [
+    "OofFit",
+    "OofMaps",
+    "beam_by_fft",
+    "fit_oof",
+    "leave_one_map_out",
+    "peer_surface_rms",
+    "predict_map",
+    "zernike_terms",
+]
 
 _TAPER_BOUNDS_DB = (0.0, 40.0)
 _K_BOUND_RAD = 20.0
@@ -216,6 +225,7 @@ class OofFit:
     seconds: float
     nfev: int
     model: np.ndarray = field(repr=False)
+    wavelength_m: float = float("nan")
 
     def summary(self):
         """A JSON-ready dict (units in the keys)."""
@@ -446,6 +456,7 @@ def _report(model, maps, data, res, lo, hi, taper_fixed, order, t0):
         efficiency=surf[6],
         seconds=time.perf_counter() - t0,
         model=pred,
+        wavelength_m=model.lam,
     )
 
 
@@ -475,3 +486,108 @@ def _resampled(model, data, res, taper_fixed, count, block, rng):
         sol, _, _ = _solve(model, fake, res.x, taper_fixed, max_nfev=50)
         draws.append(sol.x[: len(model.terms)])
     return np.std(np.array(draws), axis=0, ddof=1)
+
+
+def predict_map(tel, fit, maps, index, *, n_grid=48):
+    """The held-out map ``index`` as a fit of the other maps predicts it.
+
+    The phase and taper are the fit's; only the held-out map's scale and baseline
+    (two numbers a power map always needs) are fitted to it, by linear least squares.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description the fit used.
+    fit : OofFit
+        A fit of maps that leave ``index`` out.
+    maps : OofMaps
+        All the maps (the held-out one's raster and defocus are used).
+    index : int
+        The held-out map.
+    n_grid : int
+        The fit's aperture grid.
+
+    Returns
+    -------
+    predicted : (n_v, n_u) ndarray
+        On the held-out map's min-max normalised scale.
+    residual_rms : float
+        RMS over all its pixels of normalised data - prediction (the peer's residual).
+    """
+    one = OofMaps(maps.u, maps.v, maps.power[index : index + 1],
+                  maps.defocus_m[index : index + 1], maps.frequency_hz)  # fmt: skip
+    model = _Model(tel, one, fit.order, n_grid)
+    b = model.beams(fit.coeffs_rad, fit.taper_db)[0]
+    shape = (b.real**2 + b.imag**2).ravel()
+    data = one.normalised[0].ravel()
+    a = np.column_stack([shape, np.ones_like(shape)])
+    coef, *_ = np.linalg.lstsq(a, data, rcond=None)
+    pred = (a @ coef).reshape(one.power.shape[1:])
+    return pred, float(np.sqrt(np.mean((one.normalised[0] - pred) ** 2)))
+
+
+def leave_one_map_out(tel, maps, *, order, n_grid=48, taper_db=None):
+    """Fit every pair of the maps and predict the third: the held-out residual per map.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        Its optics.
+    maps : OofMaps
+        Three or more maps.
+    order : int
+        The highest Zernike radial order.
+    n_grid : int
+        Aperture samples across the diameter.
+    taper_db : float, optional
+        Fix the taper, dB (free without it).
+
+    Returns
+    -------
+    (n_maps,) ndarray
+        Map ``d``'s residual RMS as predicted by the fit of the others.
+    """
+    n = len(maps.defocus_m)
+    if n < 3:
+        raise InputError(f"leaving one map out needs three or more maps, got {n}")
+    out = []
+    for d in range(n):
+        keep = [i for i in range(n) if i != d]
+        rest = OofMaps(maps.u, maps.v, maps.power[keep], maps.defocus_m[keep], maps.frequency_hz)
+        fit = fit_oof(tel, rest, order=order, n_grid=n_grid, taper_db=taper_db)[-1]
+        out.append(predict_map(tel, fit, maps, d, n_grid=n_grid)[1])
+    return np.array(out)
+
+
+def peer_surface_rms(tel, fit):
+    """The surface RMS under the peer's definitions, for a like-for-like comparison.
+
+    The phase of the fit's Zernike terms over the whole disc (the subreflector's
+    shadow and the legs included), only tilt (and piston) removed, unweighted, turned
+    into a normal deviation with the *effective* focal length (which understates the
+    surface error by about 11.5 % on the SRT against the primary's).
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        Its optics (the effective focal length from ``[optics.secondary]``, else F).
+    fit : OofFit
+        The fit.
+
+    Returns
+    -------
+    float, m
+    """
+    radius = tel.optics.diameter_m / 2.0
+    x = fit.x_m
+    gx, gy = np.meshgrid(x, x)
+    disc = np.hypot(gx, gy) <= radius
+    phase = sum(k * ZernikePattern(n, m, radius).values(gx[disc], gy[disc])
+                for k, (n, m) in zip(fit.coeffs_rad, fit.terms, strict=True))  # fmt: skip
+    flat = _remove(phase, np.ones_like(phase), np.array([np.ones_like(phase), gx[disc], gy[disc]]))
+    sec = tel.optics.secondary
+    f_eff = sec.effective_focal_length_m if sec is not None else tel.focal_length_m
+    lam = fit.wavelength_m
+    r2 = gx[disc] ** 2 + gy[disc] ** 2
+    normal = flat * lam * np.sqrt(1 + r2 / (4 * f_eff**2)) / (4 * np.pi)
+    return float(np.sqrt(np.mean(normal**2)))
