@@ -434,6 +434,10 @@ class CameraSpec:
     reference_targets_uv: tuple[tuple[float, float], ...] = ()
     reference_distance_m: Positive = 8.0
     reference_diameter_m: Positive = 0.02
+    # Depth of field (dishsurf.camera.defocus): the lens's f-number and the distance it
+    # is focused at, m; None (either): sharp at every distance.
+    f_number: Positive | None = None
+    focus_distance_m: Positive | None = None
 
     @model_validator(mode="after")
     def _one_pointing(self):

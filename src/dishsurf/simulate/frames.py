@@ -20,8 +20,12 @@ Geometry
     leaves ~1e-5 px). A tilted disc images as an ellipse.
 
 Blur
-    The covered fraction of each pixel (pixel integration) is then blurred with a
-    Gaussian PSF of ``psf_sigma_px`` on the pixel grid (``scipy.ndimage.gaussian_filter``,
+    A camera with an f-number and a focus distance (``CameraSpec.f_number``,
+    ``focus_distance_m``) first blurs each target by its defocus: the covered fraction
+    is convolved with a uniform disc of the thin-lens circle of confusion at the
+    target's depth (:mod:`dishsurf.camera.defocus`; the disc pixel-integrated, 8 x 8
+    sub-samples a pixel). The covered fraction of each pixel (pixel integration) is
+    then blurred with a Gaussian PSF of ``psf_sigma_px`` on the pixel grid (``scipy.ndimage.gaussian_filter``,
     4 sigma support, entirely inside the window): pixel integration first, optics blur
     second. (Both are convolutions, so the order only matters through sampling.)
 
@@ -86,8 +90,9 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy import ndimage, special, stats
+from scipy import ndimage, signal, special, stats
 
+from dishsurf.camera.defocus import blur_diameter_m
 from dishsurf.errors import InputError
 from dishsurf.photogrammetry.frames import RoiFrames
 
@@ -365,6 +370,8 @@ class TargetImage:
         the target is not drawn (behind the camera, facing away, or off the sensor).
     clipped : bool
         Part of the blurred image falls outside the sensor.
+    blur_px : float
+        Diameter of the defocus disc it was blurred with, px (0: in focus).
     """
 
     uv_px: np.ndarray
@@ -376,6 +383,7 @@ class TargetImage:
     v0: int = 0
     coverage: np.ndarray | None = field(default=None, repr=False)
     clipped: bool = False
+    blur_px: float = 0.0
 
     @property
     def drawn(self):
@@ -465,8 +473,30 @@ def _quad_disc_fraction(quads, radius):
     return np.clip(frac, 0.0, 1.0)
 
 
-def _render_disc(camera, centre, normal, radius, *, sigma, supersample):
-    """Blurred coverage window of one disc cut to the sensor: (u0, v0, cov, clipped, size)."""
+_DEFOCUS_SUBSAMPLE = 8
+
+
+@functools.lru_cache(maxsize=256)
+def _defocus_kernel(diameter_px):
+    """A uniform disc of ``diameter_px``, pixel-integrated (8 x 8 sub-samples), sum 1."""
+    half = math.ceil(diameter_px / 2.0) + 1
+    s = _DEFOCUS_SUBSAMPLE
+    sub = (np.arange(s) + 0.5) / s - 0.5
+    axis = (np.arange(-half, half + 1)[:, None] + sub[None, :]).ravel()
+    inside = (axis[:, None] ** 2 + axis[None, :] ** 2) <= (diameter_px / 2.0) ** 2
+    n = 2 * half + 1
+    k = inside.reshape(n, s, n, s).mean(axis=(1, 3))
+    if not k.sum() > 0:  # a disc smaller than a sub-sample: a point
+        k = np.zeros((n, n))
+        k[half, half] = 1.0
+    return k / k.sum()
+
+
+def _render_disc(camera, centre, normal, radius, *, sigma, supersample, blur_px=0.0):
+    """Blurred coverage window of one disc cut to the sensor: (u0, v0, cov, clipped, size).
+
+    ``blur_px``: diameter of the defocus disc convolved before the Gaussian PSF.
+    """
     width, height = camera.intrinsics.width_px, camera.intrinsics.height_px
     e1, e2 = _plane_basis(normal)
     phi = np.linspace(0.0, 2.0 * np.pi, _RIM_POINTS, endpoint=False)
@@ -475,7 +505,10 @@ def _render_disc(camera, centre, normal, radius, *, sigma, supersample):
     if not np.all(np.isfinite(uv_rim)):
         return None
     size = float(np.ptp(uv_rim, axis=0).max())
+    defocus = blur_px > 0
     pad = math.ceil(_PSF_TRUNCATE * sigma) + _MARGIN_PX
+    if defocus:
+        pad += math.ceil(blur_px / 2.0) + 1
     # The window reaches `pad` beyond the sensor so that the blur at the edge is right.
     u_lo = max(math.floor(uv_rim[:, 0].min()) - pad, -pad)
     u_hi = min(math.ceil(uv_rim[:, 0].max()) + pad, width - 1 + pad)
@@ -522,6 +555,9 @@ def _render_disc(camera, centre, normal, radius, *, sigma, supersample):
                 [xy[:, :-1, :-1], xy[:, :-1, 1:], xy[:, 1:, 1:], xy[:, 1:, :-1]], axis=-2
             )
             cov[iv, iu] = _quad_disc_fraction(quads, radius).reshape(iv.size, -1).mean(axis=1)
+    if defocus:
+        # An odd, centred kernel with "same": the image does not move.
+        cov = np.clip(signal.fftconvolve(cov, _defocus_kernel(float(blur_px)), mode="same"), 0, None)
     if sigma > 0:
         cov = ndimage.gaussian_filter(cov, sigma, mode="constant", cval=0.0, truncate=_PSF_TRUNCATE)
 
@@ -563,6 +599,8 @@ def render_targets(
     *,
     psf_sigma_px=DEFAULT_PSF_SIGMA_PX,
     supersample=DEFAULT_SUPERSAMPLE,
+    f_number=None,
+    focus_distance_m=None,
 ):
     """Noiseless images of discs seen by one camera, at unit exposure scale.
 
@@ -581,6 +619,10 @@ def render_targets(
     supersample : int
         Sub-pixels per axis of the pixels on a disc's rim (their footprints are
         intersected with the disc exactly).
+    f_number, focus_distance_m : float, optional
+        The lens's f-number and focus distance (m): each disc is blurred by its
+        circle of confusion (:func:`dishsurf.camera.defocus.blur_diameter_m`) before
+        the PSF. None (either): in focus at every distance.
 
     Returns
     -------
@@ -599,16 +641,30 @@ def render_targets(
     cos_inc = np.einsum("ij,ij->i", fac, to_cam) / rng_m
     theta = np.arccos(np.clip(cos_inc, -1.0, 1.0))
     bright = retro_return(theta) / rng_m**2
+    intr = camera.intrinsics
+    blur = blur_diameter_m(
+        camera.depth_m(xyz),
+        focal_length_m=intr.focal_length_m,
+        f_number=f_number,
+        focus_distance_m=focus_distance_m,
+    ) / intr.pixel_size_m
     out = []
     for k in range(len(xyz)):
+        b = float(blur[k]) if np.isfinite(blur[k]) else 0.0
         common = dict(
             uv_px=uv[k], range_m=float(rng_m[k]), incidence_rad=float(theta[k]),
-            brightness_per_m2=float(bright[k]),
+            brightness_per_m2=float(bright[k]), blur_px=b,
         )  # fmt: skip
         disc = None
         if bright[k] > 0 and np.all(np.isfinite(uv[k])):
             disc = _render_disc(
-                camera, xyz[k], fac[k], diam[k] / 2.0, sigma=sigma, supersample=supersample
+                camera,
+                xyz[k],
+                fac[k],
+                diam[k] / 2.0,
+                sigma=sigma,
+                supersample=supersample,
+                blur_px=b,
             )
         if disc is None:
             out.append(
@@ -821,6 +877,8 @@ def render_camera(
     background_dn=DEFAULT_BACKGROUND_DN,
     psf_sigma_px=DEFAULT_PSF_SIGMA_PX,
     supersample=DEFAULT_SUPERSAMPLE,
+    f_number=None,
+    focus_distance_m=None,
     rng=None,
 ):
     """Frames of one camera: noiseless images, exposure, readout and noise.
@@ -854,6 +912,8 @@ def render_camera(
         Gaussian PSF sigma, px.
     supersample : int
         Sub-pixels per axis on the rims.
+    f_number, focus_distance_m : float, optional
+        Depth of field (see :func:`render_targets`); None: in focus.
     rng : numpy.random.Generator or int, optional
         Noise source (or its seed).
 
@@ -865,7 +925,14 @@ def render_camera(
     """
     rng = np.random.default_rng(rng)
     images = render_targets(
-        camera, xyz_m, facing, diameter_m, psf_sigma_px=psf_sigma_px, supersample=supersample
+        camera,
+        xyz_m,
+        facing,
+        diameter_m,
+        psf_sigma_px=psf_sigma_px,
+        supersample=supersample,
+        f_number=f_number,
+        focus_distance_m=focus_distance_m,
     )
     if plan is None:
         plan = _plan_from_images(camera, images, roi=roi, roi_size_px=roi_size_px, peak_dn=peak_dn)
@@ -901,7 +968,8 @@ def _plan_from_images(camera, images, *, roi, roi_size_px, peak_dn, is_target=No
         return CameraPlan(scale)
     seen = np.array([im.brightness_per_m2 > 0 for im in images], dtype=bool)
     uv_roi = np.where(seen[:, None], uv, np.nan)
-    diam = np.array([im.diameter_px for im in images])
+    # An ROI holds the blurred image, not only the sharp one.
+    diam = np.array([im.diameter_px + im.blur_px for im in images])
     origins, size = roi_layout(
         uv_roi,
         diam,
@@ -1088,12 +1156,21 @@ def plan_readout(
     for mc in _selected(telescope, cameras):
         _, _, _, xyz, fac, diam = _camera_targets(telescope, mc)
         images = render_targets(
-            mc.camera, xyz, fac, diam, psf_sigma_px=psf_sigma_px, supersample=supersample
-        )
+            mc.camera, xyz, fac, diam, psf_sigma_px=psf_sigma_px, supersample=supersample,
+            **_lens(mc.spec),
+        )  # fmt: skip
         out[mc.id] = _plan_from_images(
             mc.camera, images, roi=_roi_for(mc, roi), roi_size_px=roi_size_px, peak_dn=peak_dn
         )
     return out
+
+
+def _lens(spec):
+    """The depth-of-field keywords of :func:`render_targets` from a camera spec."""
+    return {
+        "f_number": getattr(spec, "f_number", None),
+        "focus_distance_m": getattr(spec, "focus_distance_m", None),
+    }
 
 
 def _roi_for(mc, roi):
@@ -1127,6 +1204,7 @@ def render_epoch(
     psf_sigma_px=DEFAULT_PSF_SIGMA_PX,
     supersample=DEFAULT_SUPERSAMPLE,
     cameras=None,
+    as_built=None,
     rng=None,
 ):
     """Render every camera's frames of one epoch.
@@ -1161,6 +1239,12 @@ def render_epoch(
         Sub-pixels per axis on the rims.
     cameras : sequence of str, optional
         Camera ids to render (default: all).
+    as_built : dict, optional
+        Camera id -> :class:`~dishsurf.camera.model.Camera`: the camera as it really
+        stands (a pose error the description does not know); it renders every epoch,
+        ``drift`` on top, and sets new plans (exposure, ROIs). The targets, the
+        reference targets included, stay where the description puts them. Default:
+        the description's camera.
     rng : numpy.random.Generator or int, optional
         Noise source (or its seed); cameras draw from it in telescope order.
 
@@ -1183,6 +1267,7 @@ def render_epoch(
         raise InputError(f"exposures = {exposures!r}: expected a positive integer")
     drift = dict(drift or {})
     plan = dict(plan or {})
+    as_built = dict(as_built or {})
     still = not np.any(disp)
     frames, truths, plans = {}, [], {}
     for mc in _selected(telescope, cameras):
@@ -1190,9 +1275,11 @@ def render_epoch(
         moved = xyz.copy()
         moved[: len(rows)] += disp[rows]
         d = drift.get(mc.id)
-        cam = d.apply(mc.camera) if d is not None else mc.camera
+        built = as_built.get(mc.id, mc.camera)
+        cam = d.apply(built) if d is not None else built
+        lens = _lens(mc.spec)
         images = render_targets(
-            cam, moved, fac, diam, psf_sigma_px=psf_sigma_px, supersample=supersample
+            cam, moved, fac, diam, psf_sigma_px=psf_sigma_px, supersample=supersample, **lens
         )
         p = plan.get(mc.id)
         if p is None:
@@ -1200,10 +1287,11 @@ def render_epoch(
                 ref_images = images
             else:
                 ref_images = render_targets(
-                    mc.camera, xyz, fac, diam, psf_sigma_px=psf_sigma_px, supersample=supersample
-                )
+                    built, xyz, fac, diam, psf_sigma_px=psf_sigma_px, supersample=supersample,
+                    **lens,
+                )  # fmt: skip
             p = _plan_from_images(
-                mc.camera,
+                built,
                 ref_images,
                 roi=_roi_for(mc, roi),
                 roi_size_px=roi_size_px,
