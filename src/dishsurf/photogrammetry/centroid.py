@@ -129,6 +129,9 @@ class TargetFlag(enum.IntFlag):
     #: Some exposures were bad and left out of the average (see
     #: ``CentroidResult.exposure_flags``); the result uses the others.
     DROPPED_EXPOSURES = 32
+    #: The reference epoch's search found no unique blob for the target (none, two,
+    #: or one that another target claims): it is not measured, never guessed.
+    UNMATCHED = 64
 
 
 # Exposures with any of these are left out of a window's average when it has a good one.

@@ -1,7 +1,10 @@
 """One epoch against its reference: every camera's targets -> normal displacements.
 
-For each camera: find the targets of the reference epoch near their designed
-images and measure them (this gives each blob its target id); measure the epoch in
+For each camera: find the targets of the reference epoch around their designed
+images, in a region as wide as the stated pose uncertainty moves them, and match
+the blobs to them (:mod:`dishsurf.photogrammetry.find`: common shift, pose fit,
+tight unique match), then measure them (this gives each blob its target id; a
+target without a unique blob is flagged ``unmatched``); measure the epoch in
 windows around the reference positions (only those windows are read); fit the
 camera's drift to its reference targets and remove it; turn each offset into a
 normal displacement (:mod:`dishsurf.photogrammetry.displacement`) whose sigma holds
@@ -24,10 +27,16 @@ from pathlib import Path
 
 import numpy as np
 
+from dishsurf.camera.defocus import blur_diameter_px
 from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
 from dishsurf.photogrammetry.displacement import read_normal, solve_3d
 from dishsurf.photogrammetry.drift import correct_offsets, estimate_drift
+from dishsurf.photogrammetry.find import (
+    DEFAULT_CENTRE_UNCERTAINTY_M,
+    DEFAULT_POSE_UNCERTAINTY_DEG,
+    find_targets,
+)
 from dishsurf.photogrammetry.frames import MeanFrames
 
 __all__ = [
@@ -107,6 +116,13 @@ class CameraResult:
         Covariance of the fitted ``(rx, ry, rz, scale)`` (rad, rad, rad, 1) from the
         reference targets' centroid sigmas; NaN where the drift was not determined
         (no references, too few, or an ill-conditioned fit).
+    unmatched : tuple of (str, str)
+        ``(target id, reason)`` of the targets (reference targets included) the
+        reference epoch's search left without a unique blob; the reason a
+        :class:`~dishsurf.photogrammetry.match.MatchStatus` name.
+    pose_error_deg : float
+        Pointing error of the camera against its description that the reference
+        epoch's search found, deg (NaN without a search).
     """
 
     id: str
@@ -117,6 +133,8 @@ class CameraResult:
     n_references: int = 0
     drift_residual_px: float = np.nan
     drift_covariance: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    unmatched: tuple = ()
+    pose_error_deg: float = np.nan
 
 
 @dataclass(frozen=True)
@@ -227,14 +245,50 @@ def _flag_names(flags):
     return tuple(f.name.lower() for f in TargetFlag if f and f in TargetFlag(int(flags)))
 
 
-def _window_px(tel, mc, rows, xyz):
-    """A window twice the largest image of the camera's targets, at least 16 px."""
+def _image_px(tel, mc, xyz, diameter_m):
+    """Expected image diameters, px: the disc's plus its defocus blur."""
     cam = mc.camera
     rng = np.linalg.norm(xyz - cam.pose.centre_m, axis=1)
-    size = (
-        cam.intrinsics.focal_length_m * tel.targets.diameter_m / (cam.intrinsics.pixel_size_m * rng)
+    size = cam.intrinsics.focal_length_m * diameter_m / (cam.intrinsics.pixel_size_m * rng)
+    return size + blur_diameter_px(cam, mc.spec, xyz)
+
+
+def _window_px(tel, mc, rows, xyz, *, sizes_px=None):
+    """A window twice the largest image of the camera's targets, at least 16 px.
+
+    ``sizes_px``: other images the window must hold too (the blurred references).
+    """
+    size = _image_px(tel, mc, xyz, tel.targets.diameter_m) if len(rows) else np.zeros(0)
+    if sizes_px is not None:
+        size = np.concatenate([size, sizes_px])
+    return int(max(16, 2 * np.ceil(size.max()) + 8)) if size.size else 16
+
+
+def _found(tel, mc, src, xyz, sizes, opts, pose_uncertainty_deg, centre_uncertainty_m):
+    """The reference epoch's image of each target: searched, or the designed one.
+
+    Returns ``(uv, flags, unmatched, pose_error_deg)``; with no pose uncertainty the
+    designed images (no search, as before the search existed).
+    """
+    cam = mc.camera
+    if not pose_uncertainty_deg and not centre_uncertainty_m:
+        return cam.project(xyz), np.zeros(len(xyz), dtype=int), (), np.nan
+    found = find_targets(
+        src,
+        cam,
+        xyz,
+        size_px=sizes,
+        saturation_dn=opts["saturation_dn"],
+        pose_uncertainty_rad=np.radians(pose_uncertainty_deg),
+        centre_uncertainty_m=centre_uncertainty_m,
     )
-    return int(max(16, 2 * np.ceil(size.max()) + 8)) if len(rows) else 16
+    flags = np.where(found.matched, 0, int(TargetFlag.UNMATCHED))
+    rt = tel.reference_table
+    names = [tel.target_table.ids[i] for i in mc.targets]
+    names += [rt.ids[j] for j in tel.references_seen(mc)][: len(xyz) - len(names)]
+    reasons = found.reasons()
+    unmatched = tuple((names[k], reasons[k]) for k in np.flatnonzero(~found.matched))
+    return found.uv_px, flags, unmatched, float(np.degrees(np.linalg.norm(found.rotation_rad)))
 
 
 def _noise(opts, n):
@@ -249,7 +303,19 @@ def _noise(opts, n):
 
 
 def _measure_camera(
-    tel, mc, ref_src, ep_src, *, method, paper_compatible, drift, average, options, clock
+    tel,
+    mc,
+    ref_src,
+    ep_src,
+    *,
+    method,
+    paper_compatible,
+    drift,
+    average,
+    options,
+    clock,
+    pose_uncertainty_deg=0.0,
+    centre_uncertainty_m=0.0,
 ):
     """One camera's rows from its frames: the centroids, then :func:`camera_readings`."""
     tt = tel.target_table
@@ -258,13 +324,20 @@ def _measure_camera(
     xyz = np.vstack([tt.xyz_m[mc.targets], rt.xyz_m[refs]])
     n_t = len(mc.targets)
     cam = mc.camera
-    window = _window_px(tel, mc, mc.targets, tt.xyz_m[mc.targets]) if n_t else 16
+    sizes = np.concatenate(
+        [
+            _image_px(tel, mc, xyz[:n_t], tel.targets.diameter_m),
+            _image_px(tel, mc, xyz[n_t:], rt.diameter_m[refs]),
+        ]
+    )
+    window = _window_px(tel, mc, mc.targets, tt.xyz_m[mc.targets], sizes_px=sizes[n_t:])
     opts = {
         "saturation_dn": min(65535.0, mc.spec.full_well_e / mc.spec.gain_e_per_dn),
         "gain_e_per_dn": mc.spec.gain_e_per_dn,
         "read_noise_e": mc.spec.read_noise_e,
         **options,
     }
+    raw_ref = ref_src
     if average:
         # One centroid of the mean exposure; its noise is that of n-fold gain and
         # sqrt(n)-fold read noise (MeanFrames). The two epochs may differ in n.
@@ -272,9 +345,14 @@ def _measure_camera(
         ref_src, ep_src = MeanFrames(mc.id, ref_src), MeanFrames(mc.id, ep_src)
     else:
         n_ref = n_ep = 1
-    # Reference epoch: the designed images, in a window wide enough for the pose error.
+    # Reference epoch: the targets searched for around their designed images (the
+    # pose is uncertain), matched, and measured where their blobs are.
     t = time.perf_counter()
-    ref = measure_targets(ref_src, cam.project(xyz), window_px=window, **_noise(opts, n_ref))
+    found_uv, found_flags, unmatched, pose_deg = _found(
+        tel, mc, raw_ref, xyz, sizes, opts, pose_uncertainty_deg, centre_uncertainty_m
+    )
+    t = clock("reference_search_s", t)
+    ref = measure_targets(ref_src, found_uv, window_px=window, **_noise(opts, n_ref))
     ref_uv = np.column_stack([ref.u_px, ref.v_px])
     t = clock("reference_centroids_s", t)
     ep = measure_targets(
@@ -289,8 +367,8 @@ def _measure_camera(
         np.column_stack([ref.sigma_u_px, ref.sigma_v_px]),
         np.column_stack([ep.sigma_u_px, ep.sigma_v_px]),
     )
-    flags = np.asarray(ref.flags, dtype=int) | np.asarray(ep.flags, dtype=int)
-    return camera_readings(
+    flags = np.asarray(ref.flags, dtype=int) | np.asarray(ep.flags, dtype=int) | found_flags
+    rows, result, off = camera_readings(
         tel,
         mc,
         du[:n_t],
@@ -303,6 +381,7 @@ def _measure_camera(
         paper_compatible=paper_compatible,
         clock=clock,
     )
+    return rows, replace(result, unmatched=unmatched, pose_error_deg=pose_deg), off
 
 
 def _no_clock(stage, since):
@@ -475,6 +554,8 @@ def target_displacements(
     drift=True,
     average_exposures=True,
     progress=None,
+    pose_uncertainty_deg=DEFAULT_POSE_UNCERTAINTY_DEG,
+    centre_uncertainty_m=DEFAULT_CENTRE_UNCERTAINTY_M,
     **options,
 ):
     """Normal displacement of every target between a reference epoch and an epoch.
@@ -498,6 +579,13 @@ def target_displacements(
     progress : callable, optional
         Called with (done, total) after each camera, failed ones included: done
         runs 1, 2, ... total.
+    pose_uncertainty_deg : float
+        Largest pointing error of a camera against the description, deg: the
+        reference epoch is searched that far around the designed images
+        (:mod:`dishsurf.photogrammetry.find`). 0 together with
+        ``centre_uncertainty_m`` 0: no search, the designed images are measured.
+    centre_uncertainty_m : float
+        Largest error of a camera's optical centre, m.
     **options
         Passed to the centroiding (``threshold_sigma``, ``min_snr``, ...).
 
@@ -509,7 +597,14 @@ def target_displacements(
     check_pair(tel, reference, epoch)
     rows, cams, offsets, per_camera = [], [], {}, {}
     stages = dict.fromkeys(
-        ("reference_centroids_s", "epoch_centroids_s", "drift_s", "displacement_s"), 0.0
+        (
+            "reference_search_s",
+            "reference_centroids_s",
+            "epoch_centroids_s",
+            "drift_s",
+            "displacement_s",
+        ),
+        0.0,
     )
 
     def clock(stage, since):
@@ -537,6 +632,8 @@ def target_displacements(
             average=average_exposures,
             options=options,
             clock=clock,
+            pose_uncertainty_deg=pose_uncertainty_deg,
+            centre_uncertainty_m=centre_uncertainty_m,
         )
         per_camera[mc.id] = time.perf_counter() - tc
         rows.extend(r)

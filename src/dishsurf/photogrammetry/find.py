@@ -72,6 +72,7 @@ __all__ = [
 DEFAULT_POSE_UNCERTAINTY_DEG = 0.2
 #: Error of a camera's optical centre that the search covers, m (a bound).
 DEFAULT_CENTRE_UNCERTAINTY_M = 0.01
+_DEFAULT_POSE_RAD = math.radians(DEFAULT_POSE_UNCERTAINTY_DEG)
 
 # Besides the pose, the designed images are off by the dish's own state at the
 # reference epoch (mm) and the lens model; the tight match allows this much.
@@ -270,7 +271,7 @@ def find_targets(
     *,
     size_px,
     saturation_dn,
-    pose_uncertainty_rad=math.radians(DEFAULT_POSE_UNCERTAINTY_DEG),
+    pose_uncertainty_rad=_DEFAULT_POSE_RAD,
     centre_uncertainty_m=DEFAULT_CENTRE_UNCERTAINTY_M,
     threshold_sigma=5.0,
 ):
@@ -342,7 +343,9 @@ def find_targets(
 
     shift = _common_shift(blobs, pred, reach, loose)
     first = match_targets(blobs, pred + shift, max_distance_px=loose)
-    prior = np.r_[np.full(3, max(pose_uncertainty_rad, 1e-9)), np.full(3, max(centre_uncertainty_m, 1e-6))]
+    prior = np.r_[
+        np.full(3, max(pose_uncertainty_rad, 1e-9)), np.full(3, max(centre_uncertainty_m, 1e-6))
+    ]
     params = np.zeros(6)
     hit = first.index >= 0
     params = _fit_pose(camera, xyz[hit], blobs[first.index[hit]], prior, params)

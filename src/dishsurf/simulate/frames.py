@@ -25,9 +25,10 @@ Blur
     is convolved with a uniform disc of the thin-lens circle of confusion at the
     target's depth (:mod:`dishsurf.camera.defocus`; the disc pixel-integrated, 8 x 8
     sub-samples a pixel). The covered fraction of each pixel (pixel integration) is
-    then blurred with a Gaussian PSF of ``psf_sigma_px`` on the pixel grid (``scipy.ndimage.gaussian_filter``,
-    4 sigma support, entirely inside the window): pixel integration first, optics blur
-    second. (Both are convolutions, so the order only matters through sampling.)
+    then blurred with a Gaussian PSF of ``psf_sigma_px`` on the pixel grid
+    (``scipy.ndimage.gaussian_filter``, 4 sigma support, entirely inside the window):
+    pixel integration first, optics blur second. (All are convolutions, so the order
+    only matters through sampling.)
 
 Signal
     A flash at the camera lights the retro-reflective disc, which returns the light to
@@ -557,7 +558,9 @@ def _render_disc(camera, centre, normal, radius, *, sigma, supersample, blur_px=
             cov[iv, iu] = _quad_disc_fraction(quads, radius).reshape(iv.size, -1).mean(axis=1)
     if defocus:
         # An odd, centred kernel with "same": the image does not move.
-        cov = np.clip(signal.fftconvolve(cov, _defocus_kernel(float(blur_px)), mode="same"), 0, None)
+        cov = np.clip(
+            signal.fftconvolve(cov, _defocus_kernel(float(blur_px)), mode="same"), 0, None
+        )
     if sigma > 0:
         cov = ndimage.gaussian_filter(cov, sigma, mode="constant", cval=0.0, truncate=_PSF_TRUNCATE)
 
@@ -642,12 +645,15 @@ def render_targets(
     theta = np.arccos(np.clip(cos_inc, -1.0, 1.0))
     bright = retro_return(theta) / rng_m**2
     intr = camera.intrinsics
-    blur = blur_diameter_m(
-        camera.depth_m(xyz),
-        focal_length_m=intr.focal_length_m,
-        f_number=f_number,
-        focus_distance_m=focus_distance_m,
-    ) / intr.pixel_size_m
+    blur = (
+        blur_diameter_m(
+            camera.depth_m(xyz),
+            focal_length_m=intr.focal_length_m,
+            f_number=f_number,
+            focus_distance_m=focus_distance_m,
+        )
+        / intr.pixel_size_m
+    )
     out = []
     for k in range(len(xyz)):
         b = float(blur[k]) if np.isfinite(blur[k]) else 0.0
