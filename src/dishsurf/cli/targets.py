@@ -47,6 +47,8 @@ def _summary(result):
                 "drift_rot_arcsec": [_json_number(v) for v in c.drift_rot_arcsec],
                 "drift_scale_ppm": _json_number(c.drift_scale_ppm),
                 "n_references": c.n_references,
+                "pose_error_deg": _json_number(c.pose_error_deg),
+                "unmatched": [{"id": i, "reason": why} for i, why in c.unmatched],
             }
             for c in result.cameras
         ],
@@ -85,6 +87,23 @@ def targets_command(
             help="Centroid every exposure and average the good ones (slower; drops bad ones).",
         ),
     ] = False,
+    pose_uncertainty_deg: Annotated[
+        float,
+        typer.Option(
+            "--pose-uncertainty-deg",
+            min=0.0,
+            help="Largest camera pointing error the reference epoch's search covers, deg "
+            "(default 0.2; 0 with --centre-uncertainty-mm 0: no search, designed images).",
+        ),
+    ] = 0.2,
+    centre_uncertainty_mm: Annotated[
+        float,
+        typer.Option(
+            "--centre-uncertainty-mm",
+            min=0.0,
+            help="Largest camera centre error the search covers, mm (default 10).",
+        ),
+    ] = 10.0,
     out: Annotated[
         Path | None, typer.Option(help="Write the readings to this CSV (default: none).")
     ] = None,
@@ -123,6 +142,8 @@ def targets_command(
             paper_compatible=paper_compatible,
             drift=not no_drift,
             average_exposures=not per_exposure,
+            pose_uncertainty_deg=pose_uncertainty_deg,
+            centre_uncertainty_m=centre_uncertainty_mm * 1e-3,
         )
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
@@ -166,6 +187,10 @@ def _print(result, timings):
         )
     for c in failed:
         console.print(f"camera {c.id} failed: {c.reason}")
+    for c in result.cameras:
+        if c.unmatched:
+            lost = ", ".join(f"{i} ({why.lower()})" for i, why in c.unmatched)
+            console.print(f"camera {c.id}: not found in the reference epoch: {lost}")
     if flagged:
         t = Table(title="flagged readings (not used)")
         for col in ("target", "camera", "dn (mm)", "perp (px)", "flags"):
