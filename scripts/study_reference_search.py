@@ -73,7 +73,7 @@ def labelling(tel, args):
         xyz, names, sizes = _points(tel, mc)
         src = ref.frames[mc.id]
         sat = mc.spec.full_well_e / mc.spec.gain_e_per_dn
-        found = find_targets(src, mc.camera, xyz, size_px=sizes, saturation_dn=sat)
+        found = find_targets(src, mc.camera, xyz, size_px=sizes)
         window = _window_px(tel, mc, mc.targets, xyz[: len(mc.targets)], sizes_px=sizes)
         old = measure_targets(src, mc.camera.project(xyz), window_px=window, saturation_dn=sat)
         for k, name in enumerate(names):

@@ -80,9 +80,7 @@ def test_search_labels_the_targets_under_a_pose_error(qtt, posed):
     for cid in ids:
         mc = qtt.camera(cid)
         xyz, names = _camera_points(qtt, mc)
-        found = find_targets(
-            ref.frames[cid], mc.camera, xyz, size_px=np.full(len(xyz), 40.0), saturation_dn=2e4
-        )
+        found = find_targets(ref.frames[cid], mc.camera, xyz, size_px=np.full(len(xyz), 40.0))
         truth = _visible(ref, cid)
         for k, name in enumerate(names):
             if name not in truth:
@@ -179,7 +177,7 @@ def test_a_target_without_its_blob_is_flagged_not_guessed(qtt, posed):
         sl = np.s_[max(a_v, 0) : max(a_v + 81, 0), max(a_u, 0) : max(a_u + 81, 0)]
         windows[k][:, sl[0], sl[1]] = np.median(windows[k])
     blank = RoiFrames(cid, src.origins, windows, src.width_px, src.height_px)
-    found = find_targets(blank, mc.camera, xyz, size_px=np.full(len(xyz), 40.0), saturation_dn=2e4)
+    found = find_targets(blank, mc.camera, xyz, size_px=np.full(len(xyz), 40.0))
     k = names.index(gone)
     assert found.reasons()[k] == "NO_CANDIDATE"
     assert np.all(np.isnan(found.uv_px[k]))

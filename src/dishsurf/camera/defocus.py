@@ -17,7 +17,7 @@ A drift reference 4 m from a 90 mm lens at f/8 focused at 40 m, 3.2 um pixels:
 
 >>> round(float(blur_diameter_m(4.0, focal_length_m=0.09, f_number=8.0,
 ...                             focus_distance_m=40.0)) / 3.2e-6, 1)
-71.3
+71.4
 """
 
 from __future__ import annotations

@@ -144,6 +144,7 @@ def detect_blobs(
     max_area_px=None,
     saturation_dn=None,
     window_px=None,
+    refine=True,
 ):
     """Blobs above the background of a whole frame, with windowed sub-pixel centres.
 
@@ -164,6 +165,10 @@ def detect_blobs(
     window_px : int, optional
         Side of the refinement windows; default per blob, twice its extent plus the
         background ring, at least 16 px.
+    refine : bool, optional
+        Measure each blob again with the windowed centroid (the default); False: the
+        blob's own background-weighted centroid (``refined`` False, no flags), ~2x
+        faster, for a caller that only needs to know which blob is where.
 
     Returns
     -------
@@ -218,7 +223,7 @@ def detect_blobs(
     uv = np.column_stack([u_c, v_c])
     flags = np.zeros(ids.size, dtype=np.int64)
     refined = np.zeros(ids.size, dtype=bool)
-    if ids.size:
+    if ids.size and refine:
         if window is None:
             need = np.maximum(2 * extent + 2 * BORDER_PX, _MIN_WINDOW_PX)
             sizes = -(-need // _WINDOW_STEP_PX) * _WINDOW_STEP_PX

@@ -278,7 +278,6 @@ def _found(tel, mc, src, xyz, sizes, opts, pose_uncertainty_deg, centre_uncertai
         cam,
         xyz,
         size_px=sizes,
-        saturation_dn=opts["saturation_dn"],
         pose_uncertainty_rad=np.radians(pose_uncertainty_deg),
         centre_uncertainty_m=centre_uncertainty_m,
     )

@@ -37,7 +37,7 @@ Examples
 >>> out = render_epoch(tel, cameras=["U01C1"], exposures=1, rng=1)
 >>> xyz = tel.target_table.xyz_m[mc.targets]
 >>> found = find_targets(ArrayFrames(mc.id, out.frames[mc.id]), mc.camera, xyz,
-...                      size_px=np.full(len(xyz), 13.0), saturation_dn=10000.0)
+...                      size_px=np.full(len(xyz), 13.0))
 >>> bool(np.all(found.matched))
 True
 """
@@ -48,11 +48,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from dishsurf.camera.model import Camera, Pose
 from dishsurf.errors import InputError
 from dishsurf.photogrammetry.centroid import BORDER_PX
 from dishsurf.photogrammetry.detect import detect_in_window
@@ -171,9 +169,11 @@ def _regions(source, centres, half):
             [max(0, math.floor(u - r)), max(0, math.floor(v - r)),
              min(width, math.ceil(u + r) + 1), min(height, math.ceil(v + r) + 1)]
         )  # fmt: skip
-        cuts = [box] if rois is None else [
-            np.r_[np.maximum(box[:2], b[:2]), np.minimum(box[2:], b[2:])] for b in rois
-        ]  # fmt: skip
+        if rois is None:
+            cuts = [box]
+        else:  # every readout window the square meets, whole (they are small)
+            meet = np.all(np.maximum(box[:2], rois[:, :2]) < np.minimum(box[2:], rois[:, 2:]), 1)
+            cuts = list(rois[meet])
         for c in cuts:
             if c[2] - c[0] >= 16 and c[3] - c[1] >= 16:
                 out.append(c)
@@ -235,24 +235,42 @@ def _common_shift(blobs, pred, search, tol):
     return best
 
 
-def _posed(camera, params):
-    pose = Pose(
-        camera.pose.rotation * Rotation.from_rotvec(params[:3]),
-        np.asarray(camera.pose.centre_m) + params[3:],
-    )
-    return Camera(camera.intrinsics, pose, id=camera.id)
+def _project(camera, params, xyz):
+    """Pixels of ``xyz`` seen by the camera turned by ``params[:3]`` (rotation vector,
+    camera frame) and moved by ``params[3:]`` (m), and ``d(u, v)/d(params)`` for a
+    small further turn and move: ``(uv (N, 2), jac (N, 2, 6))``.
+
+    The camera point is ``X = R^T (p - c)``; a further turn ``exp([d]x)`` on the right
+    gives ``dX/dd = [X]x``, a move of the centre ``dX/dc = -R^T``.
+    """
+    rot = (camera.pose.rotation * Rotation.from_rotvec(params[:3])).as_matrix()
+    x = (xyz - (np.asarray(camera.pose.centre_m) + params[3:])) @ rot
+    uv, j = camera.intrinsics.project(x, jacobian=True)
+    skew = np.zeros((len(x), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -x[:, 2], x[:, 1], -x[:, 0]
+    skew -= skew.transpose(0, 2, 1)
+    jac = np.concatenate([j @ skew, -j @ rot.T], axis=2)
+    return uv, jac
 
 
-def _fit_pose(camera, xyz, uv, prior_sigma, start):
-    """Rotation vector and centre offset that project ``xyz`` onto ``uv`` (with the prior)."""
+def _fit_pose(camera, xyz, uv, prior_sigma, start, *, iterations=3):
+    """Turn and move that project ``xyz`` onto ``uv``, with the uncertainties as a prior.
+
+    Gauss-Newton on the design matrix of :func:`_project` (px over ``_FIT_SIGMA_PX``)
+    stacked over the prior's rows (``params / prior_sigma``).
+    """
+    params = np.array(start, dtype=float)
     if not len(xyz):
-        return start
-
-    def residuals(p):
-        r = (_posed(camera, p).project(xyz) - uv) / _FIT_SIGMA_PX
-        return np.concatenate([np.nan_to_num(r.ravel(), nan=1e3), p / prior_sigma])
-
-    return least_squares(residuals, start, x_scale=prior_sigma, method="lm").x
+        return params
+    for _ in range(iterations):
+        pred, jac = _project(camera, params, xyz)
+        ok = np.isfinite(pred).all(axis=1)
+        a = np.vstack([jac[ok].reshape(-1, 6) / _FIT_SIGMA_PX, np.diag(1.0 / prior_sigma)])
+        r = np.concatenate([(uv[ok] - pred[ok]).ravel() / _FIT_SIGMA_PX, -params / prior_sigma])
+        step = np.linalg.lstsq(a, r, rcond=None)[0]
+        turn = Rotation.from_rotvec(params[:3]) * Rotation.from_rotvec(step[:3])
+        params = np.r_[turn.as_rotvec(), params[3:] + step[3:]]
+    return params
 
 
 def _validated(pose_uncertainty_rad, centre_uncertainty_m):
@@ -270,7 +288,6 @@ def find_targets(
     xyz_m,
     *,
     size_px,
-    saturation_dn,
     pose_uncertainty_rad=_DEFAULT_POSE_RAD,
     centre_uncertainty_m=DEFAULT_CENTRE_UNCERTAINTY_M,
     threshold_sigma=5.0,
@@ -287,8 +304,6 @@ def find_targets(
         Designed positions of its targets (reference targets included), m.
     size_px : (K,) ndarray
         Expected diameter of each image, px, blur included.
-    saturation_dn : float
-        The sensor's saturation level, DN.
     pose_uncertainty_rad : float
         Largest pointing error the search covers, rad, any axis.
     centre_uncertainty_m : float
@@ -325,7 +340,8 @@ def find_targets(
         regions,
         margin_px=margin,
         merge_px=merge,
-        options={"threshold_sigma": threshold_sigma, "saturation_dn": saturation_dn},
+        # The blobs' own centroids: the matched ones are measured again in their windows.
+        options={"threshold_sigma": threshold_sigma, "refine": False},
     )
 
     # What a common shift leaves: the roll about the axis and the near-far parallax.
@@ -350,12 +366,11 @@ def find_targets(
     hit = first.index >= 0
     params = _fit_pose(camera, xyz[hit], blobs[first.index[hit]], prior, params)
     tight = _TIGHT_PX + 0.25 * float(np.nanmax(size, initial=0.0))
-    for _ in range(2):
-        predicted = _posed(camera, params).project(xyz)
-        final = match_targets(blobs, predicted, max_distance_px=tight)
-        hit = final.index >= 0
-        params = _fit_pose(camera, xyz[hit], blobs[final.index[hit]], prior, params)
-    predicted = _posed(camera, params).project(xyz)
+    predicted = _project(camera, params, xyz)[0]
+    final = match_targets(blobs, predicted, max_distance_px=tight)
+    hit = final.index >= 0
+    params = _fit_pose(camera, xyz[hit], blobs[final.index[hit]], prior, params)
+    predicted = _project(camera, params, xyz)[0]
     final = match_targets(blobs, predicted, max_distance_px=tight)
     uv = np.full((len(xyz), 2), np.nan)
     hit = final.index >= 0
