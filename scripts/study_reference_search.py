@@ -11,7 +11,8 @@
    medians of ``--repeats``.
 3. Centroid sigma against defocus: a qtt drift reference (3 mm at 4 m, 90 mm lens)
    rendered sharp and at f/8, f/5.6, f/4 focused at 40 m, one exposure each of
-   ``--draws`` noise draws: reported sigma, scatter and bias per axis.
+   ``--draws`` noise draws: reported sigma, scatter and bias per axis, with the
+   peak held at 3000 DN (a brighter dot) and with the flux held (the same dot).
 
 Prints one JSON object. Usage (from the repository root, ~2-4 min on 2 cores)::
 
@@ -123,44 +124,52 @@ def timings(tel, args):
     return out
 
 
-def defocus(tel, args):
-    mc = tel.camera("U01C0")
+def _draws(tel, mc, args, *, f_number, plan):
     cam = mc.camera
     rt = tel.reference_table
     p = rt.xyz_m[tel.references_seen(mc)[:1]]
-    out = []
-    for f_number in (None, 8.0, 5.6, 4.0):
-        frames, images, _ = render_camera(
-            cam, p, cam.pose.centre_m - p, rt.diameter_m[0], noise=SensorNoise.from_spec(mc.spec),
-            roi=True, roi_size_px=320, exposures=args.draws, f_number=f_number,
-            focus_distance_m=40.0 if f_number else None, rng=args.seed,
-        )  # fmt: skip
-        im = images[0]
-        size = im.diameter_px + im.blur_px
-        window = int(max(16, 2 * math.ceil(size) + 8))
-        res = [
-            measure_targets(
-                RoiFrames(cam.id, frames.origins, frames.windows[:, [n]], cam.intrinsics.width_px,
-                          cam.intrinsics.height_px),
-                np.array([im.centroid_px]), window_px=window, saturation_dn=2e4,
-                gain_e_per_dn=mc.spec.gain_e_per_dn, read_noise_e=mc.spec.read_noise_e,
-            )
-            for n in range(args.draws)
-        ]  # fmt: skip
-        uv = np.array([r.uv_px[0] for r in res])
-        sig = np.array([[r.sigma_u_px[0], r.sigma_v_px[0]] for r in res])
-        out.append(
-            {
-                "f_number": f_number,
-                "blur_px": round(im.blur_px, 1),
-                "image_px": round(im.diameter_px, 1),
-                "peak_dn": round(float(np.median([r.peak_dn[0] for r in res])), 0),
-                "sigma_px": np.round(sig.mean(axis=0), 4).tolist(),
-                "scatter_px": np.round(uv.std(axis=0, ddof=1), 4).tolist(),
-                "bias_px": np.round(uv.mean(axis=0) - im.centroid_px, 4).tolist(),
-                "flagged": int(sum(r.flags[0] != 0 for r in res)),
-            }
+    frames, images, plan = render_camera(
+        cam, p, cam.pose.centre_m - p, rt.diameter_m[0], noise=SensorNoise.from_spec(mc.spec),
+        plan=plan, roi=True, roi_size_px=400, exposures=args.draws, f_number=f_number,
+        focus_distance_m=40.0 if f_number else None, rng=args.seed,
+    )  # fmt: skip
+    im = images[0]
+    window = int(max(16, 2 * math.ceil(im.diameter_px + im.blur_px) + 8))
+    res = [
+        measure_targets(
+            RoiFrames(cam.id, frames.origins, frames.windows[:, [n]], cam.intrinsics.width_px,
+                      cam.intrinsics.height_px),
+            np.array([im.centroid_px]), window_px=window, saturation_dn=2e4,
+            gain_e_per_dn=mc.spec.gain_e_per_dn, read_noise_e=mc.spec.read_noise_e,
         )
+        for n in range(args.draws)
+    ]  # fmt: skip
+    good = [r for r in res if r.flags[0] == 0]
+    uv = np.array([r.uv_px[0] for r in good]).reshape(-1, 2)
+    sig = np.array([[r.sigma_u_px[0], r.sigma_v_px[0]] for r in good]).reshape(-1, 2)
+    row = {
+        "f_number": f_number,
+        "blur_px": round(im.blur_px, 1),
+        "image_px": round(im.diameter_px, 1),
+        "peak_dn": round(float(np.median([r.peak_dn[0] for r in res])), 0),
+        "flagged": len(res) - len(good),
+    }
+    if len(good) >= 2:
+        row["sigma_px"] = np.round(sig.mean(axis=0), 4).tolist()
+        row["scatter_px"] = np.round(uv.std(axis=0, ddof=1), 4).tolist()
+        row["bias_px"] = np.round(uv.mean(axis=0) - im.centroid_px, 4).tolist()
+    return row, plan
+
+
+def defocus(tel, args):
+    """Peak held (the renderer's references: made as bright as the targets, so the
+    flux grows with the blurred area) and flux held (one exposure scale, the dot's)."""
+    mc = tel.camera("U01C0")
+    out = {"peak_held": [], "flux_held": []}
+    _, sharp_plan = _draws(tel, mc, args, f_number=None, plan=None)
+    for f_number in (None, 8.0, 5.6, 4.0):
+        out["peak_held"].append(_draws(tel, mc, args, f_number=f_number, plan=None)[0])
+        out["flux_held"].append(_draws(tel, mc, args, f_number=f_number, plan=sharp_plan)[0])
     return out
 
 
@@ -172,8 +181,12 @@ def main():
     ap.add_argument("--pose-deg", type=float, default=0.1)
     ap.add_argument("--centre-mm", type=float, default=5.0)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--only-defocus", action="store_true", help="Part 3 alone.")
     args = ap.parse_args()
     tel = load_telescope("qtt")
+    if args.only_defocus:
+        print(json.dumps({"defocus_centroid": defocus(tel, args)}, indent=1))
+        return
     out = {
         "pose_error": {
             "pose_deg": args.pose_deg,
