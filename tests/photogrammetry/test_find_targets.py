@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from dishsurf.camera.defocus import blur_diameter_m
 from dishsurf.camera.drift import ARCSEC, CameraDrift
 from dishsurf.camera.model import Camera, Pose
+from dishsurf.errors import InputError
 from dishsurf.io.epoch import epoch_in_memory
 from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
 from dishsurf.photogrammetry.epoch import target_displacements
@@ -278,3 +280,24 @@ def test_blurred_references_are_found_and_read_the_drift(qtt):
         assert c.n_references == len(lens.references_seen(lens.camera(c.id))) >= 4
         # The drift read from the blurred references (the pose error is not drift).
         assert np.allclose(c.drift_rot_arcsec, (2.0, -1.5, 1.0), atol=0.5)  # arcsec
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"f_number": 0.0, "focus_distance_m": 40.0}, "f_number"),
+        ({"f_number": 8.0, "focus_distance_m": 0.05}, "beyond the focal length"),
+    ],
+)
+def test_bad_lens_settings_are_refused_in_one_line(kwargs, match):
+    with pytest.raises(InputError, match=match) as err:
+        blur_diameter_m(4.0, focal_length_m=0.09, **kwargs)
+    assert "\n" not in str(err.value)
+
+
+def test_a_negative_pose_uncertainty_is_refused(qtt, posed):
+    ids, ref, _ = posed
+    mc = qtt.camera(ids[0])
+    xyz, _ = _camera_points(qtt, mc)
+    with pytest.raises(InputError, match="expected a number >= 0"):
+        find_targets(ref.frames[ids[0]], mc.camera, xyz, size_px=30.0, pose_uncertainty_rad=-1.0)
