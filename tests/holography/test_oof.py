@@ -187,3 +187,24 @@ def test_one_blas_thread_restores_the_count():
     with one_blas_thread():
         assert all(get() == 1 for get, _ in _controls())
     assert [get() for get, _ in _controls()] == before
+
+
+def test_real_maps_leave_one_map_out_at_order_3():
+    """Fit two maps, predict the third (its scale and baseline fitted only): measured
+    0.069, 0.041, 0.054 at order 3 and 0.074, 0.031, 0.043 at order 5
+    (scripts/study_oof.py)."""
+    from dishsurf.holography.oof import leave_one_map_out
+
+    held_out = leave_one_map_out(load_telescope("srt"), srt_maps(), order=3)
+    assert np.all(held_out <= 0.08)
+
+
+def test_peer_rms_uses_the_effective_focal_length_and_the_whole_disc():
+    from dishsurf.holography.oof import peer_surface_rms
+
+    tel = load_telescope("srt")
+    fit = fit_oof(tel, srt_maps(), order=2)[-1]
+    peer = peer_surface_rms(tel, fit)
+    # Unweighted over the disc with F_eff against weighted on the open aperture with
+    # F: the same phase, so the two differ by their definitions only (about 10 %).
+    assert 0.7 * fit.rms_normal_m < peer < 1.1 * fit.rms_normal_m
