@@ -42,6 +42,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
@@ -75,8 +76,9 @@ BLUNDER_SIGMA = 5.0
 # Robust loss of the search: soft L1 on whitened residuals, quadratic within 2 sigma.
 _LOSS, _LOSS_SCALE = "soft_l1", 2.0
 
-# The search stops at these tolerances (relative); the covariance step tightens them.
-_TOL = 1e-12
+# Relative tolerances of the robust search and of the Gauss-Newton step: the search
+# only has to land in the basin the step then polishes.
+_SEARCH_TOL, _TOL = 1e-6, 1e-12
 
 
 @dataclass(frozen=True)
@@ -151,7 +153,13 @@ def pose_error(estimated, true):
 
 
 def _cross(c):
-    return np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
+    """Cross-product matrices ``[c]x`` of (3,) or (K, 3) vectors: ``[c]x v = c x v``."""
+    c = np.asarray(c, dtype=float)
+    out = np.zeros(c.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -c[..., 2], c[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = c[..., 2], -c[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -c[..., 1], c[..., 0]
+    return out
 
 
 def _left_jacobian(v):
@@ -187,8 +195,28 @@ class _Problem:
             x0 += [intr.fx_px, *intr.principal_point_px, *self.dist[:2]]
         self.x0 = np.array(x0, dtype=float)
 
+    def bounds(self):
+        """Bounds of the search: none on the pose; the lens within generous limits.
+
+        A focal length within a factor of two of the design, the principal point on the
+        sensor, ``|k1|, |k2| <= 10``: beyond these the search has left any lens.
+        """
+        n = self.x0.size
+        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+        if self.fit_intrinsics:
+            intr = self.design.intrinsics
+            lo[6:], hi[6:] = (0.5 * intr.fx_px, -0.5, -0.5, -10.0, -10.0), (
+                2.0 * intr.fx_px,
+                intr.width_px - 0.5,
+                intr.height_px - 0.5,
+                10.0,
+                10.0,
+            )
+        return lo, hi
+
     def rotation(self, x):
-        return Rotation.from_rotvec(x[:3]).as_matrix() @ self.r0
+        # cv2.Rodrigues: the same exponential map as scipy's, at a fraction of the call cost.
+        return cv2.Rodrigues(np.ascontiguousarray(x[:3], dtype=float))[0] @ self.r0
 
     def recentred(self, x):
         """The same estimate with its rotation moved into ``R0`` (``dtheta = 0``)."""
@@ -238,7 +266,7 @@ class _Problem:
         _, duv = intr.project(pc, jacobian=True)
         rt = self.rotation(x).T
         # X_cam = R^T (X - c): d/d(dtheta) = R^T [X - c]x J_l(dtheta), d/dc = -R^T.
-        d_rot = np.einsum("ij,kjl->kil", rt, np.stack([_cross(v) for v in rel]))
+        d_rot = np.einsum("ij,kjl->kil", rt, _cross(rel))
         d_rot = d_rot @ _left_jacobian(x[:3])
         cols = [np.einsum("kab,kbp->kap", duv, d_rot), np.einsum("kab,bp->kap", duv, -rt)]
         if self.fit_intrinsics:
@@ -254,6 +282,7 @@ class _Problem:
 
 
 def _solve(prob, x, rows, *, loss):
+    tol = _TOL if loss == "linear" else _SEARCH_TOL
     x = prob.recentred(x)
     white = prob.whitening(x)
     return least_squares(
@@ -261,12 +290,13 @@ def _solve(prob, x, rows, *, loss):
         x,
         jac=prob.jacobian,
         args=(rows, white),
+        bounds=prob.bounds(),
         loss=loss,
         f_scale=_LOSS_SCALE,
         x_scale="jac",
-        xtol=_TOL,
-        ftol=_TOL,
-        gtol=_TOL,
+        xtol=tol,
+        ftol=tol,
+        gtol=tol,
     )
 
 
@@ -390,7 +420,7 @@ def calibrate_camera(
             f"({n_params} parameters and a degree of freedom to check them)"
         )
     used = np.ones(len(ids), dtype=bool)
-    blunders, x = [], prob.x0
+    blunders, x = [], _pose_first(prob)
     while True:
         rows = np.flatnonzero(used)
         x = _solve(prob, x, rows, loss=_LOSS).x
@@ -403,6 +433,24 @@ def calibrate_camera(
         used[rows[worst]] = False
         blunders.append(ids[rows[worst]])
     return _result(prob, sol, used, ids, blunders, datum)
+
+
+def _pose_first(prob):
+    """Start values: the designed camera, its pose first searched alone.
+
+    With the intrinsics free from the first step, a search from a designed pose some
+    millimetres off can trade focal length for distance and wander off; the pose alone
+    is well determined, and the full search then starts near its answer.
+    """
+    if not prob.fit_intrinsics:
+        return prob.x0
+    d = prob.design
+    alone = _Problem(d, prob.uv, prob.sigma, prob.xyz, prob.cov, False)
+    xp = _solve(alone, alone.x0, np.arange(len(prob.uv)), loss=_LOSS).x
+    prob.r0 = alone.rotation(xp)
+    x = prob.x0.copy()
+    x[:3], x[3:6] = 0.0, xp[3:6]
+    return x
 
 
 def _result(prob, sol, used, ids, blunders, datum):
@@ -432,5 +480,5 @@ def _result(prob, sol, used, ids, blunders, datum):
         blunder_ids=tuple(blunders),
         reduced_chi2=float(sol.fun @ sol.fun / max(dof, 1)),
         dof=dof,
-        converged=bool(sol.success),
+        converged=bool(sol.success) and not np.any(sol.active_mask),
     )

@@ -7,9 +7,13 @@ frame of DESIGN.md s3 is found in it in two steps:
    (:func:`dishsurf.surface.fit.fit_paraboloid`, rigid, focal length free, robust)
    gives the axis (angles alpha, beta) and the vertex ``v``:
    ``X_inst = R_y(beta) R_x(alpha) X' + v``;
-2. a named point (a target or reference id) whose dish-frame azimuth is known fixes
+2. named points (target or reference ids) whose dish-frame azimuths are known fix
    the rotation ``gamma`` about the axis, which a paraboloid of revolution does not see:
-   ``X_dish = R_z(-gamma) X'``.
+   ``X_dish = R_z(-gamma) X'``. Each point ``i`` at radius ``r_i`` from the axis gives
+   ``gamma_i`` with 1-sigma ``sigma_i / r_i``; ``gamma`` is their weighted mean. The
+   point farthest from the others' mean, beyond :data:`AZIMUTH_BLUNDER_SIGMA` sigmas,
+   is dropped as a blunder and the rest checked again; two that disagree are refused,
+   and one alone cannot be checked (name three or more to catch a blunder on one).
 
 So ``X_dish = Q (X_inst - v)`` with ``Q = R_z(-gamma) (R_y(beta) R_x(alpha))^T``.
 
@@ -23,10 +27,11 @@ named point's sigma across its radius; the instrument's scale uncertainty, which
 free focal length absorbs, is carried as ``scale_sigma``.
 
 Refusals (one-line :class:`~dishsurf.errors.InputError`): fewer than 7 dish points,
-a datum the fit cannot determine (points nearly on one ring or one line), a named
-point that is not surveyed or lies too near the axis for its azimuth to mean
-anything (``sigma / r >`` :data:`MAX_AZIMUTH_SIGMA_RAD`), and a fit whose residual
-exceeds the survey's sigmas (chi-square beyond its 0.999 quantile).
+a datum the fit cannot determine (points nearly on one ring or one line), no azimuth
+point, an azimuth point that is not surveyed, or whose azimuth means nothing (the
+combined ``sigma_gamma >`` :data:`MAX_AZIMUTH_SIGMA_RAD`, points at the axis), azimuth
+points that disagree, and a fit whose residual exceeds the survey's sigmas
+(chi-square beyond its 0.999 quantile).
 """
 
 from __future__ import annotations
@@ -41,14 +46,24 @@ from dishsurf.errors import FitError, InputError
 from dishsurf.geometry.frames import pose_matrix
 from dishsurf.surface.fit import fit_paraboloid
 
-__all__ = ["MAX_AZIMUTH_SIGMA_RAD", "MIN_DISH_POINTS", "Datum", "realise_datum"]
+__all__ = [
+    "AZIMUTH_BLUNDER_SIGMA",
+    "MAX_AZIMUTH_SIGMA_RAD",
+    "MIN_DISH_POINTS",
+    "Datum",
+    "realise_datum",
+]
 
 # Six fitted parameters and one to check them (as the survey reader's minimum).
 MIN_DISH_POINTS = 7
 
-# An azimuth point nearer the axis than 100 sigma leaves the rotation about the axis
-# known to worse than 10 mrad: the frame's x axis would be a guess.
+# Azimuth points that leave the rotation about the axis known to worse than 10 mrad
+# (one point nearer the axis than 100 sigma) make the frame's x axis a guess.
 MAX_AZIMUTH_SIGMA_RAD = 0.01
+
+# An azimuth point this many sigmas from the others' mean is a blunder (as the
+# cameras' rule, dishsurf.camera.calibration.BLUNDER_SIGMA).
+AZIMUTH_BLUNDER_SIGMA = 5.0
 
 # The residual check refuses a datum whose chi-square lies beyond this quantile.
 _CHI2_QUANTILE = 0.999
@@ -84,10 +99,24 @@ def _motion_jacobian(p):
     return jac
 
 
-def _gamma(p5, point, azimuth_rad):
-    """Rotation about the axis that puts ``point`` at ``azimuth_rad``."""
-    q = pose_matrix(p5[0], p5[1]).T @ (point - p5[2:5])
-    return float(np.angle(np.exp(1j * (np.arctan2(q[1], q[0]) - azimuth_rad))))
+def _axis_frame(p5, points):
+    """Points (K, 3) in the axis frame ``X' = M^T (X - v)`` of fit parameters ``p5``."""
+    return (np.asarray(points) - p5[2:5]) @ pose_matrix(p5[0], p5[1])
+
+
+def _gammas(p5, points, azimuths):
+    """Per point the rotation about the axis that puts it at its azimuth (K,), rad.
+
+    Wrapped to within pi of the first point's, so that a mean means something.
+    """
+    q = _axis_frame(p5, points)
+    g = np.arctan2(q[:, 1], q[:, 0]) - azimuths
+    return g[0] + np.angle(np.exp(1j * (g - g[0])))
+
+
+def _gamma(p5, points, azimuths, weights):
+    """The weighted mean rotation about the axis, rad."""
+    return float(np.sum(weights * _gammas(p5, points, azimuths)) / np.sum(weights))
 
 
 @dataclass(frozen=True)
@@ -113,8 +142,10 @@ class Datum:
     dish_ids : tuple of str
         The dish points used.
     rejected_ids : tuple of str
-        Dish points the robust fit dropped (normal residual beyond 4 robust sigmas).
-    azimuth_id : str
+        Dish points the robust fit dropped (normal residual beyond 4 robust sigmas),
+        then azimuth points that disagreed with the others.
+    azimuth_ids : tuple of str
+        The points that fixed the rotation about the axis.
     """
 
     rotation: Rotation
@@ -127,7 +158,7 @@ class Datum:
     reduced_chi2: float
     dish_ids: tuple
     rejected_ids: tuple
-    azimuth_id: str
+    azimuth_ids: tuple
 
     def to_dish(self, points_m):
         """Instrument-frame points (N, 3) to the dish frame, m."""
@@ -186,9 +217,7 @@ def _checked_residual(fit, sigma, surface_sigma_m, source):
     return red, rms, expected
 
 
-def realise_datum(
-    survey, *, dish_ids, azimuth_id, azimuth_rad, surface_sigma_m=0.0, scale_sigma=0.0
-):
+def realise_datum(survey, *, dish_ids, azimuth, surface_sigma_m=0.0, scale_sigma=0.0):
     """Realise the dish frame from a survey.
 
     Parameters
@@ -196,10 +225,9 @@ def realise_datum(
     survey : dishsurf.io.survey.Survey
     dish_ids : sequence of str
         Surveyed ids of targets on the reflector surface (the paraboloid's points).
-    azimuth_id : str
-        A surveyed id whose dish-frame azimuth is ``azimuth_rad``.
-    azimuth_rad : float
-        That point's azimuth in the dish frame (from +x toward +y), rad.
+    azimuth : mapping of str to float
+        Surveyed ids and their azimuths in the dish frame (from +x toward +y), rad: one
+        fixes the rotation about the axis, two or more also check each other.
     surface_sigma_m : float, optional
         The reflector's own RMS departure from a paraboloid at the targets, m, added
         to the survey sigmas in the residual check (0: a perfect surface).
@@ -224,14 +252,21 @@ def realise_datum(
     >>> pts = np.column_stack([x, y, (x**2 + y**2) / (4 * 4.0)]) + [10.0, 20.0, 1.0]
     >>> ids = tuple(f"T{i}" for i in range(len(x)))
     >>> s = Survey(ids, pts, np.full(len(x), 1e-4))
-    >>> d = realise_datum(s, dish_ids=ids, azimuth_id="T0", azimuth_rad=0.0)
+    >>> d = realise_datum(s, dish_ids=ids, azimuth={"T0": 0.0})
     >>> (np.round(d.to_dish(pts[:2]), 9) + 0.0).tolist()
     [[3.0, 0.0, 0.5625], [6.0, 0.0, 2.25]]
     """
     source = survey.source
-    if azimuth_id not in survey.ids:
+    az_ids = tuple(azimuth)
+    if not az_ids:
         raise InputError(
-            f"{source}: azimuth point {azimuth_id!r} not surveyed; expected a surveyed id "
+            f"{source}: no azimuth point; expected a surveyed id with its dish-frame azimuth "
+            "to fix the rotation about the axis"
+        )
+    missing = [k for k in az_ids if k not in survey.ids]
+    if missing:
+        raise InputError(
+            f"{source}: azimuth point {missing[0]!r} not surveyed; expected a surveyed id "
             "to fix the rotation about the axis"
         )
     rows = survey.index(list(dish_ids))
@@ -245,31 +280,13 @@ def realise_datum(
     red, rms, expected = _checked_residual(fit, sigma, surface_sigma_m, source)
 
     p5 = np.array([fit.rotation_x_rad, fit.rotation_y_rad, *fit.vertex_m])
-    k = survey.index([azimuth_id])[0]
-    point, sig_p = survey.xyz_m[k], float(survey.sigma_m[k])
-    q = pose_matrix(p5[0], p5[1]).T @ (point - p5[2:5])
-    radius = float(np.hypot(q[0], q[1]))
-    if not sig_p / max(radius, 1e-300) <= MAX_AZIMUTH_SIGMA_RAD:
-        raise InputError(
-            f"{source}: azimuth point {azimuth_id!r} lies {radius:.3g} m from the axis: its "
-            f"azimuth is known to {sig_p / max(radius, 1e-300):.2g} rad; expected at most "
-            f"{MAX_AZIMUTH_SIGMA_RAD} rad (a point farther out)"
-        )
-    gamma = _gamma(p5, point, azimuth_rad)
-    # Covariance of (alpha, beta, v, gamma): gamma depends on the fit and the point.
-    cov5 = np.asarray(fit.covariance)[:5, :5]
-    jg = np.array(
-        [
-            (_gamma(p5 + e * _STEP, point, azimuth_rad) - _gamma(p5 - e * _STEP, point, azimuth_rad))
-            / (2 * _STEP)
-            for e in np.eye(5)
-        ]
-    )
-    jp = pose_matrix(p5[0], p5[1]) @ (np.array([-q[1], q[0], 0.0]) / radius**2)
-    cov6 = np.zeros((6, 6))
-    cov6[:5, :5] = cov5
-    cov6[5, :5] = cov6[:5, 5] = jg @ cov5
-    cov6[5, 5] = jg @ cov5 @ jg + sig_p**2 * (jp @ jp)
+    rejected = [survey.ids[i] for i, ok in zip(rows, fit.inliers, strict=True) if not ok]
+    az_ids = _agreeing(p5, fit, survey, azimuth, [k for k in az_ids if k not in rejected], source)
+    rejected += [k for k in azimuth if k not in az_ids and k not in rejected]
+    ka = survey.index(list(az_ids))
+    points, sig_p = survey.xyz_m[ka], survey.sigma_m[ka]
+    azimuths = np.array([float(azimuth[k]) for k in az_ids])
+    gamma, cov6 = _rotation_about_axis(p5, points, sig_p, azimuths, az_ids, fit, source)
     p = np.concatenate([p5, [gamma]])
     jm = _motion_jacobian(p)
     q_mat, vertex = _frame(p)
@@ -283,6 +300,96 @@ def realise_datum(
         expected_rms_m=expected,
         reduced_chi2=red,
         dish_ids=tuple(survey.ids[i] for i in rows),
-        rejected_ids=tuple(survey.ids[i] for i, ok in zip(rows, fit.inliers, strict=True) if not ok),
-        azimuth_id=azimuth_id,
+        rejected_ids=tuple(rejected),
+        azimuth_ids=az_ids,
     )
+
+
+def _offsets(p5, cov5, points, azimuths, weights):
+    """Each azimuth point's distance from the others' weighted mean, in sigmas (K,).
+
+    The difference's variance includes the fit's (alpha, beta, v): a vertex off to
+    one side turns points on opposite sides of the axis opposite ways.
+    """
+    g = _gammas(p5, points, azimuths)
+    jac = np.column_stack(
+        [
+            (_gammas(p5 + e * _STEP, points, azimuths) - _gammas(p5 - e * _STEP, points, azimuths))
+            / (2 * _STEP)
+            for e in np.eye(5)
+        ]
+    )
+    cov = jac @ cov5 @ jac.T + np.diag(1.0 / weights)
+    out = np.empty(len(g))
+    for i in range(len(g)):
+        a = -weights / (np.sum(weights) - weights[i])
+        a[i] = 1.0
+        out[i] = abs(a @ g) / np.sqrt(a @ cov @ a)
+    return out
+
+
+def _agreeing(p5, fit, survey, azimuth, ids, source):
+    """The azimuth points left when the worst beyond the blunder rule is dropped in turn.
+
+    Two points that disagree cannot say which is wrong: refused.
+    """
+    if not ids:
+        raise InputError(
+            f"{source}: every azimuth point was rejected by the paraboloid fit; expected "
+            "at least one surveyed correctly"
+        )
+    cov5 = np.asarray(fit.covariance)[:5, :5]
+    ids = list(ids)
+    while len(ids) > 1:
+        k = survey.index(ids)
+        points = survey.xyz_m[k]
+        q = _axis_frame(p5, points)
+        weights = (np.hypot(q[:, 0], q[:, 1]) / survey.sigma_m[k]) ** 2
+        off = _offsets(p5, cov5, points, np.array([azimuth[i] for i in ids]), weights)
+        worst = int(np.argmax(off))
+        if off[worst] <= AZIMUTH_BLUNDER_SIGMA:
+            break
+        if len(ids) == 2:
+            raise InputError(
+                f"{source}: azimuth points {ids[0]!r} and {ids[1]!r} disagree by "
+                f"{off[worst]:.1f} sigma (limit {AZIMUTH_BLUNDER_SIGMA:g}); expected a third "
+                "to say which is wrong"
+            )
+        ids.pop(worst)
+    return tuple(ids)
+
+
+def _rotation_about_axis(p5, points, sig_p, azimuths, ids, fit, source):
+    """``gamma`` and the covariance (6, 6) of ``(alpha, beta, v, gamma)``."""
+    q = _axis_frame(p5, points)
+    radius = np.hypot(q[:, 0], q[:, 1])
+    weights = (radius / sig_p) ** 2
+    sigma_gamma = 1.0 / np.sqrt(np.sum(weights))
+    if not sigma_gamma <= MAX_AZIMUTH_SIGMA_RAD:
+        raise InputError(
+            f"{source}: azimuth points {', '.join(ids)} lie {radius.max():.3g} m or less from "
+            f"the axis: the rotation about it is known to {sigma_gamma:.2g} rad; expected at "
+            f"most {MAX_AZIMUTH_SIGMA_RAD} rad (points farther out)"
+        )
+    gamma = _gamma(p5, points, azimuths, weights)
+    cov5 = np.asarray(fit.covariance)[:5, :5]
+    jg = np.array(
+        [
+            (
+                _gamma(p5 + e * _STEP, points, azimuths, weights)
+                - _gamma(p5 - e * _STEP, points, azimuths, weights)
+            )
+            / (2 * _STEP)
+            for e in np.eye(5)
+        ]
+    )
+    # d gamma_i / d X_i = M (-q_y, q_x, 0) / r^2, weighted into the mean.
+    jp = (np.column_stack([-q[:, 1], q[:, 0], np.zeros(len(q))]) / radius[:, None] ** 2) @ (
+        pose_matrix(p5[0], p5[1]).T
+    )
+    share = (weights / np.sum(weights))[:, None] * jp
+    cov6 = np.zeros((6, 6))
+    cov6[:5, :5] = cov5
+    cov6[5, :5] = cov6[:5, 5] = jg @ cov5
+    cov6[5, 5] = jg @ cov5 @ jg + np.sum(sig_p**2 * np.einsum("ki,ki->k", share, share))
+    return gamma, cov6

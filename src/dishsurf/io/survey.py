@@ -38,8 +38,9 @@ from pathlib import Path
 import numpy as np
 
 from dishsurf.errors import InputError
+from dishsurf.io.atomic import write_text
 
-__all__ = ["MIN_SURVEY_POINTS", "SURVEY_UNITS", "Survey", "read_survey"]
+__all__ = ["MIN_SURVEY_POINTS", "SURVEY_UNITS", "Survey", "read_survey", "write_survey"]
 
 # Metres per unit of the accepted units.
 SURVEY_UNITS = {"m": 1.0, "mm": 1e-3}
@@ -200,3 +201,23 @@ def read_survey(path, *, known_ids):
         )
     v = np.array(values, dtype=float) * scale
     return Survey(tuple(ids), v[:, :3], v[:, 3], source)
+
+
+def write_survey(path, survey, *, unit="mm"):
+    """Write a survey file that :func:`read_survey` reads back (atomically).
+
+    Parameters
+    ----------
+    path : str or Path
+    survey : Survey
+    unit : {"m", "mm"}
+        Unit of every length column; values are written in full (shortest repr),
+        so reading back gives the same floats to a rounding of the unit change.
+    """
+    if unit not in SURVEY_UNITS:
+        raise InputError(f"unit {unit!r}: expected 'm' or 'mm'")
+    k = 1.0 / SURVEY_UNITS[unit]
+    lines = [f"# unit: {unit}", ",".join(_COLUMNS)]
+    for i, (x, y, z), s in zip(survey.ids, survey.xyz_m * k, survey.sigma_m * k, strict=True):
+        lines.append(f"{i},{float(x)!r},{float(y)!r},{float(z)!r},{float(s)!r}")
+    write_text(path, "\n".join(lines) + "\n")

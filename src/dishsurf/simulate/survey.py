@@ -38,12 +38,17 @@ class SurveyDraw:
     blunder_ids : tuple of str
     scale : float
         The instrument's true scale factor (1 + error).
+    rotation : scipy.spatial.transform.Rotation
+    shift_m : (3,) ndarray
+        The instrument's placement: ``X_inst = scale * (rotation X_dish + shift)``.
     """
 
     survey: Survey
     true_xyz_m: np.ndarray
     blunder_ids: tuple
     scale: float
+    rotation: Rotation
+    shift_m: np.ndarray
 
 
 def telescope_points(tel, ids):
@@ -123,7 +128,7 @@ def simulate_survey(
     # axis; the isotropic sigma covering it overstates the out-of-plane error.
     sigma = np.full(n, np.sqrt(eccentricity_m**2 / 2 + noise_m**2))
     survey = Survey(tuple(ids), inst, sigma, "<simulated survey>")
-    return SurveyDraw(survey, xyz, tuple(ids[i] for i in sorted(bad)), scale)
+    return SurveyDraw(survey, xyz, tuple(ids[i] for i in sorted(bad)), scale, turn, shift)
 
 
 def as_built_camera(
