@@ -19,8 +19,9 @@ parameters instead of 6 + 3K, so it is used here; ``J_i`` is recomputed at the
 estimate before the final step. Residuals are whitened by the Cholesky factor of
 ``C_i``.
 
-Solve. :func:`scipy.optimize.least_squares` with a robust loss (``soft_l1``, scale
-2 sigma) finds the solution without letting a blunder pull it; then a plain
+Solve. :func:`scipy.optimize.least_squares`, plain from the design to get close, then
+with a robust loss (``soft_l1``, scale 2 sigma) to find the solution without letting
+a blunder pull it (with intrinsics, the pose alone is searched first); then a plain
 Gauss-Newton step (linear loss) from there gives the covariance
 ``(J^T J)^{-1}`` of the whitened problem (not scaled by the reduced chi-square: the
 sigmas are taken as stated, and the reduced chi-square is reported to judge them).
@@ -281,16 +282,20 @@ class _Problem:
         return np.einsum("kab,kbp->kap", white[rows], jac).reshape(2 * rows.size, -1)
 
 
-def _solve(prob, x, rows, *, loss):
-    tol = _TOL if loss == "linear" else _SEARCH_TOL
+def _solve(prob, x, rows, *, loss, tol=_TOL):
     x = prob.recentred(x)
     white = prob.whitening(x)
+    # Plain least squares on the pose alone goes to MINPACK's Levenberg-Marquardt,
+    # several times quicker per step than the trust-region loop; bounds (the lens)
+    # and robust losses need the trust-region method.
+    plain = loss == "linear" and not prob.fit_intrinsics
     return least_squares(
         prob.residuals,
         x,
         jac=prob.jacobian,
         args=(rows, white),
-        bounds=prob.bounds(),
+        method="lm" if plain else "trf",
+        bounds=(-np.inf, np.inf) if plain else prob.bounds(),
         loss=loss,
         f_scale=_LOSS_SCALE,
         x_scale="jac",
@@ -393,8 +398,8 @@ def calibrate_camera(
     ------
     InputError
         Inconsistent shapes, non-finite values, or fewer points than the parameters
-        need (4 for a pose, 7 with intrinsics: one degree of freedom more than
-        half the parameter count, to check the fit).
+        need (4 for a pose, 6 with intrinsics: two equations a point, and at least one
+        degree of freedom left to check the fit).
 
     Examples
     --------
@@ -421,9 +426,12 @@ def calibrate_camera(
         )
     used = np.ones(len(ids), dtype=bool)
     blunders, x = [], _pose_first(prob)
+    # Plain least squares first: from the design it is there in a few steps, where the
+    # robust search from the design crawls; the robust search then starts close.
+    x = _solve(prob, x, np.arange(len(ids)), loss="linear", tol=_SEARCH_TOL).x
     while True:
         rows = np.flatnonzero(used)
-        x = _solve(prob, x, rows, loss=_LOSS).x
+        x = _solve(prob, x, rows, loss=_LOSS, tol=_SEARCH_TOL).x
         sol = _solve(prob, x, rows, loss="linear")
         x = sol.x
         t = _studentised(sol.jac, sol.fun)
@@ -446,7 +454,9 @@ def _pose_first(prob):
         return prob.x0
     d = prob.design
     alone = _Problem(d, prob.uv, prob.sigma, prob.xyz, prob.cov, False)
-    xp = _solve(alone, alone.x0, np.arange(len(prob.uv)), loss=_LOSS).x
+    every = np.arange(len(prob.uv))
+    xp = _solve(alone, alone.x0, every, loss="linear", tol=_SEARCH_TOL).x
+    xp = _solve(alone, xp, every, loss=_LOSS, tol=_SEARCH_TOL).x
     prob.r0 = alone.rotation(xp)
     x = prob.x0.copy()
     x[:3], x[3:6] = 0.0, xp[3:6]
