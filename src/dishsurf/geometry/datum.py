@@ -4,8 +4,10 @@ A survey (:mod:`dishsurf.io.survey`) gives points in the instrument's frame. The
 frame of DESIGN.md s3 is found in it in two steps:
 
 1. the best-fit paraboloid of the surveyed dish targets
-   (:func:`dishsurf.surface.fit.fit_paraboloid`, rigid, focal length free, robust)
-   gives the axis (angles alpha, beta) and the vertex ``v``:
+   (:func:`dishsurf.surface.fit.fit_paraboloid`, rigid, focal length free, weights
+   ``1 / sigma^2``; robust first, then again without the points beyond
+   :data:`BLUNDER_SIGMA` of their sigma) gives the axis (angles alpha, beta) and the
+   vertex ``v``:
    ``X_inst = R_y(beta) R_x(alpha) X' + v``;
 2. named points (target or reference ids) whose dish-frame azimuths are known fix
    the rotation ``gamma`` about the axis, which a paraboloid of revolution does not see:
@@ -48,6 +50,7 @@ from dishsurf.surface.fit import fit_paraboloid
 
 __all__ = [
     "AZIMUTH_BLUNDER_SIGMA",
+    "BLUNDER_SIGMA",
     "MAX_AZIMUTH_SIGMA_RAD",
     "MIN_DISH_POINTS",
     "Datum",
@@ -61,9 +64,11 @@ MIN_DISH_POINTS = 7
 # (one point nearer the axis than 100 sigma) make the frame's x axis a guess.
 MAX_AZIMUTH_SIGMA_RAD = 0.01
 
-# An azimuth point this many sigmas from the others' mean is a blunder (as the
-# cameras' rule, dishsurf.camera.calibration.BLUNDER_SIGMA).
-AZIMUTH_BLUNDER_SIGMA = 5.0
+# A dish point this many sigmas off the paraboloid, or an azimuth point this many
+# from the others' mean, is a blunder (the cameras' rule,
+# dishsurf.camera.calibration.BLUNDER_SIGMA).
+BLUNDER_SIGMA = 5.0
+AZIMUTH_BLUNDER_SIGMA = BLUNDER_SIGMA
 
 # The residual check refuses a datum whose chi-square lies beyond this quantile.
 _CHI2_QUANTILE = 0.999
@@ -142,8 +147,9 @@ class Datum:
     dish_ids : tuple of str
         The dish points used.
     rejected_ids : tuple of str
-        Dish points the robust fit dropped (normal residual beyond 4 robust sigmas),
-        then azimuth points that disagreed with the others.
+        Dish points off the paraboloid by more than :data:`BLUNDER_SIGMA` sigmas
+        (their stated sigma and ``surface_sigma_m``), then azimuth points that
+        disagreed with the others.
     azimuth_ids : tuple of str
         The points that fixed the rotation about the axis.
     """
@@ -191,17 +197,28 @@ class Datum:
         return out
 
 
-def _fitted(points, weights, source):
+def _fitted(points, sigma, surface_sigma_m, source):
+    """The paraboloid of the dish points, blunders (by the survey's sigmas) left out.
+
+    The robust fit finds the paraboloid a blunder cannot pull; its own rejection (4
+    robust sigmas of the residuals) would also drop good points of a skewed residual
+    distribution, so the blunders are decided here by the stated sigmas
+    (:data:`BLUNDER_SIGMA`) and the fit repeated without them.
+    """
+    sd = np.sqrt(sigma**2 + surface_sigma_m**2)
     try:
-        return fit_paraboloid(points, method="rigid", weights=weights, robust=True)
+        first = fit_paraboloid(points, method="rigid", weights=1.0 / sd**2, robust=True)
+        keep = np.abs(first.residuals_m) <= BLUNDER_SIGMA * sd
+        start = (first.rotation_x_rad, first.rotation_y_rad, first.vertex_m, first.focal_length_m)
+        weights = np.where(keep, 1.0 / sd**2, 0.0)
+        return fit_paraboloid(points, method="rigid", weights=weights, start=start), keep
     except (InputError, FitError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"{source}: datum undetermined by the dish points: {first}") from None
 
 
-def _checked_residual(fit, sigma, surface_sigma_m, source):
+def _checked_residual(fit, keep, sigma, surface_sigma_m, source):
     """Reduced chi-square, RMS residual and expected RMS; refuse beyond the quantile."""
-    keep = fit.inliers
     var = sigma[keep] ** 2 + surface_sigma_m**2
     r = fit.residuals_m[keep]
     dof = int(keep.sum()) - 6
@@ -276,11 +293,11 @@ def realise_datum(survey, *, dish_ids, azimuth, surface_sigma_m=0.0, scale_sigma
             "paraboloid parameters and one to check them)"
         )
     pts, sigma = survey.xyz_m[rows], survey.sigma_m[rows]
-    fit = _fitted(pts, 1.0 / sigma**2, source)
-    red, rms, expected = _checked_residual(fit, sigma, surface_sigma_m, source)
+    fit, keep = _fitted(pts, sigma, surface_sigma_m, source)
+    red, rms, expected = _checked_residual(fit, keep, sigma, surface_sigma_m, source)
 
     p5 = np.array([fit.rotation_x_rad, fit.rotation_y_rad, *fit.vertex_m])
-    rejected = [survey.ids[i] for i, ok in zip(rows, fit.inliers, strict=True) if not ok]
+    rejected = [survey.ids[i] for i, ok in zip(rows, keep, strict=True) if not ok]
     az_ids = _agreeing(p5, fit, survey, azimuth, [k for k in az_ids if k not in rejected], source)
     rejected += [k for k in azimuth if k not in az_ids and k not in rejected]
     ka = survey.index(list(az_ids))
