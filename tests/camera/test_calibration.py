@@ -18,7 +18,7 @@ from dishsurf.errors import InputError
 from dishsurf.geometry.datum import realise_datum
 from dishsurf.io.survey import read_survey, write_survey
 from dishsurf.photogrammetry.displacement import read_normal
-from dishsurf.simulate.survey import as_built_camera, simulate_survey, telescope_points
+from dishsurf.simulate.survey import calibration_scenario
 from dishsurf.telescope import load_telescope
 
 # Four units a quarter turn apart: 24 cameras, ~230 points, a datum all round.
@@ -34,64 +34,44 @@ def tel():
     return load_telescope("qtt-stereo")
 
 
-def _seen(tel, mounted, camera):
-    """Ids of the targets on the true camera's sensor and the references it sees."""
-    tt, rt = tel.target_table, tel.reference_table
-    margin = tel.measurement.edge_margin_px
-    on = np.flatnonzero(camera.in_sensor(camera.project(tt.xyz_m), margin_px=margin))
-    return [tt.ids[i] for i in on] + [rt.ids[i] for i in tel.references_seen(mounted)]
-
-
-def _k1_for_edge_scale(intr, fraction):
-    """k1 whose radial scale ``1 + 3 k1 r^2`` at the sensor's long edge is ``1 + fraction``."""
-    r_edge = (intr.width_px / 2) / intr.fx_px
-    return fraction / (3 * r_edge**2)
-
-
-def row_of(ids):
-    """Row of each id."""
-    return {k: i for i, k in enumerate(ids)}
-
-
 def _calibrated(tel, tmp_path, seed, *, units, intrinsics=False, lens=None, blunder_rate=0.02):
-    """One survey draw and every camera of the units calibrated from it.
+    """One survey draw, through a file, and every camera of the units calibrated from it.
 
-    Returns the survey draw, the datum and a list of (mounted, true camera, result).
+    Returns the survey draw, the datum and a list of (view, result).
     """
     rng = np.random.default_rng(seed)
     tt, rt = tel.target_table, tel.reference_table
-    mounted = [m for m in tel.cameras_mounted if m.unit in units]
-    trues = {}
-    for m in mounted:
-        extra = {}
-        if lens is not None:
-            focal_scale, edge = lens
-            extra = {"focal_scale": focal_scale, "k1": _k1_for_edge_scale(m.camera.intrinsics, edge)}
-        trues[m.id] = as_built_camera(m.camera, rng=rng, **extra)
-    seen = {m.id: _seen(tel, m, trues[m.id]) for m in mounted}
-    ids = sorted({k for v in seen.values() for k in v})
-    xyz, facing = telescope_points(tel, ids)
-    draw = simulate_survey(
-        xyz, facing, ids, rng=rng, scale_sigma=SCALE_SIGMA, blunders=round(blunder_rate * len(ids))
+    scenario = calibration_scenario(
+        tel,
+        units=units,
+        rng=rng,
+        lens=lens,
+        blunder_rate=blunder_rate,
+        centroid_px=CENTROID_PX,
+        scale_sigma=SCALE_SIGMA,
     )
     path = tmp_path / f"survey-{seed}.csv"
-    write_survey(path, draw.survey, unit="mm")
+    write_survey(path, scenario.draw.survey, unit="mm")
     survey = read_survey(path, known_ids=tt.ids + rt.ids)
-    dish = [k for k in ids if k in set(tt.ids)]
-    azimuth = {k: v for k, v in AZIMUTH.items() if k in row_of(ids)}
+    dish = [k for k in survey.ids if k in set(tt.ids)]
+    azimuth = {k: v for k, v in AZIMUTH.items() if k in survey.ids}
     datum = realise_datum(survey, dish_ids=dish, azimuth=azimuth, scale_sigma=SCALE_SIGMA)
     pxyz, pcov = datum.survey_in_dish(survey)
-    row = row_of(ids)
     fits = []
-    for m in mounted:
-        true = trues[m.id]
-        r = np.array([row[k] for k in seen[m.id]])
-        uv = true.project(xyz[r]) + rng.normal(scale=CENTROID_PX, size=(r.size, 2))
+    for view in scenario.views:
+        r = survey.index(view.ids)
         cal = calibrate_camera(
-            m.camera, seen[m.id], uv, CENTROID_PX, pxyz[r], pcov[r], intrinsics=intrinsics, datum=datum
+            view.mounted.camera,
+            view.ids,
+            view.uv_px,
+            CENTROID_PX,
+            pxyz[r],
+            pcov[r],
+            intrinsics=intrinsics,
+            datum=datum,
         )
-        fits.append((m, true, cal))
-    return draw, datum, fits
+        fits.append((view, cal))
+    return scenario.draw, datum, fits
 
 
 def test_pose_errors_pass_chi_square_and_blunders_are_named(tel, tmp_path):
@@ -99,9 +79,9 @@ def test_pose_errors_pass_chi_square_and_blunders_are_named(tel, tmp_path):
     for seed in range(5):
         draw, datum, fits = _calibrated(tel, tmp_path, seed, units=UNITS)
         named = set(datum.rejected_ids)
-        for _, true, cal in fits:
+        for view, cal in fits:
             assert cal.converged
-            e = pose_error(cal.camera.pose, true.pose)
+            e = pose_error(cal.camera.pose, view.true.pose)
             d2.append(e @ np.linalg.solve(cal.pose_covariance, e))
             p.append(chi2.sf(d2[-1], 6))
             named |= set(cal.blunder_ids)
@@ -122,7 +102,8 @@ def test_calibrated_lens_removes_the_reading_bias(tel, tmp_path):
     tt = tel.target_table
     s = 2e-3  # m, a known displacement along the normal
     design_bias, calibrated_bias = [], []
-    for m, true, cal in fits:
+    for view, cal in fits:
+        m, true = view.mounted, view.true
         rows = [tt.index(k) for k in cal.ids if k in set(tt.ids)]
         xyz, n = tt.xyz_m[rows], tt.normals[rows]
         offset = true.project(xyz + s * n) - true.project(xyz)

@@ -144,6 +144,7 @@ def pose_error(estimated, true):
     Parameters
     ----------
     estimated, true : Pose
+        The estimate and the truth, same world frame.
 
     Returns
     -------
@@ -206,12 +207,15 @@ class _Problem:
         lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
         if self.fit_intrinsics:
             intr = self.design.intrinsics
-            lo[6:], hi[6:] = (0.5 * intr.fx_px, -0.5, -0.5, -10.0, -10.0), (
-                2.0 * intr.fx_px,
-                intr.width_px - 0.5,
-                intr.height_px - 0.5,
-                10.0,
-                10.0,
+            lo[6:], hi[6:] = (
+                (0.5 * intr.fx_px, -0.5, -0.5, -10.0, -10.0),
+                (
+                    2.0 * intr.fx_px,
+                    intr.width_px - 0.5,
+                    intr.height_px - 0.5,
+                    10.0,
+                    10.0,
+                ),
             )
         return lo, hi
 

@@ -177,6 +177,7 @@ class Datum:
         Parameters
         ----------
         survey : dishsurf.io.survey.Survey
+            The survey this datum was realised from.
 
         Returns
         -------
@@ -240,6 +241,7 @@ def realise_datum(survey, *, dish_ids, azimuth, surface_sigma_m=0.0, scale_sigma
     Parameters
     ----------
     survey : dishsurf.io.survey.Survey
+        The points in the instrument's frame.
     dish_ids : sequence of str
         Surveyed ids of targets on the reflector surface (the paraboloid's points).
     azimuth : mapping of str to float

@@ -84,6 +84,7 @@ class Survey:
         Parameters
         ----------
         ids : sequence of str
+            Ids to look up.
 
         Returns
         -------
@@ -146,6 +147,7 @@ def read_survey(path, *, known_ids):
     Parameters
     ----------
     path : str or Path
+        The survey file.
     known_ids : iterable of str
         Every id the telescope knows (targets and references).
 
@@ -173,7 +175,9 @@ def read_survey(path, *, known_ids):
         try:
             vals = [float(v) for v in row[1:]]
         except ValueError:
-            raise InputError(f"{source}: point {row[0]!r}: expected numbers in x,y,z,sigma") from None
+            raise InputError(
+                f"{source}: point {row[0]!r}: expected numbers in x,y,z,sigma"
+            ) from None
         if not all(math.isfinite(v) for v in vals):
             raise InputError(f"{source}: point {row[0]!r} has a NaN or infinite value")
         if vals[3] <= 0:
@@ -209,7 +213,9 @@ def write_survey(path, survey, *, unit="mm"):
     Parameters
     ----------
     path : str or Path
+        Where to write (replaced atomically).
     survey : Survey
+        The points, instrument frame.
     unit : {"m", "mm"}
         Unit of every length column; values are written in full (shortest repr),
         so reading back gives the same floats to a rounding of the unit change.

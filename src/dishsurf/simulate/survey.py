@@ -10,6 +10,9 @@ writes per point is the isotropic one that covers eccentricity and noise.
 
 :func:`as_built_camera` turns a designed camera into a "true" one: its pose moved by
 random amounts and, on request, its focal length and radial distortion changed.
+:func:`calibration_scenario` puts both together for some units of a telescope: their
+as-built cameras, what each sees (image positions with centroid noise, no rendering)
+and the survey of all those points.
 """
 
 from __future__ import annotations
@@ -22,7 +25,16 @@ from scipy.spatial.transform import Rotation
 from dishsurf.camera.model import Camera, Intrinsics, Pose
 from dishsurf.io.survey import Survey
 
-__all__ = ["SurveyDraw", "as_built_camera", "simulate_survey", "telescope_points"]
+__all__ = [
+    "CalibrationScenario",
+    "CameraView",
+    "SurveyDraw",
+    "as_built_camera",
+    "calibration_scenario",
+    "k1_for_edge_scale",
+    "simulate_survey",
+    "telescope_points",
+]
 
 
 @dataclass(frozen=True)
@@ -57,7 +69,9 @@ def telescope_points(tel, ids):
     Parameters
     ----------
     tel : dishsurf.telescope.Telescope
+        Its target and reference tables.
     ids : sequence of str
+        Target or reference ids.
 
     Returns
     -------
@@ -97,7 +111,9 @@ def simulate_survey(
     true_xyz_m, facing : (N, 3) array_like
         True target centres (dish frame, m) and the directions their faces point.
     ids : sequence of str
+        Their ids.
     rng : numpy.random.Generator
+        Source of every random draw.
     scale_sigma : float
         1-sigma relative scale error of the instrument (1e-5: 10 ppm).
     eccentricity_m : float
@@ -107,6 +123,7 @@ def simulate_survey(
     blunders : int
         Points surveyed wrong by ``blunder_m`` in a random direction.
     blunder_m : float
+        How far a blunder is off, m.
 
     Returns
     -------
@@ -139,7 +156,9 @@ def as_built_camera(
     Parameters
     ----------
     design : Camera
+        The designed camera.
     rng : numpy.random.Generator
+        Source of the random moves.
     centre_sigma_m, rotation_sigma_rad : float
         1-sigma per axis of the centre's and the rotation's departure from design.
     focal_scale : float
@@ -167,3 +186,95 @@ def as_built_camera(
         distortion=tuple(dist) if (k1 is not None or intr.distortion) else (),
     )
     return Camera(true_intr, Pose(rot, centre), id=design.id)
+
+
+def k1_for_edge_scale(intrinsics, fraction):
+    """Radial k1 whose scale ``1 + 3 k1 r^2`` at the sensor's long edge is ``1 + fraction``.
+
+    ``r`` is the normalised half-width ``(width / 2) / f``: the local image scale in
+    the radial direction there differs from the centre's by ``fraction``.
+    """
+    r_edge = (intrinsics.width_px / 2) / intrinsics.fx_px
+    return fraction / (3 * r_edge**2)
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """One as-built camera and what it sees.
+
+    Attributes
+    ----------
+    mounted : dishsurf.telescope.MountedCamera
+        As designed.
+    true : Camera
+    ids : tuple of str
+        Targets on its sensor (edge margin kept) and the references it sees.
+    uv_px : (K, 2) ndarray
+        Their true centres projected by the true camera, plus centroid noise.
+    """
+
+    mounted: object
+    true: Camera
+    ids: tuple
+    uv_px: np.ndarray
+
+
+@dataclass(frozen=True)
+class CalibrationScenario:
+    """A survey draw and the views of the cameras it calibrates."""
+
+    draw: SurveyDraw
+    views: tuple
+
+
+def calibration_scenario(
+    tel, *, units, rng, lens=None, blunder_rate=0.02, centroid_px=0.05, **survey_options
+):
+    """As-built cameras of some units, their views, and the survey of what they see.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        Its cameras, targets and references as designed (the truth's positions).
+    units : iterable of int
+        Units whose cameras are calibrated.
+    rng : numpy.random.Generator
+        Source of every random draw.
+    lens : (float, float), optional
+        ``(focal_scale, edge_fraction)``: every true lens has that focal length over
+        the design's and the radial distortion of :func:`k1_for_edge_scale`.
+    blunder_rate : float
+        Fraction of the surveyed points that are blunders (rounded).
+    centroid_px : float
+        1-sigma image noise per axis, px.
+    **survey_options
+        Passed to :func:`simulate_survey` (scale, eccentricity, noise, blunder size).
+
+    Returns
+    -------
+    CalibrationScenario
+    """
+    tt, rt = tel.target_table, tel.reference_table
+    margin = tel.measurement.edge_margin_px
+    units = set(units)
+    views = []
+    for m in (m for m in tel.cameras_mounted if m.unit in units):
+        extra = {}
+        if lens is not None:
+            extra = {"focal_scale": lens[0], "k1": k1_for_edge_scale(m.camera.intrinsics, lens[1])}
+        true = as_built_camera(m.camera, rng=rng, **extra)
+        on = np.flatnonzero(true.in_sensor(true.project(tt.xyz_m), margin_px=margin))
+        ids = tuple(tt.ids[i] for i in on) + tuple(rt.ids[i] for i in tel.references_seen(m))
+        views.append((m, true, ids))
+    all_ids = sorted({k for _, _, ids in views for k in ids})
+    xyz, facing = telescope_points(tel, all_ids)
+    draw = simulate_survey(
+        xyz, facing, all_ids, rng=rng, blunders=round(blunder_rate * len(all_ids)), **survey_options
+    )
+    row = {k: i for i, k in enumerate(all_ids)}
+    out = []
+    for m, true, ids in views:
+        pts = xyz[[row[k] for k in ids]]
+        uv = true.project(pts) + rng.normal(scale=centroid_px, size=(len(ids), 2))
+        out.append(CameraView(m, true, ids, uv))
+    return CalibrationScenario(draw, tuple(out))
