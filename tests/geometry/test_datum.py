@@ -98,11 +98,16 @@ def test_disagreeing_azimuth_points_are_refused_and_a_third_decides():
     assert d.azimuth_ids == ("P0", "P2") and "P1" in d.rejected_ids
 
 
-def test_residual_beyond_the_sigmas_is_refused():
-    s = _survey(GRID, sigma=1e-3)
+@pytest.mark.parametrize(
+    ("true_sigma", "words"), [(2e-4, "reduced chi-square"), (1e-3, "dish points lie beyond 5")]
+)
+def test_residual_beyond_the_sigmas_is_refused(true_sigma, words):
+    # Errors 2x the stated sigma: the chi-square says so; 10x: half the points would be
+    # "blunders", which says the sigmas are wrong.
+    s = _survey(GRID, sigma=true_sigma)
     claimed = Survey(s.ids, s.xyz_m, np.full(len(s), 1e-4))
     msg = _refusal(claimed)
-    assert "exceeds the survey's sigmas 0.100 mm" in msg and "reduced chi-square" in msg
+    assert "exceeds the survey's sigmas 0.100 mm" in msg and words in msg
 
 
 def test_too_few_dish_points_are_refused():

@@ -51,6 +51,7 @@ from dishsurf.surface.fit import fit_paraboloid
 __all__ = [
     "AZIMUTH_BLUNDER_SIGMA",
     "BLUNDER_SIGMA",
+    "MAX_BLUNDER_SHARE",
     "MAX_AZIMUTH_SIGMA_RAD",
     "MIN_DISH_POINTS",
     "Datum",
@@ -69,6 +70,10 @@ MAX_AZIMUTH_SIGMA_RAD = 0.01
 # dishsurf.camera.calibration.BLUNDER_SIGMA).
 BLUNDER_SIGMA = 5.0
 AZIMUTH_BLUNDER_SIGMA = BLUNDER_SIGMA
+
+# More dish points than this share beyond the blunder rule say the sigmas are wrong,
+# not the points.
+MAX_BLUNDER_SHARE = 0.1
 
 # The residual check refuses a datum whose chi-square lies beyond this quantile.
 _CHI2_QUANTILE = 0.999
@@ -207,15 +212,38 @@ def _fitted(points, sigma, surface_sigma_m, source):
     (:data:`BLUNDER_SIGMA`) and the fit repeated without them.
     """
     sd = np.sqrt(sigma**2 + surface_sigma_m**2)
+    first = _undetermined_as_input(
+        source, lambda: fit_paraboloid(points, method="rigid", weights=1.0 / sd**2, robust=True)
+    )
+    keep = np.abs(first.residuals_m) <= BLUNDER_SIGMA * sd
+    _few_blunders(first.residuals_m, keep, sd, source)
+    start = (first.rotation_x_rad, first.rotation_y_rad, first.vertex_m, first.focal_length_m)
+    weights = np.where(keep, 1.0 / sd**2, 0.0)
+    fit = _undetermined_as_input(
+        source, lambda: fit_paraboloid(points, method="rigid", weights=weights, start=start)
+    )
+    return fit, keep
+
+
+def _undetermined_as_input(source, fit):
+    """Run a fit; its refusal or failure becomes one line about the datum."""
     try:
-        first = fit_paraboloid(points, method="rigid", weights=1.0 / sd**2, robust=True)
-        keep = np.abs(first.residuals_m) <= BLUNDER_SIGMA * sd
-        start = (first.rotation_x_rad, first.rotation_y_rad, first.vertex_m, first.focal_length_m)
-        weights = np.where(keep, 1.0 / sd**2, 0.0)
-        return fit_paraboloid(points, method="rigid", weights=weights, start=start), keep
+        return fit()
     except (InputError, FitError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"{source}: datum undetermined by the dish points: {first}") from None
+
+
+def _few_blunders(residuals, keep, sd, source):
+    """Refuse when blunders are too many to be blunders: the sigmas are wrong."""
+    n, bad = keep.size, int(np.count_nonzero(~keep))
+    if bad > max(1, MAX_BLUNDER_SHARE * n):
+        robust = 1.4826 * float(np.median(np.abs(residuals - np.median(residuals))))
+        raise InputError(
+            f"{source}: datum residual {robust * 1e3:.3f} mm (robust RMS) exceeds the survey's sigmas "
+            f"{float(np.sqrt(np.mean(sd**2))) * 1e3:.3f} mm: {bad} of {n} dish points lie "
+            f"beyond {BLUNDER_SIGMA:g} sigma; expected a few blunders at most"
+        )
 
 
 def _checked_residual(fit, keep, sigma, surface_sigma_m, source):
