@@ -51,8 +51,8 @@ from dishsurf.surface.fit import fit_paraboloid
 __all__ = [
     "AZIMUTH_BLUNDER_SIGMA",
     "BLUNDER_SIGMA",
-    "MAX_BLUNDER_SHARE",
     "MAX_AZIMUTH_SIGMA_RAD",
+    "MAX_BLUNDER_SHARE",
     "MIN_DISH_POINTS",
     "Datum",
     "realise_datum",
@@ -240,8 +240,9 @@ def _few_blunders(residuals, keep, sd, source):
     if bad > max(1, MAX_BLUNDER_SHARE * n):
         robust = 1.4826 * float(np.median(np.abs(residuals - np.median(residuals))))
         raise InputError(
-            f"{source}: datum residual {robust * 1e3:.3f} mm (robust RMS) exceeds the survey's sigmas "
-            f"{float(np.sqrt(np.mean(sd**2))) * 1e3:.3f} mm: {bad} of {n} dish points lie "
+            f"{source}: datum residual {robust * 1e3:.3f} mm (robust RMS) exceeds the "
+            f"survey's sigmas {float(np.sqrt(np.mean(sd**2))) * 1e3:.3f} mm: {bad} of {n} "
+            "dish points lie "
             f"beyond {BLUNDER_SIGMA:g} sigma; expected a few blunders at most"
         )
 
