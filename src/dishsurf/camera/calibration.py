@@ -101,7 +101,8 @@ class CameraCalibration:
     residuals_px : (K, 2) ndarray
         ``uv - project(X)`` of every point with the final camera, blunders included.
     normalised_residuals : (K,) ndarray
-        Studentised residual (in sigmas, of the inflated covariance) of each point.
+        Per point, in sigmas of its inflated covariance: the studentised residual of
+        the points used, the whitened residual of the blunders.
     used : (K,) bool ndarray
         Points kept in the final fit.
     blunder_ids : tuple of str
@@ -110,6 +111,8 @@ class CameraCalibration:
         Of the final fit (whitened residuals squared over degrees of freedom).
     dof : int
     converged : bool
+        False when the solver did not converge, a lens bound is active, or a point
+        beyond the blunder rule could not be excluded (too few points would be left).
     """
 
     camera: Camera
@@ -440,11 +443,14 @@ def calibrate_camera(
         x = sol.x
         t = _studentised(sol.jac, sol.fun)
         worst = int(np.argmax(t))
-        if t[worst] <= blunder_sigma**2 or rows.size - 1 < needed:
+        # A point beyond the rule that cannot go (too few would be left) stays, and
+        # the result says it did not converge.
+        stuck = t[worst] > blunder_sigma**2 and rows.size - 1 < needed
+        if t[worst] <= blunder_sigma**2 or stuck:
             break
         used[rows[worst]] = False
         blunders.append(ids[rows[worst]])
-    return _result(prob, sol, used, ids, blunders, datum)
+    return _result(prob, sol, used, ids, blunders, datum, ok=not stuck)
 
 
 def _pose_first(prob):
@@ -467,7 +473,7 @@ def _pose_first(prob):
     return x
 
 
-def _result(prob, sol, used, ids, blunders, datum):
+def _result(prob, sol, used, ids, blunders, datum, *, ok):
     x, rows = sol.x, np.flatnonzero(used)
     camera = prob.camera(x)
     jtj = sol.jac.T @ sol.jac
@@ -494,5 +500,5 @@ def _result(prob, sol, used, ids, blunders, datum):
         blunder_ids=tuple(blunders),
         reduced_chi2=float(sol.fun @ sol.fun / max(dof, 1)),
         dof=dof,
-        converged=bool(sol.success) and not np.any(sol.active_mask),
+        converged=ok and bool(sol.success) and not np.any(sol.active_mask),
     )
