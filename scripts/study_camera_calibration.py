@@ -19,7 +19,8 @@ centroid noise, no rendering), the dish frame is realised from the survey
   (:func:`dishsurf.photogrammetry.displacement.read_normal`) with the designed and
   the calibrated camera, and the focal length's error over its sigma.
 
-Usage (from the repository root; a 96-camera draw takes ~5 s on the two-core machine)::
+Usage (from the repository root; ``--draws 10 --lens`` took 10 minutes on the shared
+two-core machine under load)::
 
     .venv/bin/python scripts/study_camera_calibration.py --draws 10 --lens
 """

@@ -74,7 +74,7 @@ GRID = _paraboloid(*np.meshgrid([10.0, 25.0, 40.0, 55.0], np.radians(np.arange(0
 
 
 def test_points_on_one_ring_are_refused():
-    ring = _paraboloid(np.full(36, 30.0), np.radians(np.arange(0, 360, 10)))
+    ring = _paraboloid(np.full(12, 30.0), np.radians(np.arange(0, 360, 30)))
     assert "datum undetermined by the dish points" in _refusal(_survey(ring))
 
 
