@@ -5,7 +5,7 @@ Over ``--draws`` survey draws of every camera of a telescope
 ~2 mrad off design; a laser-tracker survey with 10 ppm scale, 0.5 mm target-centre
 eccentricity, 50 um noise and 2 % blunders of 10 mm; image positions with 0.05 px
 centroid noise, no rendering), the dish frame is realised from the survey
-(:func:`dishsurf.geometry.datum.realise_datum`) and every camera calibrated
+(:func:`dishsurf.surface.datum.realise_datum`) and every camera calibrated
 (:func:`dishsurf.camera.calibration.calibrate_camera`). One JSON object on stdout:
 
 * ``pose``: the share of cameras whose pose error passes chi-square(6) at p > 0.001
@@ -35,9 +35,9 @@ import numpy as np
 from scipy.stats import chi2
 
 from dishsurf.camera.calibration import calibrate_camera, pose_error
-from dishsurf.geometry.datum import realise_datum
 from dishsurf.photogrammetry.displacement import read_normal
 from dishsurf.simulate.survey import calibration_scenario
+from dishsurf.surface.datum import realise_datum
 from dishsurf.telescope import load_telescope
 
 CENTROID_PX = 0.05

@@ -15,10 +15,10 @@ from scipy.stats import chi2
 
 from dishsurf.camera.calibration import calibrate_camera, pose_error
 from dishsurf.errors import InputError
-from dishsurf.geometry.datum import realise_datum
 from dishsurf.io.survey import read_survey, write_survey
 from dishsurf.photogrammetry.displacement import read_normal
 from dishsurf.simulate.survey import calibration_scenario
+from dishsurf.surface.datum import realise_datum
 from dishsurf.telescope import load_telescope
 
 # Four units a quarter turn apart: 24 cameras, ~230 points, a datum all round.

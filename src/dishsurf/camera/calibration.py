@@ -33,7 +33,7 @@ false alarm probability of 4e-6 per point); the worst point beyond it is named
 (its id), excluded, and the fit repeated, until none is left.
 
 Datum. The survey's dish frame is realised with an error common to every point
-(:class:`dishsurf.geometry.datum.Datum`): a small rigid motion ``(omega, t)`` and a
+(:class:`dishsurf.surface.datum.Datum`): a small rigid motion ``(omega, t)`` and a
 scale error. It moves the camera as a whole, ``dtheta = omega``,
 ``dc = omega x c + t + ds c``, so its covariance is added to the pose covariance
 through that Jacobian rather than to the points.
@@ -392,7 +392,7 @@ def calibrate_camera(
         datum's common error goes in ``datum``).
     intrinsics : bool, optional
         Also fit the focal length, principal point and k1, k2.
-    datum : dishsurf.geometry.datum.Datum, optional
+    datum : dishsurf.surface.datum.Datum, optional
         The frame's realisation, whose covariance is added to the pose's.
     blunder_sigma : float, optional
         The blunder threshold N (studentised residual, sigmas).

@@ -11,7 +11,7 @@ A laser tracker or total station writes one row per point::
   length column, ``sigma`` included, is in it), before the column names;
 - columns ``id,x,y,z,sigma`` in that order; ``sigma`` is the 1-sigma isotropic
   uncertainty of the point (instrument noise and target-centre eccentricity);
-- points in the instrument's own frame: :mod:`dishsurf.geometry.datum` realises the
+- points in the instrument's own frame: :mod:`dishsurf.surface.datum` realises the
   dish frame from them.
 
 Other ``#`` lines are comments. Ids must be known to the telescope (its targets and

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from dishsurf.errors import InputError
-from dishsurf.geometry.datum import realise_datum
 from dishsurf.io.survey import Survey
 from dishsurf.simulate.survey import simulate_survey, telescope_points
+from dishsurf.surface.datum import realise_datum
 from dishsurf.telescope import load_telescope
 
 F = 36.3  # m, qtt-stereo's focal length
