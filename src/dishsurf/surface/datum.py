@@ -78,6 +78,10 @@ MAX_BLUNDER_SHARE = 0.1
 # The residual check refuses a datum whose chi-square lies beyond this quantile.
 _CHI2_QUANTILE = 0.999
 
+# A point this near the axis (m) counts as this far: it keeps the arithmetic finite,
+# and such a point is refused by MAX_AZIMUTH_SIGMA_RAD anyway.
+_AT_AXIS_M = 1e-9
+
 # Step of the numerical derivatives of the frame by its parameters (rad, m): far
 # above rounding, far below any nonlinearity of a rotation.
 _STEP = 1e-7
@@ -370,7 +374,7 @@ def _offsets(p5, cov5, points, azimuths, weights):
     cov = jac @ cov5 @ jac.T + np.diag(1.0 / weights)
     out = np.empty(len(g))
     for i in range(len(g)):
-        a = -weights / (np.sum(weights) - weights[i])
+        a = -weights / np.sum(np.delete(weights, i))
         a[i] = 1.0
         out[i] = abs(a @ g) / np.sqrt(a @ cov @ a)
     return out
@@ -392,7 +396,7 @@ def _agreeing(p5, fit, survey, azimuth, ids, source):
         k = survey.index(ids)
         points = survey.xyz_m[k]
         q = _axis_frame(p5, points)
-        weights = (np.hypot(q[:, 0], q[:, 1]) / survey.sigma_m[k]) ** 2
+        weights = (np.maximum(np.hypot(q[:, 0], q[:, 1]), _AT_AXIS_M) / survey.sigma_m[k]) ** 2
         off = _offsets(p5, cov5, points, np.array([azimuth[i] for i in ids]), weights)
         worst = int(np.argmax(off))
         if off[worst] <= AZIMUTH_BLUNDER_SIGMA:
@@ -410,7 +414,7 @@ def _agreeing(p5, fit, survey, azimuth, ids, source):
 def _rotation_about_axis(p5, points, sig_p, azimuths, ids, fit, source):
     """``gamma`` and the covariance (6, 6) of ``(alpha, beta, v, gamma)``."""
     q = _axis_frame(p5, points)
-    radius = np.hypot(q[:, 0], q[:, 1])
+    radius = np.maximum(np.hypot(q[:, 0], q[:, 1]), _AT_AXIS_M)
     weights = (radius / sig_p) ** 2
     sigma_gamma = 1.0 / np.sqrt(np.sum(weights))
     if not sigma_gamma <= MAX_AZIMUTH_SIGMA_RAD:
