@@ -129,6 +129,14 @@ class TargetFlag(enum.IntFlag):
     #: Some exposures were bad and left out of the average (see
     #: ``CentroidResult.exposure_flags``); the result uses the others.
     DROPPED_EXPOSURES = 32
+    #: The epoch's image of the target is smaller or darker than the reference's
+    #: beyond its noise (flux, second moments or peak / flux): part of the disc is
+    #: shadowed or covered (:mod:`dishsurf.photogrammetry.integrity`).
+    OCCLUDED = 64
+    #: The epoch's image is brighter or changed in shape beyond its noise: light that
+    #: is not the target's return (a glint) was added
+    #: (:mod:`dishsurf.photogrammetry.integrity`).
+    GLINT = 128
 
 
 # Exposures with any of these are left out of a window's average when it has a good one.
@@ -236,6 +244,21 @@ class CentroidResult:
         threshold cuts its wings).
     elongation : ndarray
         Axis ratio ``sqrt(l1 / l2)`` of the blob's second moments (1 for a circle).
+    sigma_flux_dn : ndarray
+        1-sigma of ``flux_dn`` from the pixel noise (that of ``snr``) and the ring's
+        background error, of the mean.
+    trace_px2, shear_a_px2, shear_b_px2 : ndarray
+        The blob's second moments about its centroid (weights ``I - threshold``):
+        ``m_uu + m_vv``, ``m_uu - m_vv`` and ``2 m_uv``, px^2; mean over exposures.
+    sigma_trace_px2, sigma_shear_a_px2, sigma_shear_b_px2 : ndarray
+        Their 1-sigma propagated from the pixel noise and the noise of the ring's
+        background and threshold, of the mean.
+    sigma_peak_dn : ndarray
+        1-sigma of one pixel's value at the peak (the background noise, plus the
+        photon noise of ``peak_dn`` when the gain is given), DN, of the mean.
+    corr_flux_trace : ndarray
+        Correlation of the errors of ``flux_dn`` and ``trace_px2`` (they share the
+        pixels' noise and the background's error); mean over exposures.
     """
 
     u_px: np.ndarray
@@ -252,6 +275,15 @@ class CentroidResult:
     scatter_sigma_v_px: np.ndarray
     size_px: np.ndarray
     elongation: np.ndarray
+    sigma_flux_dn: np.ndarray
+    trace_px2: np.ndarray
+    shear_a_px2: np.ndarray
+    shear_b_px2: np.ndarray
+    sigma_trace_px2: np.ndarray
+    sigma_shear_a_px2: np.ndarray
+    sigma_shear_b_px2: np.ndarray
+    sigma_peak_dn: np.ndarray
+    corr_flux_trace: np.ndarray
 
     def __len__(self):
         """Number of targets."""
@@ -521,6 +553,51 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
     sigma_u = np.sqrt(np.maximum(var_u, 0.0))
     sigma_v = np.sqrt(np.maximum(var_v, 0.0))
 
+    # Second moments as trace and shear, T = m_uu + m_vv, A = m_uu - m_vv, B = 2 m_uv,
+    # and their noise with the blob's pixels fixed: the centre minimises T, so
+    # dT/dw_i = (r_i^2 - T) / W (likewise A, B), and Var = sum var_i (dX/dw_i)^2. A
+    # reference epoch's moments then say how much an epoch's may differ
+    # (:mod:`dishsurf.photogrammetry.integrity`).
+    trace = m_uu + m_vv
+    shear_a = m_uu - m_vv
+    shear_b = 2.0 * m_uv
+    with np.errstate(invalid="ignore"):
+        du_pix = iu - u[pv]
+        dv_pix = iv - v[pv]
+    var_pix = bg_var[pv]
+    if opts["gain_e_per_dn"] is not None:
+        var_pix = var_pix + d_blob / opts["gain_e_per_dn"]
+
+    # The ring's estimates move every weight by one error: the median background's
+    # (variance pi/2 sigma^2 / N) and, with I - threshold weights, threshold_sigma times
+    # the MAD sigma's (1.3605 sigma^2 / N, the MAD's 37 % efficiency). A shift of all
+    # weights changes a moment by -delta sum_i dX/dw_i: measured, it makes the trace's
+    # scatter ~1.4 times the pixel noise's alone on 8-14 px discs.
+    n_ring = float(ring.sum())
+    level_var = bg_var / n_ring * (
+        0.5 * np.pi + (opts["threshold_sigma"] ** 2 * 1.3605 if subtract_threshold else 0.0)
+    )
+
+    def moment_sigma(value, per_pixel):
+        dev = per_pixel - value[pv]
+        pixel_var = np.bincount(pv, weights=var_pix * dev**2, minlength=p_count)
+        common = np.bincount(pv, weights=dev, minlength=p_count)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.sqrt(pixel_var + level_var * common**2) / flux_w, dev, common
+
+    sigma_trace, dev_trace, common_trace = moment_sigma(trace, du_pix**2 + dv_pix**2)
+    sigma_shear_a = moment_sigma(shear_a, du_pix**2 - dv_pix**2)[0]
+    sigma_shear_b = moment_sigma(shear_b, 2.0 * du_pix * dv_pix)[0]
+    # The flux and the trace share the pixels' noise and the background's error.
+    bg_level_var = 0.5 * np.pi * bg_var / n_ring
+    sigma_flux = np.sqrt(var_sum + bg_level_var * main_area**2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cov_flux_trace = (
+            np.bincount(pv, weights=var_pix * dev_trace, minlength=p_count)
+            + bg_level_var * main_area * common_trace
+        ) / flux_w
+        corr_flux_trace = np.clip(cov_flux_trace / (sigma_flux * sigma_trace), -1.0, 1.0)
+
     # Shape: second-moment eigenvalues.
     half_tr = 0.5 * (m_uu + m_vv)
     root = np.sqrt(np.maximum((0.5 * (m_uu - m_vv)) ** 2 + m_uv**2, 0.0))
@@ -535,6 +612,7 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
     if pix.size:  # pv is sorted: one maximum per run of a plane
         starts = np.flatnonzero(np.r_[True, pv[1:] != pv[:-1]])
         peak[pv[starts]] = np.maximum.reduceat(d_blob, starts)
+    peak_photon_var = peak / opts["gain_e_per_dn"] if opts["gain_e_per_dn"] is not None else 0.0
     hot = data.ravel()[pix] >= opts["saturation_dn"]
     saturated = np.bincount(pv, weights=hot, minlength=p_count) > 0
     touches_ring = np.bincount(pv, weights=ring.ravel()[in_plane], minlength=p_count) > 0
@@ -563,6 +641,15 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
         "snr": snr,
         "size": size,
         "elongation": elongation,
+        "sigma_flux": sigma_flux,
+        "corr_flux_trace": corr_flux_trace,
+        "trace": trace,
+        "shear_a": shear_a,
+        "shear_b": shear_b,
+        "sigma_trace": sigma_trace,
+        "sigma_shear_a": sigma_shear_a,
+        "sigma_shear_b": sigma_shear_b,
+        "sigma_peak": np.sqrt(bg_var + peak_photon_var),
     }
     for key, val in out.items():
         out[key] = np.where(missing, np.nan, val)
@@ -591,10 +678,13 @@ def _combine(per, k_count, n_exp):
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(use, a, 0.0).sum(axis=1) / n_used
 
+    def sigma_of_mean(s):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.sqrt(np.where(use, s**2, 0.0).sum(axis=1)) / n_used
+
     u, v = mean(shaped["u"]), mean(shaped["v"])
+    sig_u, sig_v = sigma_of_mean(shaped["sigma_u"]), sigma_of_mean(shaped["sigma_v"])
     with np.errstate(invalid="ignore", divide="ignore"):
-        sig_u = np.sqrt(np.where(use, shaped["sigma_u"] ** 2, 0.0).sum(axis=1)) / n_used
-        sig_v = np.sqrt(np.where(use, shaped["sigma_v"] ** 2, 0.0).sum(axis=1)) / n_used
         dof = np.where(n_used >= 2, n_used - 1, np.nan)
         scat_u = np.sqrt(
             np.where(use, (shaped["u"] - u[:, None]) ** 2, 0.0).sum(axis=1) / dof / n_used
@@ -623,7 +713,24 @@ def _combine(per, k_count, n_exp):
         scatter_sigma_v_px=scat_v,
         size_px=mean(shaped["size"]),
         elongation=mean(shaped["elongation"]),
+        sigma_flux_dn=sigma_of_mean(shaped["sigma_flux"]),
+        trace_px2=mean(shaped["trace"]),
+        shear_a_px2=mean(shaped["shear_a"]),
+        shear_b_px2=mean(shaped["shear_b"]),
+        sigma_trace_px2=sigma_of_mean(shaped["sigma_trace"]),
+        sigma_shear_a_px2=sigma_of_mean(shaped["sigma_shear_a"]),
+        sigma_shear_b_px2=sigma_of_mean(shaped["sigma_shear_b"]),
+        sigma_peak_dn=sigma_of_mean(shaped["sigma_peak"]),
+        corr_flux_trace=mean(shaped["corr_flux_trace"]),
     )
+
+
+# The float values :func:`_measure_planes` returns for every plane.
+_PER_PLANE_KEYS = (
+    "u", "v", "sigma_u", "sigma_v", "flux", "peak", "snr", "size", "elongation",
+    "sigma_flux", "trace", "shear_a", "shear_b", "sigma_trace", "sigma_shear_a",
+    "sigma_shear_b", "sigma_peak", "corr_flux_trace",
+)  # fmt: skip
 
 
 def _measure_stack(data, opts, *, subtract_threshold=True):
@@ -635,11 +742,7 @@ def _measure_stack(data, opts, *, subtract_threshold=True):
         for i in range(0, planes.shape[0], per_chunk)
     ]
     if not parts:
-        per = {
-            key: np.empty(0)
-            for key in ("u", "v", "sigma_u", "sigma_v", "flux", "peak", "snr", "size")
-        }
-        per["elongation"] = np.empty(0)
+        per = {key: np.empty(0) for key in _PER_PLANE_KEYS}
         per["flags"] = np.empty(0, dtype=np.int64)
     else:
         per = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
@@ -739,6 +842,12 @@ def _window_px(value):
     return int(value)
 
 
+_MOMENT_FIELDS = (
+    "sigma_flux_dn", "trace_px2", "shear_a_px2", "shear_b_px2", "sigma_trace_px2",
+    "sigma_shear_a_px2", "sigma_shear_b_px2", "sigma_peak_dn", "corr_flux_trace",
+)  # fmt: skip
+
+
 def _missing_result(k_count, n_exp):
     nan = np.full(k_count, np.nan)
     return CentroidResult(
@@ -756,6 +865,7 @@ def _missing_result(k_count, n_exp):
         scatter_sigma_v_px=nan.copy(),
         size_px=nan.copy(),
         elongation=nan.copy(),
+        **{name: nan.copy() for name in _MOMENT_FIELDS},
     )
 
 

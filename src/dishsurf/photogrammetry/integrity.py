@@ -1,0 +1,226 @@
+"""Is an epoch's image of a target still the reference's? Glints and occlusions from flux and shape.
+
+A target's image changes little between its reference epoch and an epoch: the disc
+moves by a fraction of a pixel, its tilt and range barely change. A glint (the flash off
+a wet panel or the target's wet face) adds light; a feed leg's shadow or a passing
+person takes some away. Either shifts the centroid while the window still holds one
+blob, so the centroiding alone cannot tell. Here each target's epoch measurement is
+compared with its reference one on four quantities, each against its noise:
+
+``flux``
+    ``z_F = (F_e - s F_r) / sqrt(sigma_e^2 + s^2 sigma_r^2)``, ``F`` the blob's flux
+    and ``sigma`` its propagated photon + read noise
+    (:attr:`CentroidResult.sigma_flux_dn`); ``s`` the median ratio ``F_e / F_r`` of the
+    camera's targets (at least :data:`MIN_TARGETS_FOR_SCALE` of them, else 1), so that a
+    flash of another energy is not an artefact.
+``trace``
+    ``z_T`` of the change of ``m_uu + m_vv`` (the size), against its propagated sigma.
+``shear``
+    ``z_S = sqrt(z_A^2 + z_B^2)`` of the changes of ``m_uu - m_vv`` and ``2 m_uv``
+    (ellipticity and orientation, 2 degrees of freedom).
+``peak``
+    ``z_P`` of the change of peak / flux, relative, against the peak pixel's noise
+    (:attr:`CentroidResult.sigma_peak_dn`): a glint on the disc's face raises the peak
+    much more than the flux.
+
+A target any of whose ``|z|`` exceeds its limit is flagged GLINT when its flux rose
+and OCCLUDED when it fell (:class:`~dishsurf.photogrammetry.centroid.TargetFlag`), and
+its reading is not used. The limits are in sigmas of the propagated noise; how that
+noise compares with the scatter on clean renders, and how many artefacts they catch,
+is measured in ``scripts/study_glints.py`` and reported in ``docs/photogrammetry.md``.
+
+Examples
+--------
+Two identical measurements pass; a 10 % brighter flux, with a propagated 0.3 %, fails:
+
+>>> import numpy as np
+>>> from dishsurf.photogrammetry.centroid import measure_windows
+>>> rng = np.random.default_rng(0)
+>>> v, u = np.mgrid[0:32, 0:32]
+>>> disc = np.clip(5.5 - np.hypot(u - 15.6, v - 16.2), 0.0, 1.0)
+>>> def frame(b):
+...     return rng.poisson(100 + b * disc, size=(1, 1, 32, 32)).astype(np.uint16)
+>>> opts = {"saturation_dn": 65535, "gain_e_per_dn": 1.0, "read_noise_e": 0.0}
+>>> ref = measure_windows(frame(3000), **opts)
+>>> check = compare_to_reference(ref, measure_windows(frame(3000), **opts))
+>>> int(check.flags[0])
+0
+>>> check = compare_to_reference(ref, measure_windows(frame(3300), **opts))
+>>> flag_names(check.flags[0])
+['GLINT']
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dishsurf.errors import InputError
+from dishsurf.photogrammetry.centroid import CentroidResult, TargetFlag, flag_names
+
+__all__ = [
+    "CHI2_LIMIT",
+    "FLUX_NOISE_FACTOR",
+    "MIN_TARGETS_FOR_SCALE",
+    "PEAK_LIMIT_SIGMA",
+    "PEAK_NOISE_FACTOR",
+    "SHEAR_NOISE_FACTOR",
+    "TRACE_NOISE_FACTOR",
+    "IntegrityCheck",
+    "compare_to_reference",
+    "flag_names",
+]
+
+# The scatter of each statistic on clean renders over its propagated sigma
+# (scripts/study_glints.py: 8-14 px discs, 700-3000 DN peaks, one exposure; the same
+# within 0.1 at every brightness). The trace's propagated noise misses the pixels that
+# cross the threshold at the rim; the peak is the largest of the flat top's pixels,
+# which scatters less than one pixel does.
+FLUX_NOISE_FACTOR = 1.0
+TRACE_NOISE_FACTOR = 1.0
+SHEAR_NOISE_FACTOR = 1.0
+PEAK_NOISE_FACTOR = 0.47
+
+# Limit of the chi-square (4 degrees of freedom) of the flux, trace and both shear
+# statistics in units of their clean scatter: 1e-3 of clean readings exceed 18.5, 3e-4
+# exceed 21 for Gaussian statistics.
+CHI2_LIMIT = 21.0
+# Limit of |peak_z| in units of its clean scatter.
+PEAK_LIMIT_SIGMA = 5.0
+
+# Fewer usable targets than this and the flux scale between the epochs is taken as 1:
+# a median of a handful could itself be an artefact's.
+MIN_TARGETS_FOR_SCALE = 5
+
+
+@dataclass(frozen=True)
+class IntegrityCheck:
+    """Each target's epoch image against its reference image.
+
+    Attributes
+    ----------
+    flags : (K,) int ndarray
+        GLINT or OCCLUDED where a test failed, else 0 (also 0 where either epoch has no
+        centroid: MISSING says it already).
+    flux_z, trace_z, shear_z, peak_z : (K,) ndarray
+        The four statistics (module docstring) in units of their clean scatter; NaN
+        where not computed. ``shear_z`` is >= 0, the others signed (epoch minus
+        reference).
+    chi2 : (K,) ndarray
+        ``flux_z^2 + trace_z^2 + shear_z^2``, 4 degrees of freedom.
+    flux_scale : float
+        The ratio ``s`` the fluxes were compared with.
+    """
+
+    flags: np.ndarray
+    flux_z: np.ndarray
+    trace_z: np.ndarray
+    shear_z: np.ndarray
+    peak_z: np.ndarray
+    chi2: np.ndarray
+    flux_scale: float
+
+
+def _limit(value, name):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} = {value!r}: expected a positive number") from None
+    if not x > 0:
+        raise InputError(f"{name} = {value!r}: expected a positive number")
+    return x
+
+
+def _flux_scale(reference, epoch, usable):
+    ratio = epoch.flux_dn[usable] / reference.flux_dn[usable]
+    ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
+    return float(np.median(ratio)) if ratio.size >= MIN_TARGETS_FOR_SCALE else 1.0
+
+
+def _difference_z(e, r, sigma_e, sigma_r, factor):
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (e - r) / (factor * np.hypot(sigma_e, sigma_r))
+
+
+def compare_to_reference(
+    reference,
+    epoch,
+    *,
+    chi2_limit=CHI2_LIMIT,
+    peak_limit_sigma=PEAK_LIMIT_SIGMA,
+    flux_scale=None,
+):
+    """Flag targets whose epoch image differs from their reference image beyond its noise.
+
+    Parameters
+    ----------
+    reference, epoch : CentroidResult
+        The same K targets measured in the reference epoch and in the epoch.
+    chi2_limit : float, optional
+        Limit of ``z_F^2 + z_T^2 + z_A^2 + z_B^2`` (module docstring).
+    peak_limit_sigma : float, optional
+        Limit of ``|z_P|``.
+    flux_scale : float, optional
+        Expected ``F_epoch / F_reference`` (e.g. a known flash energy ratio); None: the
+        median over the targets without flags, when at least
+        :data:`MIN_TARGETS_FOR_SCALE`, else 1.
+
+    Returns
+    -------
+    IntegrityCheck
+
+    Raises
+    ------
+    InputError
+        When the two results are not CentroidResults of the same length, or a limit or
+        the scale is not a positive number.
+    """
+    for name, res in (("reference", reference), ("epoch", epoch)):
+        if not isinstance(res, CentroidResult):
+            raise InputError(f"{name}: expected a CentroidResult, got {type(res).__name__}")
+    if len(reference) != len(epoch):
+        raise InputError(
+            f"reference and epoch hold {len(reference)} and {len(epoch)} targets: "
+            "expected the same targets in both"
+        )
+    chi2_max = _limit(chi2_limit, "chi2_limit")
+    peak_max = _limit(peak_limit_sigma, "peak_limit_sigma")
+    r, e = reference, epoch
+    r_flags, e_flags = np.asarray(r.flags, dtype=np.int64), np.asarray(e.flags, dtype=np.int64)
+    has = ((r_flags | e_flags) & int(TargetFlag.MISSING)) == 0
+    if flux_scale is None:
+        s = _flux_scale(r, e, (r_flags == 0) & (e_flags == 0))
+    else:
+        s = _limit(flux_scale, "flux_scale")
+    flux_z = _difference_z(
+        e.flux_dn, s * r.flux_dn, e.sigma_flux_dn, s * r.sigma_flux_dn, FLUX_NOISE_FACTOR
+    )
+    trace_z = _difference_z(
+        e.trace_px2, r.trace_px2, e.sigma_trace_px2, r.sigma_trace_px2, TRACE_NOISE_FACTOR
+    )
+    a_z = _difference_z(
+        e.shear_a_px2, r.shear_a_px2, e.sigma_shear_a_px2, r.sigma_shear_a_px2, SHEAR_NOISE_FACTOR
+    )
+    b_z = _difference_z(
+        e.shear_b_px2, r.shear_b_px2, e.sigma_shear_b_px2, r.sigma_shear_b_px2, SHEAR_NOISE_FACTOR
+    )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # Relative change of peak / flux; the peak pixel's noise dominates the flux's.
+        ratio = (e.peak_dn / e.flux_dn) / (r.peak_dn / r.flux_dn) - 1.0
+        peak_z = ratio / (
+            PEAK_NOISE_FACTOR * np.hypot(e.sigma_peak_dn / e.peak_dn, r.sigma_peak_dn / r.peak_dn)
+        )
+    nan = np.nan
+    flux_z, trace_z, peak_z = (np.where(has, z, nan) for z in (flux_z, trace_z, peak_z))
+    shear_z = np.where(has, np.hypot(a_z, b_z), nan)
+    # Flux and trace errors are correlated (~0.2 on 8-14 px discs): whitened.
+    rho = np.clip(0.5 * (e.corr_flux_trace + r.corr_flux_trace), -0.95, 0.95)
+    chi2 = (flux_z**2 - 2 * rho * flux_z * trace_z + trace_z**2) / (1 - rho**2) + shear_z**2
+    with np.errstate(invalid="ignore"):
+        failed = (chi2 > chi2_max) | (np.abs(peak_z) > peak_max)
+        brighter = flux_z > 0
+    flags = np.where(
+        failed, np.where(brighter, int(TargetFlag.GLINT), int(TargetFlag.OCCLUDED)), 0
+    ).astype(np.int64)
+    return IntegrityCheck(flags, flux_z, trace_z, shear_z, peak_z, chi2, s)
