@@ -574,8 +574,10 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
     # weights changes a moment by -delta sum_i dX/dw_i: measured, it makes the trace's
     # scatter ~1.4 times the pixel noise's alone on 8-14 px discs.
     n_ring = float(ring.sum())
-    level_var = bg_var / n_ring * (
-        0.5 * np.pi + (opts["threshold_sigma"] ** 2 * 1.3605 if subtract_threshold else 0.0)
+    level_var = (
+        bg_var
+        / n_ring
+        * (0.5 * np.pi + (opts["threshold_sigma"] ** 2 * 1.3605 if subtract_threshold else 0.0))
     )
 
     def moment_sigma(value, per_pixel):

@@ -29,6 +29,7 @@ from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
 from dishsurf.photogrammetry.displacement import read_normal, solve_3d
 from dishsurf.photogrammetry.drift import correct_offsets, estimate_drift
 from dishsurf.photogrammetry.frames import MeanFrames
+from dishsurf.photogrammetry.integrity import compare_to_reference
 
 __all__ = [
     "CameraResult",
@@ -290,6 +291,8 @@ def _measure_camera(
         np.column_stack([ep.sigma_u_px, ep.sigma_v_px]),
     )
     flags = np.asarray(ref.flags, dtype=int) | np.asarray(ep.flags, dtype=int)
+    # A glint or a shadow changes the image's flux or shape, not only its centre.
+    flags |= compare_to_reference(ref, ep).flags
     return camera_readings(
         tel,
         mc,

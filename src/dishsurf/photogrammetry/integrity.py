@@ -5,29 +5,35 @@ moves by a fraction of a pixel, its tilt and range barely change. A glint (the f
 a wet panel or the target's wet face) adds light; a feed leg's shadow or a passing
 person takes some away. Either shifts the centroid while the window still holds one
 blob, so the centroiding alone cannot tell. Here each target's epoch measurement is
-compared with its reference one on four quantities, each against its noise:
+compared with its reference one, each quantity against its noise (the two epochs'
+propagated sigmas in quadrature, times the factor by which the scatter on clean renders
+exceeds it, :data:`FLUX_NOISE_FACTOR` ...):
 
 ``flux``
-    ``z_F = (F_e - s F_r) / sqrt(sigma_e^2 + s^2 sigma_r^2)``, ``F`` the blob's flux
-    and ``sigma`` its propagated photon + read noise
-    (:attr:`CentroidResult.sigma_flux_dn`); ``s`` the median ratio ``F_e / F_r`` of the
-    camera's targets (at least :data:`MIN_TARGETS_FOR_SCALE` of them, else 1), so that a
-    flash of another energy is not an artefact.
+    ``z_F = (F_e - s F_r) / sigma``, ``F`` the blob's flux (``I - background``) with
+    its photon, read and background-estimate noise
+    (:attr:`CentroidResult.sigma_flux_dn`); ``s`` the median ratio ``F_e / F_r`` of
+    the camera's unflagged targets (at least :data:`MIN_TARGETS_FOR_SCALE`, else 1),
+    so that a flash of another energy is not an artefact.
 ``trace``
-    ``z_T`` of the change of ``m_uu + m_vv`` (the size), against its propagated sigma.
+    ``z_T`` of the change of ``m_uu + m_vv`` (the size).
 ``shear``
-    ``z_S = sqrt(z_A^2 + z_B^2)`` of the changes of ``m_uu - m_vv`` and ``2 m_uv``
-    (ellipticity and orientation, 2 degrees of freedom).
+    ``z_A, z_B`` of the changes of ``m_uu - m_vv`` and ``2 m_uv`` (ellipticity and
+    orientation); ``shear_z = sqrt(z_A^2 + z_B^2)``.
 ``peak``
-    ``z_P`` of the change of peak / flux, relative, against the peak pixel's noise
+    ``z_P``: the relative change of peak / flux over the peak pixel's noise
     (:attr:`CentroidResult.sigma_peak_dn`): a glint on the disc's face raises the peak
     much more than the flux.
 
-A target any of whose ``|z|`` exceeds its limit is flagged GLINT when its flux rose
-and OCCLUDED when it fell (:class:`~dishsurf.photogrammetry.centroid.TargetFlag`), and
-its reading is not used. The limits are in sigmas of the propagated noise; how that
-noise compares with the scatter on clean renders, and how many artefacts they catch,
-is measured in ``scripts/study_glints.py`` and reported in ``docs/photogrammetry.md``.
+The first four make ``chi2 = (z_F^2 - 2 rho z_F z_T + z_T^2) / (1 - rho^2) + z_A^2 +
+z_B^2`` (4 degrees of freedom; ``rho`` the flux-trace correlation,
+:attr:`CentroidResult.corr_flux_trace`): a glint beside a disc moves all of them a
+little, more than any one alone shows. A target with ``chi2 >`` :data:`CHI2_LIMIT` or
+``|z_P| >`` :data:`PEAK_LIMIT_SIGMA` is flagged GLINT when its flux rose and OCCLUDED
+when it fell (:class:`~dishsurf.photogrammetry.centroid.TargetFlag`), and its reading
+is not used. The factors and the limits were set, and what they catch counted, on
+window renders with injected artefacts (:mod:`dishsurf.design.glints`,
+``scripts/study_glints.py``; figures in ``docs/photogrammetry.md``).
 
 Examples
 --------
@@ -61,11 +67,13 @@ from dishsurf.photogrammetry.centroid import CentroidResult, TargetFlag, flag_na
 
 __all__ = [
     "CHI2_LIMIT",
+    "FLUX_FLOOR",
     "FLUX_NOISE_FACTOR",
     "MIN_TARGETS_FOR_SCALE",
     "PEAK_LIMIT_SIGMA",
     "PEAK_NOISE_FACTOR",
     "SHEAR_NOISE_FACTOR",
+    "TRACE_FLOOR",
     "TRACE_NOISE_FACTOR",
     "IntegrityCheck",
     "compare_to_reference",
@@ -73,21 +81,30 @@ __all__ = [
 ]
 
 # The scatter of each statistic on clean renders over its propagated sigma
-# (scripts/study_glints.py: 8-14 px discs, 700-3000 DN peaks, one exposure; the same
-# within 0.1 at every brightness). The trace's propagated noise misses the pixels that
-# cross the threshold at the rim; the peak is the largest of the flat top's pixels,
-# which scatters less than one pixel does.
-FLUX_NOISE_FACTOR = 1.0
-TRACE_NOISE_FACTOR = 1.0
+# (dishsurf.design.glints: 8-14 px discs, 700-3000 DN peaks, one exposure; three seeds
+# of 1000 clean trials gave flux 1.05-1.10, trace 1.04-1.10, shear 0.99-1.02 per
+# component without these factors; three of 2000 with them, 0.95-1.03). The flux of
+# I - background jumps by ~threshold as a rim pixel crosses it, which the propagation
+# leaves out; the peak is the largest of the flat top's pixels, which scatters less
+# than one pixel does.
+FLUX_NOISE_FACTOR = 1.08
+TRACE_NOISE_FACTOR = 1.05
 SHEAR_NOISE_FACTOR = 1.0
 PEAK_NOISE_FACTOR = 0.47
 
-# Limit of the chi-square (4 degrees of freedom) of the flux, trace and both shear
-# statistics in units of their clean scatter: 1e-3 of clean readings exceed 18.5, 3e-4
-# exceed 21 for Gaussian statistics.
-CHI2_LIMIT = 21.0
-# Limit of |peak_z| in units of its clean scatter.
-PEAK_LIMIT_SIGMA = 5.0
+# Limit of the chi-square (4 degrees of freedom): 0.47 % of unit Gaussians exceed 15;
+# on clean renders 0.45-0.55 % of readings are flagged by it and the peak test together.
+CHI2_LIMIT = 15.0
+# Limit of |peak_z|: it adds ~0.1 % of clean readings.
+PEAK_LIMIT_SIGMA = 4.0
+
+# Fractions of the flux and of the trace by which a target's clean image may change
+# between epochs, added to their noise in quadrature: the dish's own motion changes the
+# range Z (flux ~ Z^-4, trace ~ Z^-2) and the incidence. 1 mm at 2 m is 0.2 % of flux;
+# generic-small's gravity scenarios (test_readings) change fluxes by 0.4-1 % RMS and
+# traces by 0.4-1 % RMS, correlated, which flagged 7 % of readings without floors.
+FLUX_FLOOR = 0.003
+TRACE_FLOOR = 0.003
 
 # Fewer usable targets than this and the flux scale between the epochs is taken as 1:
 # a median of a handful could itself be an artefact's.
@@ -132,15 +149,28 @@ def _limit(value, name):
     return x
 
 
+def _fraction(value, name):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} = {value!r}: expected a fraction >= 0") from None
+    if not 0 <= x < 1:
+        raise InputError(f"{name} = {value!r}: expected a fraction in [0, 1)")
+    return x
+
+
 def _flux_scale(reference, epoch, usable):
     ratio = epoch.flux_dn[usable] / reference.flux_dn[usable]
     ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
     return float(np.median(ratio)) if ratio.size >= MIN_TARGETS_FOR_SCALE else 1.0
 
 
-def _difference_z(e, r, sigma_e, sigma_r, factor):
+def _difference_z(e, r, sigma_e, sigma_r, factor, floor=None):
     with np.errstate(invalid="ignore", divide="ignore"):
-        return (e - r) / (factor * np.hypot(sigma_e, sigma_r))
+        sigma = factor * np.hypot(sigma_e, sigma_r)
+        if floor is not None:
+            sigma = np.hypot(sigma, floor)
+        return (e - r) / sigma
 
 
 def compare_to_reference(
@@ -149,6 +179,8 @@ def compare_to_reference(
     *,
     chi2_limit=CHI2_LIMIT,
     peak_limit_sigma=PEAK_LIMIT_SIGMA,
+    flux_floor=FLUX_FLOOR,
+    trace_floor=TRACE_FLOOR,
     flux_scale=None,
 ):
     """Flag targets whose epoch image differs from their reference image beyond its noise.
@@ -161,6 +193,9 @@ def compare_to_reference(
         Limit of ``z_F^2 + z_T^2 + z_A^2 + z_B^2`` (module docstring).
     peak_limit_sigma : float, optional
         Limit of ``|z_P|``.
+    flux_floor, trace_floor : float, optional
+        Fractions of the flux and of the trace added in quadrature to their noise: how
+        much a clean image may change with the dish's motion.
     flux_scale : float, optional
         Expected ``F_epoch / F_reference`` (e.g. a known flash energy ratio); None: the
         median over the targets without flags, when at least
@@ -186,6 +221,8 @@ def compare_to_reference(
         )
     chi2_max = _limit(chi2_limit, "chi2_limit")
     peak_max = _limit(peak_limit_sigma, "peak_limit_sigma")
+    flux_floor = _fraction(flux_floor, "flux_floor")
+    trace_floor = _fraction(trace_floor, "trace_floor")
     r, e = reference, epoch
     r_flags, e_flags = np.asarray(r.flags, dtype=np.int64), np.asarray(e.flags, dtype=np.int64)
     has = ((r_flags | e_flags) & int(TargetFlag.MISSING)) == 0
@@ -194,11 +231,13 @@ def compare_to_reference(
     else:
         s = _limit(flux_scale, "flux_scale")
     flux_z = _difference_z(
-        e.flux_dn, s * r.flux_dn, e.sigma_flux_dn, s * r.sigma_flux_dn, FLUX_NOISE_FACTOR
-    )
+        e.flux_dn, s * r.flux_dn, e.sigma_flux_dn, s * r.sigma_flux_dn, FLUX_NOISE_FACTOR,
+        flux_floor * s * r.flux_dn,
+    )  # fmt: skip
     trace_z = _difference_z(
-        e.trace_px2, r.trace_px2, e.sigma_trace_px2, r.sigma_trace_px2, TRACE_NOISE_FACTOR
-    )
+        e.trace_px2, r.trace_px2, e.sigma_trace_px2, r.sigma_trace_px2, TRACE_NOISE_FACTOR,
+        trace_floor * r.trace_px2,
+    )  # fmt: skip
     a_z = _difference_z(
         e.shear_a_px2, r.shear_a_px2, e.sigma_shear_a_px2, r.sigma_shear_a_px2, SHEAR_NOISE_FACTOR
     )

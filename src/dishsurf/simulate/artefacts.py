@@ -305,7 +305,7 @@ def inject(image, kind, *, rng, target=0, psf_sigma_px=DEFAULT_PSF_SIGMA_PX):
     if not getattr(image, "drawn", False) or not image.coverage.sum() > 0:
         raise InputError("image: expected a drawn TargetImage (render_targets), got none")
     radius = 0.5 * float(image.diameter_px)
-    grown = _padded(image, int(math.ceil(2.0 * radius)) + 4)
+    grown = _padded(image, math.ceil(2.0 * radius) + 4)
     centre = grown.centroid_px - [grown.u0, grown.v0]
     added, transmission = _artefact(
         kind, grown.coverage.shape, centre, radius, rng, float(psf_sigma_px)
