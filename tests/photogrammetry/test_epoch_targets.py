@@ -117,11 +117,7 @@ def test_qtt_normal_motion_within_0_02_mm(qtt, qtt_normal, capsys):
             f"\nqtt, 8 exposures: {len(err)} of {len(result.rows)} readings, error "
             f"{rms * 1e3:.4f} mm RMS, predicted {np.sqrt(np.mean(predicted**2)) * 1e3:.4f} mm"
         )
-    # Clean images: only the integrity check's false flags (~0.5 % by design, see
-    # tests/photogrammetry/test_integrity.py) may leave readings out.
-    false_flags = [r.flags for r in result.rows if not r.ok]
-    assert len(result.rows) == 352 and len(good) >= 0.98 * 352, false_flags
-    assert all(set(f) <= {"glint", "occluded"} for f in false_flags), false_flags
+    assert len(good) == len(result.rows) == 352
     assert rms <= 0.02e-3  # m
     assert rms <= 1.25 * np.sqrt(np.mean(predicted**2))
     assert all(c.ok and not c.reason for c in result.cameras)

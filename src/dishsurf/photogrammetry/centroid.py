@@ -129,12 +129,12 @@ class TargetFlag(enum.IntFlag):
     #: Some exposures were bad and left out of the average (see
     #: ``CentroidResult.exposure_flags``); the result uses the others.
     DROPPED_EXPOSURES = 32
-    #: The epoch's image of the target is smaller or darker than the reference's
-    #: beyond its noise (flux, second moments or peak / flux): part of the disc is
+    #: The epoch's image of the target differs from the reference's beyond its noise
+    #: (flux, second moments or peak / flux) and is darker: part of the disc is
     #: shadowed or covered (:mod:`dishsurf.photogrammetry.integrity`).
     OCCLUDED = 64
-    #: The epoch's image is brighter or changed in shape beyond its noise: light that
-    #: is not the target's return (a glint) was added
+    #: The epoch's image differs from the reference's beyond its noise and is
+    #: brighter: light that is not the target's return (a glint) was added
     #: (:mod:`dishsurf.photogrammetry.integrity`).
     GLINT = 128
 
