@@ -71,7 +71,8 @@ class KindCounts:
         The same on the worse of the two image axes.
     true_shift_over_3_sigma : int
         Trials whose artefact's true centroid shift (noiseless, renderer) exceeds
-        3 sigma along that direction: the ones that must be caught.
+        3 sigma along that direction: the ones that must be caught (a disc covered
+        whole counts among them; its reading is MISSING).
     """
 
     n: int
