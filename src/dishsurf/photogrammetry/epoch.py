@@ -38,6 +38,7 @@ from dishsurf.photogrammetry.find import (
     find_targets,
 )
 from dishsurf.photogrammetry.frames import MeanFrames
+from dishsurf.photogrammetry.integrity import compare_to_reference
 
 __all__ = [
     "CameraResult",
@@ -367,6 +368,8 @@ def _measure_camera(
         np.column_stack([ep.sigma_u_px, ep.sigma_v_px]),
     )
     flags = np.asarray(ref.flags, dtype=int) | np.asarray(ep.flags, dtype=int) | found_flags
+    # A glint or a shadow changes the image's flux or shape, not only its centre.
+    flags |= compare_to_reference(ref, ep).flags
     rows, result, off = camera_readings(
         tel,
         mc,
