@@ -32,8 +32,11 @@ from dishsurf.structure.zernike import ZernikePattern  # noqa: E402
 from dishsurf.telescope import load_telescope  # noqa: E402
 
 DATA = ROOT / "tests" / "data" / "srt-oof-2019-04-26"
-FILES = ("20190426-110938-S0000-MAPPA_OUT1.txt", "20190426-101052-S0000-MAPPA_IN.txt",
-         "20190426-112403-S0000-MAPPA_OUT2.txt")  # fmt: skip
+FILES = (
+    "20190426-110938-S0000-MAPPA_OUT1.txt",
+    "20190426-101052-S0000-MAPPA_IN.txt",
+    "20190426-112403-S0000-MAPPA_OUT2.txt",
+)
 FREQ = 22.23e9
 DZ = 0.027
 TRUTH_PATH_M = {(2, 2): 0.4e-3, (3, -1): 0.3e-3, (3, 3): -0.25e-3, (2, -2): 0.15e-3}
@@ -98,8 +101,12 @@ def main():
     real = real_maps()
     peaks = real.power.max(axis=(1, 2)) - np.median(real.power, axis=(1, 2))
     snr_real = peaks / border_noise(real.power)
-    out = {"wavelength_mm": lam * 1e3, "lambda_over_50_um": lam / 50 * 1e6,
-           "snr_real_per_map": snr_real.round(1).tolist(), "simulated": []}  # fmt: skip
+    out = {
+        "wavelength_mm": lam * 1e3,
+        "lambda_over_50_um": lam / 50 * 1e6,
+        "snr_real_per_map": snr_real.round(1).tolist(),
+        "simulated": [],
+    }
     rng = np.random.default_rng(2026)
     for label, factor in (("srt", 1.0), ("3 x srt", 3.0), ("10 x srt", 10.0)):
         errs, conv, its = [], [], []
@@ -110,13 +117,17 @@ def main():
                 errs.append(surface_error(res.x_m, normal, truth))  # every start, not the best
                 conv.append(s.converged)
                 its.append(len(s.misfit))
-        out["simulated"].append({
-            "snr": label, "starts": len(errs),
-            "surface_error_um_median": float(np.median(errs) * 1e6),
-            "surface_error_um_max": float(np.max(errs) * 1e6),
-            "all_within_lambda_over_50": bool(np.max(errs) <= lam / 50),
-            "stopped_by_rule": int(np.sum(conv)), "iterations_max": int(np.max(its)),
-        })  # fmt: skip
+        out["simulated"].append(
+            {
+                "snr": label,
+                "starts": len(errs),
+                "surface_error_um_median": float(np.median(errs) * 1e6),
+                "surface_error_um_max": float(np.max(errs) * 1e6),
+                "all_within_lambda_over_50": bool(np.max(errs) <= lam / 50),
+                "stopped_by_rule": int(np.sum(conv)),
+                "iterations_max": int(np.max(its)),
+            }
+        )
     mis = retrieve_phase(tel, real, starts=5, taper_db="fit", noise_draws=10)
     oof = fit_oof(tel, real, order=5, resample=10, rng=np.random.default_rng(0))[-1]
     out["real"] = {

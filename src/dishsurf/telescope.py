@@ -1160,14 +1160,20 @@ def load_telescope(name_or_path, *, structure_must_exist=True):
 
 def _same_description(data, where, preset, structure_must_exist):
     """The file's description if it validates to the preset's (a preset written back
-    by :func:`dishsurf.io.telescope_toml.write_telescope`: same model, other text),
-    else None."""
+    by :func:`dishsurf.io.telescope_toml.write_telescope`: same model, other text) or
+    to the preset with a ``[calibration]`` added, else None."""
     adapter = TypeAdapter(Telescope)
     path, name = where.path, data["name"]
     mine = telescope_from_dict(
         data, source=path.name, base_dir=path.parent, structure_must_exist=structure_must_exist
     )
     theirs = telescope_from_dict(preset, source=f"{name}.toml", base_dir=_preset_path(name).parent)
+    if mine.calibration is not None:
+        # The preset calibrated (``dishsurf calibrate``): its design, with a survey's
+        # calibration (the epoch reader checks the calibration's lineage).
+        design = dataclasses.replace(mine, calibration=None)
+        if adapter.dump_python(design) == adapter.dump_python(theirs):
+            return mine
     return mine if adapter.dump_python(mine) == adapter.dump_python(theirs) else None
 
 

@@ -62,8 +62,9 @@ def test_swapped_labels_give_the_twin(simulated):
     twin = retrieve_phase(tel, dataclasses.replace(maps, defocus_m=-maps.defocus_m), starts=1)
     parity = np.array([(-1) ** (n + 1) for n, _ in right.terms])
     order2up = np.array([n >= 2 for n, _ in right.terms])
-    assert np.allclose(twin.zernike_rad[order2up], (parity * right.zernike_rad)[order2up],
-                       atol=0.02)  # fmt: skip
+    assert np.allclose(
+        twin.zernike_rad[order2up], (parity * right.zernike_rad)[order2up], atol=0.02
+    )
     assert twin.starts[0].final_misfit == pytest.approx(right.starts[0].final_misfit, rel=0.02)
 
 
@@ -113,9 +114,27 @@ def test_cli_retrieve_json_and_strokes(tmp_path, capsys):
     from dishsurf.cli.main import main
 
     out = tmp_path / "strokes.csv"
-    rc = main(["holo", "retrieve", "--in-focus", str(FOCUS), "--minus", str(MINUS),
-               "--plus", str(PLUS), "--starts", "1", "--noise-draws", "2", "--taper-db", "9",
-               "--strokes", str(out), "--json"])  # fmt: skip
+    rc = main(
+        [
+            "holo",
+            "retrieve",
+            "--in-focus",
+            str(FOCUS),
+            "--minus",
+            str(MINUS),
+            "--plus",
+            str(PLUS),
+            "--starts",
+            "1",
+            "--noise-draws",
+            "2",
+            "--taper-db",
+            "9",
+            "--strokes",
+            str(out),
+            "--json",
+        ]
+    )
     assert rc == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["converged"] and doc["taper_db"] == 9.0

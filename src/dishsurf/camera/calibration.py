@@ -55,7 +55,7 @@ __all__ = [
     "BLUNDER_SIGMA",
     "INTRINSIC_NAMES",
     "POSE_NAMES",
-    "CameraCalibration",
+    "CameraFit",
     "calibrate_camera",
     "pose_error",
 ]
@@ -83,7 +83,7 @@ _SEARCH_TOL, _TOL = 1e-6, 1e-12
 
 
 @dataclass(frozen=True)
-class CameraCalibration:
+class CameraFit:
     """One camera's calibration.
 
     Attributes
@@ -132,6 +132,24 @@ class CameraCalibration:
         """The 6x6 pose block (rotation rad, centre m)."""
         return self.covariance[:6, :6]
 
+    def opencv_pose_covariance(self):
+        """The pose covariance in the description's terms: (rvec rad, centre m), 6x6.
+
+        ``rvec`` is OpenCV's rotation vector of the world-to-camera rotation ``R^T``
+        (:attr:`dishsurf.camera.model.Pose.opencv_extrinsics`). The fit's rotation is
+        the world-frame ``dtheta`` of ``R = exp(dtheta) R_est``, so ``R^T = R_est^T
+        exp(-dtheta)`` and ``d rvec = -J_r(rvec)^-1 dtheta``, ``J_r`` the right
+        Jacobian of SO(3) (``J_r(v) = J_l(-v)``).
+
+        Returns
+        -------
+        (6, 6) ndarray
+        """
+        rvec, _ = self.camera.pose.opencv_extrinsics
+        jac = np.eye(6)
+        jac[:3, :3] = -np.linalg.inv(_left_jacobian(-np.asarray(rvec, dtype=float)))
+        return jac @ self.pose_covariance @ jac.T
+
     @property
     def sigmas(self):
         """1-sigma of each parameter, in :attr:`parameter_names` order."""
@@ -142,7 +160,7 @@ def pose_error(estimated, true):
     """Difference of two poses as ``(dtheta, dc)`` (6,): rad, m.
 
     ``dtheta`` is the rotation vector of ``R_est R_true^T`` (world frame) and
-    ``dc = c_est - c_true``: the parameters of :attr:`CameraCalibration.covariance`.
+    ``dc = c_est - c_true``: the parameters of :attr:`CameraFit.covariance`.
 
     Parameters
     ----------
@@ -399,7 +417,7 @@ def calibrate_camera(
 
     Returns
     -------
-    CameraCalibration
+    CameraFit
 
     Raises
     ------
@@ -489,7 +507,7 @@ def _result(prob, sol, used, ids, blunders, datum, *, ok):
     norm = np.sqrt(np.einsum("ka,ka->k", *[prob.residuals(x, all_rows, white).reshape(-1, 2)] * 2))
     norm[rows] = np.sqrt(_studentised(sol.jac, sol.fun))
     dof = 2 * rows.size - x.size
-    return CameraCalibration(
+    return CameraFit(
         camera=camera,
         parameter_names=names,
         covariance=cov,

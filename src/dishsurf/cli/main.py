@@ -33,6 +33,7 @@ except ValueError:  # imported outside the main thread: signals are not ours to 
 import typer
 
 from dishsurf.cli import design, holo, scan, simulate, structure, telescope
+from dishsurf.cli.calibrate import calibrate_command
 from dishsurf.cli.checks import ELEVATION_DEG
 from dishsurf.cli.demo import demo_fit
 from dishsurf.cli.fit import fit_command
@@ -50,6 +51,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.command("fit")(fit_command)
+app.command("calibrate")(calibrate_command)
 
 demo = typer.Typer(help="Run the main jobs on built-in simulated data.")
 demo.command("fit")(demo_fit)

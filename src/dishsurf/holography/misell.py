@@ -120,8 +120,9 @@ class MisellResult:
     @property
     def sigma_normal_m(self):
         """The spreads over starts and noise replicas in quadrature, m; None without."""
-        parts = [p for p in (self.sigma_starts_normal_m, self.sigma_noise_normal_m)
-                 if p is not None]  # fmt: skip
+        parts = [
+            p for p in (self.sigma_starts_normal_m, self.sigma_noise_normal_m) if p is not None
+        ]
         return np.sqrt(sum(p**2 for p in parts)) if parts else None
 
     @property
@@ -319,8 +320,10 @@ def _smooth_start(grid, rms_rad, rng, order=4):
     terms = [t for t in zernike_terms(order) if t[0] >= 2]
     c = rng.normal(size=len(terms))
     c *= rms_rad / np.sqrt(np.sum(c**2))
-    return sum(ci * ZernikePattern(n, m, radius).values(grid.gx, grid.gy)
-               for ci, (n, m) in zip(c, terms, strict=True))  # fmt: skip
+    return sum(
+        ci * ZernikePattern(n, m, radius).values(grid.gx, grid.gy)
+        for ci, (n, m) in zip(c, terms, strict=True)
+    )
 
 
 def retrieve_phase(
@@ -378,8 +381,12 @@ def retrieve_phase(
 
     if len(maps.defocus_m) < 2 or len(np.unique(maps.defocus_m)) < 2:
         raise InputError("Misell needs two or more maps at different defocus, got fewer")
-    for name, val, low in (("starts", starts, 1), ("max_iterations", max_iterations, 2),
-                           ("window", window, 1), ("zernike_order", zernike_order, 1)):  # fmt: skip
+    for name, val, low in (
+        ("starts", starts, 1),
+        ("max_iterations", max_iterations, 2),
+        ("window", window, 1),
+        ("zernike_order", zernike_order, 1),
+    ):
         if not (isinstance(val, int) and val >= low):
             raise InputError(f"{name} = {val!r}, expected an integer >= {low}")
     t0 = time.perf_counter()
@@ -399,8 +406,18 @@ def retrieve_phase(
         result = _result(grid, runs, zernike_order, 0.0)
         result.taper_db = taper
         if noise_draws:
-            _noise_spread(result, grid, maps, runs[result.best].phase_rad, noise_draws, rng,
-                          max_iterations, tol, window, zernike_order)  # fmt: skip
+            _noise_spread(
+                result,
+                grid,
+                maps,
+                runs[result.best].phase_rad,
+                noise_draws,
+                rng,
+                max_iterations,
+                tol,
+                window,
+                zernike_order,
+            )
     result.seconds = time.perf_counter() - t0
     return result
 
@@ -412,8 +429,7 @@ def _fitted_taper(tel, maps, meas, n_grid, max_iterations, tol, window):
         grid = _Grid(tel, maps, n_grid, float(t))
         return _run(grid, meas, np.zeros(grid.gx.shape), max_iterations, tol, window)[1][-1]
 
-    best = minimize_scalar(misfit, bounds=_TAPER_RANGE_DB, method="bounded",
-                           options={"xatol": 0.5})  # fmt: skip
+    best = minimize_scalar(misfit, bounds=_TAPER_RANGE_DB, method="bounded", options={"xatol": 0.5})
     return float(best.x)
 
 
@@ -444,8 +460,9 @@ def _noise_spread(result, grid, maps, phase, draws, rng, max_iterations, tol, wi
         noisy = np.asarray(maps.power, float) + sig[:, None, None] * rng.normal(
             size=np.shape(maps.power)
         )
-        meas = _measured_amplitudes(type(maps)(maps.u, maps.v, noisy, maps.defocus_m,
-                                               maps.frequency_hz))  # fmt: skip
+        meas = _measured_amplitudes(
+            type(maps)(maps.u, maps.v, noisy, maps.defocus_m, maps.frequency_hz)
+        )
         ph, _, _ = _run(grid, meas, phase, max_iterations, tol, window)
         flat, normal, *_ = _surface(grid, ph)
         normals.append(normal)
@@ -478,8 +495,9 @@ def _zernike(grid, flat, order):
     m = grid.open
     radius = grid.x[-1]
     terms = zernike_terms(order)
-    basis = np.array([ZernikePattern(n, mm, radius).values(grid.gx[m], grid.gy[m])
-                      for n, mm in terms])  # fmt: skip
+    basis = np.array(
+        [ZernikePattern(n, mm, radius).values(grid.gx[m], grid.gy[m]) for n, mm in terms]
+    )
     sw = np.sqrt(grid.amp[m])
     coef, *_ = np.linalg.lstsq((basis * sw).T, flat * sw, rcond=None)
     return terms, coef
