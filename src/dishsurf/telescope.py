@@ -434,6 +434,10 @@ class CameraSpec:
     reference_targets_uv: tuple[tuple[float, float], ...] = ()
     reference_distance_m: Positive = 8.0
     reference_diameter_m: Positive = 0.02
+    # One distance per reference_targets_uv entry (m), for references at two or more
+    # depths, which tell a shift of the camera from a turn; empty: all at
+    # reference_distance_m.
+    reference_distances_m: tuple[Positive, ...] = ()
 
     @model_validator(mode="after")
     def _one_pointing(self):
@@ -813,7 +817,8 @@ class Telescope:
         """Reference targets: the file's explicit ones, then each camera's own.
 
         A camera's own reference targets sit where its ``reference_targets_uv`` say, at
-        ``reference_distance_m`` along those rays, facing the camera.
+        ``reference_distance_m`` along those rays (or each at its
+        ``reference_distances_m`` entry), facing the camera.
         """
         ids, xyz, diameter, facing = [], [], [], []
         for ref in self.reference_targets:
@@ -827,9 +832,15 @@ class Telescope:
                 continue
             w, h = cam.intrinsics.width_px, cam.intrinsics.height_px
             uv = np.array([(a * (w - 1), b * (h - 1)) for a, b in spec.reference_targets_uv])
+            distances = spec.reference_distances_m or (spec.reference_distance_m,) * len(uv)
+            if len(distances) != len(uv):
+                raise InputError(
+                    f"cameras {spec.name}: reference_distances_m gives {len(distances)} "
+                    f"distances for {len(uv)} reference_targets_uv, expected one per entry"
+                )
             for k, ray in enumerate(cam.unproject(uv)):
                 ids.append(f"{mc.id}R{k + 1}")
-                xyz.append(cam.pose.centre_m + spec.reference_distance_m * ray)
+                xyz.append(cam.pose.centre_m + distances[k] * ray)
                 diameter.append(spec.reference_diameter_m)
                 facing.append(-ray)
         n = len(ids)

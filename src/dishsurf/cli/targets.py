@@ -47,6 +47,11 @@ def _summary(result):
                 "drift_rot_arcsec": [_json_number(v) for v in c.drift_rot_arcsec],
                 "drift_scale_ppm": _json_number(c.drift_scale_ppm),
                 "n_references": c.n_references,
+                "translation_fitted": c.translation_fitted,
+                "drift_translation_um": [_json_number(v) for v in c.drift_translation_um],
+                # Not fitted: what a shift of the assumed bound can leave in a reading.
+                "assumed_shift_um": _json_number(c.assumed_shift_m, 1e6),
+                "shift_error_mm": _json_number(c.shift_error_m, 1e3),
             }
             for c in result.cameras
         ],

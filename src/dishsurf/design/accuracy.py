@@ -268,6 +268,8 @@ def draw_scenario(
     exposures=4,
     solves=None,
     readings="rendered",
+    mount_shift_m=0.0,
+    fit_translation=True,
 ):
     """Simulate, render (or simulate the readings of) and measure one epoch of a scenario.
 
@@ -300,6 +302,14 @@ def draw_scenario(
         A simulated reading beyond ``max_incidence_deg`` is flagged and left out,
         where a rendered one may still be measured: simulated draws use a few
         targets fewer.
+    mount_shift_m : float, m
+        Every camera's mount shifted by this much since the reference epoch, each in a
+        random direction (:func:`~dishsurf.simulate.scenarios.random_mount_shift`);
+        default none.
+    fit_translation : bool
+        Fit each camera's translation where its references lie at two depths
+        (:func:`~dishsurf.photogrammetry.drift.estimate_drift`); False: rotations and
+        scale alone.
 
     Returns
     -------
@@ -310,7 +320,7 @@ def draw_scenario(
     from dishsurf.photogrammetry.epoch import target_displacements
     from dishsurf.pipeline import USABLE_FLAGS, measure_epoch, truth_best_fit
     from dishsurf.simulate.readings import simulate_targets
-    from dishsurf.simulate.scenarios import random_drift, render_pair
+    from dishsurf.simulate.scenarios import random_drift, random_mount_shift, render_pair
     from dishsurf.simulate.truth import outside_basis, scenario_truth, true_structure
 
     if not isinstance(scenario, Scenario):
@@ -341,17 +351,27 @@ def draw_scenario(
         random_normal_length_m=scenario.random_normal_length_m,
     )
     drift = random_drift(tel, rng)
+    # Drawn only when asked, so that draws without a shift keep their random streams.
+    shifts = random_mount_shift(tel, rng, mount_shift_m) if mount_shift_m else {}
     if readings == "simulated":
         targets = simulate_targets(
-            tel, truth.displacement, rng=rng, drift=drift, exposures=exposures
+            tel,
+            truth.displacement,
+            rng=rng,
+            drift=drift,
+            exposures=exposures,
+            mount_translation_m=shifts,
+            fit_translation=fit_translation,
         )
     else:
+        for cid, t in shifts.items():
+            drift[cid] = drift[cid].with_shift(tel.camera(cid).camera, t)
         ref, ep = render_pair(tel, truth, exposures=exposures, rng=rng, drift=drift)
         reference = epoch_in_memory(
             tel.name, ref.frames, meta={"elevation_deg": tel.frame.rigging_elevation_deg}
         )
         epoch = epoch_in_memory(tel.name, ep.frames, meta={"elevation_deg": scenario.elevation_deg})
-        targets = target_displacements(tel, reference, epoch)
+        targets = target_displacements(tel, reference, epoch, fit_translation=fit_translation)
     f = tel.focal_length_m
     act = tel.layout.actuators.xyz(f)
     true_fit = truth_best_fit(tel, truth.displacement)

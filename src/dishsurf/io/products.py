@@ -330,7 +330,7 @@ def _camera_entries(targets):
                 "n_references": int(c.n_references),
                 "drift_sigma_rot_arcsec": [float(v) / _ARCSEC for v in sig[:3]],
                 "drift_sigma_scale_ppm": float(sig[3]) * 1e6,
-                # (rx, ry, rz, scale) in rad, rad, rad, 1 (SI), as the solve reads it.
+                # (rx, ry, rz, scale[, tx, ty, tz]) in rad, 1, m (SI), as the solve reads it.
                 "drift_covariance": cov.tolist(),
             }
         )
@@ -346,10 +346,10 @@ def _drift_covariance(entry):
         out = np.array([[np.nan if v is None else v for v in row] for row in cov], dtype=float)
     except (TypeError, ValueError):
         out = None
-    if out is None or out.shape != (4, 4):
+    if out is None or out.shape not in ((4, 4), (7, 7)):
         raise InputError(
-            f"camera {entry.get('id', '?')!r}: drift_covariance must be a 4 x 4 table of "
-            "numbers (or null), got something else"
+            f"camera {entry.get('id', '?')!r}: drift_covariance must be a 4 x 4 (or 7 x 7, "
+            "with the translation) table of numbers (or null), got something else"
         )
     return out
 

@@ -27,7 +27,12 @@ import numpy as np
 from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
 from dishsurf.photogrammetry.displacement import read_normal, solve_3d
-from dishsurf.photogrammetry.drift import correct_offsets, estimate_drift
+from dishsurf.photogrammetry.drift import (
+    assumed_mount_shift_m,
+    correct_offsets,
+    estimate_drift,
+    translation_leak,
+)
 from dishsurf.photogrammetry.frames import MeanFrames
 
 __all__ = [
@@ -103,10 +108,24 @@ class CameraResult:
         Good reference targets the drift was fitted to.
     drift_residual_px : float
         RMS of the reference offsets the drift model leaves.
-    drift_covariance : (4, 4) ndarray
-        Covariance of the fitted ``(rx, ry, rz, scale)`` (rad, rad, rad, 1) from the
-        reference targets' centroid sigmas; NaN where the drift was not determined
-        (no references, too few, or an ill-conditioned fit).
+    drift_covariance : (4, 4) or (7, 7) ndarray
+        Covariance of the fitted ``(rx, ry, rz, scale)`` (rad, rad, rad, 1), and
+        ``(tx, ty, tz)`` (m) when the translation was fitted, from the reference
+        targets' centroid sigmas; NaN where the drift was not determined (no
+        references, too few, or an ill-conditioned fit).
+    translation_fitted : bool
+        The references lay at two depths and the camera's translation was fitted
+        (its error is in ``drift_covariance`` and in the readings' sigmas).
+    drift_translation_um : (3,) tuple of float
+        The fitted translation (reference camera frame), um; zeros when not fitted.
+    assumed_shift_m : float, m
+        The mount shift an unfitted translation is stated against
+        (:func:`~dishsurf.photogrammetry.drift.assumed_mount_shift_m`).
+    shift_error_m : float, m
+        Largest error of one of the camera's normal readings that a shift of
+        ``assumed_shift_m`` in the worst direction leaves when the translation is
+        not fitted (the drift fit absorbs what it can of it); 0 when it is fitted;
+        NaN without a drift fit. It is not in the readings' sigmas.
     """
 
     id: str
@@ -117,6 +136,10 @@ class CameraResult:
     n_references: int = 0
     drift_residual_px: float = np.nan
     drift_covariance: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
+    translation_fitted: bool = False
+    drift_translation_um: tuple = (0.0, 0.0, 0.0)
+    assumed_shift_m: float = np.nan
+    shift_error_m: float = np.nan
 
 
 @dataclass(frozen=True)
@@ -249,7 +272,18 @@ def _noise(opts, n):
 
 
 def _measure_camera(
-    tel, mc, ref_src, ep_src, *, method, paper_compatible, drift, average, options, clock
+    tel,
+    mc,
+    ref_src,
+    ep_src,
+    *,
+    method,
+    paper_compatible,
+    drift,
+    average,
+    options,
+    clock,
+    fit_translation=True,
 ):
     """One camera's rows from its frames: the centroids, then :func:`camera_readings`."""
     tt = tel.target_table
@@ -302,6 +336,7 @@ def _measure_camera(
         method=method,
         paper_compatible=paper_compatible,
         clock=clock,
+        fit_translation=fit_translation,
     )
 
 
@@ -318,9 +353,26 @@ def _drift_normal_variance(cam, est, xyz, along):
     normal reading, of variance ``along_k D_k C D_k^T along_k``.
     """
     cov = np.nan_to_num(est.covariance)  # scale held at zero: NaN rows, no variance
-    _, jac = est.drift.image_offsets(cam, xyz, jacobian=True)
-    h = np.einsum("ki,kij->kj", along, jac)  # m per unit drift parameter, (K, 4)
+    _, jac = est.drift.image_offsets(cam, xyz, jacobian=True, translation=est.translation_fitted)
+    h = np.einsum("ki,kij->kj", along, jac)  # m per unit drift parameter, (K, 4) or (K, 7)
     return np.clip(np.einsum("ki,ij,kj->k", h, cov, h), 0.0, None)
+
+
+def _shift_error(cam, est, r_xyz, r_sig, good, xyz, along, shift_m):
+    """Largest normal-reading error a mount shift of ``shift_m`` leaves (m; 0 if fitted).
+
+    Reading ``k`` moves by ``h_k . t`` under a shift ``t`` the drift fit cannot hold
+    (``h_k`` along the reading's image direction of the offset the fit leaves,
+    :func:`~dishsurf.photogrammetry.drift.translation_leak`): at most
+    ``|h_k| shift_m``, over every direction of the shift.
+    """
+    if est.translation_fitted:
+        return 0.0
+    leak = translation_leak(cam, r_xyz[good], r_sig[good], xyz, fit_scale=True)
+    h = np.einsum("ki,kij->kj", along, leak)  # m of reading per m of shift, (K, 3)
+    norm = np.linalg.norm(h, axis=1)
+    norm = norm[np.isfinite(norm)]
+    return float(norm.max() * shift_m) if norm.size else float("nan")
 
 
 def camera_readings(
@@ -336,6 +388,8 @@ def camera_readings(
     method="exact",
     paper_compatible=False,
     clock=None,
+    fit_translation=True,
+    assumed_shift_m=None,
 ):
     """One camera's target rows from its offsets: drift fit and removal, normal readings.
 
@@ -364,6 +418,13 @@ def camera_readings(
         As :func:`target_displacements` takes them.
     clock : callable, optional
         ``clock(stage, since) -> now`` (timings).
+    fit_translation : bool
+        Fit the camera's translation where its references lie at two depths
+        (:func:`~dishsurf.photogrammetry.drift.estimate_drift`); False: never.
+    assumed_shift_m : float, m, optional
+        The mount shift that :attr:`CameraResult.shift_error_m` is stated against
+        (default :func:`~dishsurf.photogrammetry.drift.assumed_mount_shift_m`:
+        2 um/K over 5 K).
 
     Returns
     -------
@@ -411,11 +472,15 @@ def camera_readings(
                 f"camera {mc.id}: reference offsets, sigmas and flags must be given for its "
                 f"{len(refs)} reference targets, got shapes {r_du.shape}, {r_sig.shape}"
             )
+    shift = assumed_mount_shift_m() if assumed_shift_m is None else float(assumed_shift_m)
     if use_drift and len(refs):
-        good = r_flags == 0
-        est = estimate_drift(cam, r_xyz[good], r_du[good], r_sig[good])
+        good = (r_flags == 0) & np.isfinite(r_du).all(axis=1) & np.isfinite(r_sig).all(axis=1)
+        est = estimate_drift(
+            cam, r_xyz[good], r_du[good], r_sig[good], fit_translation=fit_translation
+        )
         if est.ok:
             du = correct_offsets(cam, est.drift, xyz, du)
+        n_cov = est.covariance.shape[0]
         result = CameraResult(
             mc.id,
             True,
@@ -424,7 +489,10 @@ def camera_readings(
             float(est.drift.scale_ppm),
             est.n_references,
             est.residual_rms_px,
-            np.array(est.covariance, dtype=float) if est.ok else np.full((4, 4), np.nan),
+            np.array(est.covariance, dtype=float) if est.ok else np.full((n_cov, n_cov), np.nan),
+            bool(est.ok and est.translation_fitted),
+            tuple(float(v) for v in est.drift.translation_um),
+            shift,
         )
     t = clock("drift_s", t)
     reading = read_normal(
@@ -442,6 +510,9 @@ def camera_readings(
         g = reading.rate_px_per_m
         along = g / np.einsum("ki,ki->k", g, g)[:, None]
         sigma_m = np.sqrt(sigma_m**2 + _drift_normal_variance(cam, est, xyz, along))
+        result = replace(
+            result, shift_error_m=_shift_error(cam, est, r_xyz, r_sig, good, xyz, along, shift)
+        )
     clock("displacement_s", t)
     rows = []
     for k, i in enumerate(mc.targets):
@@ -475,6 +546,7 @@ def target_displacements(
     drift=True,
     average_exposures=True,
     progress=None,
+    fit_translation=True,
     **options,
 ):
     """Normal displacement of every target between a reference epoch and an epoch.
@@ -498,6 +570,9 @@ def target_displacements(
     progress : callable, optional
         Called with (done, total) after each camera, failed ones included: done
         runs 1, 2, ... total.
+    fit_translation : bool
+        With ``drift``, fit each camera's translation where its references lie at
+        two depths (:func:`~dishsurf.photogrammetry.drift.estimate_drift`).
     **options
         Passed to the centroiding (``threshold_sigma``, ``min_snr``, ...).
 
@@ -537,6 +612,7 @@ def target_displacements(
             average=average_exposures,
             options=options,
             clock=clock,
+            fit_translation=fit_translation,
         )
         per_camera[mc.id] = time.perf_counter() - tc
         rows.extend(r)

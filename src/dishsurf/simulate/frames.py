@@ -1140,7 +1140,7 @@ def render_epoch(
         reference, dish frame, m (default none). Reference targets never move.
     drift : dict, optional
         Camera id -> :class:`~dishsurf.camera.drift.CameraDrift`; a camera renders with
-        ``drift.apply(camera)``.
+        ``drift.apply(camera)`` (turned, scaled, and its mount shifted by ``translation_m``).
     plan : dict, optional
         Camera id -> :class:`CameraPlan` fixed over the sequence (from the reference
         epoch's :attr:`EpochRender.plan` or :func:`plan_from_epoch`); cameras without

@@ -10,7 +10,8 @@ included):
 * reference epoch: the design positions ``P`` through the camera as calibrated;
 * now: the displaced positions ``P + d(P)`` (reference targets: ``P`` or, with
   ``reference_motion``, ``P + m(P)``) through the drifted camera
-  (:meth:`~dishsurf.camera.drift.CameraDrift.apply`);
+  (:meth:`~dishsurf.camera.drift.CameraDrift.apply`), its mount shifted by
+  ``mount_translation_m`` where given;
 
 then each image coordinate of each epoch gets independent Gaussian centroid noise of
 one stated sigma, and the offsets go through the very drift fit, drift removal and
@@ -113,6 +114,29 @@ def _sigma_of(tel, mc, exposures, centroid_sigma_px):
     return tel.measurement.centroid_precision_px / np.sqrt(n)
 
 
+def _mount_shifts(tel, mount_translation_m):
+    """Camera id -> (3,) shift of its optical centre in the dish frame, checked."""
+    if mount_translation_m is None:
+        return {}
+    if not hasattr(mount_translation_m, "items"):
+        raise InputError(
+            "mount_translation_m must be a dict of camera id -> (3,) shift in m, got "
+            f"{type(mount_translation_m).__name__}"
+        )
+    unknown = set(mount_translation_m) - {mc.id for mc in tel.cameras_mounted}
+    if unknown:
+        raise InputError(f"mount_translation_m names unknown cameras: {sorted(unknown)[:5]}")
+    out = {}
+    for cid, t in mount_translation_m.items():
+        v = np.asarray(t, dtype=float)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise InputError(
+                f"mount_translation_m[{cid!r}] must be 3 finite numbers (m), got shape {v.shape}"
+            )
+        out[cid] = v
+    return out
+
+
 def _check(exposures, centroid_sigma_px, drift, tel):
     if exposures is not None and (
         isinstance(exposures, bool) or not isinstance(exposures, int | np.integer) or exposures < 1
@@ -149,6 +173,8 @@ def simulate_targets(
     centroid_sigma_px=None,
     reference_motion=None,
     method="exact",
+    mount_translation_m=None,
+    fit_translation=True,
 ):
     """Every camera's target readings of an epoch, simulated without rendering.
 
@@ -176,6 +202,13 @@ def simulate_targets(
         does not hold; default none (they are on stable structure).
     method : {"exact", "paper"}
         How offsets become normal readings (as :func:`target_displacements`).
+    mount_translation_m : dict, optional
+        Camera id -> (3,) shift of its optical centre since the reference epoch, dish
+        frame, m (the mount's thermal motion; added to the drift's own); default none.
+    fit_translation : bool
+        Fit each camera's translation where its references determine it (two
+        depths; :func:`~dishsurf.photogrammetry.drift.estimate_drift`); False: the
+        rotation-and-scale drift model alone.
 
     Returns
     -------
@@ -207,12 +240,15 @@ def simulate_targets(
     _check(exposures, centroid_sigma_px, drift, tel)
     rng = np.random.default_rng(rng)
     drift = drift or {}
+    shifts = _mount_shifts(tel, mount_translation_m)
     tt, rt = tel.target_table, tel.reference_table
     moved_all = _positions(displacement_m, tt.xyz_m, "displacement_m")
     rows, cams, offsets = [], [], {}
     for mc in tel.cameras_mounted:
         cam = mc.camera
         d = drift.get(mc.id)
+        if mc.id in shifts:
+            d = (d or CameraDrift()).with_shift(cam, shifts[mc.id])
         moved_cam = cam if d is None else d.apply(cam)
         sigma = _sigma_of(tel, mc, exposures, centroid_sigma_px)
         idx = np.asarray(mc.targets, dtype=int)
@@ -251,6 +287,7 @@ def simulate_targets(
             reference_sigma_px=r_sig,
             reference_flags=r_flags,
             method=method,
+            fit_translation=fit_translation,
         )
         rows.extend(r)
         cams.append(c)

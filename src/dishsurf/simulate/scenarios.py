@@ -10,7 +10,14 @@ import numpy as np
 
 from dishsurf.camera.drift import ARCSEC, CameraDrift
 
-__all__ = ["demo_epochs", "demo_outside_basis", "demo_truth", "random_drift", "render_pair"]
+__all__ = [
+    "demo_epochs",
+    "demo_outside_basis",
+    "demo_truth",
+    "random_drift",
+    "random_mount_shift",
+    "render_pair",
+]
 
 
 def demo_truth(tel, *, elevation_deg, rng, inplane_rms_m=0.05e-3, structure=None):
@@ -99,6 +106,29 @@ def random_drift(tel, rng, *, rotation_arcsec=1.0, scale=10e-6):
         )
         for mc in tel.cameras_mounted
     }
+
+
+def random_mount_shift(tel, rng, shift_m):
+    """A shift of every mounted camera's centre: ``shift_m`` long, in a random direction.
+
+    Parameters
+    ----------
+    tel : Telescope
+        The description.
+    rng : numpy.random.Generator
+        Source of the directions (uniform on the sphere).
+    shift_m : float, m
+        Length of every camera's shift (e.g. 2 um/K times the hub's temperature change).
+
+    Returns
+    -------
+    dict
+        Mounted camera id -> (3,) shift, dish frame, m (as
+        :func:`~dishsurf.simulate.readings.simulate_targets` takes ``mount_translation_m``).
+    """
+    v = rng.normal(size=(len(tel.cameras_mounted), 3))
+    v *= float(shift_m) / np.linalg.norm(v, axis=1)[:, None]
+    return {mc.id: v[k] for k, mc in enumerate(tel.cameras_mounted)}
 
 
 def render_pair(tel, field, *, exposures, rng, drift=None):

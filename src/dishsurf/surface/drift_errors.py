@@ -2,24 +2,26 @@
 
 The offsets the solve reads have each camera's drift, fitted to the reference targets
 in its view (:func:`dishsurf.photogrammetry.drift.estimate_drift`), removed. The fit
-has an error ``delta_c ~ N(0, Sigma_c)`` in ``(rx, ry, rz, scale)``, and every
+has an error ``delta_c ~ N(0, Sigma_c)`` in ``(rx, ry, rz, scale)`` (and
+``(tx, ty, tz)`` where the camera's references lay at two depths and its translation
+was fitted: a (7, 7) covariance), and every
 corrected offset of camera ``c`` carries ``-D_k delta_c``, with ``D_k`` the
 derivative of reading ``k``'s offset with respect to the drift
 (:meth:`dishsurf.camera.drift.CameraDrift.image_offsets`). It is one error per camera
-(a rank-4 covariance over its readings), not independent noise per reading: a turn
+(a rank-4, or rank-7, covariance over its readings), not independent noise per reading: a turn
 of one arcsec moves all of a camera's targets together, which averaging over targets
 does not beat.
 
 Both solve paths use it: the dense one adds ``D Sigma D^T`` to the offsets'
 covariance (:func:`drift_offset_covariance`), the reduced one solves for the four
-whitened errors per camera (:func:`drift_design`).
+(or seven) whitened errors per camera (:func:`drift_design`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from dishsurf.camera.drift import CameraDrift
+from dishsurf.camera.drift import N_DRIFT, N_DRIFT_TRANSLATION, CameraDrift
 from dishsurf.errors import InputError
 
 __all__ = ["drift_design", "drift_factors", "drift_offset_covariance"]
@@ -34,19 +36,20 @@ def drift_factors(cameras, drift_covariance):
         The readings' cameras.
     drift_covariance : mapping or None
         ``camera.id`` -> (4, 4) covariance of ``(rx, ry, rz, scale)`` (rad^2, and
-        unit scale); an entry with NaN, or a camera with no entry, has no term.
+        unit scale), or (7, 7) of ``(rx, ry, rz, scale, tx, ty, tz)`` (m for the
+        translation); an entry with NaN, or a camera with no entry, has no term.
 
     Returns
     -------
     dict
-        ``camera.id`` -> (4, R) ndarray ``S`` with ``S S^T = Sigma`` (R <= 4 its
-        rank), for the cameras that have a term.
+        ``camera.id`` -> (n, R) ndarray ``S`` with ``S S^T = Sigma`` (n = 4 or 7 the
+        model's size, R <= n its rank), for the cameras that have a term.
     """
     if drift_covariance is None:
         return {}
     if not hasattr(drift_covariance, "items"):
         raise InputError(
-            "drift_covariance must map camera ids to (4, 4) covariances, got "
+            "drift_covariance must map camera ids to (4, 4) or (7, 7) covariances, got "
             f"{type(drift_covariance).__name__}"
         )
     ids = {c.id for c in cameras}
@@ -55,8 +58,8 @@ def drift_factors(cameras, drift_covariance):
         if cid not in ids or cov is None:
             continue
         s = np.asarray(cov, dtype=float)
-        if s.shape != (4, 4):
-            raise InputError(f"drift_covariance[{cid!r}] must be (4, 4), got {s.shape}")
+        if s.shape not in ((N_DRIFT, N_DRIFT), (N_DRIFT_TRANSLATION, N_DRIFT_TRANSLATION)):
+            raise InputError(f"drift_covariance[{cid!r}] must be (4, 4) or (7, 7), got {s.shape}")
         if not np.all(np.isfinite(s)):
             continue
         lam, vec = np.linalg.eigh(0.5 * (s + s.T))
@@ -64,7 +67,7 @@ def drift_factors(cameras, drift_covariance):
         if np.abs(s - s.T).max() > 1e-8 * scale or lam.min() < -1e-8 * scale:
             raise InputError(
                 f"drift_covariance[{cid!r}] must be a symmetric positive semi-definite "
-                "(4, 4) matrix"
+                f"{s.shape} matrix"
             )
         keep = lam > 1e-12 * scale
         if keep.any():
@@ -81,8 +84,20 @@ def _jacobians(cameras, xyz_m, factors):
     zero = CameraDrift()
     for cid, (cam, rows) in groups.items():
         rows = np.asarray(rows)
-        _, d = zero.image_offsets(cam, xyz_m[rows], jacobian=True)
-        yield cid, rows, d @ factors[cid]
+        s = factors[cid]
+        _, d = zero.image_offsets(
+            cam, xyz_m[rows], jacobian=True, translation=s.shape[0] == N_DRIFT_TRANSLATION
+        )
+        yield cid, rows, d @ s
+
+
+def _width(factors):
+    """Drift unknowns per camera: four, or seven when any camera's model has the shift.
+
+    One width for every camera keeps the reduced solve's blocks regular; a camera
+    with fewer has zero columns, unknowns that stay at their N(0, 1) prior.
+    """
+    return max((s.shape[0] for s in factors.values()), default=N_DRIFT)
 
 
 def drift_design(cameras, xyz_m, factors):
@@ -99,22 +114,23 @@ def drift_design(cameras, xyz_m, factors):
 
     Returns
     -------
-    blocks : (K, 2, 4) ndarray, px
+    blocks : (K, 2, W) ndarray, px
         ``D_k S_c`` (zero columns beyond the factor's rank; zero for a reading whose
-        camera has no term).
+        camera has no term); W = 4, or 7 when a camera's model has the translation.
     column : (K,) int ndarray
-        First of the camera's four columns among the drift unknowns; -1 without.
+        First of the camera's W columns among the drift unknowns; -1 without.
     n_columns : int
-        Four per camera with a term; the unknowns are ``N(0, I)`` a priori.
+        W per camera with a term; the unknowns are ``N(0, I)`` a priori.
     """
     k = len(cameras)
-    blocks = np.zeros((k, 2, 4))
+    width = _width(factors)
+    blocks = np.zeros((k, 2, width))
     column = np.full(k, -1)
     start = 0
     for _, idx, ds in _jacobians(cameras, np.asarray(xyz_m, dtype=float), factors):
         blocks[idx, :, : ds.shape[2]] = ds
         column[idx] = start
-        start += 4
+        start += width
     return blocks, column, start
 
 

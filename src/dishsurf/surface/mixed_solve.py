@@ -303,10 +303,11 @@ def _targets(jac, sig2, b, labels, frame, v_n, v_t, drift):
         mj = w_inv @ jr  # (T_m, 2m, 3)
         q = np.transpose(jr, (0, 2, 1)) @ mj
         wb = (w_inv @ b[rows][:, :, None])[:, :, 0]
-        # Each reading's drift block on the diagonal: (T_m, 2m, 4m).
-        d_full = np.zeros((t_m, m, 2, m, 4))
+        # Each reading's drift block on the diagonal: (T_m, 2m, nd m), nd = 4 or 7.
+        nd = blocks.shape[2]
+        d_full = np.zeros((t_m, m, 2, m, nd))
         d_full[:, np.arange(m), :, np.arange(m), :] = np.transpose(blocks[idx], (1, 0, 2, 3))
-        d_full = np.transpose(d_full.reshape(t_m, 2 * m, 4 * m), (0, 2, 1))  # D^T
+        d_full = np.transpose(d_full.reshape(t_m, 2 * m, nd * m), (0, 2, 1))  # D^T
         if m == 1:
             root = np.linalg.solve(chol, jr)  # L^-1 J, (T_m, 2, 3)
         else:
@@ -319,12 +320,12 @@ def _targets(jac, sig2, b, labels, frame, v_n, v_t, drift):
             "y": np.einsum("tia,ti->ta", mj, b[rows]),
             "bwb": float(np.einsum("ti,ti->", b[rows], wb)),
             "root": root,
-            # Drift: per reading D_k^T (W^-1 J)_k (4 x 3), D_k^T (W^-1 b)_k, and the pairs'
+            # Drift: per reading D_k^T (W^-1 J)_k (nd x 3), D_k^T (W^-1 b)_k, and the pairs'
             # D_i^T (W^-1)_ij D_j.
-            "dmj": (d_full @ mj).reshape(t_m, m, 4, 3),
-            "dwb": (d_full @ wb[:, :, None]).reshape(t_m, m, 4),
+            "dmj": (d_full @ mj).reshape(t_m, m, nd, 3),
+            "dwb": (d_full @ wb[:, :, None]).reshape(t_m, m, nd),
             "dwd": np.transpose(
-                (d_full @ w_inv @ np.transpose(d_full, (0, 2, 1))).reshape(t_m, m, 4, m, 4),
+                (d_full @ w_inv @ np.transpose(d_full, (0, 2, 1))).reshape(t_m, m, nd, m, nd),
                 (0, 1, 3, 2, 4),
             ),
             "column": column[idx],
@@ -334,8 +335,9 @@ def _targets(jac, sig2, b, labels, frame, v_n, v_t, drift):
 def _scatter_drift(h, g, groups, f_t, labels, n_drift):
     """Add the drift unknowns' terms to the normal matrix ``h`` and right side ``g``."""
     k = labels.size
-    dmj, dwb, column = np.zeros((k, 4, 3)), np.zeros((k, 4)), np.full(k, -1)
-    four = np.arange(4)
+    nd = groups[0]["dwb"].shape[2] if groups else 4  # drift unknowns per camera
+    dmj, dwb, column = np.zeros((k, nd, 3)), np.zeros((k, nd)), np.full(k, -1)
+    block = np.arange(nd)
     for gr in groups:
         idx, col = gr["readings"], gr["column"]
         dmj[idx], dwb[idx], column[idx] = gr["dmj"], gr["dwb"], col
@@ -344,16 +346,16 @@ def _scatter_drift(h, g, groups, f_t, labels, n_drift):
         for i in range(m):
             for j in range(m):
                 both = (col[:, i] >= 0) & (col[:, j] >= 0)
-                ci = col[both, i][:, None, None] + four[None, :, None]
-                cj = col[both, j][:, None, None] + four[None, None, :]
+                ci = col[both, i][:, None, None] + block[None, :, None]
+                cj = col[both, j][:, None, None] + block[None, None, :]
                 np.add.at(h, (ci, cj), gr["dwd"][both, i, j])
     p_x = f_t.shape[2]
     for c0 in np.unique(column[column >= 0]):
         rows = np.flatnonzero(column == c0)
-        cols = c0 + four
+        cols = c0 + block
         g[cols] += dwb[rows].sum(axis=0)
         # D^T W^-1 J F over the camera's readings: the drift against fields and modes.
-        left = np.transpose(dmj[rows], (1, 0, 2)).reshape(4, -1)
+        left = np.transpose(dmj[rows], (1, 0, 2)).reshape(nd, -1)
         h[cols, n_drift:] += left @ f_t[labels[rows]].reshape(-1, p_x)
 
 
@@ -541,7 +543,7 @@ def _local(groups, f_t, theta, frame, v_n, n_drift, predicted):
             dn = np.einsum("tmij,tj->tmi", gr["dmj"], n[tg])
             for i in range(col.shape[1]):
                 ok = col[:, i] >= 0
-                ci = col[ok, i][:, None] + np.arange(4)
+                ci = col[ok, i][:, None] + np.arange(gr["dmj"].shape[2])
                 np.add.at(r, (np.flatnonzero(ok)[:, None], ci), -dn[ok, i])
         mean[tg] += r @ theta
         var[tg] = v_n[tg] - v_n[tg] ** 2 * np.einsum("ta,ta->t", n[tg], qn)
