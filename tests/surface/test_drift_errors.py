@@ -124,3 +124,35 @@ def test_drift_covariance_checks():
     assert drift_factors(cams, {cams[0].id: np.full((4, 4), np.nan)}) == {}
     rank3 = np.diag([1.0, 1.0, 1.0, 0.0])
     assert drift_factors(cams, {cams[0].id: rank3})[cams[0].id].shape == (4, 3)
+
+
+def test_dense_and_reduced_carry_a_translation_term_alike():
+    # Cameras with a (7, 7) drift covariance (translation fitted) beside cameras with
+    # a (4, 4) one: both solve paths give the same sigmas, and the translation's
+    # error widens them.
+    tel = load_telescope("qtt")
+    f = tel.focal_length_m
+    cams, xyz, target = qtt_readings(tel)
+    act = tel.layout.actuators.xyz(f)
+    basis = combine(rigid_modes(focal_length_m=f), focal_mode(f))
+    off = np.random.default_rng(2).normal(0.0, SIGMA_PX, (len(cams), 2))
+    seven = np.zeros((7, 7))
+    seven[:4, :4] = DRIFT_COV
+    seven[4:, 4:] = np.diag([3e-6, 3e-6, 15e-6]) ** 2  # m
+    ids = sorted({c.id for c in cams})
+    drift = {cid: (seven if k % 2 else DRIFT_COV) for k, cid in enumerate(ids)}
+    prior = MotionPrior(0.05 * MM, 12.0, 0.1 * MM, 15.0)
+    sig = {
+        m: solve_image_space(
+            Readings(cams, xyz, off, SIGMA_PX, target, drift), basis, motion_prior=prior, method=m
+        ).normal_sigma(act)
+        for m in ("dense", "reduced")
+    }
+    np.testing.assert_allclose(sig["reduced"], sig["dense"], rtol=1e-3)
+    four = solve_image_space(
+        Readings(cams, xyz, off, SIGMA_PX, target, dict.fromkeys(ids, DRIFT_COV)),
+        basis,
+        motion_prior=prior,
+        method="dense",
+    ).normal_sigma(act)
+    assert np.all(sig["dense"] >= four * (1 - 1e-9)) and np.mean(sig["dense"] / four) > 1.002
