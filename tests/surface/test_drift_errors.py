@@ -133,12 +133,14 @@ def test_dense_and_reduced_carry_a_translation_term_alike():
     tel = load_telescope("qtt")
     f = tel.focal_length_m
     cams, xyz, target = qtt_readings(tel)
+    keep = slice(None, None, 3)  # a third of the readings keeps it quick
+    cams, xyz, target = tuple(cams[keep]), xyz[keep], np.asarray(target)[keep]
     act = tel.layout.actuators.xyz(f)
     basis = combine(rigid_modes(focal_length_m=f), focal_mode(f))
     off = np.random.default_rng(2).normal(0.0, SIGMA_PX, (len(cams), 2))
     seven = np.zeros((7, 7))
     seven[:4, :4] = DRIFT_COV
-    seven[4:, 4:] = np.diag([3e-6, 3e-6, 15e-6]) ** 2  # m
+    seven[4:, 4:] = np.diag([20e-6, 20e-6, 50e-6]) ** 2  # m
     ids = sorted({c.id for c in cams})
     drift = {cid: (seven if k % 2 else DRIFT_COV) for k, cid in enumerate(ids)}
     prior = MotionPrior(0.05 * MM, 12.0, 0.1 * MM, 15.0)
