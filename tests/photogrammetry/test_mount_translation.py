@@ -174,3 +174,28 @@ def test_a_reduced_draw_with_a_10_um_shift_holds_the_goal_only_with_the_term(ste
     without, _ = _actuator_error(stereo, False, 10e-6, seed=4)
     assert all(c.translation_fitted for c in t.cameras)
     assert with_term < BOUND_M < without
+
+
+def test_one_distance_per_reference_or_the_description_is_refused(tmp_path):
+    from dishsurf.errors import InputError
+    from dishsurf.telescope import _preset_path
+
+    text = (
+        _preset_path("generic-small")
+        .read_text()
+        .replace('name = "generic-small"', 'name = "two-depths"')
+    )
+    good = text.replace(
+        "reference_distance_m = 1.0", "reference_distances_m = [1.0, 1.0, 0.5, 0.5]"
+    )
+    (tmp_path / "good.toml").write_text(good)
+    tel = load_telescope(tmp_path / "good.toml")
+    mc = tel.cameras_mounted[0]
+    own = [i for i, r in enumerate(tel.reference_table.ids) if r.startswith(mc.id)]
+    rng = np.linalg.norm(tel.reference_table.xyz_m[own] - mc.camera.pose.centre_m, axis=1)
+    np.testing.assert_allclose(rng, [1.0, 1.0, 0.5, 0.5], atol=1e-9)  # m
+    (tmp_path / "bad.toml").write_text(
+        text.replace("reference_distance_m = 1.0", "reference_distances_m = [1.0, 0.5]")
+    )
+    with pytest.raises(InputError, match="reference_distances_m gives 2 distances for 4"):
+        load_telescope(tmp_path / "bad.toml")
