@@ -49,6 +49,11 @@ def _summary(result):
                 "n_references": c.n_references,
                 "pose_error_deg": _json_number(c.pose_error_deg),
                 "unmatched": [{"id": i, "reason": why} for i, why in c.unmatched],
+                "translation_fitted": c.translation_fitted,
+                "drift_translation_um": [_json_number(v) for v in c.drift_translation_um],
+                # Not fitted: what a shift of the assumed bound can leave in a reading.
+                "assumed_shift_um": _json_number(c.assumed_shift_m, 1e6),
+                "shift_error_mm": _json_number(c.shift_error_m, 1e3),
             }
             for c in result.cameras
         ],

@@ -31,7 +31,12 @@ from dishsurf.camera.defocus import blur_diameter_px
 from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
 from dishsurf.photogrammetry.displacement import read_normal, solve_3d
-from dishsurf.photogrammetry.drift import correct_offsets, estimate_drift
+from dishsurf.photogrammetry.drift import (
+    assumed_mount_shift_m,
+    correct_offsets,
+    estimate_drift,
+    translation_leak,
+)
 from dishsurf.photogrammetry.find import (
     DEFAULT_CENTRE_UNCERTAINTY_M,
     DEFAULT_POSE_UNCERTAINTY_DEG,
@@ -113,10 +118,11 @@ class CameraResult:
         Good reference targets the drift was fitted to.
     drift_residual_px : float
         RMS of the reference offsets the drift model leaves.
-    drift_covariance : (4, 4) ndarray
-        Covariance of the fitted ``(rx, ry, rz, scale)`` (rad, rad, rad, 1) from the
-        reference targets' centroid sigmas; NaN where the drift was not determined
-        (no references, too few, or an ill-conditioned fit).
+    drift_covariance : (4, 4) or (7, 7) ndarray
+        Covariance of the fitted ``(rx, ry, rz, scale)`` (rad, rad, rad, 1), and
+        ``(tx, ty, tz)`` (m) when the translation was fitted, from the reference
+        targets' centroid sigmas; NaN where the drift was not determined (no
+        references, too few, or an ill-conditioned fit).
     unmatched : tuple of (str, str)
         ``(target id, reason)`` of the targets (reference targets included) the
         reference epoch's search left without a unique blob; the reason a
@@ -124,6 +130,19 @@ class CameraResult:
     pose_error_deg : float
         Pointing error of the camera against its description that the reference
         epoch's search found, deg (NaN without a search).
+    translation_fitted : bool
+        The references lay at two depths and the camera's translation was fitted
+        (its error is in ``drift_covariance`` and in the readings' sigmas).
+    drift_translation_um : (3,) tuple of float
+        The fitted translation (reference camera frame), um; zeros when not fitted.
+    assumed_shift_m : float, m
+        The mount shift an unfitted translation is stated against
+        (:func:`~dishsurf.photogrammetry.drift.assumed_mount_shift_m`).
+    shift_error_m : float, m
+        Largest error of one of the camera's normal readings that a shift of
+        ``assumed_shift_m`` in the worst direction leaves when the translation is
+        not fitted (the drift fit absorbs what it can of it); 0 when it is fitted;
+        NaN without a drift fit. It is not in the readings' sigmas.
     """
 
     id: str
@@ -136,6 +155,10 @@ class CameraResult:
     drift_covariance: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))
     unmatched: tuple = ()
     pose_error_deg: float = np.nan
+    translation_fitted: bool = False
+    drift_translation_um: tuple = (0.0, 0.0, 0.0)
+    assumed_shift_m: float = np.nan
+    shift_error_m: float = np.nan
 
 
 @dataclass(frozen=True)
@@ -316,6 +339,7 @@ def _measure_camera(
     clock,
     pose_uncertainty_deg=0.0,
     centre_uncertainty_m=0.0,
+    fit_translation=True,
 ):
     """One camera's rows from its frames: the centroids, then :func:`camera_readings`."""
     tt = tel.target_table
@@ -382,6 +406,7 @@ def _measure_camera(
         method=method,
         paper_compatible=paper_compatible,
         clock=clock,
+        fit_translation=fit_translation,
     )
     return rows, replace(result, unmatched=unmatched, pose_error_deg=pose_deg), off
 
@@ -399,9 +424,26 @@ def _drift_normal_variance(cam, est, xyz, along):
     normal reading, of variance ``along_k D_k C D_k^T along_k``.
     """
     cov = np.nan_to_num(est.covariance)  # scale held at zero: NaN rows, no variance
-    _, jac = est.drift.image_offsets(cam, xyz, jacobian=True)
-    h = np.einsum("ki,kij->kj", along, jac)  # m per unit drift parameter, (K, 4)
+    _, jac = est.drift.image_offsets(cam, xyz, jacobian=True, translation=est.translation_fitted)
+    h = np.einsum("ki,kij->kj", along, jac)  # m per unit drift parameter, (K, 4) or (K, 7)
     return np.clip(np.einsum("ki,ij,kj->k", h, cov, h), 0.0, None)
+
+
+def _shift_error(cam, est, r_xyz, r_sig, good, xyz, along, shift_m):
+    """Largest normal-reading error a mount shift of ``shift_m`` leaves (m; 0 if fitted).
+
+    Reading ``k`` moves by ``h_k . t`` under a shift ``t`` the drift fit cannot hold
+    (``h_k`` along the reading's image direction of the offset the fit leaves,
+    :func:`~dishsurf.photogrammetry.drift.translation_leak`): at most
+    ``|h_k| shift_m``, over every direction of the shift.
+    """
+    if est.translation_fitted:
+        return 0.0
+    leak = translation_leak(cam, r_xyz[good], r_sig[good], xyz, fit_scale=True)
+    h = np.einsum("ki,kij->kj", along, leak)  # m of reading per m of shift, (K, 3)
+    norm = np.linalg.norm(h, axis=1)
+    norm = norm[np.isfinite(norm)]
+    return float(norm.max() * shift_m) if norm.size else float("nan")
 
 
 def camera_readings(
@@ -417,6 +459,8 @@ def camera_readings(
     method="exact",
     paper_compatible=False,
     clock=None,
+    fit_translation=True,
+    assumed_shift_m=None,
 ):
     """One camera's target rows from its offsets: drift fit and removal, normal readings.
 
@@ -445,6 +489,13 @@ def camera_readings(
         As :func:`target_displacements` takes them.
     clock : callable, optional
         ``clock(stage, since) -> now`` (timings).
+    fit_translation : bool
+        Fit the camera's translation where its references lie at two depths
+        (:func:`~dishsurf.photogrammetry.drift.estimate_drift`); False: never.
+    assumed_shift_m : float, m, optional
+        The mount shift that :attr:`CameraResult.shift_error_m` is stated against
+        (default :func:`~dishsurf.photogrammetry.drift.assumed_mount_shift_m`:
+        2 um/K over 5 K).
 
     Returns
     -------
@@ -492,11 +543,15 @@ def camera_readings(
                 f"camera {mc.id}: reference offsets, sigmas and flags must be given for its "
                 f"{len(refs)} reference targets, got shapes {r_du.shape}, {r_sig.shape}"
             )
+    shift = assumed_mount_shift_m() if assumed_shift_m is None else float(assumed_shift_m)
     if use_drift and len(refs):
-        good = r_flags == 0
-        est = estimate_drift(cam, r_xyz[good], r_du[good], r_sig[good])
+        good = (r_flags == 0) & np.isfinite(r_du).all(axis=1) & np.isfinite(r_sig).all(axis=1)
+        est = estimate_drift(
+            cam, r_xyz[good], r_du[good], r_sig[good], fit_translation=fit_translation
+        )
         if est.ok:
             du = correct_offsets(cam, est.drift, xyz, du)
+        n_cov = est.covariance.shape[0]
         result = CameraResult(
             mc.id,
             True,
@@ -505,7 +560,10 @@ def camera_readings(
             float(est.drift.scale_ppm),
             est.n_references,
             est.residual_rms_px,
-            np.array(est.covariance, dtype=float) if est.ok else np.full((4, 4), np.nan),
+            np.array(est.covariance, dtype=float) if est.ok else np.full((n_cov, n_cov), np.nan),
+            bool(est.ok and est.translation_fitted),
+            tuple(float(v) for v in est.drift.translation_um),
+            shift,
         )
     t = clock("drift_s", t)
     reading = read_normal(
@@ -523,6 +581,9 @@ def camera_readings(
         g = reading.rate_px_per_m
         along = g / np.einsum("ki,ki->k", g, g)[:, None]
         sigma_m = np.sqrt(sigma_m**2 + _drift_normal_variance(cam, est, xyz, along))
+        result = replace(
+            result, shift_error_m=_shift_error(cam, est, r_xyz, r_sig, good, xyz, along, shift)
+        )
     clock("displacement_s", t)
     rows = []
     for k, i in enumerate(mc.targets):
@@ -558,6 +619,7 @@ def target_displacements(
     progress=None,
     pose_uncertainty_deg=DEFAULT_POSE_UNCERTAINTY_DEG,
     centre_uncertainty_m=DEFAULT_CENTRE_UNCERTAINTY_M,
+    fit_translation=True,
     **options,
 ):
     """Normal displacement of every target between a reference epoch and an epoch.
@@ -588,6 +650,9 @@ def target_displacements(
         ``centre_uncertainty_m`` 0: no search, the designed images are measured.
     centre_uncertainty_m : float
         Largest error of a camera's optical centre, m.
+    fit_translation : bool
+        With ``drift``, fit each camera's translation where its references lie at
+        two depths (:func:`~dishsurf.photogrammetry.drift.estimate_drift`).
     **options
         Passed to the centroiding (``threshold_sigma``, ``min_snr``, ...).
 
@@ -636,6 +701,7 @@ def target_displacements(
             clock=clock,
             pose_uncertainty_deg=pose_uncertainty_deg,
             centre_uncertainty_m=centre_uncertainty_m,
+            fit_translation=fit_translation,
         )
         per_camera[mc.id] = time.perf_counter() - tc
         rows.extend(r)
