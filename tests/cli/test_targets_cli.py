@@ -53,7 +53,11 @@ def test_targets_json_has_the_schema_and_matches_truth(epochs, tmp_path):
     t = dict(zip(truth["targets"]["ids"], truth["targets"]["normal_displacement_mm"], strict=True))
     err = np.array([r["dn_mm"] - t[r["id"]] for r in data["targets"] if not r["flags"]])
     sig = np.array([r["sigma_mm"] for r in data["targets"] if not r["flags"]])
-    assert len(err) == len(data["targets"])
+    # A clean epoch: nothing flagged but, at the integrity check's false-flag rate
+    # (0.3-0.45 %, docs/photogrammetry.md "Glints and occlusions"), a reading or two
+    # as occluded or glint.
+    flagged = [r["flags"] for r in data["targets"] if r["flags"]]
+    assert len(flagged) <= 2 and all(set(f) <= {"occluded", "glint"} for f in flagged), flagged
     assert np.sqrt(np.mean((err / sig) ** 2)) < 1.5
     # The drift fitted per camera is the simulated one to a fraction of an arcsec.
     for c in data["cameras"]:

@@ -561,9 +561,9 @@ def camera_readings(
             est.n_references,
             est.residual_rms_px,
             np.array(est.covariance, dtype=float) if est.ok else np.full((n_cov, n_cov), np.nan),
-            bool(est.ok and est.translation_fitted),
-            tuple(float(v) for v in est.drift.translation_um),
-            shift,
+            translation_fitted=bool(est.ok and est.translation_fitted),
+            drift_translation_um=tuple(float(v) for v in est.drift.translation_um),
+            assumed_shift_m=shift,
         )
     t = clock("drift_s", t)
     reading = read_normal(
