@@ -133,6 +133,11 @@ class EpochTargets:
         Seconds per stage, summed over cameras.
     camera_times_s : dict
         Seconds per camera.
+    weather : dict
+        What the epoch pair measured of the air (empty when nothing): with
+        turbulence, ``turbulence_offset_px`` (1-sigma per axis of an offset's jitter
+        part, both epochs' means) and ``correlation_angle_rad`` (its correlation
+        between a camera's sight lines, :mod:`dishsurf.simulate.atmosphere`).
     """
 
     rows: tuple
@@ -140,6 +145,7 @@ class EpochTargets:
     three_d: dict = field(default_factory=dict)
     timings_s: dict = field(default_factory=dict)
     camera_times_s: dict = field(default_factory=dict)
+    weather: dict = field(default_factory=dict)
 
     def by_target(self):
         """Target id -> list of its rows."""

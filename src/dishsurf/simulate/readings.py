@@ -34,6 +34,7 @@ from dishsurf.camera.drift import CameraDrift
 from dishsurf.errors import InputError
 from dishsurf.photogrammetry.centroid import TargetFlag
 from dishsurf.photogrammetry.epoch import EpochTargets, camera_readings, cross_check
+from dishsurf.simulate.atmosphere import Air, ar1_variance_factor, estimate_turbulence
 from dishsurf.simulate.frames import retro_return
 
 __all__ = ["simulate_targets"]
@@ -91,8 +92,11 @@ def _validity(tel, cam, xyz, facing, uv, diameter_m):
     return flags
 
 
-def _epoch_offsets(tel, cam, moved_cam, xyz, moved, facing, diameter_m, sigma, rng):
-    """Noisy offsets, their sigmas and flags of points seen by one camera, both epochs."""
+def _epoch_offsets(tel, cam, moved_cam, xyz, moved, facing, diameter_m, sigma, rng, extra=None):
+    """Noisy offsets, their sigmas and flags of points seen by one camera, both epochs.
+
+    ``extra``: optional (K, 2) px added to the offsets (the air's, see :func:`_air_extra`).
+    """
     uv_ref = cam.project(xyz)
     uv_now = moved_cam.project(moved)
     flags = _validity(tel, cam, xyz, facing, uv_ref, diameter_m) | _validity(
@@ -100,10 +104,77 @@ def _epoch_offsets(tel, cam, moved_cam, xyz, moved, facing, diameter_m, sigma, r
     )
     noise = rng.normal(0.0, sigma, (2, len(xyz), 2))
     du = (uv_now + noise[1]) - (uv_ref + noise[0])
+    if extra is not None:
+        du = du + extra
     bad = (flags & int(TargetFlag.MISSING)) != 0
     du[bad] = np.nan
     sig = np.full((len(xyz), 2), np.sqrt(2.0) * sigma)
     return du, sig, flags
+
+
+def _refraction_px(cam, weather, xyz):
+    """Image shift refraction gives points seen by ``cam`` in ``weather``, px (K, 2)."""
+    from dishsurf.simulate.atmosphere import apparent_shift_m
+
+    shift = apparent_shift_m(weather, cam.pose.centre_m, xyz)
+    return cam.project(xyz + shift) - cam.project(xyz)
+
+
+def _air_extra(air, cam, moved_cam, xyz, moved, n, white_px, rng):
+    """What the air adds to one camera's offsets (targets and references stacked).
+
+    Returns the added offsets (K, 2) px (true refraction change, minus the change the
+    recorded gradients predict, plus both epochs' mean jitter), the sigma floor of the
+    recorded gradients' error (K, 2) px, and each epoch's per-exposure centroid
+    scatter (n, 2K) px for :func:`~dishsurf.simulate.atmosphere.estimate_turbulence`.
+    """
+    from dishsurf.simulate.atmosphere import Weather, jitter_series
+
+    rec_now = air.recorded_now or air.now
+    rec_ref = air.recorded_reference or air.reference
+    extra = _refraction_px(moved_cam, air.now, moved) - _refraction_px(cam, air.reference, xyz)
+    # The correction from the recorded gradients (before the drift fit: references
+    # bend by microns, targets by tenths of a millimetre at 0.1 K/m).
+    extra -= _refraction_px(cam, rec_now, xyz) - _refraction_px(cam, rec_ref, xyz)
+    floor2 = np.zeros_like(extra)
+    g = air.gradient_sigma_k_per_m
+    if g > 0:
+        for w in (
+            Weather(vertical_gradient_k_per_m=g, up=rec_now.up),
+            Weather(radial_gradient_k_per_m=g),
+        ):
+            # Two epochs' recorded gradients, independent errors.
+            floor2 += 2.0 * _refraction_px(cam, w, xyz) ** 2
+    centre = np.asarray(cam.pose.centre_m)
+    lines = xyz - centre
+    lines /= np.linalg.norm(lines, axis=1, keepdims=True)
+    scatter = []
+    for sign, weather in ((-1.0, air.reference), (1.0, air.now)):
+        series = jitter_series(rng, lines, n, weather)
+        extra += sign * series.mean(axis=0)
+        white = rng.normal(0.0, white_px, series.shape)
+        scatter.append((series + white).reshape(n, -1))
+    return extra, np.sqrt(floor2), scatter
+
+
+def _turbulence(air, scatter):
+    """Pooled jitter estimates per exposure count: the weather record and the
+    offset variance of the two epochs' mean jitter, px^2, by exposure count."""
+    if air is None:
+        return {}, {}
+    weather = {"correlation_angle_rad": (air.recorded_now or air.now).correlation_angle_rad}
+    var = {}
+    for (n, white), epochs in scatter.items():
+        v = 0.0
+        for name, columns in zip(("reference", "now"), epochs, strict=True):
+            level, rho = estimate_turbulence(np.hstack(columns), white)
+            weather[f"turbulence_px_{name}"] = level
+            weather[f"turbulence_rho_{name}"] = rho
+            v += level**2 * ar1_variance_factor(rho, n) / n
+        var[n] = v
+    if var:
+        weather["turbulence_offset_px"] = float(np.sqrt(max(var.values())))
+    return weather, var
 
 
 def _sigma_of(tel, mc, exposures, centroid_sigma_px):
@@ -149,6 +220,7 @@ def simulate_targets(
     centroid_sigma_px=None,
     reference_motion=None,
     method="exact",
+    air=None,
 ):
     """Every camera's target readings of an epoch, simulated without rendering.
 
@@ -176,6 +248,14 @@ def simulate_targets(
         does not hold; default none (they are on stable structure).
     method : {"exact", "paper"}
         How offsets become normal readings (as :func:`target_displacements`).
+    air : dishsurf.simulate.atmosphere.Air, optional
+        The air of both epochs (default none: still, isothermal air). Its refraction
+        change bends every sight line and is corrected by what the recorded gradients
+        predict (their error's bend added to the sigmas); its turbulence jitters every
+        exposure, the means enter the offsets, and the level and time correlation
+        are estimated from the exposures' scatter
+        (:func:`~dishsurf.simulate.atmosphere.estimate_turbulence`, pooled over the
+        cameras) into the sigmas and ``EpochTargets.weather``.
 
     Returns
     -------
@@ -205,17 +285,40 @@ def simulate_targets(
     """
     t0 = time.perf_counter()
     _check(exposures, centroid_sigma_px, drift, tel)
+    if air is not None and not isinstance(air, Air):
+        raise InputError(f"air must be an atmosphere.Air, got {type(air).__name__}")
     rng = np.random.default_rng(rng)
     drift = drift or {}
     tt, rt = tel.target_table, tel.reference_table
     moved_all = _positions(displacement_m, tt.xyz_m, "displacement_m")
-    rows, cams, offsets = [], [], {}
+    per, scatter = [], {}
     for mc in tel.cameras_mounted:
         cam = mc.camera
         d = drift.get(mc.id)
         moved_cam = cam if d is None else d.apply(cam)
         sigma = _sigma_of(tel, mc, exposures, centroid_sigma_px)
         idx = np.asarray(mc.targets, dtype=int)
+        refs = tel.references_seen(mc)
+        r_xyz = rt.xyz_m[refs]
+        r_moved = _positions(reference_motion, r_xyz, "reference_motion")
+        extra = (None, None)
+        floor = (0.0, 0.0)
+        n = mc.spec.exposures if exposures is None else exposures
+        if air is not None:
+            both, fl, sc = _air_extra(
+                air,
+                cam,
+                moved_cam,
+                np.vstack([tt.xyz_m[idx], r_xyz]),
+                np.vstack([moved_all[idx], r_moved]),
+                n,
+                sigma * np.sqrt(n),
+                rng,
+            )
+            extra, floor = (both[: len(idx)], both[len(idx) :]), (fl[: len(idx)], fl[len(idx) :])
+            group = scatter.setdefault((n, sigma * np.sqrt(n)), ([], []))
+            group[0].append(sc[0])
+            group[1].append(sc[1])
         du, sig, flags = _epoch_offsets(
             tel,
             cam,
@@ -226,29 +329,36 @@ def simulate_targets(
             tel.targets.diameter_m,
             sigma,
             rng,
+            extra[0],
         )
-        refs = tel.references_seen(mc)
-        r_xyz = rt.xyz_m[refs]
         # Reference targets face the camera imaging them (as the renderer has it).
         r_du, r_sig, r_flags = _epoch_offsets(
             tel,
             cam,
             moved_cam,
             r_xyz,
-            _positions(reference_motion, r_xyz, "reference_motion"),
+            r_moved,
             None,
             np.asarray(rt.diameter_m)[refs],
             sigma,
             rng,
+            extra[1],
         )
+        per.append((mc, n, (du, sig, flags, floor[0]), (r_du, r_sig, r_flags, floor[1])))
+    weather, jitter2 = _turbulence(air, scatter)
+    rows, cams, offsets = [], [], {}
+    for mc, n, (du, sig, flags, fl), (r_du, r_sig, r_flags, r_fl) in per:
+        # Each reading's marginal sigma holds its jitter; its correlation between
+        # sight lines is the solve's (weather["turbulence_offset_px"]).
+        t2 = jitter2.get(n, 0.0)
         r, c, off = camera_readings(
             tel,
             mc,
             du,
-            sig,
+            np.sqrt(sig**2 + t2 + np.square(fl)),
             flags,
             reference_offsets_px=r_du,
-            reference_sigma_px=r_sig,
+            reference_sigma_px=np.sqrt(r_sig**2 + t2 + np.square(r_fl)),
             reference_flags=r_flags,
             method=method,
         )
@@ -258,4 +368,4 @@ def simulate_targets(
     t1 = time.perf_counter()
     rows, three_d = cross_check(tel, rows, offsets)
     timings = {"simulate_s": t1 - t0, "cross_check_s": time.perf_counter() - t1}
-    return EpochTargets(tuple(rows), tuple(cams), three_d, timings, {})
+    return EpochTargets(tuple(rows), tuple(cams), three_d, timings, {}, weather)
