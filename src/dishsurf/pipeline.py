@@ -468,7 +468,15 @@ def _readings(tel, result, use_targets=None):
         np.array([r.sigma_px for r in rows]),
         np.array([tt.index(r.id) for r in rows]),
         drift or None,
+        _turbulence(result),
     ), sum(not set(r.flags) <= USABLE_FLAGS for r in result.rows)
+
+
+def _turbulence(result):
+    """``(sigma_px, correlation_angle_rad)`` of the epoch pair's jitter, or None."""
+    w = getattr(result, "weather", None) or {}
+    s = w.get("turbulence_offset_px")
+    return None if not s else (float(s), float(w["correlation_angle_rad"]))
 
 
 def _without_actuator_motion(tel, readings, now, axes):

@@ -268,6 +268,7 @@ def draw_scenario(
     exposures=4,
     solves=None,
     readings="rendered",
+    air=None,
 ):
     """Simulate, render (or simulate the readings of) and measure one epoch of a scenario.
 
@@ -300,6 +301,10 @@ def draw_scenario(
         A simulated reading beyond ``max_incidence_deg`` is flagged and left out,
         where a rendered one may still be measured: simulated draws use a few
         targets fewer.
+    air : callable, optional
+        ``air(rng) -> dishsurf.simulate.atmosphere.Air`` of the draw (simulated
+        readings only; called after the drift is drawn): refraction and turbulence
+        along the sight lines. None: still, isothermal air.
 
     Returns
     -------
@@ -341,9 +346,16 @@ def draw_scenario(
         random_normal_length_m=scenario.random_normal_length_m,
     )
     drift = random_drift(tel, rng)
+    if air is not None and readings != "simulated":
+        raise InputError("air needs readings='simulated' (the renderer has no air)")
     if readings == "simulated":
         targets = simulate_targets(
-            tel, truth.displacement, rng=rng, drift=drift, exposures=exposures
+            tel,
+            truth.displacement,
+            rng=rng,
+            drift=drift,
+            exposures=exposures,
+            air=None if air is None else air(rng),
         )
     else:
         ref, ep = render_pair(tel, truth, exposures=exposures, rng=rng, drift=drift)

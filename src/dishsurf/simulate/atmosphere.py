@@ -219,6 +219,8 @@ def _correlation_root(directions, angle_rad):
     cos = np.clip(directions @ directions.T, -1.0, 1.0)
     theta = np.arccos(cos)
     corr = np.exp(-0.5 * (theta / angle_rad) ** 2)
+    if np.all(corr - np.eye(len(corr)) < 1e-12):
+        return np.eye(len(corr))  # lines far apart: independent (and no eigh of N^2)
     lam, vec = np.linalg.eigh(corr)
     return vec * np.sqrt(np.clip(lam, 0.0, None))
 
@@ -229,6 +231,7 @@ def jitter_series(rng, directions, n, weather):
     Parameters
     ----------
     rng : numpy.random.Generator
+        Source of the jitter.
     directions : (N, 3) ndarray
         Unit vectors of the sight lines.
     n : int

@@ -43,6 +43,7 @@ from dishsurf.surface.modes import (
     zernike_normal_modes,
 )
 from dishsurf.surface.random_motion import KrigedNormal, MotionPrior, ReadingGains
+from dishsurf.surface.turbulence_errors import check_turbulence, turbulence_offset_covariance
 
 __all__ = [
     "ImageSolution",
@@ -90,6 +91,11 @@ class Readings:
         ``(rx, ry, rz, scale)`` (rad^2; unit scale), whose error every reading of the
         camera shares (:mod:`dishsurf.surface.drift_errors`); NaN entries or a
         missing camera: no term.
+    turbulence : (float, float), optional
+        ``(sigma_px, correlation_angle_rad)``: each offset's jitter (already in its
+        ``sigma_px``) correlates with the same axis of another reading of its camera
+        by ``exp(-theta^2 / 2 theta_c^2)`` (:mod:`dishsurf.surface.turbulence_errors`);
+        the dense solve carries it, the reduced one the sigmas alone.
     """
 
     cameras: tuple
@@ -98,6 +104,7 @@ class Readings:
     sigma_px: np.ndarray | None = None
     target: np.ndarray | None = None
     drift_covariance: dict | None = None
+    turbulence: tuple | None = None
 
     def __post_init__(self):
         cams = tuple(self.cameras)
@@ -132,6 +139,8 @@ class Readings:
                 "drift_covariance must map camera ids to (4, 4) covariances, got "
                 f"{type(self.drift_covariance).__name__}"
             )
+        if self.turbulence is not None:
+            object.__setattr__(self, "turbulence", check_turbulence(self.turbulence))
 
     def __len__(self):
         return len(self.cameras)
@@ -159,10 +168,10 @@ class Readings:
         return cls(cams, np.array(xyz, dtype=float), np.array(uv, dtype=float), sig)
 
     def drift_offset_covariance(self):
-        """Each camera's drift error over its readings' offsets, px^2 (2K, 2K); None
-        when no camera has a drift covariance."""
+        """Each camera's drift error over its readings' offsets, plus the turbulence
+        shared between its sight lines, px^2 (2K, 2K); None when neither is given."""
         factors = drift_factors(self.cameras, self.drift_covariance)
-        return drift_offset_covariance(self.cameras, self.xyz_m, factors) if factors else None
+        return _correlated(self, factors)
 
     def select(self, mask):
         """The readings where ``mask`` is True.
@@ -186,7 +195,19 @@ class Readings:
             None if self.sigma_px is None else self.sigma_px[m],
             self.target[m],
             self.drift_covariance,
+            self.turbulence,
         )
+
+
+def _correlated(readings, factors):
+    """Drift plus turbulence covariance between the offsets (2K, 2K), or None."""
+    out = None
+    if factors:
+        out = drift_offset_covariance(readings.cameras, readings.xyz_m, factors)
+    if readings.turbulence is not None and readings.turbulence[0] > 0:
+        t = turbulence_offset_covariance(readings.cameras, readings.xyz_m, readings.turbulence)
+        out = t if out is None else out + t
+    return out
 
 
 def _sigmas(sigma_px, k):
@@ -587,10 +608,11 @@ def solve_image_space(
     w = 1.0 / sig.reshape(-1)
     n_obs = b.size
     raw_a, raw_b, chol = a, b, None
-    if motion_prior is not None or factors:
+    correlated = _correlated(readings, factors)
+    if motion_prior is not None or correlated is not None:
         total = np.diag(sig.reshape(-1) ** 2)
-        if factors:
-            total += drift_offset_covariance(readings.cameras, readings.xyz_m, factors)
+        if correlated is not None:
+            total += correlated
         if motion_prior is not None:
             gains = ReadingGains.from_jacobians(
                 jac, readings.xyz_m, basis.focal_length_m, readings.target
