@@ -116,3 +116,25 @@ def test_bad_weather_is_refused():
         Weather(turbulence_px=-0.1)
     with pytest.raises(InputError, match="3 exposures"):
         estimate_turbulence(np.zeros((2, 10)), 0.03)
+
+
+def test_epoch_weather_round_trips_and_old_files_read_as_still_air(tmp_path):
+    from dishsurf.io.epoch import read_epoch, write_epoch
+    from dishsurf.simulate.atmosphere import weather_from_meta
+
+    frames = {"C1": np.zeros((3, 4, 6), dtype=np.uint16)}
+    meta = {"elevation_deg": 45.0, "vertical_gradient_k_per_m": 0.08, "turbulence_px": 0.1}
+    write_epoch(tmp_path / "new", telescope_name="demo", meta=meta, frames=frames)
+    w = weather_from_meta(read_epoch(tmp_path / "new").meta)
+    assert (w.vertical_gradient_k_per_m, w.turbulence_px) == (0.08, 0.1)
+    write_epoch(
+        tmp_path / "old", telescope_name="demo", meta={"elevation_deg": 45.0}, frames=frames
+    )
+    assert weather_from_meta(read_epoch(tmp_path / "old").meta) == Weather()
+    with pytest.raises(InputError, match="turbulence_px"):
+        write_epoch(
+            tmp_path / "bad",
+            telescope_name="demo",
+            meta={"elevation_deg": 45.0, "turbulence_px": "high"},
+            frames=frames,
+        )

@@ -3,7 +3,8 @@
 Layout::
 
     epoch.json        format "dishsurf-epoch/2", telescope, time_utc, elevation_deg,
-                      temperature_c, reference, exposures, seed and one entry per camera:
+                      temperature_c, reference, exposures, seed, optional weather
+                      (:data:`WEATHER_FIELDS`) and one entry per camera:
                       {"id", "file", "kind": "full" | "roi", "width_px", "height_px", ...};
                       "files": {name: {"sha256", "bytes"}} of every other file,
                       "geometry_digest" (:func:`geometry_digest` of the telescope the
@@ -54,9 +55,11 @@ __all__ = [
     "EPOCH_FORMAT",
     "EPOCH_JSON",
     "TRUTH_JSON",
+    "WEATHER_FIELDS",
     "Epoch",
     "content_id",
     "epoch_in_memory",
+    "epoch_weather",
     "geometry_digest",
     "read_epoch",
     "read_epoch_meta",
@@ -70,6 +73,17 @@ _OLD_FORMATS = ("dishsurf-epoch/1",)
 EPOCH_JSON = "epoch.json"
 TRUTH_JSON = "truth.json"
 
+# Optional weather of the epoch (numbers; absent in files written before them):
+# temperature gradients along the local vertical and away from the dish axis, the
+# turbulence jitter of one exposure's centroid and the exposure cadence
+# (dishsurf.simulate.atmosphere).
+WEATHER_FIELDS = (
+    "temperature_c",
+    "vertical_gradient_k_per_m",
+    "radial_gradient_k_per_m",
+    "turbulence_px",
+    "exposure_interval_s",
+)
 # Keys of epoch.json that write_epoch fills itself.
 _OWN_KEYS = ("format", "telescope", "cameras", "files", "content_id", "geometry_digest")
 # Decimals of the canonical geometry: 1 um, 1e-9 rad, 1e-6 of a pixel or mm.
@@ -185,7 +199,8 @@ def write_epoch(
     meta : dict
         ``elevation_deg`` (required), ``time_utc`` (ISO 8601; default now),
         ``temperature_c``, ``reference`` (bool), ``exposures`` (default from the
-        frames), ``seed``; any other keys are kept as they are.
+        frames), ``seed``; the optional weather numbers of :data:`WEATHER_FIELDS`
+        (written only when given); any other keys are kept as they are.
     frames : dict
         Camera id -> ``(n, H, W)`` uint16 array (full frames; a 2-D array is one
         exposure) or :class:`~dishsurf.photogrammetry.frames.RoiFrames`.
@@ -216,6 +231,7 @@ def write_epoch(
         raise InputError(f"meta must not set {', '.join(clash)}: write_epoch fills them")
     if "elevation_deg" not in meta:
         raise InputError("meta needs elevation_deg")
+    epoch_weather(meta)
     camera_meta = dict(camera_meta or {})
     prepared = []
     counts = set()
@@ -630,6 +646,35 @@ def read_epoch_meta(directory):
     """
     meta, _ = _load_meta(Path(directory))
     return meta
+
+
+def epoch_weather(meta):
+    """The weather numbers an ``epoch.json`` records (:data:`WEATHER_FIELDS`).
+
+    Parameters
+    ----------
+    meta : dict
+        ``epoch.json`` as read (or a writer's ``meta``).
+
+    Returns
+    -------
+    dict
+        Field -> float of the fields present and not null; empty for files without.
+
+    Examples
+    --------
+    >>> epoch_weather({"temperature_c": 12.5, "turbulence_px": None})
+    {'temperature_c': 12.5}
+    """
+    out = {}
+    for key in WEATHER_FIELDS:
+        value = meta.get(key)
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, int | float) or value != value:
+            raise InputError(f"epoch.json {key} must be a number, got {value!r}")
+        out[key] = float(value)
+    return out
 
 
 def read_truth(directory):

@@ -280,8 +280,8 @@ def estimate_turbulence(series_px, white_sigma_px):
     Returns
     -------
     sigma_px : float
-        Per-exposure jitter, 1-sigma per axis (0 when the scatter holds no more than
-        the white noise).
+        Per-exposure jitter, 1-sigma per axis (0 when the scatter exceeds the white
+        noise's by less than 3 standard errors).
     rho : float
         Lag-1 correlation of the jitter.
 
@@ -311,7 +311,10 @@ def estimate_turbulence(series_px, white_sigma_px):
     def misfit(rho):
         return c - w2 * b0 - level(rho) * _moments(n, rho)[1]
 
-    if level(0.0) <= 0:
+    # No more scatter than the white noise's, within 3 of its standard errors
+    # (sd of V / m is w^2 sqrt(2 (n - 1) / m)): no turbulence, and rho unread
+    # (a near-1 rho would blow the small excess up through a(rho) -> 0).
+    if v - w2 * (n - 1) <= 3.0 * w2 * math.sqrt(2.0 * (n - 1) / m):
         return 0.0, 0.0
     lo, hi = 0.0, 0.995
     f_lo, f_hi = misfit(lo), misfit(hi)
@@ -322,36 +325,24 @@ def estimate_turbulence(series_px, white_sigma_px):
     return math.sqrt(max(level(rho), 0.0)), float(rho)
 
 
-# Epoch-file fields of the weather (epoch.json), all optional.
-_META = {
-    "vertical_gradient_k_per_m": "vertical_gradient_k_per_m",
-    "radial_gradient_k_per_m": "radial_gradient_k_per_m",
-    "turbulence_px": "turbulence_px",
-    "exposure_interval_s": "exposure_interval_s",
-}
-
-
-def weather_from_meta(meta):
-    """The recorded :class:`Weather` of an epoch's ``epoch.json`` (absent fields: defaults).
+def weather_from_meta(meta, **settings):
+    """The recorded :class:`Weather` of an epoch's ``epoch.json``.
 
     Parameters
     ----------
     meta : dict
-        ``epoch.json`` as read; ``vertical_gradient_k_per_m``,
-        ``radial_gradient_k_per_m``, ``turbulence_px``, ``exposure_interval_s`` are
-        optional (files without them read as still, isothermal air).
+        ``epoch.json`` as read; its optional weather fields
+        (:data:`dishsurf.io.epoch.WEATHER_FIELDS`): files without them read as
+        still, isothermal air.
+    **settings
+        Other :class:`Weather` fields (``up``, the correlations) the file does not hold.
 
     Returns
     -------
     Weather
     """
-    kw = {}
-    for key, name in _META.items():
-        value = meta.get(key)
-        if value is None:
-            continue
-        try:
-            kw[name] = float(value)
-        except (TypeError, ValueError):
-            raise InputError(f"epoch.json {key} must be a number, got {value!r}") from None
-    return Weather(**kw)
+    from dishsurf.io.epoch import epoch_weather
+
+    kw = epoch_weather(meta)
+    kw.pop("temperature_c", None)
+    return Weather(**kw, **settings)

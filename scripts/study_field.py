@@ -1,0 +1,251 @@
+"""Study: the air along the sight lines, on qtt-stereo scenario 5-like draws.
+
+Each draw is scenario 5 of docs/accuracy.md (gravity at 60 deg, 0.13 mm of unknown
+in-surface motion, a true structure apart from the model, drift, a rigid shift) with
+simulated readings; the same truth, drift and seed are measured under every air
+condition below, so the conditions compare draw by draw. Solved dense (the
+turbulence's correlation between sight lines is carried; the reduced path carries
+the sigmas only). One JSON object on stdout:
+
+* ``turbulence``: jitter 0.025-0.4 px per exposure (cadence 0.5 s, correlation time
+  1 s: rho = 0.61; correlation angle 3 deg), 4 exposures;
+* ``span``: 0.1 px over 4, 16 and 64 exposures (2, 8, 32 s) and 0.05 px over 64;
+  the gain from averaging (the turbulence's part of the offsets' error, and of the
+  actuators', beyond the still air's at the same exposures) against
+  ``sqrt((F(rho, 4) / 4) / (F(rho, n) / n))``;
+* ``gradient``: 0.05-0.2 K/m vertical (and half that radial) since a still, isothermal
+  reference, recorded with a 0.01 K/m error per component, the truth's vertical
+  gradient doubling over 50 m of height (which the correction does not know); and
+  0.1 K/m left uncorrected.
+
+Usage (from the repository root; ~10 s per condition and draw on the two-core
+machine, ~25 min for 10 draws)::
+
+    .venv/bin/python scripts/study_field.py --draws 10 > field.json
+    .venv/bin/python scripts/study_field.py --draws 2 --study span
+"""
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from dishsurf.design.accuracy import SCENARIOS
+from dishsurf.pipeline import measure_epoch, truth_best_fit
+from dishsurf.simulate.atmosphere import Air, Weather, ar1_variance_factor
+from dishsurf.simulate.readings import simulate_targets
+from dishsurf.simulate.scenarios import random_drift
+from dishsurf.simulate.truth import scenario_truth, true_structure
+from dishsurf.telescope import load_telescope
+
+GRADIENT_ERROR_K_PER_M = 0.01
+SCALE_HEIGHT_M = 50.0
+
+
+def up_at(elevation_deg):
+    """Local vertical in the dish frame at an elevation (+y taken toward the zenith)."""
+    el = math.radians(elevation_deg)
+    return (0.0, math.cos(el), math.sin(el))
+
+
+def conditions(study):
+    """Name -> (exposures, air factory or None) of each condition of a study."""
+    out = {}
+    if study in ("turbulence", "all"):
+        out["still"] = (4, None)
+        for lev in (0.025, 0.05, 0.1, 0.2, 0.4):
+            out[f"turbulence_{lev}px"] = (4, _turbulent(lev))
+    if study in ("span", "all"):
+        out.setdefault("still", (4, None))
+        for n in (4, 16, 64):
+            out["turbulence_0.1px" + ("" if n == 4 else f"_n{n}")] = (n, _turbulent(0.1))
+        out["turbulence_0.05px_n64"] = (64, _turbulent(0.05))
+        out["still_n16"] = (16, None)
+        out["still_n64"] = (64, None)
+    if study in ("gradient", "all"):
+        out.setdefault("still", (4, None))
+        for g in (0.05, 0.1, 0.2):
+            out[f"gradient_{g}K_per_m"] = (4, _gradient(g))
+        out["gradient_0.1K_per_m_uncorrected"] = (4, _gradient(0.1, corrected=False))
+    return out
+
+
+def _turbulent(level):
+    def air(rng, up):
+        w = Weather(turbulence_px=level, up=up)
+        return Air(now=w, reference=w)
+
+    return air
+
+
+def _gradient(g, corrected=True):
+    def air(rng, up):
+        true = Weather(
+            vertical_gradient_k_per_m=g,
+            radial_gradient_k_per_m=g / 2,
+            up=up,
+            vertical_scale_height_m=SCALE_HEIGHT_M,
+        )
+        if not corrected:
+            return Air(now=true, recorded_now=Weather(up=up))
+        e = rng.normal(0.0, GRADIENT_ERROR_K_PER_M, 4)
+        recorded = Weather(
+            vertical_gradient_k_per_m=g + e[0], radial_gradient_k_per_m=g / 2 + e[1], up=up
+        )
+        # The isothermal reference recorded with its own sensor error.
+        rec_ref = Weather(vertical_gradient_k_per_m=e[2], radial_gradient_k_per_m=e[3], up=up)
+        return Air(
+            now=true,
+            recorded_now=recorded,
+            recorded_reference=rec_ref,
+            gradient_sigma_k_per_m=GRADIENT_ERROR_K_PER_M,
+        )
+
+    return air
+
+
+def draw(tel, scenario, seed, conds):
+    """Every condition measured on one truth: name -> (error_rms_m, z, weather)."""
+    rng = np.random.default_rng(int(seed))
+    structure = true_structure(tel, seed=1000 + int(seed), shape_error=0.3, shapes="true")
+    truth = scenario_truth(
+        tel,
+        elevation_deg=scenario.elevation_deg,
+        rng=rng,
+        structure=structure,
+        inplane_rms_m=scenario.inplane_rms_m,
+        random_normal_rms_m=scenario.random_normal_rms_m,
+        random_normal_length_m=scenario.random_normal_length_m,
+    )
+    drift = random_drift(tel, rng)
+    fit = truth_best_fit(tel, truth.displacement)
+    up = up_at(scenario.elevation_deg)
+    # Noiseless, still-air offsets after a perfect drift removal: what each
+    # condition's offsets scatter about.
+    ideal = simulate_targets(tel, truth.displacement, rng=0, drift=drift, centroid_sigma_px=1e-9)
+    clean = {(r.id, r.camera): np.asarray(r.offset_px) for r in ideal.rows}
+    out = {}
+    for k, (name, (n, air)) in enumerate(conds.items()):
+        r = np.random.default_rng([int(seed), k])
+        targets = simulate_targets(
+            tel,
+            truth.displacement,
+            rng=r,
+            drift=drift,
+            exposures=n,
+            air=None if air is None else air(r, up),
+        )
+        m = measure_epoch(tel, None, None, targets=targets, solve_method="dense")
+        err = m.deviation_m - fit.actuator_deviation_m
+        du = np.array(
+            [
+                np.asarray(r.offset_px) - clean[(r.id, r.camera)]
+                for r in targets.rows
+                if not r.flags and np.all(np.isfinite(r.offset_px))
+            ]
+        )
+        weather = dict(targets.weather, offset_rms_px=float(np.sqrt(np.mean(du**2))))
+        out[name] = (float(np.sqrt(np.mean(err**2))), err / m.sigma_m, weather)
+    return out
+
+
+def summary(results, conds):
+    """Per condition: median and RMS error (mm), RMS(error / sigma), the estimates."""
+    table = {}
+    for name, (n, _) in conds.items():
+        rows = [r[name] for r in results]
+        err = np.array([e for e, _, _ in rows])
+        z = np.concatenate([z for _, z, _ in rows])
+        est = [w.get("turbulence_px_now", 0.0) for _, _, w in rows]
+        off = [w["offset_rms_px"] for _, _, w in rows]
+        table[name] = {
+            "exposures": n,
+            "error_rms_mm": {
+                "median": float(np.median(err)) * 1e3,
+                "rms": float(np.sqrt(np.mean(err**2))) * 1e3,
+                "max": float(err.max()) * 1e3,
+            },
+            "rms_error_over_sigma": float(np.sqrt(np.mean(z**2))),
+            "turbulence_px_estimated_median": float(np.median(est)),
+            "offset_error_rms_px": float(np.sqrt(np.mean(np.square(off)))),
+        }
+    return table
+
+
+def gains(table, results, rho):
+    """Averaging gain of the turbulence's part of the error, 4 -> 16, 64 exposures."""
+    out = {}
+    for lev in (0.05, 0.1):
+        base4 = f"turbulence_{lev}px"
+        if base4 not in table:
+            continue
+        for n in (16, 64):
+            name = f"{base4}_n{n}"
+            if name not in table:
+                continue
+            # The turbulence's part of the error: over the still air's of the same
+            # draws (the same exposures), in quadrature, RMS over draws.
+            e4 = _excess(results, base4, "still")
+            en = _excess(results, name, f"still_n{n}")
+            o4 = _excess(results, base4, "still", key="offset_rms_px")
+            on = _excess(results, name, f"still_n{n}", key="offset_rms_px")
+            predicted = math.sqrt(
+                (ar1_variance_factor(rho, 4) / 4) / (ar1_variance_factor(rho, n) / n)
+            )
+            out[name] = {
+                "predicted_gain": predicted,
+                "measured_gain_offsets": o4 / on if on > 0 else None,
+                "measured_gain_actuator_error": e4 / en if en > 0 else None,
+                "sqrt_n_ratio": math.sqrt(n / 4),
+            }
+    return out
+
+
+def _excess(results, name, still, key=None):
+    """RMS over draws of a condition's error beyond the still air's, in quadrature."""
+
+    def value(r):
+        return r[0] if key is None else r[2][key]
+
+    e = np.array([value(r[name]) for r in results])
+    e0 = np.array([value(r[still]) for r in results])
+    return float(np.sqrt(max(np.mean(e**2) - np.mean(e0**2), 0.0)))
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--draws", type=int, default=10, help="draws per condition (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--study", choices=("turbulence", "span", "gradient", "all"), default="all")
+    args = p.parse_args()
+    tel = load_telescope("qtt-stereo")
+    conds = conditions(args.study)
+    t0 = time.perf_counter()
+    results = []
+    for i in range(args.draws):
+        results.append(draw(tel, SCENARIOS[5], args.seed + i, conds))
+        print(f"draw {i + 1}/{args.draws}, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    table = summary(results, conds)
+    rho = Weather().rho
+    doc = {
+        "telescope": "qtt-stereo",
+        "scenario": SCENARIOS[5].title,
+        "draws": args.draws,
+        "cadence_s": Weather().exposure_interval_s,
+        "correlation_time_s": Weather().correlation_time_s,
+        "rho": rho,
+        "correlation_angle_deg": math.degrees(Weather().correlation_angle_rad),
+        "gradient_error_k_per_m": GRADIENT_ERROR_K_PER_M,
+        "conditions": table,
+        "averaging_gain": gains(table, results, rho),
+        "seconds": time.perf_counter() - t0,
+    }
+    json.dump(doc, sys.stdout, indent=1)
+    print()
+
+
+if __name__ == "__main__":
+    main()
