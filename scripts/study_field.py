@@ -30,6 +30,7 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -66,7 +67,7 @@ def conditions(study):
         out["still_n16"] = (16, None)
         out["still_n64"] = (64, None)
     if study in ("gradient", "all"):
-        out.setdefault("still", (4, None))
+        # Its still air is the turbulence study's (the same truths, seed by seed).
         for g in (0.05, 0.1, 0.2):
             out[f"gradient_{g}K_per_m"] = (4, _gradient(g))
         out["gradient_0.1K_per_m_uncorrected"] = (4, _gradient(0.1, corrected=False))
@@ -220,6 +221,9 @@ def main():
     p.add_argument("--draws", type=int, default=10, help="draws per condition (default 10)")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--study", choices=("turbulence", "span", "gradient", "all"), default="all")
+    p.add_argument(
+        "--out", default=None, help="also write the JSON here after every draw (default: no)"
+    )
     args = p.parse_args()
     tel = load_telescope("qtt-stereo")
     conds = conditions(args.study)
@@ -228,12 +232,23 @@ def main():
     for i in range(args.draws):
         results.append(draw(tel, SCENARIOS[5], args.seed + i, conds))
         print(f"draw {i + 1}/{args.draws}, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+        if args.out:
+            # Written aside and renamed: a reader never sees half a file.
+            tmp = Path(args.out).with_suffix(".part")
+            tmp.write_text(json.dumps(report(results, conds, t0), indent=1) + "\n")
+            tmp.replace(args.out)
+    json.dump(report(results, conds, t0), sys.stdout, indent=1)
+    print()
+
+
+def report(results, conds, t0):
+    """The JSON document of the draws so far."""
     table = summary(results, conds)
     rho = Weather().rho
     doc = {
         "telescope": "qtt-stereo",
         "scenario": SCENARIOS[5].title,
-        "draws": args.draws,
+        "draws": len(results),
         "cadence_s": Weather().exposure_interval_s,
         "correlation_time_s": Weather().correlation_time_s,
         "rho": rho,
@@ -243,8 +258,7 @@ def main():
         "averaging_gain": gains(table, results, rho),
         "seconds": time.perf_counter() - t0,
     }
-    json.dump(doc, sys.stdout, indent=1)
-    print()
+    return doc
 
 
 if __name__ == "__main__":
