@@ -292,7 +292,7 @@ def estimate_turbulence(series_px, white_sigma_px):
     b(rho)]`` with ``a = tr(M R)``, ``b = tr(M S M R)`` (``M`` the demeaning matrix,
     ``R`` the AR(1) correlation, ``S`` the lag-1 shift). ``rho`` solves the ratio;
     ``s_j^2`` follows from ``V``. A scatter about the mean alone underestimates
-    ``s_j^2`` by ``a(rho) / (n - 1)`` (0.45 at 4 exposures with ``rho = 0.6``).
+    ``s_j^2`` by ``a(rho) / (n - 1)`` (0.54 at 4 exposures with ``rho = 0.61``).
     """
     x = np.asarray(series_px, dtype=float)
     n, m = x.shape
