@@ -44,6 +44,9 @@ from dishsurf.telescope import load_telescope
 
 GRADIENT_ERROR_K_PER_M = 0.01
 SCALE_HEIGHT_M = 50.0
+# The floor's share of the predicted bend (``--relative-floor``): a 50 m scale height
+# changes the gradient by ~25 % between the hub and a target 27 m higher or lower.
+GRADIENT_RELATIVE_SIGMA = 0.25
 
 
 def up_at(elevation_deg):
@@ -103,6 +106,7 @@ def _gradient(g, corrected=True):
             recorded_now=recorded,
             recorded_reference=rec_ref,
             gradient_sigma_k_per_m=GRADIENT_ERROR_K_PER_M,
+            gradient_relative_sigma=GRADIENT_RELATIVE_SIGMA,
         )
 
     return air
@@ -224,7 +228,14 @@ def main():
     p.add_argument(
         "--out", default=None, help="also write the JSON here after every draw (default: no)"
     )
+    p.add_argument(
+        "--relative-floor",
+        type=float,
+        default=GRADIENT_RELATIVE_SIGMA,
+        help="share of the predicted bend added to the sigmas, 1 (default 0.25)",
+    )
     args = p.parse_args()
+    globals()["GRADIENT_RELATIVE_SIGMA"] = args.relative_floor
     tel = load_telescope("qtt-stereo")
     conds = conditions(args.study)
     t0 = time.perf_counter()
@@ -254,6 +265,7 @@ def report(results, conds, t0):
         "rho": rho,
         "correlation_angle_deg": math.degrees(Weather().correlation_angle_rad),
         "gradient_error_k_per_m": GRADIENT_ERROR_K_PER_M,
+        "gradient_relative_sigma": GRADIENT_RELATIVE_SIGMA,
         "conditions": table,
         "averaging_gain": gains(table, results, rho),
         "seconds": time.perf_counter() - t0,

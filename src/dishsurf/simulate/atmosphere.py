@@ -149,6 +149,10 @@ class Air:
     gradient_sigma_k_per_m : float, K/m
         1-sigma of each recorded gradient component: the residual bend it leaves is
         added to the offsets' sigmas (a floor).
+    gradient_relative_sigma : float
+        1-sigma of the gradient along a sight line relative to the recorded one (the
+        field away from the sensors): that fraction of the predicted bend joins the
+        floor.
     """
 
     now: Weather = Weather()
@@ -156,6 +160,7 @@ class Air:
     recorded_now: Weather | None = None
     recorded_reference: Weather | None = None
     gradient_sigma_k_per_m: float = 0.0
+    gradient_relative_sigma: float = 0.0
 
 
 def bend_m(gradient_k_per_m, length_m):

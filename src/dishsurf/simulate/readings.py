@@ -135,8 +135,10 @@ def _air_extra(air, cam, moved_cam, xyz, moved, n, white_px, rng):
     extra = _refraction_px(moved_cam, air.now, moved) - _refraction_px(cam, air.reference, xyz)
     # The correction from the recorded gradients (before the drift fit: references
     # bend by microns, targets by tenths of a millimetre at 0.1 K/m).
-    extra -= _refraction_px(cam, rec_now, xyz) - _refraction_px(cam, rec_ref, xyz)
-    floor2 = np.zeros_like(extra)
+    predicted = _refraction_px(cam, rec_now, xyz) - _refraction_px(cam, rec_ref, xyz)
+    extra -= predicted
+    # Away from the sensors the gradient is known to a fraction of itself.
+    floor2 = (air.gradient_relative_sigma * predicted) ** 2
     g = air.gradient_sigma_k_per_m
     if g > 0:
         for w in (
