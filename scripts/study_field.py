@@ -44,9 +44,10 @@ from dishsurf.telescope import load_telescope
 
 GRADIENT_ERROR_K_PER_M = 0.01
 SCALE_HEIGHT_M = 50.0
-# The floor's share of the predicted bend (``--relative-floor``): a 50 m scale height
-# changes the gradient by ~25 % between the hub and a target 27 m higher or lower.
-GRADIENT_RELATIVE_SIGMA = 0.25
+# The floor's share of the predicted bend (``--relative-floor``; a 50 m scale height
+# changes the gradient by ~25 % between the hub and a target 27 m higher or lower).
+# 0: measured better (docs/field.md), the residual is correlated, not independent.
+GRADIENT_RELATIVE_SIGMA = 0.0
 
 
 def up_at(elevation_deg):
@@ -232,7 +233,7 @@ def main():
         "--relative-floor",
         type=float,
         default=GRADIENT_RELATIVE_SIGMA,
-        help="share of the predicted bend added to the sigmas, 1 (default 0.25)",
+        help="share of the predicted bend added to the sigmas, 1 (default 0)",
     )
     args = p.parse_args()
     globals()["GRADIENT_RELATIVE_SIGMA"] = args.relative_floor
