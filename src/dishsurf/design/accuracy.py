@@ -270,6 +270,7 @@ def draw_scenario(
     readings="rendered",
     mount_shift_m=0.0,
     fit_translation=True,
+    air=None,
 ):
     """Simulate, render (or simulate the readings of) and measure one epoch of a scenario.
 
@@ -310,6 +311,10 @@ def draw_scenario(
         Fit each camera's translation where its references lie at two depths
         (:func:`~dishsurf.photogrammetry.drift.estimate_drift`); False: rotations and
         scale alone.
+    air : callable, optional
+        ``air(rng) -> dishsurf.simulate.atmosphere.Air`` of the draw (simulated
+        readings only; called after the drift is drawn): refraction and turbulence
+        along the sight lines. None: still, isothermal air.
 
     Returns
     -------
@@ -353,6 +358,8 @@ def draw_scenario(
     drift = random_drift(tel, rng)
     # Drawn only when asked, so that draws without a shift keep their random streams.
     shifts = random_mount_shift(tel, rng, mount_shift_m) if mount_shift_m else {}
+    if air is not None and readings != "simulated":
+        raise InputError("air needs readings='simulated' (the renderer has no air)")
     if readings == "simulated":
         targets = simulate_targets(
             tel,
@@ -362,6 +369,7 @@ def draw_scenario(
             exposures=exposures,
             mount_translation_m=shifts,
             fit_translation=fit_translation,
+            air=None if air is None else air(rng),
         )
     else:
         for cid, t in shifts.items():
