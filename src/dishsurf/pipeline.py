@@ -117,6 +117,9 @@ class EpochMeasurement:
         (:meth:`ImageSolution.functional_covariance` of the best fit's least-squares
         projection), inflated by ``sqrt(max(1, reduced chi-square))`` as the
         actuators' sigmas are (:func:`dishsurf.actuators.correction.beam_correction`).
+    structure_prior : dict or None
+        The structure file's shape errors the solve added beyond its modes
+        (:meth:`~dishsurf.surface.structure_prior.StructurePrior.summary`); None: none.
     """
 
     targets: object
@@ -141,6 +144,7 @@ class EpochMeasurement:
     structure: dict | None = None
     notes: tuple = ()
     beam: object = None
+    structure_prior: dict | None = None
 
     def summary(self):
         """The JSON object of ``dishsurf measure --json`` (units in the key names)."""
@@ -167,6 +171,7 @@ class EpochMeasurement:
                 None if self.solution.kriged is None else self.solution.kriged.prior.as_dict_mm()
             ),
             "structure": self.structure,
+            "structure_prior": self.structure_prior,
             "notes": list(self.notes),
             "timings_s": self.timings_s,
         }
@@ -524,6 +529,8 @@ def measure_epoch(
     structure=None,
     progress=None,
     solve_method="auto",
+    structure_prior=False,
+    conditions=None,
 ):
     """Measure an epoch against its reference and compute the correcting strokes.
 
@@ -593,6 +600,16 @@ def measure_epoch(
         Path of the image-space solve (:func:`~dishsurf.surface.image_solve.
         solve_image_space`): the exact dense one, the reduced mixed-model one, or by
         size (default).
+    structure_prior : bool
+        Add the structure file's stated shape uncertainty, the part of it the modes
+        cannot hold, to the motion prior (:mod:`dishsurf.surface.structure_prior`;
+        needs a structure model, a motion prior and the elevations). Off by default:
+        see docs/accuracy.md for what it does on simulated epochs.
+    conditions : dict, optional
+        The observing conditions of the epoch and its reference for the structure
+        prior: ``{"epoch": {...}, "reference": {...}}`` with the keys of
+        :func:`~dishsurf.surface.structure_prior.case_sigmas`; default: the epochs'
+        ``elevation_deg`` (and their other keys of that list when they have them).
 
     Returns
     -------
@@ -632,8 +649,18 @@ def measure_epoch(
     basis = built.basis
     priors = _priors(built, prior_mm)
     motion = _motion_prior(tel, motion_prior, readings, basis, priors)
+    shape_prior, shape_note = None, None
+    if structure_prior:
+        shape_prior, shape_note = _structure_prior(
+            model, basis, motion, readings, priors, _observing(conditions, reference, epoch)
+        )
     sol = solve_image_space(
-        readings, basis, prior_sigma=priors, motion_prior=motion, method=solve_method
+        readings,
+        basis,
+        prior_sigma=priors,
+        motion_prior=motion,
+        method=solve_method,
+        structure_prior=shape_prior,
     )
     if sol.degenerate:
         warnings.warn(
@@ -710,9 +737,47 @@ def measure_epoch(
         sample_xy_m=samples,
         sample_deviation_m=corr.deviation_m,
         structure=_structure_record(built, model),
-        notes=_notes(tel, built, asked_prior),
+        notes=_notes(tel, built, asked_prior) + ((shape_note,) if shape_note else ()),
         beam=corr.beam,
+        structure_prior=None if shape_prior is None else shape_prior.summary(),
     )
+
+
+def _observing(conditions, reference, epoch):
+    """The epoch's and the reference's observing conditions (see :func:`measure_epoch`)."""
+    from dishsurf.surface.structure_prior import CONDITION_KEYS
+
+    if conditions is not None:
+        if not hasattr(conditions, "get") or set(conditions) - {"epoch", "reference"}:
+            raise InputError(
+                "conditions must be a dict with 'epoch' and 'reference' observing conditions"
+            )
+        return conditions.get("epoch"), conditions.get("reference")
+    out = []
+    for e in (epoch, reference):
+        meta = {} if e is None else e.meta
+        out.append({k: meta[k] for k in CONDITION_KEYS if meta.get(k) is not None} or None)
+    return tuple(out)
+
+
+def _structure_prior(model, basis, motion, readings, priors, observing):
+    """The structure prior of :func:`measure_epoch`, or None and the reason."""
+    from dishsurf.surface.structure_prior import structure_prior
+
+    epoch_cond, ref_cond = observing
+    if model is None or motion is None:
+        return None, "structure prior off: it needs a structure model and a motion prior"
+    if not all(c and "elevation_deg" in c for c in observing):
+        return None, "structure prior off: the epoch or its reference states no elevation"
+    jac = reading_jacobians(readings.cameras, readings.xyz_m)
+    gains = ReadingGains.from_jacobians(jac, readings.xyz_m, basis.focal_length_m, readings.target)
+    a = design_matrix(readings.cameras, readings.xyz_m, basis)
+    precision = np.array([priors[n] ** -2.0 if n in priors else 0.0 for n in basis.names])
+    sigma = np.asarray(readings.sigma_px).reshape(-1)
+    out = structure_prior(
+        model, basis, a, gains, sigma, epoch_cond, ref_cond, precision=precision
+    )
+    return out, None
 
 
 def _structure_record(built, model):

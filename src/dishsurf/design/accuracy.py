@@ -262,6 +262,7 @@ def draw_scenario(
     *,
     seed,
     shape_error=0.3,
+    shape_error_length_m=None,
     truth_seed=None,
     model_shapes=False,
     inplane_rms_m=0.05e-3,
@@ -281,6 +282,8 @@ def draw_scenario(
         Seed of the draw (truth's random fields, drift, noise).
     shape_error : float
         Relative RMS of the true structure's shape error per load case.
+    shape_error_length_m : float, m, optional
+        Its correlation length (default: the truth's, 0.4 of the radius).
     truth_seed : int, optional
         Seed of the true structure (default: ``1000 + seed``, never the model's 0).
     model_shapes : bool
@@ -324,6 +327,7 @@ def draw_scenario(
         tel,
         seed=0 if model_shapes else (1000 + int(seed) if truth_seed is None else truth_seed),
         shape_error=shape_error,
+        shape_error_length_m=shape_error_length_m,
         shapes="model" if model_shapes else "true",
     )
     truth = scenario_truth(

@@ -522,6 +522,7 @@ def solve_image_space(
     motion_prior=None,
     drift_covariance=None,
     method="auto",
+    structure_prior=None,
 ):
     """Weighted least-squares modal coefficients from image offsets.
 
@@ -557,6 +558,10 @@ def solve_image_space(
         (:mod:`dishsurf.surface.mixed_solve`; needs a motion prior). ``"auto"``:
         reduced from :data:`AUTO_REDUCED_FROM` offset components up when there is a
         motion prior, else dense.
+    structure_prior : StructurePrior, optional
+        The structure file's shape errors beyond the span of ``basis``
+        (:func:`~dishsurf.surface.structure_prior.structure_prior`): further normal
+        motion beside the motion prior's, of low rank (needs a motion prior).
 
     Returns
     -------
@@ -575,6 +580,8 @@ def solve_image_space(
             )
         if basis.focal_length_m is None:
             raise InputError("a motion prior needs a basis that knows its focal length")
+    if structure_prior is not None and motion_prior is None:
+        raise InputError("a structure prior rides on the motion prior: give a motion_prior too")
     method = _method(method, 2 * len(readings), motion_prior)
     if drift_covariance is None:
         drift_covariance = readings.drift_covariance
@@ -583,7 +590,9 @@ def solve_image_space(
     a = _design(jac, readings.xyz_m, basis)
     b = np.asarray(readings.offset_px).reshape(-1)
     if method == "reduced":
-        return _solve_reduced(readings, sig, jac, a, basis, prior_sigma, motion_prior, factors, rc)
+        return _solve_reduced(
+            readings, sig, jac, a, basis, prior_sigma, motion_prior, factors, rc, structure_prior
+        )
     w = 1.0 / sig.reshape(-1)
     n_obs = b.size
     raw_a, raw_b, chol = a, b, None
@@ -596,6 +605,10 @@ def solve_image_space(
                 jac, readings.xyz_m, basis.focal_length_m, readings.target
             )
             total += gains.offset_covariance(motion_prior)
+            if structure_prior is not None:
+                z = np.repeat(structure_prior.features(readings.xyz_m[:, :2]), 2, axis=0)
+                z *= gains.normal[:, None]
+                total += z @ z.T
         chol = _cholesky(total)
         # Whitened: the generalised problem becomes an ordinary one with unit weights.
         a = solve_triangular(chol, a, lower=True, check_finite=False)
@@ -614,7 +627,7 @@ def solve_image_space(
     kriged = None
     if chol is not None and motion_prior is not None:
         weights = solve_triangular(chol.T, solve_triangular(chol, resid, lower=True), lower=False)
-        kriged = KrigedNormal(motion_prior, gains, chol, weights, whitened_a)
+        kriged = KrigedNormal(motion_prior, gains, chol, weights, whitened_a, structure_prior)
     return ImageSolution(
         basis=basis,
         coefficients=_readonly(coef),
@@ -643,13 +656,17 @@ def _method(method, n_obs, motion_prior):
     return method
 
 
-def _solve_reduced(readings, sig, jac, a, basis, prior_sigma, motion_prior, factors, rcond):
+def _solve_reduced(
+    readings, sig, jac, a, basis, prior_sigma, motion_prior, factors, rcond, structure=None
+):
     """:func:`solve_image_space` by the mixed model (:func:`~dishsurf.surface.mixed_solve.
     solve_mixed`)."""
     precision = np.zeros(len(basis))
     for name, s in (prior_sigma or {}).items():
         precision[basis.index(name)] = 1.0 / float(s) ** 2
-    out = solve_mixed(jac, readings, sig, a, basis, precision, motion_prior, factors, rcond)
+    out = solve_mixed(
+        jac, readings, sig, a, basis, precision, motion_prior, factors, rcond, structure=structure
+    )
     resid = np.asarray(readings.offset_px).reshape(-1) - a @ out["coefficients"]
     return ImageSolution(
         basis=basis,

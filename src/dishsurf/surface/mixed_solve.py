@@ -86,6 +86,9 @@ class MixedPosterior:
         Its dependence on the global unknowns (None without setting).
     local_variance : (T,) ndarray, m^2
         Its variance given the global unknowns.
+    structure : StructurePrior or None
+        The structure file's shape errors beyond the modes: its coefficients follow
+        the normal field's in :attr:`normal_coefficients`.
     """
 
     prior: MotionPrior
@@ -98,14 +101,19 @@ class MixedPosterior:
     local_mean: np.ndarray
     local_rows: np.ndarray | None
     local_variance: np.ndarray
+    structure: object = None
 
     def _normal_features(self, xy):
         if self.normal_basis is None:
-            return np.zeros((len(xy), 0)), np.zeros(len(xy))
-        phi = self.normal_basis.features(xy)
-        res = self.normal_basis.residual_variance(xy, phi)
-        s = self.prior.normal_rms_m
-        return s * phi, s**2 * res
+            phi, res = np.zeros((len(xy), 0)), np.zeros(len(xy))
+        else:
+            phi = self.normal_basis.features(xy)
+            res = self.normal_basis.residual_variance(xy, phi)
+            s = self.prior.normal_rms_m
+            phi, res = s * phi, s**2 * res
+        if self.structure is not None:
+            phi = np.hstack([phi, self.structure.features(xy)])
+        return phi, res
 
     def _coincident(self, xy):
         """Indices of the points at a target and of that target."""
@@ -238,11 +246,12 @@ def _target_groups(labels):
         yield tg, order[starts[tg][:, None] + np.arange(m)[None, :]]
 
 
-def _fields(prior, target_xyz, basis, rtol):
+def _fields(prior, target_xyz, basis, rtol, structure=None):
     """Each target's 3-D displacement per global unknown (T, 3, P_x), the normal field's
     basis, and the local terms' prior variances (normal, in-surface), (T,) each.
 
-    Unknowns: radial field, azimuthal field, modes, normal field.
+    Unknowns: radial field, azimuthal field, modes, normal field (the prior's, then
+    the structure prior's).
     """
     xy = target_xyz[:, :2]
     f = basis.focal_length_m
@@ -259,6 +268,8 @@ def _fields(prior, target_xyz, basis, rtol):
         phi = n_basis.features(xy)
         v_n = v_n + prior.normal_rms_m**2 * n_basis.residual_variance(xy, phi)
         phi_n = prior.normal_rms_m * phi
+    if structure is not None:
+        phi_n = np.hstack([phi_n, structure.features(xy)])
     if prior.inplane_rms_m > 0:
         t_basis = field_basis(prior.inplane_length_m, radius, rtol=rtol)
         phi = t_basis.features(xy)
@@ -379,7 +390,9 @@ def _mode_solve(s_m, g_m, rcond):
     return cov @ g_m, cov, s, int(keep.sum()), cond, null, weakest
 
 
-def solve_mixed(jac, readings, sig, design, basis, precision, prior, factors, rcond, *, rtol=1e-6):
+def solve_mixed(
+    jac, readings, sig, design, basis, precision, prior, factors, rcond, *, rtol=1e-6, structure=None
+):
     """The mixed-model image-space solve (see the module docstring).
 
     Parameters
@@ -405,6 +418,9 @@ def solve_mixed(jac, readings, sig, design, basis, precision, prior, factors, rc
         Rank cut of the modes (at least 1e-7 here).
     rtol : float
         Eigenvalue cut of the field bases.
+    structure : StructurePrior, optional
+        Further normal-field unknowns: the structure file's shape errors beyond the
+        modes (:mod:`dishsurf.surface.structure_prior`).
 
     Returns
     -------
@@ -416,7 +432,7 @@ def solve_mixed(jac, readings, sig, design, basis, precision, prior, factors, rc
     target_xyz = np.zeros((n_t, 3))
     np.add.at(target_xyz, labels, readings.xyz_m)
     target_xyz /= np.bincount(labels, minlength=n_t)[:, None]
-    f_t, n_basis, n_normal, frame, v_n, v_t = _fields(prior, target_xyz, basis, rtol)
+    f_t, n_basis, n_normal, frame, v_n, v_t = _fields(prior, target_xyz, basis, rtol, structure)
     sig2 = sig.reshape(-1) ** 2
     b = np.asarray(readings.offset_px).reshape(-1)
     m = design.shape[1]
@@ -468,6 +484,7 @@ def solve_mixed(jac, readings, sig, design, basis, precision, prior, factors, rc
         local_mean=local[0],
         local_rows=local[1],
         local_variance=local[2],
+        structure=structure,
     )
     return {
         "coefficients": coef,

@@ -288,6 +288,10 @@ class KrigedNormal:
         Total covariance times the residual of the modal fit, solved: ``S^-1 r``.
     whitened_design : (2K, M) ndarray
         ``L^-1 A`` (for the trend's share of the variance).
+    structure : StructurePrior or None
+        The structure file's shape errors beyond the modes
+        (:mod:`dishsurf.surface.structure_prior`), a low-rank normal field beside the
+        prior's; its covariance is in ``cholesky``.
     """
 
     prior: MotionPrior
@@ -295,6 +299,25 @@ class KrigedNormal:
     cholesky: np.ndarray
     weights: np.ndarray
     whitened_design: np.ndarray
+    structure: object = None
+
+    def _structure_features(self, xy):
+        """The structure field's features at points, (N, R) m (R = 0 without one)."""
+        if self.structure is None:
+            return np.zeros((len(xy), 0))
+        return self.structure.features(xy)
+
+    def _structure_offsets(self):
+        """``Z``: the structure field's offsets per unit coefficient, (2K, R) px."""
+        f = self._structure_features(self.gains.xy_m)
+        return np.repeat(f, 2, axis=0) * self.gains.normal[:, None]
+
+    def _cross(self, xy):
+        """Covariance of the unmodelled normal motion at points with every offset."""
+        c = self.gains.normal_cross_covariance(self.prior, xy)
+        if self.structure is not None:
+            c = c + self._structure_offsets() @ self._structure_features(xy).T
+        return c
 
     def mean(self, xy_m):
         """Predicted unmodelled normal motion at points, (N,) m."""
@@ -302,6 +325,9 @@ class KrigedNormal:
         # c^T w with c = s^2 k(x, x_k) g_n: sum each reading's two axes first.
         per_reading = (self.gains.normal * self.weights).reshape(-1, 2).sum(axis=1)
         out = np.zeros(len(xy))
+        if self.structure is not None:
+            at_readings = self._structure_features(self.gains.xy_m)
+            out += self._structure_features(xy) @ (at_readings.T @ per_reading)
         if self.prior.normal_rms_m > 0:
             d2 = _squared_distances(xy, self.gains.xy_m)
             k = np.exp(-d2 / (2 * self.prior.normal_length_m**2))
@@ -335,11 +361,12 @@ class KrigedNormal:
             by default).
         """
         xy = np.asarray(xy_m, dtype=float)[:, :2]
-        c = self.gains.normal_cross_covariance(self.prior, xy)
+        c = self._cross(xy)
         lc = solve_triangular(self.cholesky, c, lower=True, check_finite=False)
         u = trend_rows - self.whitened_design.T @ lc
         cov_u = coefficient_covariance @ u
         var = self.prior.normal_rms_m**2 - np.sum(lc * lc, axis=0) + np.sum(u * cov_u, axis=0)
+        var = var + np.sum(self._structure_features(xy) ** 2, axis=1)
         # Each point's own setting change (independent, covariance s^2 I): its prior
         # here; at a target the cross-covariance above holds it, and the kriging term
         # takes off what the target's offsets tell.
@@ -379,7 +406,7 @@ class KrigedNormal:
         xy = np.asarray(xy_m, dtype=float)[:, :2]
         q = np.asarray(weights, dtype=float)
         # Everything through the R combinations first: L^-1 (c q^T), not (L^-1 c) q^T.
-        cq = self.gains.normal_cross_covariance(self.prior, xy) @ q.T
+        cq = self._cross(xy) @ q.T
         lcq = solve_triangular(self.cholesky, cq, lower=True, check_finite=False)
         uq = trend_rows @ q.T - self.whitened_design.T @ lcq
         out = self._kernel_quadratic(q, xy) - lcq.T @ lcq
@@ -390,30 +417,36 @@ class KrigedNormal:
     def _kernel_quadratic(self, rows, xy):
         """``rows @ (s_n^2 K(xy, xy)) @ rows^T``, (R, R).
 
-        Exact up to 2048 points; beyond, through the field's reduced basis
+        With the structure field's ``(rows psi)(rows psi)^T`` added. The prior's
+        field is exact up to 2048 points; beyond, through the field's reduced basis
         (:func:`~dishsurf.surface.field_basis.field_basis`, the kernel to ~2e-6 of
         ``s_n^2``, what it misses kept per point): the best fit's terms over a qtt
         epoch's 7680 panel samples would take 59 million kernel values (~1 s) instead
         of 7680 times a few hundred.
         """
+        rs = rows @ self._structure_features(xy)
         if len(xy) <= 2048:
-            return self._rows_times_kernel(rows, xy) @ rows.T
+            return self._rows_times_kernel(rows, xy, structure=False) @ rows.T + rs @ rs.T
         from dishsurf.surface.field_basis import field_basis
 
         basis = field_basis(self.prior.normal_length_m, float(np.hypot(*xy.T).max()))
         phi = basis.features(xy)
         rp = rows @ phi
         miss = basis.residual_variance(xy, phi)
-        return self.prior.normal_rms_m**2 * (rp @ rp.T + (rows * miss) @ rows.T)
+        return self.prior.normal_rms_m**2 * (rp @ rp.T + (rows * miss) @ rows.T) + rs @ rs.T
 
-    def _rows_times_kernel(self, rows, xy, chunk=2048):
-        """``rows @ (s_n^2 K(xy, xy))`` in column blocks (K is never held whole)."""
+    def _rows_times_kernel(self, rows, xy, chunk=2048, *, structure=True):
+        """``rows @ (s_n^2 K(xy, xy) + psi psi^T)`` in column blocks (K is never held
+        whole); the structure field's term only with ``structure``."""
         out = np.empty((rows.shape[0], len(xy)))
         two_l2 = 2 * self.prior.normal_length_m**2
         for start in range(0, len(xy), chunk):
             cols = slice(start, start + chunk)
             k = np.exp(-_squared_distances(xy, xy[cols]) / two_l2)
             out[:, cols] = self.prior.normal_rms_m**2 * (rows @ k)
+        if structure and self.structure is not None:
+            f = self._structure_features(xy)
+            out += (rows @ f) @ f.T
         return out
 
 
