@@ -13,17 +13,22 @@ Two studies (dishsurf.design.accuracy), one JSON object on stdout:
 * ``inplane``: scenarios 1 and 2 with 0.10 and 0.15 mm of unknown in-surface motion,
   beyond what the default motion prior states (the case of "See what one view
   cannot");
-* ``uncertainty``: scenarios 1-3 solved with the default motion prior and with one
+* ``uncertainty``: scenarios 1-3 solved with the default motion prior, with one
   widened by the structure file's stated uncertainty at the epoch's elevation (each
   gravity case's ``uncertainty x |law factor| x its 3-D RMS``, over the file's
-  ``uncertainty_length_m``), the naive way a solve could use it.
+  ``uncertainty_length_m``), the naive way a solve could use it, and with the
+  structure prior (``measure_epoch(structure_prior=True)``: the same shape error,
+  only its part beyond the span of the modes, beside the default prior);
+  ``--truth-length-m`` gives the truth's shape errors another correlation length
+  (the file's 13.75 m, say, where the truth's default is 22 m).
 
 Usage (from the repository root; about 15 s per draw on the two-core machine)::
 
     .venv/bin/python scripts/study_accuracy.py --draws 10 > accuracy.json
     .venv/bin/python scripts/study_accuracy.py --study wrong_model --draws 4
     .venv/bin/python scripts/study_accuracy.py --study inplane --draws 5
-    .venv/bin/python scripts/study_accuracy.py --study uncertainty --draws 3
+    .venv/bin/python scripts/study_accuracy.py --study uncertainty --draws 5
+    .venv/bin/python scripts/study_accuracy.py --study uncertainty --draws 5 --truth-length-m 13.75
 """
 
 import argparse
@@ -88,6 +93,13 @@ def main():
     parser.add_argument("--exposures", type=int, default=4)
     parser.add_argument("--telescope", default="qtt")
     parser.add_argument("--scenarios", default="1,2,3,4", help="Comma-separated numbers.")
+    parser.add_argument(
+        "--truth-length-m",
+        type=float,
+        default=None,
+        help="Correlation length of the truth's shape errors (uncertainty study).",
+    )
+    parser.add_argument("--readings", choices=("rendered", "simulated"), default="rendered")
     args = parser.parse_args()
     tel = load_telescope(args.telescope)
     out = {"telescope": tel.name, "draws": args.draws, "exposures": args.exposures}
@@ -120,16 +132,33 @@ def main():
                 out["inplane"][f"{k}, {rms_mm:.2f} mm"] = summarise(res)["default"]
     if args.study in ("uncertainty", "all"):
         out["uncertainty"] = {}
-        for k in (1, 2, 3):
+        for k in (int(s) for s in args.scenarios.split(",")):
             prior = widened_prior(tel, SCENARIOS[k].elevation_deg)
+            sc = SCENARIOS[k]
+            conditions = {
+                "epoch": {
+                    "elevation_deg": sc.elevation_deg,
+                    "gradient_k_per_m": sc.gradient_k_per_m,
+                    "front_to_back_k": sc.front_to_back_k,
+                    "wind_speed_m_s": sc.wind_m_s,
+                    "wind_azimuth_deg": sc.wind_azimuth_deg,
+                },
+                "reference": {"elevation_deg": tel.frame.rigging_elevation_deg},
+            }
             res = run_scenario(
                 tel,
-                SCENARIOS[k],
+                sc,
                 draws=args.draws,
                 seed=args.seed,
                 exposures=args.exposures,
-                solves={"default": {}, "widened": {"motion_prior": prior}},
-                progress=_progress(f"scenario {k}, widened prior"),
+                shape_error_length_m=args.truth_length_m,
+                readings=args.readings,
+                solves={
+                    "default": {},
+                    "widened": {"motion_prior": prior},
+                    "structure_prior": {"structure_prior": True, "conditions": conditions},
+                },
+                progress=_progress(f"scenario {k}, widened and structure prior"),
             )
             out["uncertainty"][str(k)] = {
                 "widened_prior_mm": prior.as_dict_mm(),

@@ -649,10 +649,11 @@ def measure_epoch(
     basis = built.basis
     priors = _priors(built, prior_mm)
     motion = _motion_prior(tel, motion_prior, readings, basis, priors)
-    shape_prior, shape_note = None, None
+    shape_prior, shape_note, observing = None, None, None
     if structure_prior:
+        observing = _observing(conditions, reference, epoch)
         shape_prior, shape_note = _structure_prior(
-            model, basis, motion, readings, priors, _observing(conditions, reference, epoch)
+            model, basis, motion, readings, priors, observing
         )
     sol = solve_image_space(
         readings,
@@ -739,8 +740,16 @@ def measure_epoch(
         structure=_structure_record(built, model),
         notes=_notes(tel, built, asked_prior) + ((shape_note,) if shape_note else ()),
         beam=corr.beam,
-        structure_prior=None if shape_prior is None else shape_prior.summary(),
+        structure_prior=_shape_record(shape_prior, observing),
     )
+
+
+def _shape_record(shape_prior, observing):
+    """What a measurement records of its structure prior (None: none)."""
+    if shape_prior is None:
+        return None
+    cond = {"epoch": observing[0], "reference": observing[1]}
+    return {**shape_prior.summary(), "conditions": cond}
 
 
 def _observing(conditions, reference, epoch):
@@ -774,9 +783,7 @@ def _structure_prior(model, basis, motion, readings, priors, observing):
     a = design_matrix(readings.cameras, readings.xyz_m, basis)
     precision = np.array([priors[n] ** -2.0 if n in priors else 0.0 for n in basis.names])
     sigma = np.asarray(readings.sigma_px).reshape(-1)
-    out = structure_prior(
-        model, basis, a, gains, sigma, epoch_cond, ref_cond, precision=precision
-    )
+    out = structure_prior(model, basis, a, gains, sigma, epoch_cond, ref_cond, precision=precision)
     return out, None
 
 

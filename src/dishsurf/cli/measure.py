@@ -231,6 +231,15 @@ def measure_command(
             "fits, or 'none' (default: the telescope's [structure] file)."
         ),
     ] = None,
+    structure_prior: Annotated[
+        bool,
+        typer.Option(
+            "--structure-prior/--no-structure-prior",
+            help="Add the structure file's stated shape uncertainty, the part of it the "
+            "modes cannot hold (RMS in mm from the file's fraction of each case's RMS, "
+            "over its length in m), to the motion prior (default: off).",
+        ),
+    ] = False,
     reference_map: Annotated[
         Path | None,
         typer.Option(
@@ -282,6 +291,7 @@ def measure_command(
         "motion_prior": _motion_prior(motion_prior),
         "free_focal": free_focal,
         "structure": structure if structure_path is None else structure_path,
+        "structure_prior": structure_prior,
         "reference_map": reference_map,
         "actuators_now": actuators_now,
         "as_json": as_json,
@@ -307,6 +317,7 @@ def _measure(
     motion_prior,
     free_focal,
     structure,
+    structure_prior,
     reference_map,
     actuators_now,
     figure,
@@ -353,6 +364,7 @@ def _measure(
                 motion_prior=motion_prior,
                 free_focal=free_focal,
                 structure=structure,
+                structure_prior=structure_prior,
                 reference_map=given.reference_map_m,
                 actuators_now_m=given.actuators_now_m,
             )
@@ -361,7 +373,11 @@ def _measure(
             given.reference,
             given.epoch,
             m,
-            options={"zernike_order": zernike_order, "free_focal": free_focal},
+            options={
+                "zernike_order": zernike_order,
+                "free_focal": free_focal,
+                "structure_prior": structure_prior,
+            },
             reference_map=reference_map,
             actuators_now=actuators_now,
         )

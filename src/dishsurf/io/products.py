@@ -120,6 +120,8 @@ OPTION_KEYS = (
     "free_focal",
     "samples_per_side",
     "drift",
+    "structure_prior",
+    "conditions",
 )
 
 
@@ -290,6 +292,7 @@ def measurement_provenance(
         "free_focal": False,
         "samples_per_side": 2,
         "drift": True,
+        "structure_prior": False,
     }
     resolved = {**defaults, **{k: v for k, v in options.items() if k in OPTION_KEYS}}
     summary = m.summary()
@@ -297,6 +300,11 @@ def measurement_provenance(
     kriged = m.solution.kriged
     resolved["motion_prior"] = None if kriged is None else asdict(kriged.prior)
     resolved["prior_mm"] = list(resolved["prior_mm"])
+    # The observing conditions the structure prior took from the epochs (the repeat
+    # has no epochs to take them from).
+    shape = m.structure_prior
+    resolved["conditions"] = None if shape is None else shape["conditions"]
+    resolved["structure_prior"] = shape is not None
     return {
         "telescope": tel.name,
         "geometry_digest": geometry_digest(tel),

@@ -606,8 +606,7 @@ def solve_image_space(
             )
             total += gains.offset_covariance(motion_prior)
             if structure_prior is not None:
-                z = np.repeat(structure_prior.features(readings.xyz_m[:, :2]), 2, axis=0)
-                z *= gains.normal[:, None]
+                z = structure_prior.offsets(gains)
                 total += z @ z.T
         chol = _cholesky(total)
         # Whitened: the generalised problem becomes an ordinary one with unit weights.

@@ -268,8 +268,6 @@ def _fields(prior, target_xyz, basis, rtol, structure=None):
         phi = n_basis.features(xy)
         v_n = v_n + prior.normal_rms_m**2 * n_basis.residual_variance(xy, phi)
         phi_n = prior.normal_rms_m * phi
-    if structure is not None:
-        phi_n = np.hstack([phi_n, structure.features(xy)])
     if prior.inplane_rms_m > 0:
         t_basis = field_basis(prior.inplane_length_m, radius, rtol=rtol)
         phi = t_basis.features(xy)
@@ -283,8 +281,19 @@ def _fields(prior, target_xyz, basis, rtol, structure=None):
         modes,
         n[:, :, None] * phi_n[:, None, :],
     ]
+    n_normal = phi_n.shape[1]
+    if structure is not None:
+        # The structure prior's field: its normal part is predicted with the normal
+        # field's; its in-surface part (the modes' fit of it) only moves the images.
+        fn, fr, fp = structure.frame_features(xy)
+        parts.append(
+            n[:, :, None] * fn[:, None, :]
+            + e_r[:, :, None] * fr[:, None, :]
+            + e_p[:, :, None] * fp[:, None, :]
+        )
+        n_normal += fn.shape[1]
     frame = np.stack([n, e_r, e_p], axis=2)  # (T, 3, 3), columns n, e_r, e_phi
-    return np.concatenate(parts, axis=2), n_basis, phi_n.shape[1], frame, v_n, v_t
+    return np.concatenate(parts, axis=2), n_basis, n_normal, frame, v_n, v_t
 
 
 def _targets(jac, sig2, b, labels, frame, v_n, v_t, drift):
@@ -391,7 +400,18 @@ def _mode_solve(s_m, g_m, rcond):
 
 
 def solve_mixed(
-    jac, readings, sig, design, basis, precision, prior, factors, rcond, *, rtol=1e-6, structure=None
+    jac,
+    readings,
+    sig,
+    design,
+    basis,
+    precision,
+    prior,
+    factors,
+    rcond,
+    *,
+    rtol=1e-6,
+    structure=None,
 ):
     """The mixed-model image-space solve (see the module docstring).
 

@@ -309,8 +309,9 @@ class KrigedNormal:
 
     def _structure_offsets(self):
         """``Z``: the structure field's offsets per unit coefficient, (2K, R) px."""
-        f = self._structure_features(self.gains.xy_m)
-        return np.repeat(f, 2, axis=0) * self.gains.normal[:, None]
+        if self.structure is None:
+            return np.zeros((2 * len(self.gains.xy_m), 0))
+        return self.structure.offsets(self.gains)
 
     def _cross(self, xy):
         """Covariance of the unmodelled normal motion at points with every offset."""
@@ -326,8 +327,7 @@ class KrigedNormal:
         per_reading = (self.gains.normal * self.weights).reshape(-1, 2).sum(axis=1)
         out = np.zeros(len(xy))
         if self.structure is not None:
-            at_readings = self._structure_features(self.gains.xy_m)
-            out += self._structure_features(xy) @ (at_readings.T @ per_reading)
+            out += self._structure_features(xy) @ (self._structure_offsets().T @ self.weights)
         if self.prior.normal_rms_m > 0:
             d2 = _squared_distances(xy, self.gains.xy_m)
             k = np.exp(-d2 / (2 * self.prior.normal_length_m**2))

@@ -37,7 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dishsurf.errors import InputError
-from dishsurf.geometry.paraboloid import sag
+from dishsurf.geometry.paraboloid import normals, sag
+from dishsurf.structure.fields import tangent_frame
 from dishsurf.structure.model import law_factor
 from dishsurf.surface.field_basis import field_basis
 from dishsurf.surface.modes import ModalBasis
@@ -93,8 +94,24 @@ class StructurePrior:
         xy = np.asarray(xy_m, dtype=float)[:, :2]
         return np.hstack([s * fb.features(xy) for s, fb in self.components])
 
+    def frame_features(self, xy_m):
+        """The 3-D field beyond the modes at points per unit coefficient, in the
+        surface's frame: normal, radial and azimuthal components, (3, N, R) m.
+
+        ``n s phi(x) - sum_m phi_m(x) G_m``: the shape error less the modes' fit of
+        it, whose in-surface motion (the rigid and load modes have some) comes along.
+        """
+        xy = np.asarray(xy_m, dtype=float)[:, :2]
+        f = self.basis.focal_length_m
+        xyz = np.column_stack([xy, sag(xy[:, 0], xy[:, 1], f)])
+        frame = (normals(xy[:, 0], xy[:, 1], f), *tangent_frame(xy[:, 0], xy[:, 1], f))
+        modes = self.basis.displacements(xyz)  # (M, N, 3)
+        out = np.stack([-np.einsum("mnk,nk->nm", modes, e) @ self.projection for e in frame])
+        out[0] += self.raw_features(xy)
+        return out
+
     def features(self, xy_m):
-        """``psi(x)``: the part beyond the modes at points per unit coefficient, (N, R) m.
+        """``psi(x)``: the normal motion beyond the modes per unit coefficient, (N, R) m.
 
         Parameters
         ----------
@@ -105,6 +122,17 @@ class StructurePrior:
         f = self.basis.focal_length_m
         xyz = np.column_stack([xy, sag(xy[:, 0], xy[:, 1], f)])
         return self.raw_features(xy) - self.basis.normal(xyz).T @ self.projection
+
+    def offsets(self, gains):
+        """``Z``: the readings' image offsets per unit coefficient, (2K, R) px.
+
+        The shape error's offsets less the modes' fit of them: W-orthogonal to the
+        modes' offsets (exactly when the modes have no priors).
+        """
+        fn, fr, fp = (np.repeat(c, 2, axis=0) for c in self.frame_features(gains.xy_m))
+        return (
+            fn * gains.normal[:, None] + fr * gains.radial[:, None] + fp * gains.azimuthal[:, None]
+        )
 
     def summary(self):
         """For reports: the whole RMS (mm), the rank and the cases."""
@@ -248,4 +276,3 @@ def structure_prior(
     g = np.linalg.lstsq(lhs / scale, rhs, rcond=_RCOND)[0] / scale[:, None]
     g.flags.writeable = False
     return StructurePrior(basis, comps, g, tuple(cases))
-
