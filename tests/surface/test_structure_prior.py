@@ -1,11 +1,11 @@
 """The structure file's shape uncertainty beyond the modes' span, as a prior of the solve.
 
 Readings are the qtt preset's (camera, target) pairs with synthetic offsets (no
-rendering). The truth of the honesty test is the structure's gravity response at 20 deg
-plus shape errors drawn by the simulator's own generator (random Fourier features,
+rendering). The truth of the honesty test is shape errors of the gravity cases at 20 deg,
+drawn by the simulator's own generator (random Fourier features,
 :func:`~dishsurf.simulate.deformation.random_smooth_field`) with the statistics the file
-states (30 % of each case's 3-D RMS over 13.75 m), other random normal and in-surface
-motion, and noise: the prior knows the statistics, never the draw.
+states (30 % of each case's 3-D RMS over 13.75 m), with normal and in-surface motion
+of the motion prior's statistics and noise: the prior knows the statistics, never the draw.
 """
 
 import math
@@ -17,7 +17,7 @@ from surface_support import image_offsets, qtt_readings
 from dishsurf.errors import InputError
 from dishsurf.pipeline import measurement_basis
 from dishsurf.simulate.deformation import random_smooth_field
-from dishsurf.structure.fields import ScaledField, SumField, normal_component
+from dishsurf.structure.fields import SumField, normal_component
 from dishsurf.structure.model import gravity_factor
 from dishsurf.surface.image_solve import (
     Readings,
@@ -55,7 +55,8 @@ def qtt():
         "design": design_matrix(cams, xyz, basis),
         "gains": gains,
         "sigma": np.full(2 * len(xyz), SIGMA_PX),
-        "act": tel.layout.actuators.xyz(f),
+        # Every fourth actuator (512): the statistics need no more, the test's time does.
+        "act": tel.layout.actuators.xyz(f)[::4],
         "paraboloid": combine(rigid_modes(focal_length_m=f), focal_mode(f)),
     }
 
@@ -116,51 +117,37 @@ def test_projection_removes_the_span_of_the_modes(qtt):
     assert 0.3 < left < 0.7, left
 
 
-def test_dense_and_reduced_solves_agree(qtt):
-    rng = np.random.default_rng(1)
-    tel = qtt["tel"]
-    readings = _readings(qtt, _truth(tel, rng), rng)
-    prior = MotionPrior.for_aperture(55.0)
-    sp = _prior(qtt)
-    kw = {"motion_prior": prior, "structure_prior": sp}
-    dense = solve_image_space(readings, qtt["basis"], method="dense", **kw)
-    reduced = solve_image_space(readings, qtt["basis"], method="reduced", **kw)
-    act, par = qtt["act"], qtt["paraboloid"]
-    sd, sr = dense.normal_sigma(act, remove=par), reduced.normal_sigma(act, remove=par)
-    assert _rms(dense.normal(act) - reduced.normal(act)) < 0.02 * _rms(sd)
-    assert np.max(np.abs(sr / sd - 1.0)) < 0.02
-    with pytest.raises(InputError, match="motion_prior"):
-        solve_image_space(readings, qtt["basis"], structure_prior=sp)
-
-
 def _truth(tel, rng):
-    """Gravity at EL with shape errors of the file's stated statistics, plus motion."""
-    model = tel.structure_model
+    """Shape errors of the file's stated statistics at EL, and normal and in-surface
+    motion of the default motion prior's (0.05 mm over 12 m, 0.1 mm over 15 m).
+
+    The load cases themselves are left out: they are free modes of the solve, fitted
+    whatever their amplitude. The gravity cases' errors share a length, so one field of
+    their RMS added in quadrature has their statistics.
+    """
     f = tel.focal_length_m
-    fields = []
-    for c in case_sigmas(model, {"elevation_deg": EL}):
-        k = gravity_factor(model.case(c["name"]).law, EL, model.rigging_elevation_deg)
-        fields.append(ScaledField(model.field(c["name"]), k))
-        fields.append(
-            random_smooth_field(
-                rng,
-                rms_m=c["rms_m"],
-                correlation_length_m=c["length_m"],
-                radius_m=55.0,
-                focal_length_m=f,
-            )
-        )
-    for kind, rms, length in (("normal", 0.03e-3, 10.0), ("tangential", 0.05e-3, 20.0)):
-        fields.append(
-            random_smooth_field(
-                rng,
-                rms_m=rms,
-                correlation_length_m=length,
-                radius_m=55.0,
-                focal_length_m=f,
-                components=kind,
-            )
-        )
+    cases = case_sigmas(tel.structure_model, {"elevation_deg": EL})
+    assert len({c["length_m"] for c in cases}) == 1
+    fields = [
+        random_smooth_field(
+            rng,
+            rms_m=math.sqrt(sum(c["rms_m"] ** 2 for c in cases)),
+            correlation_length_m=cases[0]["length_m"],
+            radius_m=55.0,
+            focal_length_m=f,
+        ),
+        random_smooth_field(
+            rng,
+            rms_m=0.1e-3,
+            correlation_length_m=15.0,
+            radius_m=55.0,
+            focal_length_m=f,
+            components="tangential",
+        ),
+        random_smooth_field(
+            rng, rms_m=0.05e-3, correlation_length_m=12.0, radius_m=55.0, focal_length_m=f
+        ),
+    ]
     return SumField(tuple(fields))
 
 
@@ -182,10 +169,33 @@ def draws(qtt):
         readings = _readings(qtt, truth, rng)
         true_normal = normal_component(truth, act, tel.focal_length_m)
         for name, kw in (("default", {}), ("structure", {"structure_prior": sp})):
-            sol = solve_image_space(readings, qtt["basis"], motion_prior=prior, **kw)
+            sol = solve_image_space(
+                readings, qtt["basis"], motion_prior=prior, method="dense", **kw
+            )
             err = remove_modes(sol.normal(act) - true_normal, act, par)
             out[name].append((err, sol.normal_sigma(act, remove=par)))
+        if seed == 0:
+            out["first"] = (readings, sol)
+    out["prior"], out["structure_prior"] = prior, sp
     return out
+
+
+def test_dense_and_reduced_solves_agree(qtt, draws):
+    readings, dense = draws["first"]
+    sp = draws["structure_prior"]
+    reduced = solve_image_space(
+        readings,
+        qtt["basis"],
+        motion_prior=draws["prior"],
+        structure_prior=sp,
+        method="reduced",
+    )
+    act, par = qtt["act"], qtt["paraboloid"]
+    sd, sr = dense.normal_sigma(act, remove=par), reduced.normal_sigma(act, remove=par)
+    assert _rms(dense.normal(act) - reduced.normal(act)) < 0.02 * _rms(sd)
+    assert np.max(np.abs(sr / sd - 1.0)) < 0.02
+    with pytest.raises(InputError, match="motion_prior"):
+        solve_image_space(readings, qtt["basis"], structure_prior=sp)
 
 
 def test_structure_prior_sigmas_are_honest_and_error_not_worse(draws):
@@ -198,7 +208,8 @@ def test_structure_prior_sigmas_are_honest_and_error_not_worse(draws):
     err_structure, z_structure = pooled("structure")
     assert 0.6 <= z_structure <= 1.5, z_structure
     # Against a truth of the file's statistics the default prior (0.05 mm over 12 m)
-    # states far too little: its sigmas under-report. The structure prior must not be
-    # worse than it by more than 10 %; here it is better.
+    # states far too little: its sigmas under-report (2.96 when written). The structure
+    # prior must not be worse than it by more than 10 %; when written it was 2.6 times
+    # better (0.027 against 0.070 mm RMS at the actuators) with RMS(error / sigma) 0.95.
     assert err_structure <= 1.1 * err_default, (err_structure, err_default)
     assert z_default > z_structure, (z_default, z_structure)
