@@ -32,7 +32,8 @@ The laws
 Uncertainty
     ``uncertainty`` is the 1-sigma relative error of a case's shape, as a fraction
     of the case's RMS, correlated over ``uncertainty_length_m``: how far the FE model
-    is trusted. It is carried, not used here.
+    is trusted. It is carried, not used here; a measurement can take the part of it
+    its modes cannot hold as a prior (:mod:`dishsurf.surface.structure_prior`).
 
 Interpolation
     :meth:`StructureModel.field` is a case as a deformation field over the whole

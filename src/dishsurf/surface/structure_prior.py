@@ -11,22 +11,28 @@ normal motion, and the surface needs it) with the Gaussian covariance
 
 Most of such a field lies in the span of the modes: the load case itself, the
 Zernike terms and the rigid motion hold its smooth part, whatever its amplitude.
-Adding the whole field to the motion prior (the naive use, docs/accuracy.md) states
-far more unmodelled motion than the readings leave, and the kriging then follows the
-noise. Here only the part the modes cannot hold is added::
+Only the part the modes cannot hold is added here. In the reduced basis of the field
+(:mod:`dishsurf.surface.field_basis`) the shape error is ``e(x) = n s phi(x) a`` with
+``a ~ N(0, I)``; its image offsets ``z a`` (``z = g_n s phi(T)``, ``g_n`` the readings'
+image motion per unit normal motion) are fitted by the modes as the solve fits them,
+``G = (A^T W A + P)^+ A^T W z`` (``A`` the modes' offsets, ``W`` the noise weights,
+``P`` the modes' priors). The modes take ``G a``; what is left is a 3-D field of ``R``
+unit coefficients::
 
-    f(x) = s phi(x) a,               a ~ N(0, I)      (reduced basis, field_basis)
-    f_perp(x) = f(x) - b(x)^T beta,  beta = (B^T W B)^+ B^T W f(T)
+    d_perp(x) = n s phi(x) - sum_m phi_m(x) G_m          (per unit a)
 
-with ``b(x)`` the modes' normal motion at ``x``, ``B`` its rows at the targets ``T``
-and ``W`` each target's information on its normal motion from its readings
-(``sum g_n**2 / sigma**2``): ``beta`` is the weighted least-squares fit the solve's
-modes make of the field at the targets, so ``f_perp`` is what is left of it in the
-residual, and at any other point what the modes' extension of that fit misses. It is
-again a field of ``R`` unit coefficients, ``f_perp(x) = psi(x) a`` with
-``psi(x) = s phi(x) - b(x)^T G``, ``G = (B^T W B)^+ B^T W s phi(T)``: its covariance
-is ``psi(x) psi(x')^T``, low rank, which the dense solve adds to the offsets'
-covariance and the mixed-model solve takes as further normal-field unknowns.
+whose offsets ``z - A G`` are W-orthogonal to the modes' (exactly without priors: a
+shape error inside the span gets no variance) and whose normal part
+``psi(x) = s phi(x) - b(x)^T G`` (``b`` the modes' normal motion) is what the modes'
+extension of their fit misses at any point. Its covariance is low rank,
+``psi(x) psi(x')^T``: the dense solve adds ``(z - A G)(z - A G)^T`` to the offsets'
+covariance, and the mixed-model solve takes the ``R`` coefficients as further
+random unknowns beside the normal field's.
+
+In universal kriging a covariance inside the span of the trend barely changes the
+prediction (the free modes absorb it), so this prior and the naive one (the whole
+field beside the motion prior) give nearly the same numbers; what matters is the
+amplitude and the length of the part beyond the span (docs/accuracy.md).
 """
 
 from __future__ import annotations
@@ -45,8 +51,8 @@ from dishsurf.surface.modes import ModalBasis
 
 __all__ = ["CONDITION_KEYS", "StructurePrior", "case_sigmas", "structure_prior"]
 
-# Rank cut of the weighted least-squares fit of the modes at the targets (column-
-# scaled singular values; the rotation about the axis has no normal motion at all).
+# Rank cut of the modes' weighted least-squares fit (column-scaled singular values,
+# as the solve's).
 _RCOND = 1e-10
 # Keys of an observing condition (those of structure.model.law_factor besides the
 # elevations).
