@@ -433,6 +433,12 @@ def _print_summary(c, summary, m, out, plotted):
             f"{mp['normal_length_m']:.1f} m, {mp['inplane_rms_mm']:.3f} mm in-surface over "
             f"{mp['inplane_length_m']:.1f} m"
         )
+        + (
+            ""
+            if summary.get("structure_prior") is None
+            else f", structure prior {summary['structure_prior']['rms_mm']:.3f} mm "
+            "(its part beyond the modes)"
+        )
         + f"; reduced chi-square {summary['reduced_chi2']:.2f}"
     )
     c.print(_pointing_line(summary))
