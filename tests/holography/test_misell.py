@@ -81,7 +81,7 @@ def test_real_srt_maps_agree_with_oof_where_the_terms_are_not_radial():
     res = retrieve_phase(load_telescope("srt"), srt_maps(), starts=1, taper_db=9.0)
     assert res.converged
     # OOF order 5: K(3,-3) 0.327, K(3,-1) 0.618, K(5,-5) -0.195, K(5,-1) -0.252 rad, their
-    # resampled sigmas 0.013. Measured here 0.372, 0.566, -0.194, -0.247.
+    # resampled sigmas 0.013. Measured here 0.358, 0.576, -0.178, -0.226.
     got = dict(zip(res.terms, res.zernike_rad, strict=True))
     oof = {(3, -3): 0.327, (3, -1): 0.618, (5, -5): -0.195, (5, -1): -0.252}
     for nm, value in oof.items():
@@ -105,6 +105,8 @@ def test_refusals(simulated):
         retrieve_phase(tel, one)
     with pytest.raises(InputError, match="starts"):
         retrieve_phase(tel, maps, starts=0)
+    with pytest.raises(InputError, match="noise_draws"):  # one replica has no spread
+        retrieve_phase(tel, maps, noise_draws=1)
     bent = dataclasses.replace(maps, u=maps.u * np.linspace(1, 1.3, len(maps.u)))
     with pytest.raises(InputError, match="evenly spaced"):
         retrieve_phase(tel, bent)

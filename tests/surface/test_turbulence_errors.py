@@ -79,3 +79,12 @@ def test_turbulent_draws_report_honest_sigmas(small):
         z.append((m.deviation_m - fit.actuator_deviation_m) / m.sigma_m)
     rms = float(np.sqrt(np.mean(np.concatenate(z) ** 2)))
     assert 0.5 < rms < 1.5
+
+
+def test_refraction_alone_needs_no_scatter_estimate(small):
+    # Still air but a gradient: two exposures are enough (there is no jitter to
+    # estimate from their scatter), and the readings carry no turbulence.
+    weather = Weather(vertical_gradient_k_per_m=0.1)
+    targets = simulate_targets(small, _lift, rng=0, exposures=2, air=Air(now=weather))
+    assert "turbulence_offset_px" not in targets.weather
+    assert len(targets.rows) > 0

@@ -573,7 +573,9 @@ def retrieve_command(
     ] = 5,
     noise_draws: Annotated[
         int,
-        typer.Option(min=0, help="Noise replicas of the maps for the sigmas, count (0: none)."),
+        typer.Option(
+            min=0, help="Noise replicas of the maps for the sigmas, count (0: none, else >= 2)."
+        ),
     ] = 10,
     strokes: Annotated[
         Path | None,
@@ -613,7 +615,7 @@ def retrieve_command(
         },
         **res.summary(),
     }
-    if strokes is not None:
+    if strokes is not None and res.converged:  # no strokes from a retrieval that did not
         doc["strokes"] = _misell_strokes(tel, res, [minus, in_focus, plus], frequency_ghz, strokes)
     if as_json:
         print(json.dumps(doc, indent=1))
@@ -625,7 +627,7 @@ def retrieve_command(
             f"{res.rms_normal_m * 1e6:.0f} um, phase efficiency {res.efficiency:.3f}, "
             f"{res.seconds:.1f} s"
         )
-        if strokes is not None:
+        if strokes is not None and res.converged:
             print(f"strokes: {strokes}")
     if not res.converged:
         import sys

@@ -16,9 +16,10 @@ The transforms are exact matrix DFTs over one full period of the far field: the
 aperture step ``lambda / (N du)`` makes ``N`` far-field samples of the map's step ``du``
 span the period, so the backward transform is the forward's adjoint over ``N^2``
 (a unitary pair). The measured raster is a block of that period; outside it the
-far field is left as the model makes it. ``b_d`` is the median of the map's border
-and ``s_d`` the least-squares scale of the measured amplitude to the model's, both
-per map, the scale refreshed every iteration.
+far field is set to zero (the map's extent is the resolution), and inside it, where
+the power is below the noise, the model's amplitude is kept. ``b_d`` is the median
+of the map's border and ``s_d`` the least-squares scale of the measured amplitude to
+the model's, both per map, the scale refreshed every iteration.
 
 The misfit is the relative RMS of model against measured amplitude over the
 measured pixels, all maps. The iteration stops when it has changed by less than
@@ -200,6 +201,7 @@ class _Grid:
         self.block = (slice(lo_v, lo_v + len(maps.v)), slice(lo_u, lo_u + len(maps.u)))
         self.n_period = n_period
         self.focal_length_m = tel.focal_length_m
+        self.radius = radius
 
     def forward(self, a):
         return self.ev @ a @ self.eu.T
@@ -316,7 +318,7 @@ def _remove(values, w, basis):
 
 def _smooth_start(grid, rms_rad, rng, order=4):
     """A random phase of Zernike orders 2..``order`` with ``rms_rad`` RMS."""
-    radius = grid.x[-1]
+    radius = grid.radius
     terms = [t for t in zernike_terms(order) if t[0] >= 2]
     c = rng.normal(size=len(terms))
     c *= rms_rad / np.sqrt(np.sum(c**2))
@@ -381,6 +383,8 @@ def retrieve_phase(
 
     if len(maps.defocus_m) < 2 or len(np.unique(maps.defocus_m)) < 2:
         raise InputError("Misell needs two or more maps at different defocus, got fewer")
+    if not (isinstance(noise_draws, int) and (noise_draws == 0 or noise_draws >= 2)):
+        raise InputError(f"noise_draws = {noise_draws!r}, expected 0 (none) or an integer >= 2")
     for name, val, low in (
         ("starts", starts, 1),
         ("max_iterations", max_iterations, 2),
@@ -493,7 +497,7 @@ def _surface(grid, phase):
 
 def _zernike(grid, flat, order):
     m = grid.open
-    radius = grid.x[-1]
+    radius = grid.radius
     terms = zernike_terms(order)
     basis = np.array(
         [ZernikePattern(n, mm, radius).values(grid.gx[m], grid.gy[m]) for n, mm in terms]

@@ -167,6 +167,8 @@ def _turbulence(air, scatter):
         return {}, {}
     weather = {"correlation_angle_rad": (air.recorded_now or air.now).correlation_angle_rad}
     var = {}
+    if air.now.turbulence_px == 0 and air.reference.turbulence_px == 0:
+        return weather, var  # refraction alone: no scatter to estimate (nor exposures needed)
     for (n, white), epochs in scatter.items():
         v = 0.0
         for name, columns in zip(("reference", "now"), epochs, strict=True):
@@ -174,7 +176,7 @@ def _turbulence(air, scatter):
             weather[f"turbulence_px_{name}"] = level
             weather[f"turbulence_rho_{name}"] = rho
             v += level**2 * ar1_variance_factor(rho, n) / n
-        var[n] = v
+        var[(n, white)] = v
     if var:
         weather["turbulence_offset_px"] = float(np.sqrt(max(var.values())))
     return weather, var
@@ -382,13 +384,21 @@ def simulate_targets(
             rng,
             extra[1],
         )
-        per.append((mc, n, (du, sig, flags, floor[0]), (r_du, r_sig, r_flags, floor[1])))
+        per.append(
+            (
+                mc,
+                (n, sigma * np.sqrt(n)),
+                (du, sig, flags, floor[0]),
+                (r_du, r_sig, r_flags, floor[1]),
+            )
+        )
     weather, jitter2 = _turbulence(air, scatter)
     rows, cams, offsets = [], [], {}
-    for mc, n, (du, sig, flags, fl), (r_du, r_sig, r_flags, r_fl) in per:
-        # Each reading's marginal sigma holds its jitter; its correlation between
-        # sight lines is the solve's (weather["turbulence_offset_px"]).
-        t2 = jitter2.get(n, 0.0)
+    for mc, group, (du, sig, flags, fl), (r_du, r_sig, r_flags, r_fl) in per:
+        # Each reading's marginal sigma holds its jitter (estimated per group of one
+        # exposure count and white noise); its correlation between sight lines is the
+        # solve's (weather["turbulence_offset_px"]).
+        t2 = jitter2.get(group, 0.0)
         r, c, off = camera_readings(
             tel,
             mc,

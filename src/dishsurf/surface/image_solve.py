@@ -87,10 +87,11 @@ class Readings:
         a target's readings in one cross-validation fold; by default readings with
         the same ``xyz_m`` share a label.
     drift_covariance : dict, optional
-        ``camera.id`` -> (4, 4) covariance of that camera's drift estimate
-        ``(rx, ry, rz, scale)`` (rad^2; unit scale), whose error every reading of the
-        camera shares (:mod:`dishsurf.surface.drift_errors`); NaN entries or a
-        missing camera: no term.
+        ``camera.id`` -> (4, 4) or (7, 7) covariance of that camera's drift estimate
+        ``(rx, ry, rz, scale)`` (rad^2; unit scale), and ``(tx, ty, tz)`` (m^2) when
+        the translation was fitted, whose error every reading of the camera shares
+        (:mod:`dishsurf.surface.drift_errors`); NaN entries or a missing camera: no
+        term.
     turbulence : (float, float), optional
         ``(sigma_px, correlation_angle_rad)``: each offset's jitter (already in its
         ``sigma_px``) correlates with the same axis of another reading of its camera
@@ -136,7 +137,7 @@ class Readings:
         object.__setattr__(self, "target", _readonly(target, dtype=target.dtype))
         if self.drift_covariance is not None and not hasattr(self.drift_covariance, "items"):
             raise InputError(
-                "drift_covariance must map camera ids to (4, 4) covariances, got "
+                "drift_covariance must map camera ids to (4, 4) or (7, 7) covariances, got "
                 f"{type(self.drift_covariance).__name__}"
             )
         if self.turbulence is not None:
