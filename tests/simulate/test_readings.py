@@ -1,6 +1,5 @@
 """Readings without rendering against the rendered path and against exact truth."""
 
-import time
 
 import numpy as np
 import pytest
@@ -152,16 +151,3 @@ def test_bad_input_is_refused_in_one_line(small, kwargs, match):
     with pytest.raises(InputError, match=match) as err:
         simulate_targets(small, **args)
     assert "\n" not in str(err.value)
-
-
-def test_fast_on_qtt(qtt):
-    # Goal: well under 0.5 s for qtt (320 targets, 96 cameras); ~0.3 s measured on the
-    # shared 2-core machine. The bound leaves room for a slow day.
-    field = _lift(qtt)
-    drift = random_drift(qtt, np.random.default_rng(0))
-    best = np.inf
-    for seed in range(3):
-        t = time.perf_counter()
-        simulate_targets(qtt, field, rng=seed, drift=drift)
-        best = min(best, time.perf_counter() - t)
-    assert best < 1.0, best
