@@ -1,6 +1,5 @@
 """Readings without rendering against the rendered path and against exact truth."""
 
-
 import numpy as np
 import pytest
 
