@@ -208,3 +208,38 @@ def test_peer_rms_uses_the_effective_focal_length_and_the_whole_disc():
     # Unweighted over the disc with F_eff against weighted on the open aperture with
     # F: the same phase, so the two differ by their definitions only (about 10 %).
     assert 0.7 * fit.rms_normal_m < peer < 1.1 * fit.rms_normal_m
+
+
+def _born_wolf_u(n, ell, rho, theta):
+    """pyoof's U(n, l, rho, theta), written out: Born & Wolf's circle polynomial with
+    R_n^|l|(1) = 1, cos(l theta) for l >= 0, sin(|l| theta) for l < 0."""
+    from math import factorial as f
+
+    m = abs(ell)
+    a, b = (n + m) // 2, (n - m) // 2
+    radial = sum((-1) ** s * f(n - s) * rho ** (n - 2 * s) / (f(s) * f(a - s) * f(b - s))
+                 for s in range(b + 1))  # fmt: skip
+    return radial * (np.sin(m * theta) if ell < 0 else np.cos(m * theta))
+
+
+def test_pyoof_coefficients_give_the_same_phase_map():
+    from dishsurf.holography.oof import to_pyoof_coefficients, zernike_terms
+
+    radius = 32.0
+    terms = zernike_terms(6)
+    coeffs = np.random.default_rng(3).normal(0.0, 0.5, len(terms))
+    x = np.linspace(-radius, radius, 41)
+    gx, gy = np.meshgrid(x, x)
+    disc = np.hypot(gx, gy) <= radius
+    gx, gy = gx[disc], gy[disc]
+    ours = sum(c * ZernikePattern(n, m, radius).values(gx, gy)
+               for c, (n, m) in zip(coeffs, terms, strict=True))  # fmt: skip
+    k_pyoof = to_pyoof_coefficients(terms, coeffs)
+    rho, theta = np.hypot(gx, gy) / radius, np.arctan2(gy, gx)
+    theirs = 2 * np.pi * sum(k * _born_wolf_u(n, m, rho, theta)
+                             for k, (n, m) in zip(k_pyoof, terms, strict=True))  # fmt: skip
+    assert np.max(np.abs(ours - theirs)) < 1e-9 * np.max(np.abs(ours))
+    # Defocus: Z(2, 0) = sqrt(3) (2 rho^2 - 1) = sqrt(3) U(2, 0); 1 rad = sqrt(3)/(2 pi) waves.
+    assert to_pyoof_coefficients([(2, 0)], [1.0])[0] == pytest.approx(np.sqrt(3) / (2 * np.pi))
+    with pytest.raises(InputError, match="one each"):
+        to_pyoof_coefficients(terms, coeffs[:-1])

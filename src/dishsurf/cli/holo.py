@@ -494,6 +494,9 @@ def oof_command(
             "F the primary's focal length, piston and tilt removed",
             "sigma_resampled": "std of refits to model + residuals resampled in 10 x 10 "
             "pixel blocks",
+            "coefficients_pyoof": "pyoof's K(n, l), waves: phi = 2 pi sum K U_nl, U Born & "
+            "Wolf unnormalised (R(1) = 1); K_pyoof = K N_nm / (2 pi), N = sqrt(n+1) (m = 0) "
+            "or sqrt(2(n+1)); the same phase map, on the same x, y",
         },
         "orders": [f.summary() for f in fits],
     }

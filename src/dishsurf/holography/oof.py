@@ -53,6 +53,7 @@ __all__ = [
     "leave_one_map_out",
     "peer_surface_rms",
     "predict_map",
+    "to_pyoof_coefficients",
     "zernike_terms",
 ]
 
@@ -63,6 +64,35 @@ _K_BOUND_RAD = 20.0
 def zernike_terms(order):
     """The ``(n, m)`` of orders 1..``order`` (no piston), n then m ascending."""
     return [(n, m) for n in range(1, order + 1) for m in range(-n, n + 1, 2)]
+
+
+def to_pyoof_coefficients(terms, coeffs_rad):
+    """The coefficients in pyoof's convention: the same phase map, in waves.
+
+    pyoof (``pyoof.zernike.U(n, l, rho, theta)``, ``pyoof.aperture``) writes the phase
+    as ``phi = 2 pi sum K(n, l) U(n, l)`` with Born & Wolf's *unnormalised* circle
+    polynomials ``U = R_n^|l|(rho) cos(l theta)`` (``l >= 0``) or ``sin(|l| theta)``
+    (``l < 0``), ``R_n^|l|(1) = 1``, ``rho = r / pr``, ``theta = arctan2(y, x)``; its
+    ``K`` are in wavelengths of path. Here ``Z_nm = N_nm U(n, m)`` with Noll's
+    ``N = sqrt(n + 1)`` (``m = 0``) or ``sqrt(2 (n + 1))``, so
+    ``K_pyoof(n, m) = K(n, m) N_nm / (2 pi)``. Linear: sigmas convert the same way.
+
+    Parameters
+    ----------
+    terms : list of (n, m)
+        The Zernike terms.
+    coeffs_rad : (n_terms,) array_like, rad
+        Their coefficients (or sigmas) in this module's convention.
+
+    Returns
+    -------
+    (n_terms,) ndarray, waves
+    """
+    c = np.asarray(coeffs_rad, float)
+    if c.shape != (len(terms),):
+        raise InputError(f"{c.shape} coefficients for {len(terms)} terms, expected one each")
+    norm = np.array([math.sqrt((n + 1.0) * (1 if m == 0 else 2)) for n, m in terms])
+    return c * norm / (2.0 * np.pi)
 
 
 @dataclass(frozen=True)
@@ -236,6 +266,13 @@ class OofFit:
             "coefficients_rad": self.coeffs_rad.tolist(),
             "sigma_formal_rad": self.sigma_formal_rad.tolist(),
             "sigma_resampled_rad": None if sig is None else sig.tolist(),
+            "coefficients_pyoof_waves": to_pyoof_coefficients(self.terms, self.coeffs_rad).tolist(),
+            "sigma_formal_pyoof_waves": to_pyoof_coefficients(
+                self.terms, self.sigma_formal_rad
+            ).tolist(),
+            "sigma_resampled_pyoof_waves": None
+            if sig is None
+            else to_pyoof_coefficients(self.terms, sig).tolist(),
             "taper_db": self.taper_db,
             "taper_free": self.taper_free,
             "scale": self.scale.tolist(),
