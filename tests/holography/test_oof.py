@@ -243,3 +243,45 @@ def test_pyoof_coefficients_give_the_same_phase_map():
     assert to_pyoof_coefficients([(2, 0)], [1.0])[0] == pytest.approx(np.sqrt(3) / (2 * np.pi))
     with pytest.raises(InputError, match="one each"):
         to_pyoof_coefficients(terms, coeffs[:-1])
+
+
+TRUTH_8_RAD = {(2, 0): 0.6, (2, 2): 0.2, (3, -1): 0.7, (3, -3): 0.3, (4, 0): -0.15,
+               (5, -1): -0.2, (6, 0): 0.12, (6, 4): -0.1, (7, -3): 0.1, (8, 2): 0.08}  # fmt: skip
+
+
+def test_truth_beyond_order_5_costs_little_more_than_its_truncation(monkeypatch):
+    """Orders 2-8 noise-free, fitted at order 5: the fit's path error against the truth
+    is at least the truth's part beyond order 5 (what its weighted fit by orders 0-5
+    leaves) and at most 1.4 times it. scripts/study_oof_noise.py outside: 507 um
+    against 417 um (another truth, 100 x 100 raster); here 472 against 393 um."""
+    import sys
+
+    tel = _gaussian_srt()
+    lam = C_M_PER_S / FREQ
+    k = 2 * np.pi / lam
+    radius = tel.optics.diameter_m / 2
+    # _simulated's truth is this module's TRUTH_PATH_M (path, m): swap it for this test.
+    path = {t: -c / k for t, c in TRUTH_8_RAD.items()}
+    monkeypatch.setattr(sys.modules[__name__], "TRUTH_PATH_M", path)
+    maps = _simulated(tel, (-DZ, 0.0, DZ))
+    fit = fit_oof(tel, maps, order=5)[-1]
+    assert fit.converged
+    gx, gy = np.meshgrid(fit.x_m, fit.x_m)
+    ok = np.isfinite(fit.phase_rad)
+    x, y = gx[ok], gy[ok]
+    truth = sum(c * ZernikePattern(n, m, radius).values(x, y) for (n, m), c in TRUTH_8_RAD.items())
+    w = 10.0 ** (-fit.taper_db * (np.hypot(x, y) / radius) ** 2 / 20.0)
+
+    def weighted_rest(values, basis):
+        sw = np.sqrt(w)
+        coef, *_ = np.linalg.lstsq((basis * sw).T, values * sw, rcond=None)
+        rest = values - coef @ basis
+        return np.sqrt(np.sum(w * rest**2) / np.sum(w)) / k
+
+    tilt = np.array([np.ones_like(x), x, y])
+    low = np.array([ZernikePattern(n, m, radius).values(x, y)
+                    for n in range(6) for m in range(-n, n + 1, 2)])  # fmt: skip
+    error = weighted_rest(fit.phase_rad[ok] - truth, tilt)
+    truncation = weighted_rest(truth, low)
+    assert truncation > lam / 50  # the truth does reach beyond the basis
+    assert truncation <= error < 1.4 * truncation
