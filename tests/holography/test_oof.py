@@ -285,3 +285,15 @@ def test_truth_beyond_order_5_costs_little_more_than_its_truncation(monkeypatch)
     truncation = weighted_rest(truth, low)
     assert truncation > lam / 50  # the truth does reach beyond the basis
     assert truncation <= error < 1.4 * truncation
+
+
+def test_summary_gives_the_pyoof_coefficients_and_sigmas():
+    from dishsurf.holography.oof import to_pyoof_coefficients
+
+    fit = fit_oof(load_telescope("srt"), srt_maps(), order=1, resample=2)[-1]
+    doc = fit.summary()
+    assert np.allclose(doc["coefficients_pyoof_waves"],
+                       np.asarray(doc["coefficients_rad"]) * 2 / (2 * np.pi))  # fmt: skip
+    assert np.allclose(doc["sigma_resampled_pyoof_waves"],
+                       to_pyoof_coefficients(fit.terms, fit.sigma_resampled_rad))  # fmt: skip
+    assert len(doc["sigma_formal_pyoof_waves"]) == len(fit.terms) == 2
