@@ -208,3 +208,92 @@ def test_peer_rms_uses_the_effective_focal_length_and_the_whole_disc():
     # Unweighted over the disc with F_eff against weighted on the open aperture with
     # F: the same phase, so the two differ by their definitions only (about 10 %).
     assert 0.7 * fit.rms_normal_m < peer < 1.1 * fit.rms_normal_m
+
+
+def _born_wolf_u(n, ell, rho, theta):
+    """pyoof's U(n, l, rho, theta), written out: Born & Wolf's circle polynomial with
+    R_n^|l|(1) = 1, cos(l theta) for l >= 0, sin(|l| theta) for l < 0."""
+    from math import factorial as f
+
+    m = abs(ell)
+    a, b = (n + m) // 2, (n - m) // 2
+    radial = sum((-1) ** s * f(n - s) * rho ** (n - 2 * s) / (f(s) * f(a - s) * f(b - s))
+                 for s in range(b + 1))  # fmt: skip
+    return radial * (np.sin(m * theta) if ell < 0 else np.cos(m * theta))
+
+
+def test_pyoof_coefficients_give_the_same_phase_map():
+    from dishsurf.holography.oof import to_pyoof_coefficients, zernike_terms
+
+    radius = 32.0
+    terms = zernike_terms(6)
+    coeffs = np.random.default_rng(3).normal(0.0, 0.5, len(terms))
+    x = np.linspace(-radius, radius, 41)
+    gx, gy = np.meshgrid(x, x)
+    disc = np.hypot(gx, gy) <= radius
+    gx, gy = gx[disc], gy[disc]
+    ours = sum(c * ZernikePattern(n, m, radius).values(gx, gy)
+               for c, (n, m) in zip(coeffs, terms, strict=True))  # fmt: skip
+    k_pyoof = to_pyoof_coefficients(terms, coeffs)
+    rho, theta = np.hypot(gx, gy) / radius, np.arctan2(gy, gx)
+    theirs = 2 * np.pi * sum(k * _born_wolf_u(n, m, rho, theta)
+                             for k, (n, m) in zip(k_pyoof, terms, strict=True))  # fmt: skip
+    assert np.max(np.abs(ours - theirs)) < 1e-9 * np.max(np.abs(ours))
+    # Defocus: Z(2, 0) = sqrt(3) (2 rho^2 - 1) = sqrt(3) U(2, 0); 1 rad = sqrt(3)/(2 pi) waves.
+    assert to_pyoof_coefficients([(2, 0)], [1.0])[0] == pytest.approx(np.sqrt(3) / (2 * np.pi))
+    with pytest.raises(InputError, match="one each"):
+        to_pyoof_coefficients(terms, coeffs[:-1])
+
+
+TRUTH_8_RAD = {(2, 0): 0.6, (2, 2): 0.2, (3, -1): 0.7, (3, -3): 0.3, (4, 0): -0.15,
+               (5, -1): -0.2, (6, 0): 0.12, (6, 4): -0.1, (7, -3): 0.1, (8, 2): 0.08}  # fmt: skip
+
+
+def test_truth_beyond_order_5_costs_little_more_than_its_truncation(monkeypatch):
+    """Orders 2-8 noise-free, fitted at order 5: the fit's path error against the truth
+    is at least the truth's part beyond order 5 (what its weighted fit by orders 0-5
+    leaves) and at most 1.4 times it. scripts/study_oof_noise.py outside: 507 um
+    against 417 um (another truth, 100 x 100 raster); here 472 against 393 um."""
+    import sys
+
+    tel = _gaussian_srt()
+    lam = C_M_PER_S / FREQ
+    k = 2 * np.pi / lam
+    radius = tel.optics.diameter_m / 2
+    # _simulated's truth is this module's TRUTH_PATH_M (path, m): swap it for this test.
+    path = {t: -c / k for t, c in TRUTH_8_RAD.items()}
+    monkeypatch.setattr(sys.modules[__name__], "TRUTH_PATH_M", path)
+    maps = _simulated(tel, (-DZ, 0.0, DZ))
+    fit = fit_oof(tel, maps, order=5)[-1]
+    assert fit.converged
+    gx, gy = np.meshgrid(fit.x_m, fit.x_m)
+    ok = np.isfinite(fit.phase_rad)
+    x, y = gx[ok], gy[ok]
+    truth = sum(c * ZernikePattern(n, m, radius).values(x, y) for (n, m), c in TRUTH_8_RAD.items())
+    w = 10.0 ** (-fit.taper_db * (np.hypot(x, y) / radius) ** 2 / 20.0)
+
+    def weighted_rest(values, basis):
+        sw = np.sqrt(w)
+        coef, *_ = np.linalg.lstsq((basis * sw).T, values * sw, rcond=None)
+        rest = values - coef @ basis
+        return np.sqrt(np.sum(w * rest**2) / np.sum(w)) / k
+
+    tilt = np.array([np.ones_like(x), x, y])
+    low = np.array([ZernikePattern(n, m, radius).values(x, y)
+                    for n in range(6) for m in range(-n, n + 1, 2)])  # fmt: skip
+    error = weighted_rest(fit.phase_rad[ok] - truth, tilt)
+    truncation = weighted_rest(truth, low)
+    assert truncation > lam / 50  # the truth does reach beyond the basis
+    assert truncation <= error < 1.4 * truncation
+
+
+def test_summary_gives_the_pyoof_coefficients_and_sigmas():
+    from dishsurf.holography.oof import to_pyoof_coefficients
+
+    fit = fit_oof(load_telescope("srt"), srt_maps(), order=1, resample=2)[-1]
+    doc = fit.summary()
+    assert np.allclose(doc["coefficients_pyoof_waves"],
+                       np.asarray(doc["coefficients_rad"]) * 2 / (2 * np.pi))  # fmt: skip
+    assert np.allclose(doc["sigma_resampled_pyoof_waves"],
+                       to_pyoof_coefficients(fit.terms, fit.sigma_resampled_rad))  # fmt: skip
+    assert len(doc["sigma_formal_pyoof_waves"]) == len(fit.terms) == 2
