@@ -36,6 +36,7 @@ from dishsurf.actuators.panels import actuator_axes, actuator_normals, influence
 from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.geometry.paraboloid import normals, sag
 from dishsurf.photogrammetry.epoch import target_displacements
+from dishsurf.photogrammetry.find import DEFAULT_CENTRE_UNCERTAINTY_M, DEFAULT_POSE_UNCERTAINTY_DEG
 from dishsurf.surface.image_solve import (
     Readings,
     choose_zernike_order,
@@ -539,6 +540,8 @@ def measure_epoch(
     solve_method="auto",
     structure_prior=False,
     conditions=None,
+    pose_uncertainty_deg=DEFAULT_POSE_UNCERTAINTY_DEG,
+    centre_uncertainty_m=DEFAULT_CENTRE_UNCERTAINTY_M,
 ):
     """Measure an epoch against its reference and compute the correcting strokes.
 
@@ -588,6 +591,12 @@ def measure_epoch(
         the stroke solve and the predicted residual.
     drift : bool
         Remove camera drift from the reference targets.
+    pose_uncertainty_deg : float, deg
+        Largest pointing error of a camera against the description that the reference
+        epoch's search covers (:mod:`dishsurf.photogrammetry.find`); 0 together with
+        ``centre_uncertainty_m`` 0: no search, the designed images are measured.
+    centre_uncertainty_m : float, m
+        Largest error of a camera's optical centre the search covers.
     use_targets : iterable of str, optional
         Ids of the targets whose readings the solve may use (default: all); the
         others are read but left out (to study the result against the number of
@@ -626,7 +635,14 @@ def measure_epoch(
     t0 = time.perf_counter()
     f = tel.focal_length_m
     if targets is None:
-        targets = target_displacements(tel, reference, epoch, drift=drift)
+        targets = target_displacements(
+            tel,
+            reference,
+            epoch,
+            drift=drift,
+            pose_uncertainty_deg=pose_uncertainty_deg,
+            centre_uncertainty_m=centre_uncertainty_m,
+        )
     t1 = time.perf_counter()
     if progress:
         progress("targets", 0.4)

@@ -178,3 +178,25 @@ def test_model_options_refuse_bad_values(epochs, tmp_path, option, value, messag
     assert code == 2
     assert message in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_reference_search_can_be_turned_off(epochs, tmp_path):
+    """The cameras stand where they are described: the search finds the designed
+    images, and without it (designed windows) the surface is the same; the products
+    record the settings."""
+    ref, e1 = epochs / "ref", epochs / "e1"
+    out = {}
+    for name, extra in (
+        ("on", []),
+        ("off", ["--pose-uncertainty-deg", "0", "--centre-uncertainty-mm", "0"]),
+    ):
+        code, stdout, err = run(
+            "measure", ref, e1, "--out", tmp_path / name, "--no-plot", "--json", *extra
+        )
+        assert code == 0, err
+        out[name] = json.loads(stdout)["rms_normal_actuators_mm"]
+    # Windows centred on the found blobs instead of the designed images: the centroids
+    # move by a fraction of their noise (measured 0.3941 against 0.3959 mm).
+    assert out["off"] == pytest.approx(out["on"], rel=0.02)
+    prov = json.loads((tmp_path / "off" / "summary.json").read_text())["provenance"]
+    assert prov["options"]["pose_uncertainty_deg"] == 0.0

@@ -65,7 +65,10 @@ def measure_with_progress(tel, reference, epoch, report, **options):
 
     report("measuring targets", 0.0)
     t0 = time.perf_counter()
-    targets = target_displacements(tel, reference, epoch, progress=camera)
+    search = {
+        k: options.pop(k) for k in ("pose_uncertainty_deg", "centre_uncertainty_m") if k in options
+    }
+    targets = target_displacements(tel, reference, epoch, progress=camera, **search)
     t_targets = time.perf_counter() - t0
     report("solving the surface", _TARGETS_DONE)
     m = measure_epoch(tel, reference, epoch, targets=targets, progress=stage, **options)
@@ -240,6 +243,24 @@ def measure_command(
             "over its length in m), to the motion prior (default: off).",
         ),
     ] = False,
+    pose_uncertainty_deg: Annotated[
+        float,
+        typer.Option(
+            "--pose-uncertainty-deg",
+            min=0.0,
+            max=5.0,
+            help="Largest camera pointing error the reference epoch's search covers, deg "
+            "(default 0.2; 0 with --centre-uncertainty-mm 0: no search, designed images).",
+        ),
+    ] = 0.2,
+    centre_uncertainty_mm: Annotated[
+        float,
+        typer.Option(
+            "--centre-uncertainty-mm",
+            min=0.0,
+            help="Largest camera centre error the search covers, mm (default 10).",
+        ),
+    ] = 10.0,
     reference_map: Annotated[
         Path | None,
         typer.Option(
@@ -292,6 +313,8 @@ def measure_command(
         "free_focal": free_focal,
         "structure": structure if structure_path is None else structure_path,
         "structure_prior": structure_prior,
+        "pose_uncertainty_deg": pose_uncertainty_deg,
+        "centre_uncertainty_m": centre_uncertainty_mm * 1e-3,
         "reference_map": reference_map,
         "actuators_now": actuators_now,
         "as_json": as_json,
@@ -318,6 +341,8 @@ def _measure(
     free_focal,
     structure,
     structure_prior,
+    pose_uncertainty_deg,
+    centre_uncertainty_m,
     reference_map,
     actuators_now,
     figure,
@@ -365,6 +390,8 @@ def _measure(
                 free_focal=free_focal,
                 structure=structure,
                 structure_prior=structure_prior,
+                pose_uncertainty_deg=pose_uncertainty_deg,
+                centre_uncertainty_m=centre_uncertainty_m,
                 reference_map=given.reference_map_m,
                 actuators_now_m=given.actuators_now_m,
             )
@@ -377,6 +404,8 @@ def _measure(
                 "zernike_order": zernike_order,
                 "free_focal": free_focal,
                 "structure_prior": structure_prior,
+                "pose_uncertainty_deg": pose_uncertainty_deg,
+                "centre_uncertainty_m": centre_uncertainty_m,
             },
             reference_map=reference_map,
             actuators_now=actuators_now,

@@ -122,6 +122,9 @@ OPTION_KEYS = (
     "drift",
     "structure_prior",
     "conditions",
+    # How the reference epoch was searched (the targets' reading, recorded).
+    "pose_uncertainty_deg",
+    "centre_uncertainty_m",
 )
 
 
@@ -285,6 +288,10 @@ def measurement_provenance(
         Keys :data:`PROVENANCE_KEYS`.
     """
     from dishsurf.io.epoch import geometry_digest
+    from dishsurf.photogrammetry.find import (
+        DEFAULT_CENTRE_UNCERTAINTY_M,
+        DEFAULT_POSE_UNCERTAINTY_DEG,
+    )
 
     defaults = {
         "tangential_order": -1,
@@ -293,6 +300,8 @@ def measurement_provenance(
         "samples_per_side": 2,
         "drift": True,
         "structure_prior": False,
+        "pose_uncertainty_deg": DEFAULT_POSE_UNCERTAINTY_DEG,
+        "centre_uncertainty_m": DEFAULT_CENTRE_UNCERTAINTY_M,
     }
     resolved = {**defaults, **{k: v for k, v in options.items() if k in OPTION_KEYS}}
     summary = m.summary()
