@@ -1,5 +1,7 @@
 """Telescope descriptions: presets, derived geometry, validation of bad files."""
 
+import tomllib
+
 import numpy as np
 import pytest
 
@@ -301,3 +303,19 @@ def test_validate_says_what_it_loaded_and_leaves_the_file_alone(tmp_path):
     assert result.stderr.count("\n") == 1 and bad.read_bytes() == before
     result = CliRunner().invoke(app, ["telescope", "validate", "qtt"])
     assert result.exit_code == 0 and result.stdout.startswith("ok: qtt (preset qtt): ")
+
+
+def test_counts_typed_1000_times_too_large_are_refused_before_memory_runs_out():
+    """A fuzzed description with ``lines`` x 1000 once asked for 48 million targets and
+    exhausted 24 GiB; such counts are refused in one line."""
+    from dishsurf.telescope import telescope_from_dict
+
+    data = tomllib.loads(resolve_telescope("qtt-paper").path.read_text())
+    data["targets"]["lines"] *= 1000
+    with pytest.raises(InputError, match="expected at most 200000") as err:
+        telescope_from_dict(data, source="typo.toml").target_table  # noqa: B018
+    assert "\n" not in str(err.value)
+    data = tomllib.loads(resolve_telescope("generic-small").path.read_text())
+    data["panels"]["panels_per_ring"] = [p * 100000 for p in data["panels"]["panels_per_ring"]]
+    with pytest.raises(InputError, match="panels_per_ring sums to"):
+        telescope_from_dict(data, source="typo.toml")

@@ -242,6 +242,13 @@ class Frame:
     x_axis_raises_elevation: bool = True
 
 
+# Plausibility bounds of the counts a description expands: the largest dishes have a
+# few thousand panels and targets (QTT about 2000 of each); these leave room, and a
+# value typed 1000 times too large is refused instead of exhausting the memory.
+MAX_PANELS = 200_000
+MAX_TARGETS = 200_000
+
+
 @dataclass(frozen=True, config=_CONFIG)
 class PanelRings:
     """Panel rings (actuators derived at the shared corners), or a panel table.
@@ -258,6 +265,11 @@ class PanelRings:
 
     @model_validator(mode="after")
     def _one_rule(self):
+        if sum(self.panels_per_ring) > MAX_PANELS:
+            raise ValueError(
+                f"panels_per_ring sums to {sum(self.panels_per_ring)} panels, expected at "
+                f"most {MAX_PANELS} (a count this large is a typo, and would not fit in memory)"
+            )
         # Without a table the ring rule is checked when the layout is built.
         rings = bool(self.boundaries_m or self.panels_per_ring) or self.azimuth_offset_deg
         if self.table is not None and rings:
@@ -360,6 +372,11 @@ class Targets:
             )
         if rule and (self.lines is None or not self.radii_m):
             raise ValueError("a target rule needs both lines and radii_m")
+        if rule and self.lines * len(self.radii_m) > MAX_TARGETS:
+            raise ValueError(
+                f"lines x radii_m = {self.lines} x {len(self.radii_m)} targets, expected at "
+                f"most {MAX_TARGETS} (a count this large is a typo, and would not fit in memory)"
+            )
         self._placement_options()
         self._tilts(rule)
         return self
