@@ -312,7 +312,7 @@ def test_counts_typed_1000_times_too_large_are_refused_before_memory_runs_out():
 
     data = tomllib.loads(resolve_telescope("qtt-paper").path.read_text())
     data["targets"]["lines"] *= 1000
-    with pytest.raises(InputError, match="expected at most 200000") as err:
+    with pytest.raises(InputError, match="expected at most 20000") as err:
         telescope_from_dict(data, source="typo.toml").target_table  # noqa: B018
     assert "\n" not in str(err.value)
     data = tomllib.loads(resolve_telescope("generic-small").path.read_text())

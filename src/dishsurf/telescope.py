@@ -243,10 +243,10 @@ class Frame:
 
 
 # Plausibility bounds of the counts a description expands: the largest dishes have a
-# few thousand panels and targets (QTT about 2000 of each); these leave room, and a
-# value typed 1000 times too large is refused instead of exhausting the memory.
-MAX_PANELS = 200_000
-MAX_TARGETS = 200_000
+# few thousand panels and targets (QTT about 2000 of each); ten times that leaves room;
+# a value typed 10-1000 times too large is refused instead of taking minutes and GiB.
+MAX_PANELS = 20_000
+MAX_TARGETS = 20_000
 
 
 @dataclass(frozen=True, config=_CONFIG)
