@@ -9,10 +9,30 @@ error (exit 2), before any work is done.
 from __future__ import annotations
 
 import math
+from typing import Annotated
 
 import typer
 
-__all__ = ["ELEVATION_DEG", "in_range"]
+__all__ = ["CENTRE_UNCERTAINTY_MM", "ELEVATION_DEG", "POSE_UNCERTAINTY_DEG", "in_range"]
+
+#: The reference epoch's search reach, shared by ``dishsurf targets`` and ``measure``.
+POSE_UNCERTAINTY_DEG = Annotated[
+    float,
+    typer.Option(
+        "--pose-uncertainty-deg",
+        min=0.0,
+        help="Largest camera pointing error the reference epoch's search covers, deg "
+        "(default 0.2; 0 with --centre-uncertainty-mm 0: no search, designed images).",
+    ),
+]
+CENTRE_UNCERTAINTY_MM = Annotated[
+    float,
+    typer.Option(
+        "--centre-uncertainty-mm",
+        min=0.0,
+        help="Largest camera centre error the search covers, mm (default 10).",
+    ),
+]
 
 
 def _bound_text(low, high, low_open, high_open, unit):

@@ -13,6 +13,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from dishsurf.cli.checks import CENTRE_UNCERTAINTY_MM, POSE_UNCERTAINTY_DEG
 from dishsurf.cli.errors import friendly, look_if, misfit_reason
 
 __all__ = ["measure_command", "measure_with_progress", "write_measurement"]
@@ -243,24 +244,8 @@ def measure_command(
             "over its length in m), to the motion prior (default: off).",
         ),
     ] = False,
-    pose_uncertainty_deg: Annotated[
-        float,
-        typer.Option(
-            "--pose-uncertainty-deg",
-            min=0.0,
-            max=5.0,
-            help="Largest camera pointing error the reference epoch's search covers, deg "
-            "(default 0.2; 0 with --centre-uncertainty-mm 0: no search, designed images).",
-        ),
-    ] = 0.2,
-    centre_uncertainty_mm: Annotated[
-        float,
-        typer.Option(
-            "--centre-uncertainty-mm",
-            min=0.0,
-            help="Largest camera centre error the search covers, mm (default 10).",
-        ),
-    ] = 10.0,
+    pose_uncertainty_deg: POSE_UNCERTAINTY_DEG = 0.2,
+    centre_uncertainty_mm: CENTRE_UNCERTAINTY_MM = 10.0,
     reference_map: Annotated[
         Path | None,
         typer.Option(

@@ -14,6 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from dishsurf.cli.checks import CENTRE_UNCERTAINTY_MM, POSE_UNCERTAINTY_DEG
 from dishsurf.cli.errors import friendly, look_if
 
 __all__ = ["targets_command"]
@@ -92,23 +93,8 @@ def targets_command(
             help="Centroid every exposure and average the good ones (slower; drops bad ones).",
         ),
     ] = False,
-    pose_uncertainty_deg: Annotated[
-        float,
-        typer.Option(
-            "--pose-uncertainty-deg",
-            min=0.0,
-            help="Largest camera pointing error the reference epoch's search covers, deg "
-            "(default 0.2; 0 with --centre-uncertainty-mm 0: no search, designed images).",
-        ),
-    ] = 0.2,
-    centre_uncertainty_mm: Annotated[
-        float,
-        typer.Option(
-            "--centre-uncertainty-mm",
-            min=0.0,
-            help="Largest camera centre error the search covers, mm (default 10).",
-        ),
-    ] = 10.0,
+    pose_uncertainty_deg: POSE_UNCERTAINTY_DEG = 0.2,
+    centre_uncertainty_mm: CENTRE_UNCERTAINTY_MM = 10.0,
     out: Annotated[
         Path | None, typer.Option(help="Write the readings to this CSV (default: none).")
     ] = None,
