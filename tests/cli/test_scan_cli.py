@@ -44,3 +44,72 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
         assert main(args) == 2, args
         err = capsys.readouterr().err.strip()
         assert err.startswith("error:") and "\n" not in err, err
+
+
+def test_stations_registered_by_targets_fit_like_the_perfect_merge(tmp_path, capsys):
+    out = tmp_path / "tls.csv"
+    sim = ["simulate", "scan", "--out", str(out), "--points", "6000", "--seed", "3"]
+    stations = ["--station", "feed-arm", "--station", "rim", "--station", "ground"]
+    assert main([*sim, *stations, "--targets", "12"]) == 0
+    capsys.readouterr()
+    args = ["scan", "register", "--out", str(tmp_path / "merged.csv"), "--json", "--fit"]
+    for k in (1, 2, 3):
+        args += ["--cloud", str(tmp_path / f"tls.station{k}.csv")]
+        args += ["--targets", str(tmp_path / f"tls.station{k}.targets.csv")]
+    assert main(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["n_tie_targets"] >= 10 and not doc["blunders"]
+    lo, hi = doc["chi_square_99pct_range"]
+    assert lo < doc["chi_square"] < hi
+    fits = {}
+    for name in ("tls.csv", "merged.csv"):
+        assert main(["fit", str(tmp_path / name), "--robust", "--json"]) == 0
+        fits[name] = json.loads(capsys.readouterr().out)
+    perfect, merged = fits["tls.csv"], fits["merged.csv"]
+    # The registration's own error (~2 arcsec, ~0.5 mm per station) adds little to
+    # the noise; the focal length moves by about a millimetre (the fit's sigma does
+    # not include the registration's).
+    assert merged["rms_normal_m"] < 1.05 * perfect["rms_normal_m"]
+    assert abs(merged["focal_length_m"] - 60.0) < 5e-3
+    # with the registration's share of the sigma, the focal length is within 3 sigma
+    f = doc["fit"]
+    assert abs(f["focal_length_m"] - merged["focal_length_m"]) < 1e-6  # CSV rounding
+    sigma = np.hypot(f["focal_length_sigma_mm"], f["registration_focal_sigma_mm"]) * 1e-3
+    assert 0.2e-3 < f["registration_focal_sigma_mm"] * 1e-3 < 5e-3
+    assert abs(f["focal_length_m"] - 60.0) < 3 * sigma
+
+
+def test_registration_refuses_unpaired_files_in_one_line(tmp_path, capsys):
+    out = tmp_path / "tls.csv"
+    assert main(["simulate", "scan", "--out", str(out), "--points", "3000", "--targets", "6"]) == 0
+    capsys.readouterr()
+    code = main(
+        [
+            "scan",
+            "register",
+            "--cloud",
+            str(tmp_path / "tls.station1.csv"),
+            "--cloud",
+            str(tmp_path / "tls.station1.csv"),
+            "--targets",
+            str(tmp_path / "tls.station1.targets.csv"),
+            "--out",
+            str(tmp_path / "m.csv"),
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "one target file per cloud" in err
+    code = main(
+        [
+            "scan",
+            "register",
+            "--cloud",
+            str(tmp_path / "tls.station1.csv"),
+            "--targets",
+            str(tmp_path / "tls.station1.targets.csv"),
+            "--out",
+            str(tmp_path / "m.csv"),
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "at least two stations" in err

@@ -11,10 +11,14 @@ import typer
 
 from dishsurf.cli.checks import in_range
 from dishsurf.cli.errors import friendly, look_if, misfit_reason
+from dishsurf.errors import InputError
 
 __all__ = ["app", "difference_document"]
 
-app = typer.Typer(help="Laser-scanner clouds: a scan against a reference scan.")
+app = typer.Typer(
+    help="Laser-scanner clouds: stations registered into one frame, a scan against a "
+    "reference scan."
+)
 
 
 def difference_document(result):
@@ -181,3 +185,125 @@ def diff_command(
                 f"  Z({t['n']},{t['m']:+d})  {t['coefficient_mm']:+.4f} +- {t['sigma_mm']:.4f} mm"
             )
     look_if(misfit_reason(result.zernike.reduced_chi_square, result.zernike.dof))
+
+
+def _registration_text(doc, out, n_points):
+    lo, hi = doc["chi_square_99pct_range"]
+    lines = [
+        f"wrote {out}: {n_points} points from {len(doc['stations'])} stations in station 1's "
+        f"frame; {doc['n_tie_targets']} tie targets, chi-square {doc['chi_square']:.1f} for "
+        f"{doc['dof']} dof (99 % range {lo:.1f}-{hi:.1f})"
+    ]
+    for s in doc["stations"][1:]:
+        lines.append(
+            f"  station {s['station'] + 1}: {s['n_targets']} targets, residual RMS "
+            f"{s['rms_residual_mm']:.3f} mm; translation sigma "
+            + "/".join(f"{v:.3f}" for v in s["translation_sigma_mm"])
+            + " mm, rotation sigma "
+            + "/".join(f"{v:.2f}" for v in s["rotation_sigma_arcsec"])
+            + " arcsec"
+        )
+    for b in doc["blunders"]:
+        both = " (seen by two stations only: either may be wrong)" if b["ambiguous"] else ""
+        lines.append(
+            f"  blunder: target {b['id']} from station {b['station'] + 1}, "
+            f"{b['normalised_residual']:.1f} sigma, left out{both}"
+        )
+    return "\n".join(lines)
+
+
+def _registered_fit(reg, local, merged):
+    """The robust fit of a registered cloud, with the registration's share of its sigma."""
+    from dishsurf.errors import FitError
+    from dishsurf.surface.fit import fit_paraboloid
+    from dishsurf.surface.registration_errors import registration_effect
+    from dishsurf.surface.shape_judgement import judge_paraboloid
+
+    fit = fit_paraboloid(merged, robust=True)
+    judgement = judge_paraboloid(fit, merged)
+    if not judgement.is_paraboloid:
+        raise FitError(f"the registered cloud is not a paraboloid: {judgement.reason}")
+    effect = registration_effect(reg, local, fit)
+    return {
+        "focal_length_m": fit.focal_length_m,
+        "focal_length_sigma_mm": fit.focal_length_sigma_m * 1e3,
+        "registration_focal_sigma_mm": effect.focal_length_sigma_m * 1e3,
+        "rms_normal_mm": fit.rms_normal_m * 1e3,
+        "n_rejected": fit.n_rejected,
+    }
+
+
+@app.command("register")
+@friendly
+def register_command(
+    cloud: Annotated[
+        list[Path],
+        typer.Option(
+            "--cloud",
+            help="A station's cloud in its own frame (CSV/TXT, .npy, .ptx), m; repeat per "
+            "station, the first is the common frame (required, two or more).",
+        ),
+    ],
+    targets: Annotated[
+        list[Path],
+        typer.Option(
+            "--targets",
+            help="That station's target centres, a survey file ('# unit: m' or mm; "
+            "id,x,y,z,sigma) in its frame; one per --cloud, same order (required).",
+        ),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out", "-o", help="Registered cloud to write (CSV, header x,y,z, m; required)."
+        ),
+    ],
+    fit: Annotated[
+        bool,
+        typer.Option(
+            "--fit",
+            help="Also fit the registered cloud robustly and give the registration's share "
+            "of its focal length's sigma (default: off).",
+        ),
+    ] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object instead of the summary.")
+    ] = False,
+):
+    """Register scanner stations into the first one's frame by common targets."""
+    from dishsurf.io.atomic import atomic_path, check_output_file
+    from dishsurf.io.survey import read_survey
+    from dishsurf.pointcloud import read_points
+    from dishsurf.pointcloud.registration import (
+        MIN_COMMON_TARGETS,
+        StationTargets,
+        register_stations,
+    )
+
+    if len(cloud) != len(targets):
+        raise InputError(
+            f"{len(cloud)} --cloud and {len(targets)} --targets; expected one target file per cloud"
+        )
+    check_output_file(out, inputs=[*cloud, *targets], option="--out")
+    stations = []
+    for path in targets:
+        s = read_survey(path, known_ids=None, min_points=MIN_COMMON_TARGETS)
+        stations.append(StationTargets(s.ids, s.xyz_m, s.sigma_m))
+    reg = register_stations(stations)
+    local = [read_points(p).points_m for p in cloud]
+    merged = np.vstack([reg.transform(k, pts) for k, pts in enumerate(local)])
+    with atomic_path(out, option="--out") as tmp:
+        np.savetxt(tmp, merged, fmt="%.6f", delimiter=",", header="x,y,z", comments="")
+    doc = reg.summary()
+    if fit:
+        doc["fit"] = _registered_fit(reg, local, merged)
+    text = _registration_text(doc, out, len(merged))
+    if fit:
+        f = doc["fit"]
+        text += (
+            f"\nrobust fit: F = {f['focal_length_m']:.6f} m +- {f['focal_length_sigma_mm']:.3f} "
+            f"mm (points) +- {f['registration_focal_sigma_mm']:.3f} mm (registration), "
+            f"{f['rms_normal_mm']:.3f} mm RMS, {f['n_rejected']} rejected"
+        )
+    print(json.dumps(doc) if as_json else text)
+    look_if(misfit_reason(reg.chi_square / max(reg.dof, 1), reg.dof))

@@ -493,6 +493,23 @@ def scan(
         int,
         typer.Option(min=0, help="Occluders casting shadows per station, count."),
     ] = 3,
+    targets: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="Sphere targets on the section, count: with 4 or more, each station's cloud "
+            "and target centres are also written in its own frame, as <stem>.station<k>.csv "
+            "and <stem>.station<k>.targets.csv, for `dishsurf scan register` (default 0: "
+            "none).",
+        ),
+    ] = 0,
+    target_sigma_mm: Annotated[
+        float,
+        typer.Option(
+            callback=in_range(unit="mm", low=0.0, low_open=True),
+            help="Target-centre noise at zero range, mm; it doubles at 100 m.",
+        ),
+    ] = 0.3,
     seed: Annotated[int, typer.Option(min=0, help="Seed of every draw, dimensionless.")] = 0,
 ):
     """Simulate a laser-scanner cloud of a paraboloid section, with its truth beside it."""
@@ -515,7 +532,17 @@ def scan(
         n_shadows=shadows,
         seed=seed,
     )
+    if 0 < targets < 4:
+        raise InputError(f"--targets {targets}: expected 0 (none) or at least 4")
     truth = write_scan(cloud, out)
+    if targets:
+        from dishsurf.simulate.scan import station_scans, write_station_scans
+
+        _, scans = station_scans(
+            cloud, n_targets=targets, target_sigma_m=target_sigma_mm * 1e-3, seed=seed + 1
+        )
+        for cloud_path, targets_path in write_station_scans(scans, out):
+            print(f"wrote {cloud_path} and {targets_path} (that station's own frame)")
     kinds = np.bincount(cloud.kind, minlength=3)
     print(
         f"wrote {out}: {len(cloud.points_m)} points from {len(cloud.stations)} station(s) "

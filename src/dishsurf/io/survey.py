@@ -141,15 +141,18 @@ def _split(path, source):
     return scale, rows
 
 
-def read_survey(path, *, known_ids):
+def read_survey(path, *, known_ids, min_points=MIN_SURVEY_POINTS):
     """Read a survey file (see the module docstring).
 
     Parameters
     ----------
     path : str or Path
         The survey file.
-    known_ids : iterable of str
-        Every id the telescope knows (targets and references).
+    known_ids : iterable of str or None
+        Every id the telescope knows (targets and references); None accepts any id
+        (a scanner's own target labels).
+    min_points : int
+        The fewest points accepted (the datum's :data:`MIN_SURVEY_POINTS` by default).
 
     Returns
     -------
@@ -191,18 +194,20 @@ def read_survey(path, *, known_ids):
         seen.add(k)
     if dup:
         raise InputError(f"{source}: duplicate ids {_first(dup)}; expected each point once")
-    known = set(known_ids)
+    known = set(ids if known_ids is None else known_ids)
     unknown = [k for k in ids if k not in known]
     if unknown:
         raise InputError(
             f"{source}: unknown ids {_first(unknown)}; expected the telescope's target "
             "and reference ids"
         )
-    if len(ids) < MIN_SURVEY_POINTS:
-        raise InputError(
-            f"{source}: {len(ids)} points; expected at least {MIN_SURVEY_POINTS} (the datum "
-            "fits 6 paraboloid parameters and needs one more to check them)"
+    if len(ids) < min_points:
+        why = (
+            " (the datum fits 6 paraboloid parameters and needs one more to check them)"
+            if min_points == MIN_SURVEY_POINTS
+            else ""
         )
+        raise InputError(f"{source}: {len(ids)} points; expected at least {min_points}{why}")
     v = np.array(values, dtype=float) * scale
     return Survey(tuple(ids), v[:, :3], v[:, 3], source)
 

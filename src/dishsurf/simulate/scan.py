@@ -40,9 +40,12 @@ __all__ = [
     "STATION_KINDS",
     "ScanCloud",
     "Station",
+    "StationScan",
     "random_station",
     "scan_cloud",
+    "station_scans",
     "write_scan",
+    "write_station_scans",
 ]
 
 STATION_KINDS = ("feed-arm", "rim", "ground")
@@ -525,3 +528,130 @@ def write_scan(cloud, path):
     with atomic_path(truth, option="--out") as tmp:
         tmp.write_text(json.dumps(cloud.truth_document()))
     return truth
+
+
+@dataclass(frozen=True)
+class StationScan:
+    """One station's returns and target centres, in that station's own frame.
+
+    Attributes
+    ----------
+    points_m : (N, 3) ndarray
+        The station's points, its scanner frame, m.
+    target_ids : tuple of str
+        The targets it saw.
+    target_xyz_m : (T, 3) ndarray
+        Their measured centres, its scanner frame, m.
+    target_sigma_m : (T,) ndarray
+        The isotropic 1-sigma drawn for each centre, m.
+    """
+
+    points_m: np.ndarray
+    target_ids: tuple
+    target_xyz_m: np.ndarray
+    target_sigma_m: np.ndarray
+
+
+def _target_positions(settings, n_targets, rng):
+    """Sphere-target centres on the section: two thirds near the rim, a third inside."""
+    f, offset, diameter = (settings[k] for k in ("focal_length_m", "offset_m", "diameter_m"))
+    n_rim = (2 * n_targets + 2) // 3
+    fraction = np.r_[np.full(n_rim, 0.9), np.full(n_targets - n_rim, 0.45)]
+    phi = rng.uniform(0, 2 * np.pi, n_targets)
+    pts = np.array(
+        [_aperture_point(f, offset, diameter, a, b) for a, b in zip(fraction, phi, strict=True)]
+    )
+    # The sphere's centre sits 70 mm in front of the panel, along +z near enough.
+    return pts + [0.0, 0.0, 0.07]
+
+
+def station_scans(cloud, *, n_targets=12, target_sigma_m=0.3e-3, miss_probability=0.15, seed=0):
+    """Split a cloud into its stations' own frames, with the targets each one measured.
+
+    The cloud's stations were registered perfectly into the first's frame by the
+    simulation; a real scanner gives each station's cloud in its own frame, tied by
+    targets seen from several stations. Each station measures each target (a sphere's
+    fitted centre) with isotropic noise ``target_sigma_m * (1 + range / 100 m)``,
+    and misses it with ``miss_probability`` (kept when that would leave it fewer than
+    four).
+
+    Parameters
+    ----------
+    cloud : ScanCloud
+        A cloud from :func:`scan_cloud`.
+    n_targets : int
+        Targets placed on the section (at least 4).
+    target_sigma_m : float
+        Centre noise at zero range, m.
+    miss_probability : float
+        Chance that a station does not see a given target.
+    seed : int
+        Seed of the placement and the noise.
+
+    Returns
+    -------
+    targets_dish_m : (n_targets, 3) ndarray
+        The true centres in the dish frame.
+    scans : list of StationScan
+    """
+    if n_targets < 4:
+        raise InputError(f"registration needs at least 4 targets, got {n_targets}")
+    rng = np.random.default_rng(seed)
+    truth = _target_positions(cloud.settings, n_targets, rng)
+    ids = [f"T{i + 1:02d}" for i in range(n_targets)]
+    first = cloud.stations[0]
+    dish = cloud.points_m @ first.rotation.T + first.position_m
+    scans = []
+    for k, st in enumerate(cloud.stations):
+        seen = rng.uniform(size=n_targets) >= miss_probability
+        if seen.sum() < 4:
+            seen[rng.permutation(n_targets)[:4]] = True
+        local = (truth[seen] - st.position_m) @ st.rotation
+        sigma = target_sigma_m * (1 + np.linalg.norm(local, axis=1) / 100.0)
+        scans.append(
+            StationScan(
+                points_m=(dish[cloud.station == k] - st.position_m) @ st.rotation,
+                target_ids=tuple(np.array(ids)[seen]),
+                target_xyz_m=local + rng.normal(0.0, 1.0, local.shape) * sigma[:, None],
+                target_sigma_m=sigma,
+            )
+        )
+    return truth, scans
+
+
+def write_station_scans(scans, path):
+    """Write each station's cloud and its targets beside the combined cloud.
+
+    Station k (1-based) goes to ``<stem>.station<k>.csv`` (header ``x,y,z``, m) and
+    ``<stem>.station<k>.targets.csv`` (a survey file: ``# unit: mm``,
+    ``id,x,y,z,sigma``).
+
+    Parameters
+    ----------
+    scans : list of StationScan
+        From :func:`station_scans`.
+    path : pathlib.Path
+        The combined cloud's path.
+
+    Returns
+    -------
+    list of (pathlib.Path, pathlib.Path)
+        Each station's cloud and target file.
+    """
+    from dishsurf.io.atomic import atomic_path, write_text
+
+    written = []
+    for k, scan in enumerate(scans, start=1):
+        cloud_path = path.with_name(f"{path.stem}.station{k}.csv")
+        targets_path = path.with_name(f"{path.stem}.station{k}.targets.csv")
+        with atomic_path(cloud_path, option="--out") as tmp:
+            np.savetxt(tmp, scan.points_m, fmt="%.6f", delimiter=",", header="x,y,z", comments="")
+        rows = ["# unit: mm", "id,x,y,z,sigma"] + [
+            f"{q},{x * 1e3:.4f},{y * 1e3:.4f},{z * 1e3:.4f},{s * 1e3:.4f}"
+            for q, (x, y, z), s in zip(
+                scan.target_ids, scan.target_xyz_m, scan.target_sigma_m, strict=True
+            )
+        ]
+        write_text(targets_path, "\n".join(rows) + "\n", option="--out")
+        written.append((cloud_path, targets_path))
+    return written
