@@ -365,8 +365,13 @@ def register_stations(stations):
         for i, o in enumerate(obs)
     ]
     for k in range(len(stations)):
-        if not any(o[0] == k for o in obs):
-            raise InputError(f"station {k} has no tie target left after removing blunders")
+        kept = sum(o[0] == k for o in obs)
+        if kept < MIN_COMMON_TARGETS:
+            named = ", ".join(b["id"] for b in blunders) or "none"
+            raise InputError(
+                f"station {k} keeps {kept} tie target(s) after removing blunders ({named}); "
+                f"expected at least {MIN_COMMON_TARGETS}"
+            )
     return Registration(
         rotations=R,
         translations_m=t,
