@@ -8,8 +8,14 @@ needs the key, which the database does not hold (it is the settings' key file). 
 alteration with the chain recomputed by someone without the key (plain SHA-256, a
 guessed key) is detected by :func:`verify_chain` all the same.
 
-What the chain does not detect on its own: the newest entries cut off. Anchoring the
-newest MAC outside the database (a print, a second system) is not built yet.
+What the chain does not detect on its own: the newest entries cut off. The **anchor**
+does: :meth:`AuditLog.anchor` writes the newest committed entry's sequence number and
+MAC to a file outside the database (the settings' ``audit_anchor_file``; written to a
+temporary file, fsynced and renamed), itself under an HMAC of the key, and
+:meth:`AuditLog.verify` requires that entry in the chain with that MAC. The anchor
+moves forward only from a chain that still holds its anchored entry, so that a cut-off
+followed by new entries stays detected. Entries newer than the last anchor are not
+covered: the service anchors after each hand-off step and every poll interval.
 
 Examples
 --------
@@ -28,13 +34,19 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
+import threading
 from dataclasses import dataclass
+from pathlib import Path
 
 import sqlalchemy as sa
 
+from dishsurf.errors import InputError
+from dishsurf.io.atomic import write_bytes
 from dishsurf.service.archive import audit, utc_now
 
-__all__ = ["GENESIS", "AuditLog", "ChainCheck", "entry_mac"]
+__all__ = ["ANCHOR_FORMAT", "GENESIS", "AuditLog", "ChainCheck", "entry_mac", "start_anchoring"]
+
+ANCHOR_FORMAT = "dishsurf-audit-anchor/1"
 
 GENESIS = "0" * 64
 
@@ -90,12 +102,15 @@ class ChainCheck:
     first_bad_seq : int or None
         The first entry whose link or MAC does not hold.
     reason : str
+    anchored_seq : int or None
+        The entry the anchor names (None: no anchor file).
     """
 
     ok: bool
     n_entries: int
     first_bad_seq: int | None = None
     reason: str = ""
+    anchored_seq: int | None = None
 
 
 class AuditLog:
@@ -106,11 +121,15 @@ class AuditLog:
     engine : sqlalchemy.engine.Engine
     key : bytes
         The HMAC key (:meth:`dishsurf.service.settings.Settings.audit_key`).
+    anchor_file : str or Path, optional
+        Where the chain's head is anchored (None: not anchored).
     """
 
-    def __init__(self, engine, key):
+    def __init__(self, engine, key, *, anchor_file=None):
         self.engine = engine
         self._key = bytes(key)
+        self.anchor_file = None if anchor_file is None else Path(anchor_file)
+        self._anchor_mutex = threading.Lock()
 
     def append(self, conn, *, actor, action, subject, detail=None):
         """Append an entry inside the caller's transaction (it commits with the change).
@@ -152,22 +171,116 @@ class AuditLog:
         with self.engine.connect() as conn:
             return [dict(r) for r in conn.execute(q).mappings()]
 
+    # The anchor ----------------------------------------------------------------------
+
+    def _anchor_mac(self, seq, mac):
+        return hmac.new(
+            self._key, f"{ANCHOR_FORMAT}\n{seq}\n{mac}".encode(), hashlib.sha256
+        ).hexdigest()
+
+    def read_anchor(self):
+        """The anchored ``(seq, mac)``, or None when there is no anchor file.
+
+        Raises
+        ------
+        InputError
+            An anchor file that does not read or whose HMAC does not hold.
+        """
+        if self.anchor_file is None or not self.anchor_file.exists():
+            return None
+        try:
+            doc = json.loads(self.anchor_file.read_bytes())
+            seq, mac, tag = int(doc["seq"]), str(doc["mac"]), str(doc["hmac"])
+            ok = doc["format"] == ANCHOR_FORMAT
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"audit anchor {self.anchor_file}: unreadable ({exc})") from None
+        if not ok or not hmac.compare_digest(tag, self._anchor_mac(seq, mac)):
+            raise InputError(f"audit anchor {self.anchor_file}: its HMAC does not hold (altered?)")
+        return seq, mac
+
+    def _head(self, conn):
+        return conn.execute(
+            sa.select(audit.c.seq, audit.c.mac).order_by(audit.c.seq.desc()).limit(1)
+        ).first()
+
+    def anchor(self):
+        """Anchor the newest committed entry; the anchored ``seq`` (None: not anchored).
+
+        The anchor does not move when its entry is no longer in the chain with its MAC
+        (:meth:`verify` then reports it) or when the chain is empty.
+        """
+        if self.anchor_file is None:
+            return None
+        with self._anchor_mutex, self.engine.connect() as conn:
+            head = self._head(conn)
+            try:
+                old = self.read_anchor()
+            except InputError:  # an unreadable anchor is evidence: leave it for verify
+                return None
+            if old is not None:
+                row = conn.execute(sa.select(audit.c.mac).where(audit.c.seq == old[0])).first()
+                if row is None or row.mac != old[1]:
+                    return old[0]
+                if head.seq <= old[0]:
+                    return old[0]
+            if head is None:
+                return None
+            doc = {
+                "format": ANCHOR_FORMAT,
+                "seq": head.seq,
+                "mac": head.mac,
+                "time_utc": utc_now(),
+                "hmac": self._anchor_mac(head.seq, head.mac),
+            }
+            write_bytes(self.anchor_file, (json.dumps(doc) + "\n").encode())
+            return head.seq
+
     def verify(self):
-        """Check every link and MAC of the chain.
+        """Check every link and MAC of the chain, and that it holds the anchored entry.
 
         Returns
         -------
         ChainCheck
         """
+        try:
+            anchored = self.read_anchor()
+        except InputError as exc:
+            return ChainCheck(False, 0, None, str(exc))
+        a_seq = None if anchored is None else anchored[0]
         prev, n, expected_seq = GENESIS, 0, 1
         with self.engine.connect() as conn:
             for row in conn.execute(sa.select(audit).order_by(audit.c.seq)).mappings():
                 n += 1
                 if row["seq"] != expected_seq:
-                    return ChainCheck(False, n, row["seq"], f"expected entry {expected_seq}")
+                    return ChainCheck(False, n, row["seq"], f"expected entry {expected_seq}", a_seq)
                 if row["prev_mac"] != prev:
-                    return ChainCheck(False, n, row["seq"], "link to the previous entry broken")
+                    why = "link to the previous entry broken"
+                    return ChainCheck(False, n, row["seq"], why, a_seq)
                 if not hmac.compare_digest(row["mac"], entry_mac(self._key, prev, row)):
-                    return ChainCheck(False, n, row["seq"], "MAC does not match the entry")
+                    return ChainCheck(False, n, row["seq"], "MAC does not match the entry", a_seq)
+                if row["seq"] == a_seq and row["mac"] != anchored[1]:
+                    why = "the anchored entry's MAC differs (entries replaced)"
+                    return ChainCheck(False, n, row["seq"], why, a_seq)
                 prev, expected_seq = row["mac"], expected_seq + 1
-        return ChainCheck(True, n)
+        if a_seq is not None and n < a_seq:
+            why = f"the chain ends at entry {n}, the anchor names entry {a_seq}: entries cut off"
+            return ChainCheck(False, n, n + 1, why, a_seq)
+        return ChainCheck(True, n, anchored_seq=a_seq)
+
+
+def start_anchoring(log, *, interval_s, stop):
+    """Anchor ``log`` every ``interval_s`` until ``stop`` (a threading.Event) is set.
+
+    Returns
+    -------
+    threading.Thread
+        Started, a daemon.
+    """
+
+    def loop():
+        while not stop.wait(interval_s):
+            log.anchor()
+
+    t = threading.Thread(target=loop, name="audit-anchor", daemon=True)
+    t.start()
+    return t

@@ -20,14 +20,21 @@ is its identity. :class:`Handoff` keeps the rules:
    automatic apply until an engineer clears it;
 5. **rollback**: to the newest verified set before the current one, or to zero.
 
+Apply and rollback move the surface: they are refused while the controller reports
+a mode other than ``remote`` (its local or maintenance mode: someone at the telescope
+has it), and they take the :class:`ControlLock`: one actor commands at a time, the
+lock held for ``lock_timeout_s`` after its holder's last command or until released.
+
 Every step is one transaction with its audit entry (:mod:`dishsurf.service.audit`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime, timedelta
@@ -40,6 +47,7 @@ from dishsurf.service.archive import alarms, stroke_sets, utc_now
 
 __all__ = [
     "CheckLimits",
+    "ControlLock",
     "DryRun",
     "Handoff",
     "HandoffRefused",
@@ -235,6 +243,58 @@ class DryRun:
         return sorted({v.kind for v in self.violations})
 
 
+class ControlLock:
+    """One actor commands the surface at a time, for ``timeout_s`` after its last command.
+
+    Kept in the service's memory: a restart frees it.
+
+    Parameters
+    ----------
+    timeout_s : float
+        How long the lock stays with its holder after each use, s.
+    clock : callable
+        Seconds (monotonic); tests pass their own.
+    """
+
+    def __init__(self, timeout_s=300.0, *, clock=time.monotonic):
+        self.timeout_s = float(timeout_s)
+        self._clock = clock
+        self._holder, self._until = None, -math.inf
+        self._mutex = threading.Lock()
+
+    def holder(self):
+        """``(actor, seconds left)`` of the holder, or None when free."""
+        with self._mutex:
+            left = self._until - self._clock()
+            return (self._holder, left) if self._holder is not None and left > 0 else None
+
+    def take(self, actor):
+        """Take (or keep) the lock for ``timeout_s``; refused while another holds it.
+
+        Returns
+        -------
+        float
+            Seconds the lock is now held for.
+        """
+        with self._mutex:
+            now = self._clock()
+            if self._holder not in (None, actor) and self._until > now:
+                raise HandoffRefused(
+                    f"the control lock is held by {self._holder} for "
+                    f"{self._until - now:.0f} s more; wait or ask them to release it"
+                )
+            self._holder, self._until = actor, now + self.timeout_s
+            return self.timeout_s
+
+    def release(self, actor):
+        """Release the lock if ``actor`` holds it; True when it did."""
+        with self._mutex:
+            if self._holder != actor or self._until <= self._clock():
+                return False
+            self._holder, self._until = None, -math.inf
+            return True
+
+
 def panel_neighbours(layout):
     """The pairs of actuators on one panel edge, (E, 2) int, each pair once.
 
@@ -320,6 +380,8 @@ class Handoff:
         Half-width of the window a set may be applied in.
     verify_tolerance_m : float
         Commanded against indicated.
+    lock : ControlLock, optional
+        Default: a lock of 300 s.
     """
 
     def __init__(
@@ -332,12 +394,21 @@ class Handoff:
         neighbours,
         elevation_window_rad=_TWO_DEG,
         verify_tolerance_m=2e-5,
+        lock=None,
     ):
         self.archive, self.log, self.controller = archive, log, controller
+        self.lock = lock or ControlLock()
         self.limits = limits
         self.neighbours = np.asarray(neighbours, dtype=int).reshape(-1, 2)
         self.elevation_window_rad = elevation_window_rad
         self.verify_tolerance_m = verify_tolerance_m
+
+    @contextlib.contextmanager
+    def _tx(self):
+        """A transaction; once committed, the audit chain's new head is anchored."""
+        with self.archive.engine.begin() as conn:
+            yield conn
+        self.log.anchor()
 
     # Reads --------------------------------------------------------------------------
 
@@ -353,6 +424,25 @@ class Handoff:
         if r is None:
             raise HandoffRefused(f"no stroke set {sha[:12]}; expected the hash of a proposal")
         return r
+
+    def controller_mode(self):
+        """The controller's mode: ``remote`` takes commands; ``local``, ``maintenance`` not."""
+        mode = getattr(self.controller, "mode", None)
+        return "remote" if mode is None else mode()
+
+    def _may_command(self, actor):
+        """Why the surface may not be moved now, or None (and the lock taken)."""
+        mode = self.controller_mode()
+        if mode != "remote":
+            return (
+                f"the surface controller is in {mode} mode; it takes commands in remote "
+                "mode only (switched at the controller)"
+            )
+        try:
+            self.lock.take(actor)
+        except HandoffRefused as exc:
+            return str(exc)
+        return None
 
     def halted(self):
         """The active alarms' messages (automatic apply is halted while there are any)."""
@@ -392,7 +482,7 @@ class Handoff:
         sha = stroke_set.sha256
         if self.row(sha) is not None:
             return sha
-        with self.archive.engine.begin() as conn:
+        with self._tx() as conn:
             conn.execute(
                 sa.insert(stroke_sets).values(
                     sha256=sha,
@@ -418,7 +508,7 @@ class Handoff:
         ss = StrokeSet.from_json(r["content_json"])
         result = check_strokes(ss, self.limits, self.controller.indicated_m(), self.neighbours)
         detail = {"passed": result.passed, "violations": [asdict(v) for v in result.violations]}
-        with self.archive.engine.begin() as conn:
+        with self._tx() as conn:
             self._set_state(
                 conn,
                 sha,
@@ -479,8 +569,10 @@ class Handoff:
             )
         elif automatic and self.halted():
             why = f"automatic apply is halted by an alarm: {self.halted()[0]}"
+        else:
+            why = self._may_command(actor)
         if why is not None:
-            with self.archive.engine.begin() as conn:
+            with self._tx() as conn:
                 self.log.append(
                     conn,
                     actor=actor,
@@ -489,7 +581,7 @@ class Handoff:
                     detail={"reason": why},
                 )
             raise HandoffRefused(f"stroke set {sha[:12]} not applied: {why}")
-        with self.archive.engine.begin() as conn:
+        with self._tx() as conn:
             # Recorded before the command: a crash after it leaves "applied" and a
             # verify to run, never a moved surface with no record. Only from the
             # state read above: of two applies at once, one commands, one returns.
@@ -505,7 +597,7 @@ class Handoff:
             )
         if not applied:
             return False
-        self.controller.command(ss.positions_m)
+        self.controller.command(ss.positions_m, stroke_set=ss)
         return True
 
     def verify(self, sha, *, actor, timeout_s=0.0, poll_s=0.02):
@@ -540,7 +632,7 @@ class Handoff:
                 break
             time.sleep(poll_s)
         bad = [ss.ids[i] for i in np.flatnonzero(off)]
-        with self.archive.engine.begin() as conn:
+        with self._tx() as conn:
             if not bad:
                 self._set_state(
                     conn, sha, "verified", actor, "strokes-verified", verified_utc=utc_now()
@@ -568,7 +660,7 @@ class Handoff:
 
     def clear_alarms(self, *, actor):
         """Clear every active alarm (an engineer's decision): automatic apply resumes."""
-        with self.archive.engine.begin() as conn:
+        with self._tx() as conn:
             n = conn.execute(
                 sa.update(alarms)
                 .where(alarms.c.cleared_utc.is_(None))
@@ -596,6 +688,9 @@ class Handoff:
         """
         if to not in ("last-verified", "zero"):
             raise InputError(f"rollback to {to!r}: expected 'last-verified' or 'zero'")
+        why = self._may_command(actor)
+        if why is not None:
+            raise HandoffRefused(f"not rolled back: {why}")
         with self.archive.engine.connect() as conn:
             applied = conn.execute(
                 sa.select(
@@ -609,12 +704,13 @@ class Handoff:
         target = None
         if to == "last-verified":
             target = next((a for a in applied[1:] if a.verified_utc is not None), None)
+        target_set = None if target is None else StrokeSet.from_json(target.content_json)
         positions = (
             np.zeros(len(self.controller.ids))
-            if target is None
-            else np.asarray(StrokeSet.from_json(target.content_json).positions_m)
+            if target_set is None
+            else np.asarray(target_set.positions_m)
         )
-        with self.archive.engine.begin() as conn:
+        with self._tx() as conn:
             if current is not None:
                 conn.execute(
                     sa.update(stroke_sets)
@@ -628,5 +724,5 @@ class Handoff:
                 subject=current or "-",
                 detail={"to": None if target is None else target.sha256},
             )
-        self.controller.command(positions)
+        self.controller.command(positions, stroke_set=target_set)
         return None if target is None else target.sha256

@@ -14,6 +14,10 @@ Example (every key but ``root`` has a default)::
                                          # rejects it
     host = "127.0.0.1"
     port = 8750
+    audit_anchor_file = "/var/lib/dishsurf-anchor/audit.anchor"  # default: ROOT/audit.anchor
+    controller = "none"                  # "simulated", "file-drop", "rest-pull" or "none"
+    telescope = "generic-small"          # the controller's actuators (a preset or a file)
+    controller_folder = "/data/outbox"   # documents and acknowledgements; default ROOT/outbox
 
     [handoff]
     max_step_mm = 2.0
@@ -21,12 +25,16 @@ Example (every key but ``root`` has a default)::
     expiry_s = 600.0
     elevation_window_deg = 2.0
     verify_tolerance_mm = 0.02
+    travel_min_mm = -15.0
+    travel_max_mm = 15.0
+    lock_timeout_s = 300.0
 
 Relative paths are taken from the settings file's folder.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import secrets
 import tomllib
@@ -35,7 +43,10 @@ from pathlib import Path
 
 from dishsurf.errors import InputError
 
-__all__ = ["HandoffSettings", "Settings", "load_settings"]
+__all__ = ["CONTROLLERS", "HandoffSettings", "Settings", "load_settings"]
+
+#: The controllers ``dishsurf serve`` can connect (settings ``controller``).
+CONTROLLERS = ("none", "simulated", "file-drop", "rest-pull")
 
 
 @dataclass(frozen=True)
@@ -54,6 +65,10 @@ class HandoffSettings:
         Half-width of the elevation window a set is valid in.
     verify_tolerance_m : float
         Largest difference between commanded and indicated positions that verifies.
+    travel_min_m, travel_max_m : float
+        The actuators' travel.
+    lock_timeout_s : float
+        How long the control lock stays with its holder after a command.
     """
 
     max_step_m: float = 2.0e-3
@@ -61,6 +76,9 @@ class HandoffSettings:
     expiry_s: float = 600.0
     elevation_window_rad: float = 0.034906585039886591  # 2 deg
     verify_tolerance_m: float = 2.0e-5
+    travel_min_m: float = -15.0e-3
+    travel_max_m: float = 15.0e-3
+    lock_timeout_s: float = 300.0
 
 
 @dataclass(frozen=True)
@@ -83,6 +101,14 @@ class Settings:
     max_body_bytes : int
     rate_per_minute : int
         Requests a client may make in a minute before 429.
+    audit_anchor_file : Path
+        Where the audit chain's head is anchored, outside the database.
+    controller : str
+        One of :data:`CONTROLLERS`.
+    telescope : str or None
+        Preset or file naming the controller's actuators (needed with a controller).
+    controller_folder : Path
+        The stroke documents' folder (``file-drop``, ``rest-pull``).
     handoff : HandoffSettings
     """
 
@@ -98,6 +124,10 @@ class Settings:
     port: int = 8750
     max_body_bytes: int = 1 << 20
     rate_per_minute: int = 600
+    audit_anchor_file: Path | None = None
+    controller: str = "none"
+    telescope: str | None = None
+    controller_folder: Path | None = None
     handoff: HandoffSettings = field(default_factory=HandoffSettings)
 
     @classmethod
@@ -118,8 +148,17 @@ class Settings:
             "database_url": f"sqlite:///{root / 'archive.sqlite'}",
             "audit_key_file": root / "audit.key",
             "tokens_file": root / "tokens.toml",
+            "audit_anchor_file": root / "audit.anchor",
+            "controller_folder": root / "outbox",
         }
-        return cls(**{**base, **overrides})
+        out = cls(**{**base, **overrides})
+        if out.controller not in CONTROLLERS:
+            raise InputError(f"controller {out.controller!r}: expected one of {CONTROLLERS}")
+        if out.controller != "none" and not out.telescope:
+            raise InputError(
+                f"controller {out.controller!r} needs telescope = PRESET or FILE (its actuators)"
+            )
+        return out
 
     def audit_key(self):
         """The audit chain's HMAC key: the key file's bytes, made once when missing."""
@@ -143,6 +182,8 @@ class Settings:
 
 
 _HANDOFF_MM = {
+    "travel_min_mm": "travel_min_m",
+    "travel_max_mm": "travel_max_m",
     "max_step_mm": "max_step_m",
     "max_neighbour_difference_mm": "max_neighbour_difference_m",
     "verify_tolerance_mm": "verify_tolerance_m",
@@ -152,20 +193,31 @@ _HANDOFF_MM = {
 def _handoff(table, path):
     out = {}
     for key, value in table.items():
-        if not isinstance(value, int | float) or isinstance(value, bool) or value <= 0:
-            raise InputError(f"{path}: [handoff] {key} = {value!r}, expected a number > 0")
+        # The travel's ends may be negative; every other limit is > 0.
+        signed = key in ("travel_min_mm", "travel_max_mm")
+        if (
+            not isinstance(value, int | float)
+            or isinstance(value, bool)
+            or not math.isfinite(value)
+            or (value <= 0 and not signed)
+        ):
+            want = "a finite number" if signed else "a number > 0"
+            raise InputError(f"{path}: [handoff] {key} = {value!r}, expected {want}")
         if key in _HANDOFF_MM:
             out[_HANDOFF_MM[key]] = value * 1e-3
-        elif key == "expiry_s":
+        elif key in ("expiry_s", "lock_timeout_s"):
             out[key] = float(value)
         elif key == "elevation_window_deg":
             out["elevation_window_rad"] = float(value) * 0.017453292519943295
         else:
             raise InputError(
                 f"{path}: [handoff] {key} is not a setting; expected one of "
-                f"{', '.join([*_HANDOFF_MM, 'expiry_s', 'elevation_window_deg'])}"
+                f"{', '.join([*_HANDOFF_MM, 'expiry_s', 'elevation_window_deg', 'lock_timeout_s'])}"
             )
-    return HandoffSettings(**out)
+    h = HandoffSettings(**out)
+    if h.travel_min_m >= h.travel_max_m:
+        raise InputError(f"{path}: [handoff] travel_min_mm must be below travel_max_mm")
+    return h
 
 
 def load_settings(path):
@@ -208,7 +260,14 @@ def load_settings(path):
         raise InputError(
             f"settings {path}: {', '.join(unknown)} not a setting; expected {sorted(known)}"
         )
-    for key in ("root", "inbox", "audit_key_file", "tokens_file"):
+    for key in (
+        "root",
+        "inbox",
+        "audit_key_file",
+        "tokens_file",
+        "audit_anchor_file",
+        "controller_folder",
+    ):
         if key in doc:
             doc[key] = where(doc[key])
     if "database_url" in doc:
@@ -218,4 +277,7 @@ def load_settings(path):
             database_url(doc["database_url"])
         except InputError as exc:
             raise InputError(f"settings {path}: {exc}") from None
-    return Settings.for_root(doc.pop("root"), handoff=handoff, **doc)
+    try:
+        return Settings.for_root(doc.pop("root"), handoff=handoff, **doc)
+    except InputError as exc:
+        raise InputError(f"settings {path}: {exc}") from None

@@ -1,8 +1,9 @@
 """A simulated surface controller: travel limits, stuck actuators and lag.
 
-The hand-off (:mod:`dishsurf.service.handoff`) talks to a controller through three
-members: ``ids`` (the actuators, in order), ``command(positions_m)`` and
-``indicated_m()`` (the positions the controller's encoders report). This one moves
+The hand-off (:mod:`dishsurf.service.handoff`) talks to a controller through four
+members: ``ids`` (the actuators, in order), ``command(positions_m, *, stroke_set)``,
+``indicated_m()`` (the positions the controller's encoders report) and ``mode()``
+(``remote``, or ``local`` / ``maintenance`` when someone at the telescope has it). This one moves
 every actuator from where it was toward its commanded position as
 ``1 - exp(-t / lag_s)``, clips commands to its travel and leaves stuck actuators where
 they are, so that a verification has something real to find.
@@ -59,6 +60,12 @@ class SimulatedController:
         self._target = np.zeros(len(self.ids))
         self._t0 = clock()
         self.commands = 0
+        #: ``remote``, ``local`` or ``maintenance`` (tests switch it).
+        self.mode_now = "remote"
+
+    def mode(self):
+        """The controller's mode."""
+        return self.mode_now
 
     def indicated_m(self):
         """The positions now, (A,) m."""
@@ -68,8 +75,11 @@ class SimulatedController:
             frac = 1.0 - math.exp(-(self._clock() - self._t0) / self.lag_s)
         return self._start + (self._target - self._start) * frac
 
-    def command(self, positions_m):
-        """Move every actuator toward ``positions_m``, (A,) m (clipped to the travel)."""
+    def command(self, positions_m, *, stroke_set=None):
+        """Move every actuator toward ``positions_m``, (A,) m (clipped to the travel).
+
+        ``stroke_set`` (the set commanded, None for a rollback to zero) is not needed here.
+        """
         p = np.asarray(positions_m, dtype=float)
         if p.shape != (len(self.ids),) or not np.all(np.isfinite(p)):
             raise InputError(f"a command needs {len(self.ids)} finite positions, got {p.shape}")

@@ -1,0 +1,218 @@
+"""Adapters to the surface controller: stroke documents through a folder, by file or REST.
+
+The hand-off (:mod:`dishsurf.service.handoff`) talks to a controller through ``ids``,
+``command(positions_m, *, stroke_set=None)``, ``indicated_m()`` and ``mode()``.
+:class:`DocumentOutbox` is such a controller for one that is not on the service's
+bus: each command becomes a ``dishsurf-strokes/1`` document
+(:mod:`dishsurf.service.strokes_document`) written into a folder (temporary file,
+fsync, rename: a reader sees it whole or not at all), and the controller's
+acknowledgements (``dishsurf-strokes-ack/1``) tell the positions its encoders
+indicate and its mode. Two transports over the same folder:
+
+* **file drop**: the controller reads the folder itself, :func:`take_next` (the hash
+  checked) and :func:`acknowledge` (an ``.ack`` file beside the document, written the
+  same way); :func:`report_status` tells its mode and positions without a document;
+* **REST pull**: ``GET /strokes/next`` (:meth:`DocumentOutbox.next_document`, with an
+  ETag, the document's hash) and ``POST /strokes/{sha}/ack``
+  (:meth:`DocumentOutbox.acknowledge`) in :mod:`dishsurf.service.api`.
+
+Documents are named ``strokes-<UTC time>-<hash>.json``, so that names sort in the order
+they were sent. Each is a whole set of positions: only the newest counts; it is
+pending until acknowledged.
+
+Examples
+--------
+>>> import tempfile
+>>> box = DocumentOutbox(tempfile.mkdtemp(), ["A", "B"])
+>>> box.command([1e-4, 2e-4])
+>>> path, doc = take_next(box.folder)
+>>> _ = acknowledge(box.folder, path, doc, [1e-4, 2e-4])
+>>> box.indicated_m().tolist(), take_next(box.folder)
+([0.0001, 0.0002], None)
+"""
+
+from __future__ import annotations
+
+import os
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from dishsurf.errors import InputError
+from dishsurf.io.atomic import write_bytes
+from dishsurf.service.strokes_document import (
+    ack_bytes,
+    read_ack,
+    read_stroke_document,
+    stroke_document_bytes,
+)
+
+__all__ = ["DocumentOutbox", "acknowledge", "report_status", "take_next"]
+
+_STATUS = "status.json"
+
+
+def _documents(folder):
+    """The documents of a folder, oldest first (their names sort by time)."""
+    return sorted(Path(folder).glob("strokes-*.json"))
+
+
+def _ack_path(doc_path):
+    return doc_path.with_suffix(".ack")
+
+
+def take_next(folder):
+    """The newest document if it is not acknowledged yet (the controller's side).
+
+    Parameters
+    ----------
+    folder : str or Path
+        The outbox.
+
+    Returns
+    -------
+    (Path, StrokeDocument) or None
+        None when the newest document is acknowledged (or there is none).
+
+    Raises
+    ------
+    InputError
+        A document whose hash does not check.
+    """
+    docs = _documents(folder)
+    if not docs or _ack_path(docs[-1]).exists():
+        return None
+    return docs[-1], read_stroke_document(docs[-1].read_bytes())
+
+
+def acknowledge(folder, path, document, indicated_m, *, status="applied", mode="remote", reason=""):
+    """Acknowledge a document (the controller's side): its ``.ack`` file, written whole.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The outbox.
+    path : Path
+        The document's file (from :func:`take_next`).
+    document : StrokeDocument
+        The document read.
+    indicated_m : (A,) sequence of float, m
+        Positions indicated after the command.
+    status : {"applied", "refused"}
+        Whether the controller commanded it.
+    mode : {"remote", "local", "maintenance"}
+        The controller's mode.
+    reason : str
+        Why refused.
+
+    Returns
+    -------
+    Path
+        The ``.ack`` file.
+    """
+    data = ack_bytes(
+        document.sha256, document.ids, indicated_m, status=status, mode=mode, reason=reason
+    )
+    return write_bytes(Path(folder) / _ack_path(Path(path)).name, data)
+
+
+def report_status(folder, ids, indicated_m, *, mode):
+    """Tell the service the controller's mode and positions without a document."""
+    return write_bytes(
+        Path(folder) / _STATUS, ack_bytes("", ids, indicated_m, status="applied", mode=mode)
+    )
+
+
+class DocumentOutbox:
+    """A controller reached through stroke documents in a folder.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The outbox (made when missing).
+    ids : sequence of str
+        The controller's actuators, in order.
+    elevation_window_rad : float, optional
+        Written into each document's validity.
+    """
+
+    def __init__(self, folder, ids, *, elevation_window_rad=None):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.ids = tuple(ids)
+        self.elevation_window_rad = elevation_window_rad
+
+    def command(self, positions_m, *, stroke_set=None):
+        """Write the document commanding ``positions_m`` (a set's, or a rollback's)."""
+        data = stroke_document_bytes(
+            stroke_set, self.ids, positions_m, elevation_window_rad=self.elevation_window_rad
+        )
+        sha = read_stroke_document(data).sha256
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%fZ")
+        write_bytes(self.folder / f"strokes-{stamp}-{sha}.json", data)
+
+    def _latest_report(self):
+        """The newest acknowledgement or status report, or None."""
+        paths = [
+            p for p in (*self.folder.glob("strokes-*.ack"), self.folder / _STATUS) if p.exists()
+        ]
+        for p in sorted(paths, key=lambda p: os.stat(p).st_mtime_ns, reverse=True):
+            try:
+                return read_ack(p.read_bytes())
+            except (InputError, OSError):
+                continue  # a broken report says nothing; an older one may
+        return None
+
+    def indicated_m(self):
+        """The positions last reported, (A,) m: zero before any report, NaN for an id missing."""
+        r = self._latest_report()
+        if r is None:
+            return np.zeros(len(self.ids))
+        got = r["indicated_m"]
+        return np.array([float(got.get(a, np.nan)) for a in self.ids])
+
+    def mode(self):
+        """The controller's mode last reported (``remote`` before any report)."""
+        r = self._latest_report()
+        return "remote" if r is None else r["mode"]
+
+    def next_document(self):
+        """The pending document: ``(sha256, bytes)``, or None (REST pull)."""
+        got = take_next(self.folder)
+        return None if got is None else (got[1].sha256, got[0].read_bytes())
+
+    def acknowledge(self, sha, data):
+        """Record an acknowledgement received for document ``sha`` (REST pull).
+
+        Parameters
+        ----------
+        sha : str
+            The document's hash.
+        data : bytes
+            The acknowledgement.
+
+        Returns
+        -------
+        dict
+            The acknowledgement, read.
+
+        Raises
+        ------
+        KeyError
+            No document of that hash.
+        InputError
+            An acknowledgement that does not read or names another document.
+        """
+        paths = (
+            [p for p in _documents(self.folder) if p.stem.endswith(sha)] if len(sha) == 64 else []
+        )
+        if not paths:
+            raise KeyError(sha)
+        ack = read_ack(data)
+        if ack["document_sha256"] != sha:
+            raise InputError(
+                f"acknowledgement of {ack['document_sha256'][:12]!r} sent for {sha[:12]}"
+            )
+        write_bytes(_ack_path(paths[-1]), data)
+        return ack
