@@ -25,25 +25,36 @@ def serve_command(
     ] = None,
 ):
     """Archive the epochs dropped into the inbox and serve the archive over HTTP."""
+    import threading
+
     import uvicorn
 
+    from dishsurf.service.adapters import connect
     from dishsurf.service.api import create_app
     from dishsurf.service.archive import open_archive
-    from dishsurf.service.audit import AuditLog
+    from dishsurf.service.audit import AuditLog, start_anchoring
     from dishsurf.service.ingest import Inbox, Worker, start_background
     from dishsurf.service.settings import load_settings
 
     s = load_settings(settings)
     archive = open_archive(s)
-    log = AuditLog(archive.engine, s.audit_key())
+    log = AuditLog(archive.engine, s.audit_key(), anchor_file=s.audit_anchor_file)
+    log.anchor()
     inbox = Inbox(archive, log, s.inbox, settle_s=s.settle_s)
     worker = Worker(archive, log, max_attempts=s.max_attempts)
+    # Without a controller (settings: controller = "none") the hand-off routes answer 503.
+    handoff, outbox = connect(s, archive, log)
+    app = create_app(s, archive, log, handoff=handoff, outbox=outbox)
     thread, stop = start_background(inbox, worker, poll_interval_s=s.poll_interval_s)
-    # No controller is connected here yet: the hand-off routes answer 503.
-    app = create_app(s, archive, log)
+    # The inbox and the worker append to the chain too: its head is anchored each poll.
+    anchor_stop = threading.Event()
+    anchoring = start_anchoring(log, interval_s=s.poll_interval_s, stop=anchor_stop)
     try:
         uvicorn.run(app, host=host or s.host, port=port or s.port, log_level="warning")
     finally:
         stop.set()
+        anchor_stop.set()
         thread.join()
+        anchoring.join()
+        log.anchor()
         archive.close()

@@ -48,7 +48,7 @@ from dishsurf.service.strokes_document import (
     stroke_document_bytes,
 )
 
-__all__ = ["DocumentOutbox", "acknowledge", "report_status", "take_next"]
+__all__ = ["DocumentOutbox", "acknowledge", "connect", "report_status", "take_next"]
 
 _STATUS = "status.json"
 
@@ -182,6 +182,18 @@ class DocumentOutbox:
         got = take_next(self.folder)
         return None if got is None else (got[1].sha256, got[0].read_bytes())
 
+    def report(self, data):
+        """Record a status report received (REST pull): the controller's mode and positions.
+
+        Raises
+        ------
+        InputError
+            A report that does not read (``dishsurf-strokes-ack/1``).
+        """
+        ack = read_ack(data)
+        write_bytes(self.folder / _STATUS, data)
+        return ack
+
     def acknowledge(self, sha, data):
         """Record an acknowledgement received for document ``sha`` (REST pull).
 
@@ -216,3 +228,51 @@ class DocumentOutbox:
             )
         write_bytes(_ack_path(paths[-1]), data)
         return ack
+
+
+def connect(settings, archive, log):
+    """The hand-off over the controller the settings name (``controller``).
+
+    Parameters
+    ----------
+    settings : dishsurf.service.settings.Settings
+        ``controller``: ``none`` (no hand-off), ``simulated`` (demonstrations, tests),
+        ``file-drop`` or ``rest-pull`` (a :class:`DocumentOutbox` in
+        ``controller_folder``); ``telescope`` names the actuators and panels.
+    archive : dishsurf.service.archive.Archive
+        The database.
+    log : dishsurf.service.audit.AuditLog
+        The audit chain.
+
+    Returns
+    -------
+    (Handoff or None, DocumentOutbox or None)
+        The outbox only for ``rest-pull`` (its routes are served).
+    """
+    from dishsurf.actuators.corrections import actuator_ids
+    from dishsurf.service.handoff import CheckLimits, ControlLock, Handoff, panel_neighbours
+    from dishsurf.service.sim_controller import SimulatedController
+    from dishsurf.telescope import load_telescope
+
+    if settings.controller == "none":
+        return None, None
+    h = settings.handoff
+    layout = load_telescope(settings.telescope).layout
+    ids = actuator_ids(layout)
+    travel = (h.travel_min_m, h.travel_max_m)
+    if settings.controller == "simulated":
+        ctl = SimulatedController(ids, travel_m=travel)
+    else:
+        folder = settings.controller_folder
+        ctl = DocumentOutbox(folder, ids, elevation_window_rad=h.elevation_window_rad)
+    handoff = Handoff(
+        archive,
+        log,
+        ctl,
+        limits=CheckLimits(*travel, h.max_step_m, h.max_neighbour_difference_m),
+        neighbours=panel_neighbours(layout),
+        elevation_window_rad=h.elevation_window_rad,
+        verify_tolerance_m=h.verify_tolerance_m,
+        lock=ControlLock(h.lock_timeout_s),
+    )
+    return handoff, ctl if settings.controller == "rest-pull" else None

@@ -13,6 +13,15 @@ Routes: ``GET /health``; viewer: ``GET /epochs``, ``GET /epochs/{id}``,
 ``POST /stroke-sets/{sha}/dry-run``, ``.../apply`` (``{"elevation_deg"}``),
 ``.../verify``; engineer: ``POST /rollback`` (``{"to"}``), ``POST /alarms/clear``,
 ``GET /audit/verify``.
+
+The control lock (:class:`~dishsurf.service.handoff.ControlLock`): ``GET /control``
+(viewer: the controller's mode and the lock's holder), ``POST /control/lock`` and
+``DELETE /control/lock`` (operator). The REST pull of stroke documents
+(:mod:`dishsurf.service.adapters`, controller ``rest-pull``), for the controller's
+token (operator): ``GET /strokes/next`` (the pending ``dishsurf-strokes/1`` document,
+``ETag`` its hash; ``If-None-Match`` with it: 304; none pending: 204),
+``POST /strokes/{sha}/ack`` and ``POST /controller/status``
+(``dishsurf-strokes-ack/1``).
 """
 
 # No `from __future__ import annotations`: FastAPI reads the routes' annotations, which
@@ -30,8 +39,9 @@ with warnings.catch_warnings():
     # fastapi 0.163 imports opentelemetry._logs, which opentelemetry-api 1.46 deprecates
     # on import: their matter, not a warning for whoever imports the API.
     warnings.simplefilter("ignore", DeprecationWarning)
-    from fastapi import Body, Depends, FastAPI, HTTPException, Request
-    from fastapi.responses import JSONResponse
+    from fastapi import Body, Depends, FastAPI, Header, HTTPException, Request
+    from fastapi.responses import JSONResponse, Response
+    from pydantic import BaseModel
 
 from dishsurf.errors import InputError
 from dishsurf.service.handoff import HandoffRefused, StrokeSet
@@ -59,7 +69,41 @@ class _RateLimit:
             return True
 
 
-def create_app(settings, archive, log, *, handoff=None, tokens=None):
+class _Detail(BaseModel):
+    """An error's answer: a message, or FastAPI's list of validation errors."""
+
+    detail: str | list[dict]
+
+
+_TEXT = {
+    204: "nothing pending",
+    304: "the pending document is the one named by If-None-Match",
+    404: "not found",
+    409: "refused by the hand-off's rules",
+    422: "not a valid request",
+    503: "no controller connected",
+}
+
+
+def _error(text):
+    return {"description": text, "model": _Detail}
+
+
+def _r(*codes):
+    """The OpenAPI answers of a route besides 200 and the common ones."""
+    return {c: _error(_TEXT[c]) if c >= 400 else {"description": _TEXT[c]} for c in codes}
+
+
+# Answers every route may give besides its own (documented for the OpenAPI schema).
+_COMMON = {
+    401: _error("no valid token"),
+    403: _error("a role below the route's"),
+    413: _error("body larger than max_body_bytes"),
+    429: _error("more than rate_per_minute requests in a minute"),
+}
+
+
+def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None):
     """The FastAPI app over an archive.
 
     Parameters
@@ -74,6 +118,8 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None):
         Without one (no controller connected) the hand-off routes answer 503.
     tokens : Tokens, optional
         Default: read from ``settings.tokens_file``.
+    outbox : dishsurf.service.adapters.DocumentOutbox, optional
+        The controller's documents, pulled over REST; without one those routes answer 503.
 
     Returns
     -------
@@ -81,7 +127,7 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None):
     """
     tokens = tokens or Tokens.read(settings.tokens_file)
     limit = _RateLimit(settings.rate_per_minute)
-    app = FastAPI(title="dishsurf service", docs_url=None, redoc_url=None)
+    app = FastAPI(title="dishsurf service", docs_url=None, redoc_url=None, responses=_COMMON)
 
     @app.middleware("http")
     async def _guard(request: Request, call_next):
@@ -123,32 +169,32 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None):
     def health():
         return {"ok": True, "epochs": archive.counts()}
 
-    @app.get("/epochs")
+    @app.get("/epochs", responses=_r(422))
     def list_epochs(who: viewer, state: str | None = None):
         return archive.epochs(state=state)
 
-    @app.get("/epochs/{cid}")
+    @app.get("/epochs/{cid}", responses=_r(404, 422))
     def one_epoch(cid: str, who: viewer):
         row = archive.epoch(cid)
         if row is None:
             raise HTTPException(404, "no such epoch")
         return row
 
-    @app.get("/measurements/{cid}")
+    @app.get("/measurements/{cid}", responses=_r(404, 422))
     def one_measurement(cid: str, who: viewer):
         row = archive.measurement(cid)
         if row is None:
             raise HTTPException(404, "no measurement of that epoch")
         return {**row, "summary": json.loads(row.pop("summary_json"))}
 
-    @app.get("/stroke-sets/{sha}")
+    @app.get("/stroke-sets/{sha}", responses=_r(404, 422, 503))
     def one_set(sha: str, who: viewer):
         row = need_handoff().row(sha)
         if row is None:
             raise HTTPException(404, "no such stroke set")
         return row
 
-    @app.post("/stroke-sets")
+    @app.post("/stroke-sets", responses=_r(409, 422, 503))
     def propose(doc: body, who: operator):
         try:
             ss = StrokeSet.from_json(json.dumps(doc))
@@ -159,7 +205,7 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None):
         except InputError as exc:
             raise refused(exc) from None
 
-    @app.post("/stroke-sets/{sha}/dry-run")
+    @app.post("/stroke-sets/{sha}/dry-run", responses=_r(409, 422, 503))
     def dry_run(sha: str, who: operator):
         try:
             r = need_handoff().dry_run(sha, actor=who)
@@ -167,7 +213,7 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None):
             raise refused(exc) from None
         return {"passed": r.passed, "violations": [asdict(v) for v in r.violations]}
 
-    @app.post("/stroke-sets/{sha}/apply")
+    @app.post("/stroke-sets/{sha}/apply", responses=_r(409, 422, 503))
     def apply(sha: str, doc: body, who: operator):
         el = doc.get("elevation_deg")
         if not isinstance(el, int | float) or not 0 <= el <= 90:
@@ -178,7 +224,7 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None):
             raise refused(exc) from None
         return {"applied": done}
 
-    @app.post("/stroke-sets/{sha}/verify")
+    @app.post("/stroke-sets/{sha}/verify", responses=_r(409, 422, 503))
     def verify(sha: str, who: operator):
         try:
             bad = need_handoff().verify(sha, actor=who)
@@ -186,7 +232,7 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None):
             raise refused(exc) from None
         return {"verified": not bad, "actuators_off": bad}
 
-    @app.post("/rollback")
+    @app.post("/rollback", responses=_r(409, 422, 503))
     def rollback(who: engineer, doc: Annotated[dict | None, Body()] = None):
         try:
             to = need_handoff().rollback(actor=who, to=(doc or {}).get("to", "last-verified"))
@@ -194,12 +240,81 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None):
             raise refused(exc) from None
         return {"restored": to}
 
-    @app.post("/alarms/clear")
+    @app.post("/alarms/clear", responses=_r(503))
     def clear(who: engineer):
         return {"cleared": need_handoff().clear_alarms(actor=who)}
 
     @app.get("/audit/verify")
     def audit_verify(who: engineer):
         return asdict(log.verify())
+
+    @app.get("/control", responses=_r(503))
+    def control(who: viewer):
+        h = need_handoff()
+        held = h.lock.holder()
+        return {
+            "mode": h.controller_mode(),
+            "lock_holder": None if held is None else held[0],
+            "lock_seconds_left": None if held is None else held[1],
+            "lock_timeout_s": h.lock.timeout_s,
+        }
+
+    @app.post("/control/lock", responses=_r(409, 503))
+    def take_lock(who: operator):
+        try:
+            return {"holder": who, "seconds_left": need_handoff().lock.take(who)}
+        except HandoffRefused as exc:
+            raise refused(exc) from None
+
+    @app.delete("/control/lock", responses=_r(409, 503))
+    def release_lock(who: operator):
+        return {"released": need_handoff().lock.release(who)}
+
+    def need_outbox():
+        if outbox is None:
+            raise HTTPException(503, "no controller pulls stroke documents here (rest-pull)")
+        return outbox
+
+    @app.get("/strokes/next", responses=_r(204, 304, 422, 503))
+    def next_strokes(who: operator, if_none_match: Annotated[str | None, Header()] = None):
+        got = need_outbox().next_document()
+        if got is None:
+            return Response(status_code=204)
+        sha, data = got
+        etag = f'"{sha}"'
+        if if_none_match is not None and etag in [t.strip() for t in if_none_match.split(",")]:
+            return Response(status_code=304, headers={"ETag": etag})
+        return Response(data, media_type="application/json", headers={"ETag": etag})
+
+    def _acknowledged(sha, doc, who, action):
+        with archive.engine.begin() as conn:
+            log.append(
+                conn,
+                actor=who,
+                action=action,
+                subject=sha or "-",
+                detail={"status": doc["status"], "mode": doc["mode"], "reason": doc["reason"]},
+            )
+        log.anchor()
+
+    @app.post("/strokes/{sha}/ack", responses=_r(404, 422, 503))
+    def ack_strokes(sha: str, doc: body, who: operator):
+        try:
+            ack = need_outbox().acknowledge(sha, json.dumps(doc).encode())
+        except KeyError:
+            raise HTTPException(404, "no stroke document of that hash") from None
+        except InputError as exc:
+            raise HTTPException(422, str(exc)) from None
+        _acknowledged(sha, ack, who, "strokes-acknowledged")
+        return {"acknowledged": sha, "status": ack["status"]}
+
+    @app.post("/controller/status", responses=_r(422, 503))
+    def controller_status(doc: body, who: operator):
+        try:
+            ack = need_outbox().report(json.dumps(doc).encode())
+        except InputError as exc:
+            raise HTTPException(422, str(exc)) from None
+        _acknowledged("", ack, who, "controller-status")
+        return {"mode": ack["mode"]}
 
     return app

@@ -31,6 +31,7 @@ True
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import hmac
 import json
@@ -232,6 +233,7 @@ class AuditLog:
                 "time_utc": utc_now(),
                 "hmac": self._anchor_mac(head.seq, head.mac),
             }
+            self.anchor_file.parent.mkdir(parents=True, exist_ok=True)
             write_bytes(self.anchor_file, (json.dumps(doc) + "\n").encode())
             return head.seq
 
@@ -279,7 +281,9 @@ def start_anchoring(log, *, interval_s, stop):
 
     def loop():
         while not stop.wait(interval_s):
-            log.anchor()
+            # A database busy for a moment or a full disk: the next round anchors.
+            with contextlib.suppress(sa.exc.SQLAlchemyError, OSError):
+                log.anchor()
 
     t = threading.Thread(target=loop, name="audit-anchor", daemon=True)
     t.start()

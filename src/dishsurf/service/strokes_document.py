@@ -249,6 +249,9 @@ def read_ack(data):
         )
     if doc.get("mode") not in MODES:
         raise InputError(f"acknowledgement: mode {doc.get('mode')!r}, expected one of {MODES}")
+    doc.setdefault("reason", "")
+    if not isinstance(doc["reason"], str):
+        raise InputError("acknowledgement: reason must be text")
     ind = doc.get("indicated_m")
     ok = isinstance(ind, dict) and all(
         isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
