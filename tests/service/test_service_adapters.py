@@ -68,7 +68,7 @@ def test_file_drop_round_trips_bit_identical_strokes(archive, tmp_path):
     assert doc.predicted_residual_m is None  # NaN is written null, never NaN
     assert [p.name for p in box.folder.iterdir()] == [path.name]  # no temporary left
     # Before the acknowledgement the positions are not reported there: verify fails.
-    assert h.verify(sha, actor="op") == IDS
+    assert h.verify(sha, actor="op") == IDS[1:]  # A0 moves 0.3 um: within the tolerance
     acknowledge(box.folder, path, doc, doc.positions_m)
     assert take_next(box.folder) is None
     assert h.verify(sha, actor="op") == []
