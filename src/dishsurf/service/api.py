@@ -33,7 +33,7 @@ import threading
 import time
 import warnings
 from dataclasses import asdict
-from typing import Annotated
+from typing import Annotated, Literal
 
 with warnings.catch_warnings():
     # fastapi 0.163 imports opentelemetry._logs, which opentelemetry-api 1.46 deprecates
@@ -41,10 +41,11 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
     from fastapi import Body, Depends, FastAPI, Header, HTTPException, Request
     from fastapi.responses import JSONResponse, Response
-    from pydantic import BaseModel
+    from pydantic import BaseModel, ConfigDict, Field
 
 from dishsurf.errors import InputError
 from dishsurf.service.handoff import HandoffRefused, StrokeSet
+from dishsurf.service.strokes_document import ACK_FORMAT, MODES
 from dishsurf.service.tokens import Tokens
 
 __all__ = ["create_app"]
@@ -73,6 +74,123 @@ class _Detail(BaseModel):
     """An error's answer: a message, or FastAPI's list of validation errors."""
 
     detail: str | list[dict]
+
+
+# Request bodies: the OpenAPI schema says what a route takes, so that a client (and
+# schemathesis) knows; what the schema cannot say (ids in the controller's order, a
+# hash that exists) the hand-off refuses with 404, 409 or 422.
+_Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class _StrokeSetIn(_Strict):
+    """A :class:`~dishsurf.service.handoff.StrokeSet` as JSON (lengths m, angles rad)."""
+
+    epoch_id: str
+    elevation_rad: _Finite
+    temperature_c: _Finite | None
+    ids: list[str]
+    strokes_m: list[float]
+    positions_m: list[float]
+    enabled: list[bool]
+    limits: dict[str, float]
+    predicted_residual_m: float
+    created_utc: str
+    expires_utc: str
+
+
+class _ApplyIn(_Strict):
+    elevation_deg: Annotated[float, Field(ge=0.0, le=90.0, description="elevation now, deg")]
+
+
+class _RollbackIn(_Strict):
+    to: Literal["last-verified", "zero"] = "last-verified"
+
+
+class _AckIn(BaseModel):
+    """A ``dishsurf-strokes-ack/1`` document (indicated positions in m)."""
+
+    format: Literal[ACK_FORMAT]
+    document_sha256: str
+    status: Literal["applied", "refused"]
+    mode: Literal[MODES]
+    reason: str = ""
+    indicated_m: dict[str, _Finite]
+
+
+# Answers (their schemas are in the OpenAPI document, and FastAPI checks them).
+class _Health(BaseModel):
+    ok: bool
+    epochs: dict[str, int]
+
+
+class _Proposed(BaseModel):
+    sha256: str
+
+
+class _ViolationOut(BaseModel):
+    kind: str
+    actuator: str
+    value_m: float | None
+    limit_m: float | None
+
+
+class _DryRunOut(BaseModel):
+    passed: bool
+    violations: list[_ViolationOut]
+
+
+class _Applied(BaseModel):
+    applied: bool
+
+
+class _Verified(BaseModel):
+    verified: bool
+    actuators_off: list[str]
+
+
+class _Restored(BaseModel):
+    restored: str | None
+
+
+class _Cleared(BaseModel):
+    cleared: int
+
+
+class _ChainOut(BaseModel):
+    ok: bool
+    n_entries: int
+    first_bad_seq: int | None
+    reason: str
+    anchored_seq: int | None
+
+
+class _Control(BaseModel):
+    mode: str
+    lock_holder: str | None
+    lock_seconds_left: float | None
+    lock_timeout_s: float
+
+
+class _Lock(BaseModel):
+    holder: str
+    seconds_left: float
+
+
+class _Released(BaseModel):
+    released: bool
+
+
+class _Acked(BaseModel):
+    acknowledged: str
+    status: str
+
+
+class _Mode(BaseModel):
+    mode: str
 
 
 _TEXT = {
@@ -155,7 +273,6 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
     viewer = Annotated[str, role("viewer")]
     operator = Annotated[str, role("operator")]
     engineer = Annotated[str, role("engineer")]
-    body = Annotated[dict, Body()]
 
     def need_handoff():
         if handoff is None:
@@ -165,7 +282,7 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
     def refused(exc):
         return HTTPException(409 if isinstance(exc, HandoffRefused) else 422, str(exc))
 
-    @app.get("/health")
+    @app.get("/health", response_model=_Health)
     def health():
         return {"ok": True, "epochs": archive.counts()}
 
@@ -194,18 +311,17 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
             raise HTTPException(404, "no such stroke set")
         return row
 
-    @app.post("/stroke-sets", responses=_r(409, 422, 503))
-    def propose(doc: body, who: operator):
+    @app.post("/stroke-sets", response_model=_Proposed, responses=_r(409, 422, 503))
+    def propose(doc: Annotated[_StrokeSetIn, Body()], who: operator):
+        h = need_handoff()
         try:
-            ss = StrokeSet.from_json(json.dumps(doc))
-        except (TypeError, KeyError, ValueError) as exc:
-            raise HTTPException(422, f"not a stroke set: {exc}") from None
-        try:
-            return {"sha256": need_handoff().propose(ss, actor=who)}
+            ss = StrokeSet.from_json(json.dumps(doc.model_dump()))
+            return {"sha256": h.propose(ss, actor=who)}
         except InputError as exc:
-            raise refused(exc) from None
+            # The schema holds; the controller's actuators differ: a conflict.
+            raise HTTPException(409, str(exc)) from None
 
-    @app.post("/stroke-sets/{sha}/dry-run", responses=_r(409, 422, 503))
+    @app.post("/stroke-sets/{sha}/dry-run", response_model=_DryRunOut, responses=_r(409, 422, 503))
     def dry_run(sha: str, who: operator):
         try:
             r = need_handoff().dry_run(sha, actor=who)
@@ -213,18 +329,16 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
             raise refused(exc) from None
         return {"passed": r.passed, "violations": [asdict(v) for v in r.violations]}
 
-    @app.post("/stroke-sets/{sha}/apply", responses=_r(409, 422, 503))
-    def apply(sha: str, doc: body, who: operator):
-        el = doc.get("elevation_deg")
-        if not isinstance(el, int | float) or not 0 <= el <= 90:
-            raise HTTPException(422, "elevation_deg: expected a number of degrees, 0-90")
+    @app.post("/stroke-sets/{sha}/apply", response_model=_Applied, responses=_r(409, 422, 503))
+    def apply(sha: str, doc: Annotated[_ApplyIn, Body()], who: operator):
+        el = math.radians(doc.elevation_deg)
         try:
-            done = need_handoff().apply(sha, actor=who, elevation_rad=math.radians(el))
+            done = need_handoff().apply(sha, actor=who, elevation_rad=el)
         except HandoffRefused as exc:
             raise refused(exc) from None
         return {"applied": done}
 
-    @app.post("/stroke-sets/{sha}/verify", responses=_r(409, 422, 503))
+    @app.post("/stroke-sets/{sha}/verify", response_model=_Verified, responses=_r(409, 422, 503))
     def verify(sha: str, who: operator):
         try:
             bad = need_handoff().verify(sha, actor=who)
@@ -232,23 +346,23 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
             raise refused(exc) from None
         return {"verified": not bad, "actuators_off": bad}
 
-    @app.post("/rollback", responses=_r(409, 422, 503))
-    def rollback(who: engineer, doc: Annotated[dict | None, Body()] = None):
+    @app.post("/rollback", response_model=_Restored, responses=_r(409, 422, 503))
+    def rollback(who: engineer, doc: Annotated[_RollbackIn | None, Body()] = None):
         try:
-            to = need_handoff().rollback(actor=who, to=(doc or {}).get("to", "last-verified"))
+            to = need_handoff().rollback(actor=who, to=(doc or _RollbackIn()).to)
         except InputError as exc:
             raise refused(exc) from None
         return {"restored": to}
 
-    @app.post("/alarms/clear", responses=_r(503))
+    @app.post("/alarms/clear", response_model=_Cleared, responses=_r(503))
     def clear(who: engineer):
         return {"cleared": need_handoff().clear_alarms(actor=who)}
 
-    @app.get("/audit/verify")
+    @app.get("/audit/verify", response_model=_ChainOut)
     def audit_verify(who: engineer):
         return asdict(log.verify())
 
-    @app.get("/control", responses=_r(503))
+    @app.get("/control", response_model=_Control, responses=_r(503))
     def control(who: viewer):
         h = need_handoff()
         held = h.lock.holder()
@@ -259,14 +373,14 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
             "lock_timeout_s": h.lock.timeout_s,
         }
 
-    @app.post("/control/lock", responses=_r(409, 503))
+    @app.post("/control/lock", response_model=_Lock, responses=_r(409, 503))
     def take_lock(who: operator):
         try:
             return {"holder": who, "seconds_left": need_handoff().lock.take(who)}
         except HandoffRefused as exc:
             raise refused(exc) from None
 
-    @app.delete("/control/lock", responses=_r(409, 503))
+    @app.delete("/control/lock", response_model=_Released, responses=_r(409, 503))
     def release_lock(who: operator):
         return {"released": need_handoff().lock.release(who)}
 
@@ -297,10 +411,10 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
             )
         log.anchor()
 
-    @app.post("/strokes/{sha}/ack", responses=_r(404, 422, 503))
-    def ack_strokes(sha: str, doc: body, who: operator):
+    @app.post("/strokes/{sha}/ack", response_model=_Acked, responses=_r(404, 422, 503))
+    def ack_strokes(sha: str, doc: Annotated[_AckIn, Body()], who: operator):
         try:
-            ack = need_outbox().acknowledge(sha, json.dumps(doc).encode())
+            ack = need_outbox().acknowledge(sha, doc.model_dump_json().encode())
         except KeyError:
             raise HTTPException(404, "no stroke document of that hash") from None
         except InputError as exc:
@@ -308,10 +422,10 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
         _acknowledged(sha, ack, who, "strokes-acknowledged")
         return {"acknowledged": sha, "status": ack["status"]}
 
-    @app.post("/controller/status", responses=_r(422, 503))
-    def controller_status(doc: body, who: operator):
+    @app.post("/controller/status", response_model=_Mode, responses=_r(422, 503))
+    def controller_status(doc: Annotated[_AckIn, Body()], who: operator):
         try:
-            ack = need_outbox().report(json.dumps(doc).encode())
+            ack = need_outbox().report(doc.model_dump_json().encode())
         except InputError as exc:
             raise HTTPException(422, str(exc)) from None
         _acknowledged("", ack, who, "controller-status")

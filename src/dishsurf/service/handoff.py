@@ -505,11 +505,15 @@ class Handoff:
     def dry_run(self, sha, *, actor):
         """Check a proposal against every limit; record and return the result."""
         r = self._need(sha)
+        if r["state"] not in ("proposed", "dry-run-passed", "dry-run-failed"):
+            # A dry run of a set sent already would make it "dry-run-passed" again and
+            # let it be applied a second time.
+            raise HandoffRefused(f"stroke set {sha[:12]} is {r['state']}; it was sent already")
         ss = StrokeSet.from_json(r["content_json"])
         result = check_strokes(ss, self.limits, self.controller.indicated_m(), self.neighbours)
         detail = {"passed": result.passed, "violations": [asdict(v) for v in result.violations]}
         with self._tx() as conn:
-            self._set_state(
+            changed = self._set_state(
                 conn,
                 sha,
                 "dry-run-passed" if result.passed else "dry-run-failed",
@@ -521,7 +525,10 @@ class Handoff:
                     "n_violations": len(result.violations),
                 },
                 dry_run_json=json.dumps(detail),
+                was=r["state"],
             )
+        if not changed:
+            raise HandoffRefused(f"stroke set {sha[:12]} changed state during its dry run")
         return result
 
     def apply(self, sha, *, actor, elevation_rad, automatic=False, now=None):
