@@ -169,3 +169,26 @@ def test_settings_choose_the_controller(tmp_path):
     path.write_text('root = "r"\n[handoff]\ntravel_min_mm = 5.0\ntravel_max_mm = 1.0\n')
     with pytest.raises(InputError, match="travel_min_mm"):
         load_settings(path)
+
+
+def test_a_set_sent_is_not_dry_run_again_and_so_not_applied_twice(archive, tmp_path):
+    h, box = _handoff(archive, tmp_path / "outbox")
+    sha = _apply(h, _set(7))
+    with pytest.raises(HandoffRefused, match="sent already"):
+        h.dry_run(sha, actor="op")
+    assert not h.apply(sha, actor="op", elevation_rad=EL)
+    assert len(list(box.folder.glob("strokes-*.json"))) == 1
+
+
+@pytest.mark.parametrize("kind", ["simulated", "file-drop", "rest-pull"])
+def test_connect_builds_the_controller_the_settings_name(archive, tmp_path, kind):
+    from dishsurf.service.adapters import connect
+
+    a, log = archive
+    s = Settings.for_root(a.root, controller=kind, telescope="generic-small")
+    h, pull = connect(s, a, log)
+    assert len(h.controller.ids) == len(set(h.controller.ids)) > 0
+    assert h.controller_mode() == "remote" and h.lock.timeout_s == 300.0
+    assert (pull is not None) == (kind == "rest-pull")
+    assert isinstance(h.controller, DocumentOutbox) == (kind != "simulated")
+    assert connect(Settings.for_root(a.root), a, log) == (None, None)

@@ -11,7 +11,9 @@ Modules, in the order the data flows:
 * :mod:`~dishsurf.service.audit`: the HMAC-chained audit log;
 * :mod:`~dishsurf.service.handoff`: stroke sets proposed, dry-run, applied, verified
   and rolled back; :mod:`~dishsurf.service.sim_controller`, a simulated surface
-  controller;
+  controller; :mod:`~dishsurf.service.strokes_document`, the ``dishsurf-strokes/1``
+  document, and :mod:`~dishsurf.service.adapters`, which carry it to a controller
+  (file drop, REST pull);
 * :mod:`~dishsurf.service.api`: the HTTP routes and role tokens.
 
 See docs/service.md.
