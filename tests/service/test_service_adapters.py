@@ -61,7 +61,7 @@ def test_file_drop_round_trips_bit_identical_strokes(archive, tmp_path):
     ss = _set(1)
     sha = _apply(h, ss)
     path, doc = take_next(box.folder)
-    assert doc.stroke_set_sha256 == sha and doc.ids == tuple(IDS)
+    assert doc.command == "apply" and doc.stroke_set_sha256 == sha and doc.ids == tuple(IDS)
     np.testing.assert_array_equal(_bits(doc.strokes_m), _bits(ss.strokes_m))
     np.testing.assert_array_equal(_bits(doc.positions_m), _bits(ss.positions_m))
     assert doc.validity["elevation_rad"] == EL and doc.validity["temperature_c"] == 11.5
@@ -178,6 +178,12 @@ def test_a_set_sent_is_not_dry_run_again_and_so_not_applied_twice(archive, tmp_p
         h.dry_run(sha, actor="op")
     assert not h.apply(sha, actor="op", elevation_rad=EL)
     assert len(list(box.folder.glob("strokes-*.json"))) == 1
+    # A rollback (to zero: nothing verified before) is a document of positions only.
+    assert h.rollback(actor="op") is None
+    _, doc = take_next(box.folder)
+    assert doc.command == "rollback" and doc.stroke_set_sha256 is None
+    assert doc.positions_m == (0.0,) * len(IDS) and np.isnan(doc.strokes_m).all()
+    assert doc.validity is None
 
 
 @pytest.mark.parametrize("kind", ["simulated", "file-drop", "rest-pull"])

@@ -697,6 +697,14 @@ class Handoff:
             raise InputError(f"rollback to {to!r}: expected 'last-verified' or 'zero'")
         why = self._may_command(actor)
         if why is not None:
+            with self._tx() as conn:
+                self.log.append(
+                    conn,
+                    actor=actor,
+                    action="strokes-rollback-refused",
+                    subject="-",
+                    detail={"reason": why},
+                )
             raise HandoffRefused(f"not rolled back: {why}")
         with self.archive.engine.connect() as conn:
             applied = conn.execute(
@@ -731,5 +739,6 @@ class Handoff:
                 subject=current or "-",
                 detail={"to": None if target is None else target.sha256},
             )
-        self.controller.command(positions, stroke_set=target_set)
+        # Positions only: a rollback is valid now, whatever the restored set's expiry.
+        self.controller.command(positions)
         return None if target is None else target.sha256

@@ -5,8 +5,9 @@ ZeroMQ or OPC UA later carry the same bytes)::
 
     {"format": "dishsurf-strokes/1",
      "body": {
-       "stroke_set_sha256": "9f2c...",      # the hand-off's set (null: a rollback to zero)
-       "epoch_id": "4b1e...",               # null for a rollback to zero
+       "command": "apply",                  # or "rollback": positions only
+       "stroke_set_sha256": "9f2c...",      # the hand-off's set (null for a rollback)
+       "epoch_id": "4b1e...",               # null for a rollback
        "validity": {"elevation_rad": 0.8727, "elevation_window_rad": 0.0349,
                     "temperature_c": 11.5, "created_utc": "...Z", "expires_utc": "...Z"},
        "predicted_residual_m": 3.1e-05,
@@ -16,7 +17,10 @@ ZeroMQ or OPC UA later carry the same bytes)::
 
 Lengths in metres, angles in radians, temperature in degrees Celsius, times ISO 8601
 UTC; ``position_m`` is the commanded position (where the actuator is to be),
-``stroke_m`` the move from where it was when the set was proposed. ``body_sha256`` is
+``stroke_m`` the move from where it was when the set was proposed. A rollback (an
+engineer's decision: to the last verified set, or to zero) carries positions only:
+``stroke_m``, ``validity``, ``stroke_set_sha256`` and ``epoch_id`` are null; the audit
+log names the set restored. ``body_sha256`` is
 the SHA-256 of the canonical body: JSON with sorted keys, no spaces, floats as Python's
 ``repr`` writes them (the shortest text that reads back to the same double, so every
 stroke arrives bit-identical), no NaN (an unknown value is ``null``). The document's
@@ -34,8 +38,8 @@ Examples
 --------
 >>> doc = stroke_document_bytes(None, ["A", "B"], [0.0, 1e-4])
 >>> d = read_stroke_document(doc)
->>> d.positions_m, d.stroke_set_sha256
-((0.0, 0.0001), None)
+>>> d.command, d.positions_m, d.stroke_set_sha256
+('rollback', (0.0, 0.0001), None)
 """
 
 from __future__ import annotations
@@ -80,6 +84,8 @@ class StrokeDocument:
     ----------
     sha256 : str
         The document's identity (``body_sha256``).
+    command : {"apply", "rollback"}
+        A set applied, or positions only (``strokes_m`` NaN).
     stroke_set_sha256, epoch_id : str or None
     ids : tuple of str
     strokes_m, positions_m : tuple of float
@@ -89,6 +95,7 @@ class StrokeDocument:
     """
 
     sha256: str
+    command: str
     stroke_set_sha256: str | None
     epoch_id: str | None
     ids: tuple
@@ -105,7 +112,8 @@ def stroke_document_bytes(stroke_set, ids, positions_m, *, elevation_window_rad=
     Parameters
     ----------
     stroke_set : dishsurf.service.handoff.StrokeSet or None
-        The set commanded; None for positions alone (a rollback to zero): no validity.
+        The set commanded; None for positions alone (a rollback): no strokes, no
+        validity.
     ids : sequence of str
         Actuator ids, in the order of ``positions_m``.
     positions_m : (A,) sequence of float, m
@@ -117,10 +125,10 @@ def stroke_document_bytes(stroke_set, ids, positions_m, *, elevation_window_rad=
     if len(pos) != len(ids) or not all(math.isfinite(p) for p in pos):
         raise InputError(f"a stroke document needs {len(ids)} finite positions, got {len(pos)}")
     if stroke_set is None:
-        strokes, enabled, validity = [0.0] * len(pos), [True] * len(pos), None
+        strokes, enabled, validity = [None] * len(pos), [True] * len(pos), None
         sha = epoch = residual = None
     else:
-        strokes, enabled = [float(s) for s in stroke_set.strokes_m], list(stroke_set.enabled)
+        strokes, enabled = [float(v) for v in stroke_set.strokes_m], list(stroke_set.enabled)
         validity = {
             "elevation_rad": stroke_set.elevation_rad,
             "elevation_window_rad": _finite(elevation_window_rad),
@@ -131,6 +139,7 @@ def stroke_document_bytes(stroke_set, ids, positions_m, *, elevation_window_rad=
         sha, epoch = stroke_set.sha256, stroke_set.epoch_id
         residual = _finite(stroke_set.predicted_residual_m)
     body = {
+        "command": "rollback" if stroke_set is None else "apply",
         "stroke_set_sha256": sha,
         "epoch_id": epoch,
         "validity": validity,
@@ -146,6 +155,17 @@ def stroke_document_bytes(stroke_set, ids, positions_m, *, elevation_window_rad=
         "body_sha256": hashlib.sha256(_canonical(body)).hexdigest(),
     }
     return (json.dumps(doc, separators=(",", ":"), allow_nan=False) + "\n").encode()
+
+
+def _number(v):
+    """A length read: null (a rollback's strokes) is NaN."""
+    return math.nan if v is None else float(v)
+
+
+def _command(v):
+    if v not in ("apply", "rollback"):
+        raise ValueError(f"command {v!r}, expected apply or rollback")
+    return v
 
 
 def _load(data, what):
@@ -188,10 +208,11 @@ def read_stroke_document(data):
         act = body["actuators"]
         return StrokeDocument(
             sha256=sha,
+            command=_command(body["command"]),
             stroke_set_sha256=body["stroke_set_sha256"],
             epoch_id=body["epoch_id"],
             ids=tuple(str(a["id"]) for a in act),
-            strokes_m=tuple(float(a["stroke_m"]) for a in act),
+            strokes_m=tuple(_number(a["stroke_m"]) for a in act),
             positions_m=tuple(float(a["position_m"]) for a in act),
             enabled=tuple(bool(a["enabled"]) for a in act),
             validity=body["validity"],
