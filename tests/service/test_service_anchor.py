@@ -2,11 +2,12 @@
 
 import json
 
+import pytest
 import sqlalchemy as sa
 
 from dishsurf.service.archive import audit
 from dishsurf.service.audit import AuditLog
-from service.service_support import KEY
+from service.service_support import BACKENDS, KEY
 
 
 def _append(a, log, n):
@@ -16,6 +17,7 @@ def _append(a, log, n):
         log.anchor()
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_deleting_the_newest_entries_is_detected(archive, tmp_path):
     a, _ = archive
     log = AuditLog(a.engine, KEY, anchor_file=tmp_path / "elsewhere/audit.anchor")
