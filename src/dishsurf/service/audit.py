@@ -32,6 +32,7 @@ True
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import hmac
 import json
@@ -90,6 +91,18 @@ def _lock_chain(conn):
         conn.execute(sa.text("LOCK TABLE audit IN SHARE ROW EXCLUSIVE MODE"))
     else:
         conn.execute(sa.update(audit).where(sa.false()).values(seq=audit.c.seq))
+
+
+@contextlib.contextmanager
+def _file_lock(path):
+    """An exclusive lock on ``.NAME.lock`` beside ``path`` (other processes wait)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(f".{path.name}.lock"), "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 @dataclass(frozen=True)
@@ -212,7 +225,9 @@ class AuditLog:
         """
         if self.anchor_file is None:
             return None
-        with self._anchor_mutex, self.engine.connect() as conn:
+        # The head is read under the lock: of two writers (threads or processes), the
+        # later one reads a head at least as new, so the anchor never moves back.
+        with self._anchor_mutex, _file_lock(self.anchor_file), self.engine.connect() as conn:
             head = self._head(conn)
             try:
                 old = self.read_anchor()
@@ -233,7 +248,6 @@ class AuditLog:
                 "time_utc": utc_now(),
                 "hmac": self._anchor_mac(head.seq, head.mac),
             }
-            self.anchor_file.parent.mkdir(parents=True, exist_ok=True)
             write_bytes(self.anchor_file, (json.dumps(doc) + "\n").encode())
             return head.seq
 
