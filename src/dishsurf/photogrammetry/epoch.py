@@ -346,6 +346,7 @@ def _measure_camera(
     pose_uncertainty_deg=0.0,
     centre_uncertainty_m=0.0,
     fit_translation=True,
+    reference_readings=None,
 ):
     """One camera's rows from its frames: the centroids, then :func:`camera_readings`."""
     tt = tel.target_table
@@ -375,16 +376,37 @@ def _measure_camera(
         ref_src, ep_src = MeanFrames(mc.id, ref_src), MeanFrames(mc.id, ep_src)
     else:
         n_ref = n_ep = 1
+
     # Reference epoch: the targets searched for around their designed images (the
     # pose is uncertain), matched, and measured where their blobs are.
-    t = time.perf_counter()
-    found_uv, found_flags, unmatched, pose_deg = _found(
-        tel, mc, raw_ref, xyz, sizes, opts, pose_uncertainty_deg, centre_uncertainty_m
-    )
-    t = clock("reference_search_s", t)
-    ref = measure_targets(ref_src, found_uv, window_px=window, **_noise(opts, n_ref))
+    def measure_reference():
+        t = time.perf_counter()
+        found_uv, found_flags, unmatched, pose_deg = _found(
+            tel, mc, raw_ref, xyz, sizes, opts, pose_uncertainty_deg, centre_uncertainty_m
+        )
+        t = clock("reference_search_s", t)
+        ref = measure_targets(ref_src, found_uv, window_px=window, **_noise(opts, n_ref))
+        clock("reference_centroids_s", t)
+        return found_flags, unmatched, pose_deg, ref
+
+    if reference_readings is None:
+        found_flags, unmatched, pose_deg, ref = measure_reference()
+    else:
+        # The same reference under the same settings gives the same readings: a cache
+        # (dishsurf.service.refcache) may hand back those of an earlier epoch.
+        settings = {
+            "window_px": window,
+            "options": _noise(opts, n_ref),
+            "average": bool(average),
+            "pose_uncertainty_deg": float(pose_uncertainty_deg),
+            "centre_uncertainty_m": float(centre_uncertainty_m),
+            "xyz_m": np.asarray(xyz, dtype=float).tolist(),
+        }
+        found_flags, unmatched, pose_deg, ref = reference_readings(
+            mc.id, settings, measure_reference
+        )
     ref_uv = np.column_stack([ref.u_px, ref.v_px])
-    t = clock("reference_centroids_s", t)
+    t = time.perf_counter()
     ep = measure_targets(
         ep_src,
         np.where(np.isfinite(ref_uv), ref_uv, cam.project(xyz)),
@@ -626,6 +648,7 @@ def target_displacements(
     pose_uncertainty_deg=DEFAULT_POSE_UNCERTAINTY_DEG,
     centre_uncertainty_m=DEFAULT_CENTRE_UNCERTAINTY_M,
     fit_translation=True,
+    reference_readings=None,
     **options,
 ):
     """Normal displacement of every target between a reference epoch and an epoch.
@@ -659,6 +682,12 @@ def target_displacements(
     fit_translation : bool
         With ``drift``, fit each camera's translation where its references lie at
         two depths (:func:`~dishsurf.photogrammetry.drift.estimate_drift`).
+    reference_readings : callable, optional
+        ``reference_readings(camera_id, settings, compute)`` returns the reference
+        epoch's ``(flags, unmatched, pose_error_deg, CentroidResult)`` of a camera:
+        ``compute()``'s, or those a cache kept under the same reference, camera and
+        ``settings`` (a JSON-ready dict of everything they depend on besides the
+        frames and the telescope). Default: computed for every call.
     **options
         Passed to the centroiding (``threshold_sigma``, ``min_snr``, ...).
 
@@ -708,6 +737,7 @@ def target_displacements(
             pose_uncertainty_deg=pose_uncertainty_deg,
             centre_uncertainty_m=centre_uncertainty_m,
             fit_translation=fit_translation,
+            reference_readings=reference_readings,
         )
         per_camera[mc.id] = time.perf_counter() - tc
         rows.extend(r)

@@ -288,12 +288,22 @@ class Measurer:
 
     Keeps each telescope description and each reference epoch read (the reference's
     frames are memory-mapped: reading it again per epoch would cost a manifest check
-    and the opening of every file).
+    and the opening of every file), and each reference epoch's centroids
+    (:class:`~dishsurf.service.refcache.ReferenceCache`: measured once, not per epoch).
+
+    Parameters
+    ----------
+    cache_folder : str or Path, optional
+        Where the reference centroids are kept as files (the worker's default:
+        ``ROOT/cache``), so that a restarted worker does not measure them again;
+        None: in memory only.
     """
 
-    def __init__(self):
+    def __init__(self, *, cache_folder=None):
         self._telescopes = {}
         self._references = {}
+        self._centroids = {}
+        self.cache_folder = cache_folder
 
     def _telescope(self, name):
         from dishsurf.telescope import load_telescope
@@ -301,6 +311,15 @@ class Measurer:
         if name not in self._telescopes:
             self._telescopes[name] = load_telescope(name)
         return self._telescopes[name]
+
+    def _reference_cache(self, tel, reference):
+        from dishsurf.io.epoch import geometry_digest
+        from dishsurf.service.refcache import ReferenceCache
+
+        key = (reference.meta["content_id"], geometry_digest(tel))
+        if key not in self._centroids:
+            self._centroids[key] = ReferenceCache(*key, folder=self.cache_folder)
+        return self._centroids[key]
 
     def __call__(self, reference_dir, epoch_dir, out):
         """Write the products of ``epoch_dir`` against ``reference_dir`` to ``out``.
@@ -312,7 +331,7 @@ class Measurer:
         """
         from dishsurf.io.epoch import read_epoch
         from dishsurf.io.products import measurement_provenance, write_measurement
-        from dishsurf.photogrammetry.epoch import check_pair
+        from dishsurf.photogrammetry.epoch import check_pair, target_displacements
         from dishsurf.pipeline import measure_epoch
 
         with warnings.catch_warnings(record=True) as caught:
@@ -325,7 +344,11 @@ class Measurer:
             reference = self._references[key]
             epoch = read_epoch(epoch_dir, telescope=tel)
             check_pair(tel, reference, epoch)
-            m = measure_epoch(tel, reference, epoch)
+            # measure_epoch's own reading of the targets, with the reference's kept.
+            targets = target_displacements(
+                tel, reference, epoch, reference_readings=self._reference_cache(tel, reference)
+            )
+            m = measure_epoch(tel, reference, epoch, targets=targets)
             prov = measurement_provenance(tel, reference, epoch, m, options={})
             write_measurement(out, tel, m, provenance=prov)
         return [str(w.message) for w in caught]
@@ -348,7 +371,7 @@ class Worker:
 
     def __init__(self, archive, log, *, measure=None, max_attempts=3):
         self.archive, self.log = archive, log
-        self.measure = measure or Measurer()
+        self.measure = measure or Measurer(cache_folder=archive.root / "cache")
         self.max_attempts = max_attempts
 
     def recover(self):
