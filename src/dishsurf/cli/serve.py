@@ -37,7 +37,7 @@ def serve_command(
     archive = open_archive(s)
     log = AuditLog(archive.engine, s.audit_key())
     inbox = Inbox(archive, log, s.inbox, settle_s=s.settle_s)
-    worker = Worker(archive, log, max_attempts=s.max_attempts)
+    worker = Worker(archive, log, max_attempts=s.max_attempts, raw_cap_bytes=s.raw_cap_bytes)
     thread, stop = start_background(inbox, worker, poll_interval_s=s.poll_interval_s)
     # No controller is connected here yet: the hand-off routes answer 503.
     app = create_app(s, archive, log)

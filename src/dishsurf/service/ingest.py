@@ -367,12 +367,29 @@ class Worker:
         :class:`Measurer`.
     max_attempts : int
         An epoch taken this often without finishing is rejected.
+    raw_cap_bytes : int, optional
+        Size cap of the epochs' frames (:func:`~dishsurf.service.retention.
+        enforce_retention`, run by :meth:`retain`); None: no cap.
     """
 
-    def __init__(self, archive, log, *, measure=None, max_attempts=3):
+    def __init__(self, archive, log, *, measure=None, max_attempts=3, raw_cap_bytes=None):
         self.archive, self.log = archive, log
         self.measure = measure or Measurer(cache_folder=archive.root / "cache")
         self.max_attempts = max_attempts
+        self.raw_cap_bytes = raw_cap_bytes
+
+    def retain(self):
+        """Delete the oldest epochs' frames above the cap (none without one).
+
+        Returns
+        -------
+        dishsurf.service.retention.Retained or None
+        """
+        if self.raw_cap_bytes is None:
+            return None
+        from dishsurf.service.retention import enforce_retention
+
+        return enforce_retention(self.archive, self.log, self.raw_cap_bytes)
 
     def recover(self):
         """Put what a killed worker left back in the queue; sweep its folders.
@@ -573,6 +590,8 @@ def run_loop(inbox, worker, stop, *, poll_interval_s=1.0):
         while not stop.is_set() and worker.process_one() is not None:
             # New drops are taken between epochs, so the queue's order stays by time.
             inbox.scan()
+        # Once the queue is empty: the frames of epochs just measured count too.
+        worker.retain()
         stop.wait(poll_interval_s)
 
 

@@ -14,6 +14,8 @@ Example (every key but ``root`` has a default)::
                                          # rejects it
     host = "127.0.0.1"
     port = 8750
+    raw_cap_bytes = 500_000_000_000     # the epochs' frames deleted, oldest first, above
+                                         # this size (products kept); default: no cap
 
     [handoff]
     max_step_mm = 2.0
@@ -83,6 +85,9 @@ class Settings:
     max_body_bytes : int
     rate_per_minute : int
         Requests a client may make in a minute before 429.
+    raw_cap_bytes : int or None
+        Size cap of the epochs' frames, bytes (:mod:`dishsurf.service.retention`);
+        None: no cap.
     handoff : HandoffSettings
     """
 
@@ -98,6 +103,7 @@ class Settings:
     port: int = 8750
     max_body_bytes: int = 1 << 20
     rate_per_minute: int = 600
+    raw_cap_bytes: int | None = None
     handoff: HandoffSettings = field(default_factory=HandoffSettings)
 
     @classmethod
@@ -207,6 +213,11 @@ def load_settings(path):
     if unknown:
         raise InputError(
             f"settings {path}: {', '.join(unknown)} not a setting; expected {sorted(known)}"
+        )
+    cap = doc.get("raw_cap_bytes")
+    if cap is not None and (not isinstance(cap, int) or isinstance(cap, bool) or cap <= 0):
+        raise InputError(
+            f"settings {path}: raw_cap_bytes = {cap!r}, expected an integer > 0 (bytes)"
         )
     for key in ("root", "inbox", "audit_key_file", "tokens_file"):
         if key in doc:
