@@ -38,7 +38,7 @@ from dishsurf.cli.checks import ELEVATION_DEG
 from dishsurf.cli.demo import demo_fit
 from dishsurf.cli.fit import fit_command
 from dishsurf.cli.measure import measure_command
-from dishsurf.cli.serve import serve_command
+from dishsurf.cli.serve import archive_app, serve_command
 from dishsurf.cli.targets import targets_command
 
 __all__ = ["app", "main", "run"]
@@ -92,6 +92,7 @@ app.add_typer(scan.app, name="scan")
 app.command("targets")(targets_command)
 app.command("measure")(measure_command)
 app.command("serve")(serve_command)
+app.add_typer(archive_app, name="archive")
 
 # From here (the app built: typer's option objects are made at definition time too)
 # Ctrl-C is a KeyboardInterrupt again: commands unwind, run_command says so.

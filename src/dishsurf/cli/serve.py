@@ -9,7 +9,7 @@ import typer
 
 from dishsurf.cli.errors import friendly
 
-__all__ = ["serve_command"]
+__all__ = ["archive_app", "serve_command"]
 
 
 @friendly
@@ -47,3 +47,113 @@ def serve_command(
         stop.set()
         thread.join()
         archive.close()
+
+
+# `dishsurf archive ...`: the archive's export, backup, restore and retention, run
+# beside a running `dishsurf serve` (another process, the same settings file).
+archive_app = typer.Typer(
+    help="The service's archive: Parquet export, online backup, restore, retention."
+)
+
+_SETTINGS_HELP = "The service's settings (TOML; docs/service.md): its root and database."
+
+
+@archive_app.command("export")
+@friendly
+def export_command(
+    settings: Annotated[Path, typer.Option(help=_SETTINGS_HELP)],
+    out: Annotated[Path, typer.Option(help="The Parquet file to write (its folder must exist).")],
+    what: Annotated[
+        str, typer.Option(help="The series: rms, pointing, feed or cameras (docs/service.md).")
+    ] = "rms",
+    since: Annotated[
+        str | None,
+        typer.Option(help="First epoch time, ISO 8601 UTC (default: from the first epoch)."),
+    ] = None,
+    until: Annotated[
+        str | None,
+        typer.Option(help="End time, ISO 8601 UTC, excluded (default: to the last epoch)."),
+    ] = None,
+):
+    """Write a time series of the measured epochs to a Parquet file, one row per epoch."""
+    from dishsurf.service.archive import open_archive
+    from dishsurf.service.export import export_series, parse_utc
+    from dishsurf.service.settings import load_settings
+
+    t0 = None if since is None else parse_utc(since, option="--since")
+    t1 = None if until is None else parse_utc(until, option="--until")
+    archive = open_archive(load_settings(settings))
+    try:
+        n = export_series(archive, what, out, since=t0, until=t1)
+    finally:
+        archive.close()
+    typer.echo(f"{out}: {n} rows of {what}")
+
+
+@archive_app.command("backup")
+@friendly
+def backup_command(
+    settings: Annotated[Path, typer.Option(help=_SETTINGS_HELP)],
+    out: Annotated[
+        Path, typer.Option(help="The backup folder: new, empty or an earlier backup (updated).")
+    ],
+):
+    """Back the archive up while the service runs: its database, products and epochs."""
+    from dishsurf.service.archive import open_archive
+    from dishsurf.service.backup import backup
+    from dishsurf.service.settings import load_settings
+
+    archive = open_archive(load_settings(settings))
+    try:
+        manifest = backup(archive, out)
+    finally:
+        archive.close()
+    rows = manifest["rows"]
+    typer.echo(
+        f"{out}: {rows['epochs']} epochs, {rows['measurements']} measurements, "
+        f"{manifest['folders_copied']} folders copied"
+    )
+
+
+@archive_app.command("restore")
+@friendly
+def restore_command(
+    backup_dir: Annotated[
+        Path, typer.Argument(help="A folder written by dishsurf archive backup.")
+    ],
+    settings: Annotated[
+        Path, typer.Option(help="The settings of the archive to restore into (root, database).")
+    ],
+    force: Annotated[
+        bool,
+        typer.Option(help="Restore into an archive that is not empty (its rows are replaced)."),
+    ] = False,
+):
+    """Restore a backup into the archive the settings name (empty, unless --force)."""
+    from dishsurf.service.backup import restore
+    from dishsurf.service.settings import load_settings
+
+    s = load_settings(settings)
+    manifest = restore(backup_dir, s.root, s.database_url, force=force)
+    typer.echo(f"{s.root}: restored {manifest['rows']['epochs']} epochs from {backup_dir}")
+
+
+@archive_app.command("retain")
+@friendly
+def retain_command(settings: Annotated[Path, typer.Option(help=_SETTINGS_HELP)]):
+    """Delete the oldest epochs' frames above the settings' raw_cap_bytes (products kept)."""
+    from dishsurf.service.archive import open_archive
+    from dishsurf.service.audit import AuditLog
+    from dishsurf.service.retention import enforce_retention
+    from dishsurf.service.settings import load_settings
+
+    s = load_settings(settings)
+    archive = open_archive(s)
+    try:
+        done = enforce_retention(archive, AuditLog(archive.engine, s.audit_key()), s.raw_cap_bytes)
+    finally:
+        archive.close()
+    typer.echo(
+        f"{len(done.deleted)} epochs' frames deleted, {done.freed_bytes} bytes freed, "
+        f"{done.raw_bytes} bytes of frames kept"
+    )
