@@ -1,4 +1,4 @@
-"""`dishsurf archive export|backup|restore|retain`: a few lines over the library, one-line errors."""
+"""`dishsurf archive export|backup|restore|retain`: lines over the library, one-line errors."""
 
 import pyarrow.parquet as pq
 from typer.testing import CliRunner

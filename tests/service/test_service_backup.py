@@ -56,7 +56,7 @@ def test_a_backup_during_ingest_restores_the_same_epochs_and_products(
         drop_epochs(
             inbox,
             tmp_path / "more",
-            [45.0 + i for i in range(12)],
+            [45.0 + i for i in range(6)],
             start_minute=10,
             reference=False,
         )

@@ -45,41 +45,31 @@ def test_the_second_epoch_reuses_the_references_centroids_bit_for_bit(
     service_epochs, tmp_path, centroid_calls
 ):
     d = service_epochs
-    measurer = Measurer(cache_folder=tmp_path / "cache")
-    measurer(d / "ref", d / "e2", tmp_path / "p2")
-    first = len(centroid_calls)
-    measurer(d / "ref", d / "e3", tmp_path / "p3")
-    second = len(centroid_calls) - first
-    # The first epoch centroids the reference and itself per camera, the second itself only.
-    assert first == 2 * second and second > 0
-    # A restarted worker's cache (a new object) finds the file: no camera measured, and
-    # the readings are those measured without any cache, bit for bit.
     tel = load_telescope(json.loads((d / "ref" / "epoch.json").read_text())["telescope"])
+    n = len(tel.cameras_mounted)
+    # The worker's measurement: the reference and the epoch centroided per camera, kept.
+    Measurer(cache_folder=tmp_path / "cache")(d / "ref", d / "e2", tmp_path / "p2")
+    assert len(centroid_calls) == 2 * n and len(list((tmp_path / "cache").iterdir())) == n
+    assert 0.1 < read_measurement(tmp_path / "p2").summary["rms_normal_targets_mm"] < 1.0
+    # The next epoch, by a restarted worker (a new cache object on the same folder):
+    # the epoch alone is centroided, and its readings are those without any cache.
     ref, e3 = read_epoch(d / "ref", telescope=tel), read_epoch(d / "e3", telescope=tel)
     cache = ReferenceCache(ref.meta["content_id"], geometry_digest(tel), folder=tmp_path / "cache")
-    _same(
-        target_displacements(tel, ref, e3, reference_readings=cache),
-        target_displacements(tel, ref, e3),
-    )
-    assert (cache.hits, cache.misses) == (len(tel.cameras_mounted), 0)
-    s3 = read_measurement(tmp_path / "p3").summary
-    assert 0.1 < s3["rms_normal_targets_mm"] < 1.0  # the 0.5 mm RMS simulated
+    kept = target_displacements(tel, ref, e3, reference_readings=cache)
+    assert len(centroid_calls) == 3 * n and (cache.hits, cache.misses) == (n, 0)
+    _same(kept, target_displacements(tel, ref, e3))  # 2 n more calls
+    # Other settings (no search: the designed images) are not served the kept ones.
+    seen = []
 
+    def spy(camera, settings, compute):
+        seen.append((camera, settings))
+        return cache(camera, settings, compute)
 
-def test_other_settings_or_another_reference_miss_the_cache(service_epochs, tmp_path):
-    d = service_epochs
-    tel = load_telescope(json.loads((d / "ref" / "epoch.json").read_text())["telescope"])
-    ref, e2 = read_epoch(d / "ref", telescope=tel), read_epoch(d / "e2", telescope=tel)
-    cache = ReferenceCache(ref.meta["content_id"], geometry_digest(tel), folder=tmp_path / "c")
-    n = len(tel.cameras_mounted)
-    target_displacements(tel, ref, e2, reference_readings=cache)
-    assert (cache.hits, cache.misses) == (0, n)
-    # No search (the designed images): other settings, so measured again, not reused.
     kw = {"pose_uncertainty_deg": 0.0, "centre_uncertainty_m": 0.0}
-    got = target_displacements(tel, ref, e2, reference_readings=cache, **kw)
-    assert (cache.hits, cache.misses) == (0, 2 * n)
-    _same(got, target_displacements(tel, ref, e2, **kw))
-    # The same files under another reference id (a re-made reference) miss too.
-    other = ReferenceCache("0" * 64, geometry_digest(tel), folder=tmp_path / "c")
-    target_displacements(tel, ref, e2, reference_readings=other)
-    assert (other.hits, other.misses) == (0, n)
+    target_displacements(tel, ref, e3, reference_readings=spy, **kw)
+    assert (cache.hits, cache.misses) == (n, n) and len(centroid_calls) == 7 * n
+    # Nor is another reference (a re-made one, another content id) under those settings.
+    other = ReferenceCache("0" * 64, geometry_digest(tel), folder=tmp_path / "cache")
+    camera, settings = seen[0]
+    other(camera, settings, lambda: cache(camera, settings, None))
+    assert (other.hits, other.misses) == (0, 1)
