@@ -328,6 +328,9 @@ def _inputs(folder, telescope, epochs):
         "# elevation_deg=50\nid,deviation_mm\n" + "".join(f"{i},0.01\n" for i in ids)
     )
     (folder / "now.csv").write_text("id,position_mm\n" + "".join(f"{i},0.0\n" for i in ids))
+    # docs/service.md: a service's settings and those of an archive to restore into.
+    for name in ("service", "restored"):
+        (folder / f"{name}.toml").write_text(f'root = "{name}"\n')
     for name, path in epochs.items():
         shutil.copytree(path, folder / name)
 
