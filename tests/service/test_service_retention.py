@@ -2,11 +2,14 @@
 
 import json
 
+import pytest
 import sqlalchemy as sa
 
+from dishsurf.errors import InputError
 from dishsurf.service.archive import measurements
 from dishsurf.service.ingest import Worker
 from dishsurf.service.retention import DELETED_JSON, enforce_retention, raw_bytes
+from dishsurf.service.settings import load_settings
 from service.archive_ops_support import archive_epochs
 
 
@@ -46,3 +49,14 @@ def test_the_worker_keeps_the_cap_once_its_queue_is_empty(archive, tmp_path):
     Worker(a, log, raw_cap_bytes=1).retain()
     assert [raw_bytes(a.epoch_folder(cid)) > 0 for cid in ids] == [True, False, False]
     assert Worker(a, log).retain() is None  # no cap: nothing looked at
+
+
+def test_the_cap_is_a_setting_in_bytes(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('root = "r"\nraw_cap_bytes = 2_000_000\n')
+    assert load_settings(path).raw_cap_bytes == 2_000_000
+    path.write_text('root = "r"\n')
+    assert load_settings(path).raw_cap_bytes is None
+    path.write_text('root = "r"\nraw_cap_bytes = 1.5e9\n')
+    with pytest.raises(InputError, match="expected an integer > 0"):
+        load_settings(path)

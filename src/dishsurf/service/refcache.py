@@ -136,5 +136,9 @@ class ReferenceCache:
             self.misses += 1
         else:
             self.hits += 1
-        self._memory[key] = out = decode_readings(doc)
+        out = decode_readings(doc)
+        # Handed to every later epoch: read-only, so that no caller can change them.
+        for a in (out[0], *(getattr(out[3], f) for f in CentroidResult.__dataclass_fields__)):
+            a.setflags(write=False)
+        self._memory[key] = out
         return out
