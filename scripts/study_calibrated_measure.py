@@ -174,7 +174,6 @@ def one_draw(tel, scenario, seed, exposures):
                 "error_rms_mm": float(np.sqrt(np.mean(err**2)) * 1e3),
                 "error_max_mm": float(np.abs(err).max() * 1e3),
                 "z_rms": float(np.sqrt(np.mean((err / m.sigma_m) ** 2))),
-                "readings": int(len(targets.readings)) if hasattr(targets, "readings") else None,
             }
     return out
 

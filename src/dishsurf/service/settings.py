@@ -18,6 +18,8 @@ Example (every key but ``root`` has a default)::
     controller = "none"                  # "simulated", "file-drop", "rest-pull" or "none"
     telescope = "generic-small"          # the controller's actuators (a preset or a file)
     controller_folder = "/data/outbox"   # documents and acknowledgements; default ROOT/outbox
+    raw_cap_bytes = 500_000_000_000     # the epochs' frames deleted, oldest first, above
+                                         # this size (products kept); default: no cap
 
     [handoff]
     max_step_mm = 2.0
@@ -109,6 +111,9 @@ class Settings:
         Preset or file naming the controller's actuators (needed with a controller).
     controller_folder : Path
         The stroke documents' folder (``file-drop``, ``rest-pull``).
+    raw_cap_bytes : int or None
+        Size cap of the epochs' frames, bytes (:mod:`dishsurf.service.retention`);
+        None: no cap.
     handoff : HandoffSettings
     """
 
@@ -128,6 +133,7 @@ class Settings:
     controller: str = "none"
     telescope: str | None = None
     controller_folder: Path | None = None
+    raw_cap_bytes: int | None = None
     handoff: HandoffSettings = field(default_factory=HandoffSettings)
 
     @classmethod
@@ -259,6 +265,11 @@ def load_settings(path):
     if unknown:
         raise InputError(
             f"settings {path}: {', '.join(unknown)} not a setting; expected {sorted(known)}"
+        )
+    cap = doc.get("raw_cap_bytes")
+    if cap is not None and (not isinstance(cap, int) or isinstance(cap, bool) or cap <= 0):
+        raise InputError(
+            f"settings {path}: raw_cap_bytes = {cap!r}, expected an integer > 0 (bytes)"
         )
     for key in (
         "root",
