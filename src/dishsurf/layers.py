@@ -21,6 +21,7 @@ Why this order:
 * ``actuators`` turn a surface into strokes;
 * ``pipeline`` wires the hub cameras' stages together, and ``holography`` beside it a
   beam map's (to a surface map and on to strokes; never the simulator that makes one);
+  ``renewal`` carries the absolute state to a new reference epoch through the pipeline;
 * ``io`` reads and writes epochs and products, so it may use what it stores;
 * ``simulate`` (the truth) and ``design`` (studies that run the pipeline on it);
 * ``plot`` draws what the layers below computed;
@@ -61,7 +62,7 @@ LAYERS = (
         "dishsurf.surface",
     ),
     ("dishsurf.actuators",),
-    ("dishsurf.pipeline", "dishsurf.holography"),
+    ("dishsurf.pipeline", "dishsurf.holography", "dishsurf.renewal"),
     ("dishsurf.io",),
     ("dishsurf.simulate", "dishsurf.design"),
     ("dishsurf.plot",),

@@ -32,7 +32,7 @@ except ValueError:  # imported outside the main thread: signals are not ours to 
 
 import typer
 
-from dishsurf.cli import design, holo, scan, simulate, structure, telescope
+from dishsurf.cli import design, holo, reference, scan, simulate, structure, telescope
 from dishsurf.cli.calibrate import calibrate_command
 from dishsurf.cli.checks import ELEVATION_DEG
 from dishsurf.cli.demo import demo_fit
@@ -89,6 +89,7 @@ app.add_typer(simulate.app, name="simulate")
 app.add_typer(structure.app, name="structure")
 app.add_typer(holo.app, name="holo")
 app.add_typer(scan.app, name="scan")
+app.add_typer(reference.app, name="reference")
 app.command("targets")(targets_command)
 app.command("measure")(measure_command)
 app.command("serve")(serve_command)
