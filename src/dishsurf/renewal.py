@@ -58,6 +58,7 @@ __all__ = [
     "SERVICE_TRANSLATION_UM",
     "Renewal",
     "TieScreen",
+    "check_changed",
     "check_tie",
     "renew_reference",
     "screen_tie",
@@ -160,6 +161,25 @@ def _check_ids(given, known, what, option):
         )
 
 
+def check_changed(tel, *, replaced=(), serviced=()):
+    """Refuse target and camera ids the telescope does not have.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description.
+    replaced, serviced : iterable of str
+        Target ids and camera ids (as ``--replaced-target`` and ``--serviced-camera``).
+
+    Raises
+    ------
+    InputError
+        Naming the first unknown id.
+    """
+    _check_ids(replaced, tel.target_table.ids, "target", "--replaced-target")
+    _check_ids(serviced, [mc.id for mc in tel.cameras_mounted], "camera", "--serviced-camera")
+
+
 def _moved_pose(cam):
     """Why a camera's fitted drift says its pose changed, or ''."""
     if not cam.ok or cam.reason:
@@ -233,8 +253,7 @@ def screen_tie(tel, targets, *, replaced=(), serviced=()):
         An unknown target or camera id, or no reading left to tie the epochs with.
     """
     replaced, serviced = list(replaced), list(serviced)
-    _check_ids(replaced, tel.target_table.ids, "target", "--replaced-target")
-    _check_ids(serviced, [mc.id for mc in tel.cameras_mounted], "camera", "--serviced-camera")
+    check_changed(tel, replaced=replaced, serviced=serviced)
     cams = {c: "given" for c in serviced}
     for cam in targets.cameras:
         why = _moved_pose(cam)

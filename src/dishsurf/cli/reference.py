@@ -85,7 +85,7 @@ def renew_command(
     )
     from dishsurf.io.strict_json import json_text
     from dishsurf.photogrammetry.epoch import check_pair, target_displacements
-    from dishsurf.renewal import check_tie, renew_reference
+    from dishsurf.renewal import check_changed, check_tie, renew_reference
     from dishsurf.telescope import load_telescope
 
     inputs = [p for p in (old_reference, new_reference, reference_map) if p]
@@ -93,6 +93,7 @@ def renew_command(
     check_output_file(lineage_path(out), inputs=inputs, option="--out")
     order = _zernike_order(zernike_order)
     tel = load_telescope(telescope or read_epoch_meta(new_reference)["telescope"])
+    check_changed(tel, replaced=replaced_target or (), serviced=serviced_camera or ())
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         old = read_epoch(old_reference, telescope=tel)
