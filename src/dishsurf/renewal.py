@@ -217,11 +217,14 @@ def _jumps(tel, rows):
     np.fill_diagonal(d2, np.inf)
     near = np.argsort(d2, axis=1)[:, :_NEIGHBOURS]
     local = np.median(dn[near], axis=1)
-    # The neighbours' own spread (median absolute deviation) holds the surface's
-    # gradient over the spacing and a replaced neighbour alike.
-    spread = 1.4826 * np.median(np.abs(dn[near] - local[:, None]), axis=1)
+    # The variance of the neighbours' median: its noise (pi/2 sigma^2 / n for a median)
+    # and what their spread (median absolute deviation) holds beyond their noise: the
+    # surface's change over the spacing, or a replaced neighbour.
+    noise2 = np.mean(sig[near] ** 2, axis=1)
+    spread2 = (1.4826 * np.median(np.abs(dn[near] - local[:, None]), axis=1)) ** 2
+    local2 = 0.5 * np.pi * noise2 / _NEIGHBOURS + np.clip(spread2 - noise2, 0.0, None)
     off = dn - local
-    z = off / np.sqrt(sig**2 + spread**2)
+    z = off / np.sqrt(sig**2 + local2)
     out = {}
     for k in np.flatnonzero((np.abs(z) > JUMP_SIGMA) & (np.abs(off) > JUMP_MIN_M)):
         out[ids[k]] = f"jumped {off[k] * 1e3:+.3f} mm from its neighbours ({z[k]:+.0f} sigma)"
