@@ -7,6 +7,7 @@ from epochs_support import cli, ok
 
 from dishsurf.actuators.corrections import actuator_ids
 from dishsurf.io.actuator_maps import read_actuator_values
+from dishsurf.io.inputs import read_measurement_inputs
 from dishsurf.io.reference_map import read_map_sigma
 from dishsurf.telescope import load_telescope
 
@@ -38,6 +39,11 @@ def test_renew_writes_a_map_measure_reads_and_its_lineage(epochs, tmp_path):
     sigma = read_map_sigma(out, ids)
     assert meta["renewed_from"] == ref_id and float(meta["elevation_deg"]) == 50.0
     assert np.all(np.isfinite(deviation)) and np.all(sigma >= 0.02e-3 - 1e-9)  # m
+    # Measuring with it against another reference than the one it describes says so.
+    wrong = read_measurement_inputs(epochs / "ref", epochs / "e3", reference_map=out).notes
+    right = read_measurement_inputs(epochs / "e2", epochs / "e3", reference_map=out).notes
+    assert any("the reference map describes epoch" in n for n in wrong)
+    assert not any("describes epoch" in n for n in right)
 
 
 def test_unknown_ids_and_outputs_over_inputs_are_refused(epochs, tmp_path):

@@ -56,6 +56,17 @@ def _elevation_note(meta, reference):
     return None
 
 
+def _epoch_note(meta, reference):
+    # A renewed map names the epoch it describes (dishsurf reference renew).
+    named, actual = meta.get("reference_content_id"), reference.meta.get("content_id")
+    if named and actual and named != actual:
+        return (
+            f"the reference map describes epoch {named[:12]}, the reference epoch is "
+            f"{actual[:12]}: measure against the epoch the map was renewed for"
+        )
+    return None
+
+
 def read_measurement_inputs(
     reference_dir,
     epoch_dir,
@@ -115,6 +126,7 @@ def read_measurement_inputs(
                 reference_map, ids, column="deviation_mm", accept_units=accept_units
             )
             notes.append(_elevation_note(meta, reference))
+            notes.append(_epoch_note(meta, reference))
         if actuators_now is not None:
             travel = (tel.actuators.stroke_min_mm, tel.actuators.stroke_max_mm)
             now, _ = read_actuator_values(
