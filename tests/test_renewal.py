@@ -10,6 +10,8 @@ the basis. The solves use Zernike order 3, where generic-small's 48 targets dete
 the surface (order 6 leaves it to the priors: 1-2 mm sigmas).
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -145,6 +147,21 @@ def test_given_ids_are_left_out_and_named_given(world):
     s = screen_tie(tel, world["tie_targets"], replaced=[t], serviced=[cam])
     assert (t, "given") in s.replaced and (cam, "given") in s.serviced
     assert all(x.flags for x in s.targets.rows if x.id == t or x.camera == cam)
+
+
+def test_a_camera_whose_readings_moved_together_is_taken_as_serviced(world):
+    # Its drift fit looks ordinary, but every reading is 0.8 mm off its neighbours'.
+    tel = world["tel"]
+    cam = tel.cameras_mounted[6].id
+    rows = [
+        replace(r, dn_m=r.dn_m + 0.8e-3) if r.camera == cam else r
+        for r in world["tie_targets"].rows
+    ]
+    s = screen_tie(tel, replace(world["tie_targets"], rows=tuple(rows)))
+    why = dict(s.serviced)
+    assert set(why) == {world["serviced"], cam}
+    assert "off the other cameras'" in why[cam]
+    assert sorted(i for i, _ in s.replaced) == sorted(world["replaced"])
 
 
 def test_a_tie_without_common_targets_is_refused(world):

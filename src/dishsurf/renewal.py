@@ -24,10 +24,12 @@ the tie (:func:`screen_tie`):
 * **serviced cameras**: named by the caller, or found because the drift fitted to
   their reference targets is far beyond any drift between two epochs
   (:data:`SERVICE_ROTATION_ARCSEC`, :data:`SERVICE_SCALE_PPM`,
-  :data:`SERVICE_TRANSLATION_UM`): a camera taken off its mount and put back. The drift
-  model would absorb a pure turn, but not a shift its references cannot see, so all of
-  such a camera's readings are left out; the surface it saw is carried by the solve's
-  modes and motion prior, with the sigma that goes with that.
+  :data:`SERVICE_TRANSLATION_UM`), or because its readings are off the other cameras'
+  nearest ones by a median :data:`CAMERA_MEDIAN_SIGMA` (a shift its references
+  cannot see): a camera taken off its mount and put back. The drift model would absorb
+  a pure turn, but not such a shift, so all of the camera's readings are left out; the
+  surface it saw is carried by the solve's modes and motion prior, with the sigma that
+  goes with that.
 
 Later epochs are then measured against NEW with the new map: a replaced target's new
 position and a serviced camera's new pose are what NEW images, so they are not change.
@@ -50,6 +52,7 @@ from dishsurf.errors import InputError
 from dishsurf.pipeline import USABLE_FLAGS, measure_epoch
 
 __all__ = [
+    "CAMERA_MEDIAN_SIGMA",
     "JUMP_MIN_M",
     "JUMP_SIGMA",
     "MAX_ELEVATION_DIFFERENCE_DEG",
@@ -78,7 +81,12 @@ _NEIGHBOURS = 6
 # mount shift microns, drift.py); a fitted drift beyond these is a camera re-mounted.
 SERVICE_ROTATION_ARCSEC = 30.0
 SERVICE_SCALE_PPM = 200.0
-SERVICE_TRANSLATION_UM = 100.0
+SERVICE_TRANSLATION_UM = 50.0
+# A camera whose readings are off the other cameras' nearest by a median of this many
+# sigmas (0.67 for noise), with at least this many readings, moved: no surface change
+# over a tie is that local.
+CAMERA_MEDIAN_SIGMA = 2.0
+_MIN_CAMERA_READINGS = 3
 # Flags of a reading whose image changed in flux or shape.
 _IMAGE_CHANGED = frozenset({"glint", "occluded"})
 
@@ -199,35 +207,79 @@ def _flag(rows, keep, flag):
     return [r if keep(r) else replace(r, flags=(*r.flags, flag)) for r in rows]
 
 
-def _jumps(tel, rows):
-    """Target id -> reason, for targets whose reading jumps from its neighbours'."""
-    tt = tel.target_table
+def _against_neighbours(q_xyz, q_dn, q_sig, p_xyz, p_dn, p_sig, *, same=False):
+    """Each query reading minus the median of its nearest pool readings, and its z.
+
+    The variance of the neighbours' median: its noise (pi/2 sigma^2 / n for a median)
+    and what their spread (median absolute deviation) holds beyond their noise: the
+    surface's change over the spacing, or a replaced neighbour. ``same``: the query is
+    the pool (a point is not its own neighbour).
+    """
+    d2 = np.sum((q_xyz[:, None, :] - p_xyz[None, :, :]) ** 2, axis=2)
+    if same:
+        np.fill_diagonal(d2, np.inf)
+    near = np.argsort(d2, axis=1)[:, :_NEIGHBOURS]
+    local = np.median(p_dn[near], axis=1)
+    noise2 = np.mean(p_sig[near] ** 2, axis=1)
+    spread2 = (1.4826 * np.median(np.abs(p_dn[near] - local[:, None]), axis=1)) ** 2
+    local2 = 0.5 * np.pi * noise2 / _NEIGHBOURS + np.clip(spread2 - noise2, 0.0, None)
+    off = q_dn - local
+    return off, off / np.sqrt(q_sig**2 + local2)
+
+
+def _means(tel, rows):
+    """Per target of usable rows: ids, positions, mean reading and its sigma."""
     by = {}
     for r in rows:
         if set(r.flags) <= USABLE_FLAGS and np.isfinite(r.dn_m):
             by.setdefault(r.id, []).append(r)
-    if len(by) <= _NEIGHBOURS:
-        return {}
     ids = list(by)
+    tt = tel.target_table
+    xyz = tt.xyz_m[[tt.index(i) for i in ids]].reshape(-1, 3)
     dn = np.array([np.mean([r.dn_m for r in by[i]]) for i in ids])
     # The mean of a target's readings (independent cameras) and its sigma.
     sig = np.array([np.sqrt(np.sum([r.sigma_m**2 for r in by[i]])) / len(by[i]) for i in ids])
-    xyz = tt.xyz_m[[tt.index(i) for i in ids]]
-    d2 = np.sum((xyz[:, None, :] - xyz[None, :, :]) ** 2, axis=2)
-    np.fill_diagonal(d2, np.inf)
-    near = np.argsort(d2, axis=1)[:, :_NEIGHBOURS]
-    local = np.median(dn[near], axis=1)
-    # The variance of the neighbours' median: its noise (pi/2 sigma^2 / n for a median)
-    # and what their spread (median absolute deviation) holds beyond their noise: the
-    # surface's change over the spacing, or a replaced neighbour.
-    noise2 = np.mean(sig[near] ** 2, axis=1)
-    spread2 = (1.4826 * np.median(np.abs(dn[near] - local[:, None]), axis=1)) ** 2
-    local2 = 0.5 * np.pi * noise2 / _NEIGHBOURS + np.clip(spread2 - noise2, 0.0, None)
-    off = dn - local
-    z = off / np.sqrt(sig**2 + local2)
+    return ids, xyz, dn, sig
+
+
+def _jumps(tel, rows):
+    """Target id -> reason, for targets whose reading jumps from its neighbours'."""
+    ids, xyz, dn, sig = _means(tel, rows)
+    if len(ids) <= _NEIGHBOURS:
+        return {}
+    off, z = _against_neighbours(xyz, dn, sig, xyz, dn, sig, same=True)
     out = {}
     for k in np.flatnonzero((np.abs(z) > JUMP_SIGMA) & (np.abs(off) > JUMP_MIN_M)):
         out[ids[k]] = f"jumped {off[k] * 1e3:+.3f} mm from its neighbours ({z[k]:+.0f} sigma)"
+    return out
+
+
+def _moved_together(tel, rows):
+    """Camera id -> reason, for cameras whose readings all left the other cameras'.
+
+    A shift the drift fit cannot see leaves readings off by the same pattern over the
+    whole camera; each reading is compared with the other cameras' nearest readings,
+    and a camera whose readings are off by a median :data:`CAMERA_MEDIAN_SIGMA` (the
+    median: a replaced target or two do not move it) is taken as serviced.
+    """
+    tt = tel.target_table
+    out = {}
+    usable = [r for r in rows if set(r.flags) <= USABLE_FLAGS and np.isfinite(r.dn_m)]
+    for cam in sorted({r.camera for r in usable}):
+        own = [r for r in usable if r.camera == cam]
+        ids, xyz, dn, sig = _means(tel, [r for r in usable if r.camera != cam])
+        if len(own) < _MIN_CAMERA_READINGS or len(ids) <= _NEIGHBOURS:
+            continue
+        q_xyz = tt.xyz_m[[tt.index(r.id) for r in own]]
+        q_dn = np.array([r.dn_m for r in own])
+        q_sig = np.array([r.sigma_m for r in own])
+        off, z = _against_neighbours(q_xyz, q_dn, q_sig, xyz, dn, sig)
+        med_z, med_off = np.median(np.abs(z)), np.median(np.abs(off))
+        if med_z > CAMERA_MEDIAN_SIGMA and med_off > JUMP_MIN_M:
+            out[cam] = (
+                f"pose moved: its readings are off the other cameras' by a median "
+                f"{med_off * 1e3:.3f} mm ({med_z:.1f} sigma)"
+            )
     return out
 
 
@@ -268,6 +320,11 @@ def screen_tie(tel, targets, *, replaced=(), serviced=()):
         if r.id not in gone and "serviced" not in r.flags and set(r.flags) & _IMAGE_CHANGED:
             gone[r.id] = "flux or shape changed"
     rows = _flag(rows, lambda r: r.id not in gone, "replaced")
+    # Cameras before targets: a moved camera's readings would be taken for jumps, and
+    # its readings are neighbours of the others'.
+    moved = _moved_together(tel, rows)
+    cams.update(moved)
+    rows = _flag(rows, lambda r: r.camera not in moved, "serviced")
     for tid, why in _jumps(tel, rows).items():
         gone.setdefault(tid, why)
     rows = _flag(rows, lambda r: r.id not in gone or "replaced" in r.flags, "replaced")
@@ -324,7 +381,9 @@ class Renewal:
             "tie_sigma_rms_mm": float(np.sqrt(np.mean(self.tie_sigma_m**2)) * 1e3),
             "old_sigma_rms_mm": float(np.sqrt(np.mean(self.old_sigma_m**2)) * 1e3),
             "sigma_rms_mm": float(np.sqrt(np.mean(self.sigma_m**2)) * 1e3),
-            "change_rms_mm": float(np.sqrt(np.mean(m.solution.normal(m.actuator_xyz_m) ** 2)))
+            "change_before_best_fit_rms_mm": float(
+                np.sqrt(np.mean(m.solution.normal(m.actuator_xyz_m) ** 2))
+            )
             * 1e3,
         }
 

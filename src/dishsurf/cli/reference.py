@@ -171,7 +171,8 @@ def _print_summary(record, out):
     print(
         f"tie: {t['n_readings_used']} readings used, {t['n_readings_left_out']} left out; "
         f"{t['elevation_difference_deg']:g} deg apart; reduced chi-square "
-        f"{t['tie_reduced_chi2']:.2f}; change {t['change_rms_mm']:.4f} mm RMS"
+        f"{t['tie_reduced_chi2']:.2f}; change {t['change_before_best_fit_rms_mm']:.4f} mm "
+        "RMS before the best fit"
     )
     print(
         f"sigma: {t['sigma_rms_mm']:.4f} mm RMS (old map {t['old_sigma_rms_mm']:.4f}, "
