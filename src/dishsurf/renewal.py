@@ -423,13 +423,19 @@ def renew_reference(
     Raises
     ------
     InputError
-        See :func:`screen_tie`; a map or sigma of the wrong length or a negative sigma.
+        See :func:`screen_tie`; a map or sigma of the wrong length or a negative sigma;
+        ``structure_prior`` asked for.
     """
     n_act = len(tel.layout.actuators)
     old_sigma = np.zeros(n_act) if old_sigma_m is None else np.asarray(old_sigma_m, float)
     if old_sigma.shape != (n_act,) or not np.all(old_sigma >= 0):
         raise InputError(
             f"the old map's sigma must give {n_act} values >= 0, got shape {old_sigma.shape}"
+        )
+    if measure_options.get("structure_prior"):
+        raise InputError(
+            "structure_prior needs the epochs' observing conditions, which a renewal from "
+            "readings does not have: expected structure_prior=False"
         )
     screen = screen_tie(tel, targets, replaced=replaced, serviced=serviced)
     m = measure_epoch(
