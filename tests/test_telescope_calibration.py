@@ -137,6 +137,24 @@ def test_surveyed_targets_and_references_stay_where_surveyed(preset, base):
     assert np.array_equal(rt.xyz_m[rest], rd.xyz_m[rest])
 
 
+def test_a_surveyed_rim_target_just_beyond_the_rim_is_kept(preset, base):
+    # Survey noise puts a rim target a fraction of a millimetre beyond the rim: kept
+    # (within the off-surface tolerance); 2 cm beyond is refused.
+    design = base.target_table
+    k = int(np.argmax(design.radius_m))
+    rim = base.optics.diameter_m / 2
+    for beyond, ok in ((1e-4, True), (2e-2, False)):
+        scale = (rim + beyond) / design.radius_m[k]
+        x, y = design.xyz_m[k, :2] * scale
+        row = {"id": design.ids[k], "xyz_m": [x, y, float(sag(x, y, F_M))], "sigma_m": 1e-4}
+        if ok:
+            tel = _calibrated(preset, targets=[row])
+            assert tel.target_table.radius_m[k] > rim
+        else:
+            with pytest.raises(InputError, match="beyond the rim"):
+                _calibrated(preset, targets=[row])
+
+
 @pytest.mark.parametrize(
     ("extra", "says"),
     [

@@ -1511,10 +1511,16 @@ def _derived(source, key, build):
 
 
 def _targets_on_dish(tel, targets, source):
-    """Every target between the hub and the rim."""
+    """Every target between the hub and the rim (a surveyed one within the calibration's
+    off-surface tolerance of them: a rim target's survey noise may put it just beyond)."""
     hub, rim = tel.optics.hub_radius_m, tel.optics.diameter_m / 2
     r = targets.radius_m
-    bad = np.flatnonzero((r > rim + 1e-9) | (r < hub - 1e-9))
+    slack = np.full(len(r), 1e-9)
+    if tel.calibration is not None:
+        surveyed = {p.id for p in tel.calibration.targets}
+        tol = tel.calibration.off_surface_tolerance_m
+        slack[[k for k, i in enumerate(targets.ids) if i in surveyed]] = tol
+    bad = np.flatnonzero((r > rim + slack) | (r < hub - slack))
     if not bad.size:
         return
     k = int(bad[0])
