@@ -1,14 +1,23 @@
 """Invert a complex beam map into a map of the normal surface error.
 
-The chain, for a :class:`~dishsurf.holography.beammap.BeamMap`:
+The chain, for a :class:`~dishsurf.holography.beammap.BeamMap` (or scattered
+:class:`~dishsurf.holography.gridding.BeamSamples`, gridded after step 2):
 
 1. *Near field*: a source nearer than ``2 D^2 / lambda`` is refused unless the map
-   was corrected for it (``near_field_corrected``).
+   was corrected for it (``near_field_corrected``) or is to be (``near_field_correct``:
+   step 4b).
 2. *Drift*: the boresight samples' unwrapped phase, interpolated linearly in time,
-   is divided out of every sample (the reference receiver's phase drift).
+   is divided out of every sample (the reference receiver's phase drift). Scattered
+   samples are then gridded onto their raster (:func:`~dishsurf.holography.gridding.grid_samples`).
 3. *Orientation*: the data's :class:`MapConvention` (phase sign, axes) is undone.
 4. *Aperture*: ``A(x, y) = sum V(u, v) exp(-j k (u x + v y))`` by FFT, the inverse
    of ``V = sum A exp(+j k (u x + v y))`` (:mod:`~dishsurf.holography.beammap`).
+   4b. *Near-field correction*: a source at ``R`` adds the path
+   ``sqrt(R^2 + r^2) - R`` (``r^2 / 2R - r^4 / 8R^3 ...``) and the feed was refocused
+   for it by ``d_R`` (:func:`near_field_refocus_m`), adding ``d_R`` times the focus
+   term's shape; both are known, and their phase is removed before the fit. The focus
+   term alone would take the quadratic part but not the quartic ``~ r^4 / 8 F^2 R``
+   that is left after refocusing.
 5. *Terms*: piston, pointing ``(p_u, p_v)``, axial focus ``d_z`` and (prime focus)
    lateral feed ``(d_x, d_y)`` are fitted to the phase, weighted by ``|A|^2`` (the
    inverse of the phase noise's variance), and removed. Their phase shapes are
@@ -41,11 +50,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dishsurf.errors import InputError
-from dishsurf.holography.aperture import aperture_axes, aperture_mask
+from dishsurf.holography.aperture import aperture_axes, aperture_mask, defocus_axial
 from dishsurf.holography.beammap import BeamMap
+from dishsurf.holography.gridding import BeamSamples, grid_samples
 from dishsurf.surface.metrics import rms, ruze_efficiency
 
-__all__ = ["TERMS", "HoloResult", "invert", "without_terms"]
+__all__ = [
+    "TERMS",
+    "HoloResult",
+    "invert",
+    "near_field_path_m",
+    "near_field_refocus_m",
+    "without_terms",
+]
 
 #: The removed terms, in the fit's order (units in the names).
 TERMS = ("piston_rad", "pointing_u", "pointing_v", "defocus_m", "feed_x_m", "feed_y_m")
@@ -76,6 +93,11 @@ class HoloResult:
         The terms fitted (the lateral feed only for prime focus by default).
     resolution_m, wavelength_m, frequency_hz : float
     rms_normal_m, rms_half_path_m, weighted_half_path_rms_m, ruze_efficiency : float
+    gridding : dict or None
+        For scattered samples: the gridding's ``iterations``, ``residual_rms`` and
+        ``support_radius_m`` (:func:`~dishsurf.holography.gridding.grid_samples`).
+    near_field_distance_m : float or None
+        The source distance whose near-field path was removed.
     """
 
     x_m: np.ndarray
@@ -94,10 +116,19 @@ class HoloResult:
     rms_half_path_m: float = np.nan
     weighted_half_path_rms_m: float = np.nan
     ruze_efficiency: float = np.nan
+    gridding: dict | None = None
+    near_field_distance_m: float | None = None
 
     def summary(self):
         """The figures as one JSON-ready dict, units in the names."""
         r = self.removed
+        extra = {}
+        if self.gridding is not None:
+            g = self.gridding
+            extra["gridding_iterations"] = g["iterations"]
+            extra["gridding_residual_rms"] = g["residual_rms"]
+        if self.near_field_distance_m is not None:
+            extra["near_field_corrected_for_m"] = self.near_field_distance_m
         return {
             "frequency_ghz": self.frequency_hz / 1e9,
             "wavelength_mm": self.wavelength_m * 1e3,
@@ -114,6 +145,7 @@ class HoloResult:
             "defocus_mm": r["defocus_m"] * 1e3,
             "feed_x_mm": r["feed_x_m"] * 1e3,
             "feed_y_mm": r["feed_y_m"] * 1e3,
+            **extra,
         }
 
 
@@ -159,6 +191,34 @@ def _basis(tel, gx, gy, k):
     return np.stack(cols, axis=-1)
 
 
+def near_field_refocus_m(tel, distance_m):
+    """The axial feed (or subreflector) move that refocuses for a source at R, m.
+
+    The focus term's path is ``d_z (1 - r^2 / 2F^2 - r^2 / 2F_eff^2 + ...)``; the move
+    that cancels the spherical wave's ``r^2 / 2R`` is ``1 / (R (1/F^2 + 1/F_eff^2))``
+    (``F^2 / R`` at prime focus, the lens equation's image shift).
+    """
+    curvature = 1.0 / tel.focal_length_m**2
+    sec = tel.optics.secondary
+    if sec is not None:
+        curvature += 1.0 / sec.effective_focal_length_m**2
+    return 1.0 / (float(distance_m) * curvature)
+
+
+def near_field_path_m(tel, gx, gy, distance_m):
+    """The known excess path of a source at ``distance_m`` with the feed refocused, m.
+
+    ``sqrt(R^2 + r^2) - R`` plus the refocus ``d_R`` times the focus term's shape
+    (:func:`~dishsurf.holography.aperture.defocus_axial`); the constant ``d_R`` is
+    dropped (a piston).
+    """
+    r = np.hypot(gx, gy)
+    big_r = float(distance_m)
+    d_r = near_field_refocus_m(tel, big_r)
+    # r^2 / (sqrt(R^2 + r^2) + R) is sqrt(R^2 + r^2) - R without the cancellation.
+    return r**2 / (np.sqrt(big_r**2 + r**2) + big_r) + d_r * (defocus_axial(tel, r) - 1.0)
+
+
 def _initial_tilt(field, mask, dx, k):
     """Pointing from the mean phase step between neighbours (no unwrapping needed)."""
     both_x = mask[:, 1:] & mask[:, :-1]
@@ -186,6 +246,7 @@ def invert(
     amplitude_floor_db=20.0,
     margin_m=None,
     near_field_corrected=False,
+    near_field_correct=False,
     lateral=None,
 ):
     """The surface map of a beam map.
@@ -194,15 +255,19 @@ def invert(
     ----------
     tel : dishsurf.telescope.Telescope
         Its optics: F, D, blockage, subreflector.
-    beam : BeamMap
-        The map, its boresight references and its convention.
+    beam : BeamMap or BeamSamples
+        The map (or scattered samples, gridded onto their raster), its boresight
+        references and its convention.
     amplitude_floor_db : float, dB
         Pixels whose ``|A|`` is more than this below the dish's peak are masked
         (amplitude dB, ``20 log10``).
     margin_m : float, m, optional
         Widening of the blockage mask; default one resolution element.
     near_field_corrected : bool
-        The map was corrected for a source within the far field.
+        The map was already corrected for a source within the far field.
+    near_field_correct : bool
+        Remove the near-field path of the map's ``source_distance_m`` (the feed
+        refocused for it) before the term fit.
     lateral : bool, optional
         Fit the lateral feed terms; default for prime focus only.
 
@@ -213,22 +278,18 @@ def invert(
     Raises
     ------
     InputError
-        A near-field source, an aperture period that does not hold the dish.
+        A near-field source not corrected, a correction without a distance (or of a
+        map already corrected), an aperture period that does not hold the dish,
+        scattered samples that do not cover their raster.
     """
-    if not isinstance(beam, BeamMap):
-        raise InputError(f"expected a BeamMap, got {type(beam).__name__}")
+    if not isinstance(beam, BeamMap | BeamSamples):
+        raise InputError(f"expected a BeamMap or BeamSamples, got {type(beam).__name__}")
     d = tel.optics.diameter_m
+    _check_near_field(beam, d, near_field_corrected, near_field_correct)
+    gridding = None
+    if isinstance(beam, BeamSamples):
+        beam, gridding = grid_samples(beam, d, values=_calibrated(beam))
     lam = beam.wavelength_m
-    far = 2.0 * d * d / lam
-    if (
-        beam.source_distance_m is not None
-        and beam.source_distance_m < far
-        and not near_field_corrected
-    ):
-        raise InputError(
-            f"source at {beam.source_distance_m:g} m is within the far field (2 D^2 / lambda = "
-            f"{far:.4g} m): expected a far-field map, or one corrected for the near field"
-        )
     values = _oriented(_calibrated(beam), beam.convention)
     n_v, n_u = values.shape
     u, v = (beam.v, beam.u) if beam.convention.swap_uv else (beam.u, beam.v)
@@ -242,6 +303,10 @@ def invert(
         )
     field = np.fft.fftshift(np.fft.fft2(np.fft.ifftshift(values)))
     gx, gy = np.meshgrid(x, y)
+    if near_field_correct:
+        field = field * np.exp(
+            2j * np.pi / lam * near_field_path_m(tel, gx, gy, beam.source_distance_m)
+        )
     r = np.hypot(gx, gy)
     k = 2.0 * np.pi / lam
     margin = max(dx, y[1] - y[0]) if margin_m is None else float(margin_m)
@@ -289,7 +354,30 @@ def invert(
         rms_half_path_m=rms(half[mask]),
         weighted_half_path_rms_m=w_half,
         ruze_efficiency=float(ruze_efficiency(w_half, lam)),
+        gridding=gridding,
+        near_field_distance_m=float(beam.source_distance_m) if near_field_correct else None,
     )
+
+
+def _check_near_field(beam, d, corrected, correct):
+    """Refuse a near-field map left uncorrected, and a correction that cannot apply."""
+    lam = beam.wavelength_m
+    far = 2.0 * d * d / lam
+    dist = beam.source_distance_m
+    if correct and dist is None:
+        raise InputError(
+            "a near-field correction needs the source distance: expected the map's "
+            "source_distance_m"
+        )
+    if correct and corrected:
+        raise InputError(
+            "the map is already corrected for the near field: expected one correction, not two"
+        )
+    if dist is not None and dist < far and not (corrected or correct):
+        raise InputError(
+            f"source at {dist:g} m is within the far field (2 D^2 / lambda = {far:.4g} m): "
+            f"expected a far-field map, or a near-field correction (--near-field-correct)"
+        )
 
 
 def without_terms(tel, result, normal_m):

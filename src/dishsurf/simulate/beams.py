@@ -26,6 +26,16 @@ inversion's, so that a test of the inversion's FFT is not the same DFT twice. A
 pointing offset ``(p_u, p_v)`` evaluates the beam at ``(u - p_u, v - p_v)``: the map's
 peak lands at ``(p_u, p_v)``. A reference phase drift multiplies each sample by
 ``exp(j phi(t))``; boresight samples between the rows record it.
+
+A source at a finite distance ``R`` (a tower) sends a spherical wave: the aperture
+point at radius ``r`` is ``sqrt(R^2 + r^2) - R`` farther from it than the centre, and
+the feed (or subreflector) is refocused for ``R`` by the axial move that cancels that
+path's ``r^2 / 2R``: ``F^2 / R`` at prime focus, ``1 / (R (1 / F^2 + 1 / F_eff^2))``
+with a subreflector. What is left is about the quartic ``r^4 / 8 F^2 R`` at prime focus
+(docs/holography.md, "Near-field maps").
+
+Scattered samples (``jitter_cells``): every raster sample is moved by a Gaussian
+offset in u and v (RMS in raster cells) and the beam summed there instead.
 """
 
 from __future__ import annotations
@@ -37,12 +47,15 @@ import numpy as np
 from dishsurf.errors import InputError
 from dishsurf.holography.aperture import open_aperture
 from dishsurf.holography.beammap import C_M_PER_S, BeamMap
+from dishsurf.holography.gridding import BeamSamples
 
 __all__ = [
     "SimulatedBeam",
     "aperture_field",
     "excess_path_m",
     "far_field",
+    "far_field_at",
+    "near_field_refocus_m",
     "open_aperture",
     "simulate_beam_map",
 ]
@@ -142,13 +155,40 @@ def far_field(field, x, y, u, v, *, wavelength_m):
     return cell * (ev @ field @ eu.T)
 
 
+def far_field_at(field, x, y, u, v, *, wavelength_m, chunk=4096):
+    """:func:`far_field` at scattered directions ``(u[s], v[s])``, (M,) complex."""
+    k = 2.0 * np.pi / wavelength_m
+    cell = (x[1] - x[0]) * (y[1] - y[0])
+    u, v = np.asarray(u, float).ravel(), np.asarray(v, float).ravel()
+    out = np.empty(u.size, complex)
+    for s in range(0, u.size, chunk):
+        eu = np.exp(1j * k * np.outer(u[s : s + chunk], x))
+        ev = np.exp(1j * k * np.outer(v[s : s + chunk], y))
+        out[s : s + chunk] = cell * np.einsum("sy,sy->s", ev, eu @ field.T)
+    return out
+
+
+def near_field_refocus_m(tel, distance_m):
+    """The axial feed (subreflector) move along +z that refocuses for a source at R, m.
+
+    It cancels the ``r^2 / 2R`` of the spherical wave with the focus path's
+    ``-d_z r^2 (1 / 2F^2 + 1 / 2F_eff^2)``.
+    """
+    f = tel.focal_length_m
+    curvature = 1.0 / f**2
+    if tel.optics.secondary is not None:
+        curvature += 1.0 / tel.optics.secondary.effective_focal_length_m**2
+    return 1.0 / (float(distance_m) * curvature)
+
+
 @dataclass(frozen=True)
 class SimulatedBeam:
     """A simulated map and its truth.
 
     Attributes
     ----------
-    beam_map : dishsurf.holography.BeamMap
+    beam_map : dishsurf.holography.BeamMap or BeamSamples
+        The raster, or the scattered samples with ``jitter_cells``.
     truth_x_m, truth_y_m : ndarray, m
         The inversion's aperture axes.
     truth_normal_m : (n_y, n_x) ndarray, m
@@ -157,7 +197,7 @@ class SimulatedBeam:
     pointing_uv : (2,) ndarray
         The true pointing offset.
     defocus_m, feed_xy_m
-        The true focus offsets.
+        The true focus offsets (without the near-field refocus).
     """
 
     beam_map: BeamMap
@@ -191,6 +231,8 @@ def simulate_beam_map(
     snr=None,
     rng=None,
     spherical=True,
+    jitter_cells=0.0,
+    source_distance_m=None,
 ):
     """Simulate an ``n`` x ``n`` holography raster of a description.
 
@@ -221,6 +263,12 @@ def simulate_beam_map(
         Needed with ``snr``.
     spherical : bool
         Spherical-wave leg shadows too.
+    jitter_cells : float
+        RMS offset of every sample from its raster point, along u and along v, in
+        raster cells; > 0 gives scattered samples (``BeamSamples``), needs ``rng``.
+    source_distance_m : float, m, optional
+        A source at this distance (a spherical wave, the feed refocused for it);
+        default at infinity.
 
     Returns
     -------
@@ -236,8 +284,12 @@ def simulate_beam_map(
         raise InputError(
             f"aperture_span must exceed 1 (the dish inside the period), got {aperture_span}"
         )
-    if snr is not None and not isinstance(rng, np.random.Generator):
-        raise InputError("snr needs rng, a numpy.random.Generator")
+    if (snr is not None or jitter_cells) and not isinstance(rng, np.random.Generator):
+        raise InputError("snr and jitter_cells need rng, a numpy.random.Generator")
+    if not (np.isfinite(jitter_cells) and jitter_cells >= 0):
+        raise InputError(f"jitter_cells must be >= 0 raster cells, got {jitter_cells!r}")
+    if source_distance_m is not None and not source_distance_m > 0:
+        raise InputError(f"source_distance_m must be > 0 m, got {source_distance_m!r}")
     lam = C_M_PER_S / frequency_hz
     d = tel.optics.diameter_m
     du = lam / (aperture_span * d)
@@ -249,8 +301,16 @@ def simulate_beam_map(
     path = {"deviation": deviation, "normal_m": normal_m, "defocus_m": defocus_m}
     path["feed_xy_m"] = feed_xy_m
     field = aperture_field(tel, gx, gy, wavelength_m=lam, spherical=spherical, **path)
+    if source_distance_m is not None:
+        field = field * _spherical_wave(tel, gx, gy, lam, float(source_distance_m))
     pu, pv = (float(v) for v in pointing_uv)
-    values = far_field(field, xf, xf, uv - pu, uv - pv, wavelength_m=lam)
+    if jitter_cells:
+        su, sv = np.meshgrid(uv, uv)
+        su = su + jitter_cells * du * rng.standard_normal(su.shape)
+        sv = sv + jitter_cells * du * rng.standard_normal(sv.shape)
+        values = far_field_at(field, xf, xf, su - pu, sv - pv, wavelength_m=lam).reshape(n, n)
+    else:
+        values = far_field(field, xf, xf, uv - pu, uv - pv, wavelength_m=lam)
     bore = far_field(field, xf, xf, np.array([-pu]), np.array([-pv]), wavelength_m=lam)[0, 0]
     total = float(n * n)
     t = np.arange(n * n, dtype=float).reshape(n, n)
@@ -265,7 +325,13 @@ def simulate_beam_map(
         boresight = boresight + sigma * (
             rng.standard_normal(tb.shape) + 1j * rng.standard_normal(tb.shape)
         )
-    beam = BeamMap(values, uv, uv, frequency_hz, boresight, tb, snr=snr)
+    if jitter_cells:
+        beam = BeamSamples(su.ravel(), sv.ravel(), values.ravel(), uv, uv, frequency_hz,
+                           boresight=boresight, boresight_time=tb, snr=snr,
+                           source_distance_m=source_distance_m)  # fmt: skip
+    else:
+        beam = BeamMap(values, uv, uv, frequency_hz, boresight, tb, snr=snr,
+                       source_distance_m=source_distance_m)  # fmt: skip
     xa = (np.arange(n) - n // 2) * (lam / (n * du))
     ax, ay = np.meshgrid(xa, xa)
     truth = _true_normal(tel, ax, ay, deviation, normal_m)
@@ -273,6 +339,14 @@ def simulate_beam_map(
     return SimulatedBeam(
         beam, xa, xa, truth, np.array([pu, pv]), float(defocus_m), np.asarray(feed_xy_m, float)
     )
+
+
+def _spherical_wave(tel, gx, gy, lam, distance_m):
+    """The factor of a source at ``distance_m`` with the feed refocused for it."""
+    r2 = gx**2 + gy**2
+    extra = np.sqrt(distance_m**2 + r2) - distance_m
+    refocus = excess_path_m(tel, gx, gy, defocus_m=near_field_refocus_m(tel, distance_m))
+    return np.exp(-2j * np.pi / lam * (extra + refocus))
 
 
 def _true_normal(tel, gx, gy, deviation, normal_m):
