@@ -67,7 +67,7 @@ def test_an_uncorrected_near_field_map_is_refused(maps):
 
 
 def test_the_corrected_map_is_the_far_field_map(maps):
-    tel, far, near, res_far = maps
+    tel, _, near, res_far = maps
     res = invert(tel, near.beam_map, near_field_correct=True)
     assert res.near_field_distance_m == R
     keep = res.mask & res_far.mask
