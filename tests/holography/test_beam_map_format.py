@@ -114,7 +114,10 @@ def _edited(tmp_path, old, new, *, count=1):
         ("# time_utc=2026-12-01T03:04:05.250000+00:00", "# time_utc=2026-12-01T03:04:05",
          r"time_utc .* expected an ISO 8601 UTC time"),
         ("# phase_sign=-1", "# phase_sign=2", r"phase_sign is '2', expected \+1 or -1"),
-        ("# sampling=grid", "# sampling=scattered", r"sampling 'scattered', expected 'grid'"),
+        ("# sampling=grid", "# sampling=scattered",
+         r"key raster_n_u missing, expected with sampling 'scattered'"),
+        ("# sampling=grid", "# sampling=spiral", r"sampling 'spiral', expected 'grid' or"),
+        ("# sampling=grid", "# sampling=grid\n# raster_n_u=8", r"raster_n_u with sampling 'grid'"),
         ("map,", "map,nan", r"bad\.txt line \d+: column u is 'nan-?", ),
         ("re,im", "re,imag", r"column 'imag', expected"),
         ("# snr=", "# colour=", r"colour is not a key of dishsurf-beammap/1"),
@@ -174,3 +177,49 @@ def test_record_checks_its_provenance():
         BeamMapRecord(rec.beam, "t", rec.time_utc, 95.0, 0.0, 0.1, "s")
     with pytest.raises(InputError, match="reference_amplitude"):
         BeamMapRecord(rec.beam, "t", rec.time_utc, 45.0, 0.0, 0.1, "s", np.ones((2, 2)))
+
+
+def _scattered(rng, *, near=False):
+    from dishsurf.holography.gridding import BeamSamples, raster_axis
+
+    m = 90
+    axis = raster_axis(8, 1.1e-3)
+    u, v = rng.uniform(-4.4e-3, 3.3e-3, m), rng.uniform(-4.4e-3, 3.3e-3, m)
+    beam = BeamSamples(
+        u, v, rng.normal(size=m) + 1j * rng.normal(size=m), axis, axis, 12e9,
+        time=np.sort(rng.uniform(0, 100, m)), boresight=np.ones(2, complex),
+        boresight_time=np.array([-0.5, 100.5]), source_distance_m=3000.0 if near else None,
+        convention=MapConvention(u_sign=-1),
+    )  # fmt: skip
+    return BeamMapRecord(
+        beam, telescope="generic-small", time_utc="2026-12-01T03:00:00Z", elevation_deg=10.0,
+        centre_az_deg=90.0, sample_time_s=0.05, source="tower", reference_amplitude=rng.random(m),
+        near_field_corrected=near,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("name", ["s.txt", "s.fits"])
+def test_scattered_samples_round_trip_bit_identical(tmp_path, name):
+    rec = _scattered(np.random.default_rng(8), near=name.endswith("fits"))
+    back = read_beam_map(write_beam_map(tmp_path / name, rec))
+    for key in ("u", "v", "values", "time", "raster_u", "raster_v", "boresight"):
+        x, y = getattr(rec.beam, key), getattr(back.beam, key)
+        assert x.dtype == y.dtype and np.array_equal(x, y), key
+    for key in ("frequency_hz", "source_distance_m", "convention"):
+        assert getattr(rec.beam, key) == getattr(back.beam, key), key
+    assert back.near_field_corrected == rec.near_field_corrected
+    assert np.array_equal(back.reference_amplitude, rec.reference_amplitude)
+    text = beam_map_text(rec)
+    assert "# sampling=scattered\n# raster_n_u=8\n" in text
+
+
+def test_scattered_raster_keys_are_checked(tmp_path):
+    text = beam_map_text(_scattered(np.random.default_rng(9)))
+    for old, new, message in [
+        ("# raster_n_u=8", "# raster_n_u=7", r"raster_n_u is 7, expected an even count"),
+        ("# raster_step_v=0.0011", "# raster_step_v=-1", r"raster_step_v is '-1'"),
+    ]:
+        path = tmp_path / "s.txt"
+        path.write_text(text.replace(old, new))
+        with pytest.raises(InputError, match=message):
+            read_beam_map(path)

@@ -9,8 +9,11 @@ Two encodings of one content, told apart by their first bytes (FITS starts with
   optional ``kind`` (``map``, the default, or ``boresight``), ``time_index`` (the
   sample's place on the raster's clock: ``i n_u + j`` for map sample ``(i, j)``,
   required on boresight rows) and ``ref_amplitude`` (the reference channel's
-  amplitude, map rows). Map rows may come in any order; they must fill a regular
-  ``(u, v)`` grid once each. Numbers are written at full precision (the shortest
+  amplitude, map rows). With ``sampling=grid`` map rows may come in any order; they
+  must fill a regular ``(u, v)`` grid once each. With ``sampling=scattered`` they are
+  samples anywhere (an on-the-fly scan), ``time_index`` optional (default: the map
+  rows' order), and the ``raster_*`` keys give the raster the inversion grids them
+  onto (:mod:`dishsurf.holography.gridding`). Numbers are written at full precision (the shortest
   repr that round-trips), so a text file reads back bit-identical.
 * **FITS**: an empty primary HDU whose header holds the same keys (``HIERARCH``
   cards) and a binary table ``SAMPLES`` with the same columns (``kind`` a string,
@@ -29,7 +32,13 @@ Keys (units in the names; every one required unless said):
 ``source``             what was observed (a beacon, a satellite, ``simulated``)
 ``source_distance_m``  optional: the source's distance, m (> 0); absent: at infinity
 ``snr``                optional: peak voltage over the RMS complex noise per sample
-``sampling``           ``grid`` (the only sampling /1 holds)
+``sampling``           ``grid`` (a raster) or ``scattered`` (samples to be gridded)
+``raster_n_u``         with ``scattered`` only (and then required): the raster's
+``raster_n_v``         samples along u and v (even, >= 4) and its steps
+``raster_step_u``      (direction cosines, > 0); the raster is
+``raster_step_v``      ``(i - n // 2) * step``
+``near_field_corrected``  optional: ``true`` when the phases were already corrected
+                       for the source distance (default ``false``)
 ``phase_sign``         +1, or -1 when the data's phasors carry ``exp(-j omega t)``
 ``u_sign, v_sign``     +1, or -1 when the data's u (v) runs against the dish's x (y)
 ``swap_uv``            ``true`` when the data's first map axis is u
@@ -70,6 +79,7 @@ import numpy as np
 
 from dishsurf.errors import InputError
 from dishsurf.holography.beammap import BeamMap, MapConvention
+from dishsurf.holography.gridding import BeamSamples, raster_axis
 
 __all__ = [
     "BEAMMAP_FORMAT",
@@ -96,6 +106,11 @@ _KEYS = {
     "source_distance_m": ("num", False),
     "snr": ("num", False),
     "sampling": ("str", True),
+    "raster_n_u": ("num", False),
+    "raster_n_v": ("num", False),
+    "raster_step_u": ("num", False),
+    "raster_step_v": ("num", False),
+    "near_field_corrected": ("bool", False),
     "phase_sign": ("sign", True),
     "u_sign": ("sign", True),
     "v_sign": ("sign", True),
@@ -110,7 +125,12 @@ _RANGES = {
     "sample_time_s": (0.0, math.inf, False),
     "source_distance_m": (0.0, math.inf, False),
     "snr": (0.0, math.inf, False),
+    "raster_n_u": (4.0, 1e6, True),
+    "raster_n_v": (4.0, 1e6, True),
+    "raster_step_u": (0.0, 1.0, False),
+    "raster_step_v": (0.0, 1.0, False),
 }
+_RASTER_KEYS = ("raster_n_u", "raster_n_v", "raster_step_u", "raster_step_v")
 _UNIT_WORDS = {"hz", "ghz", "mhz", "khz", "deg", "rad", "s", "ms", "m", "km", "mm", "db"}
 _COLUMNS = ("kind", "u", "v", "time_index", "re", "im", "amplitude", "phase_deg", "ref_amplitude")
 _NUMERIC = ("u", "v", "time_index", "re", "im", "amplitude", "phase_deg", "ref_amplitude")
@@ -122,9 +142,9 @@ class BeamMapRecord:
 
     Attributes
     ----------
-    beam : dishsurf.holography.BeamMap
-        The complex raster, its axes, frequency, boresight references, source
-        distance, SNR and sign convention.
+    beam : dishsurf.holography.BeamMap or BeamSamples
+        The complex raster (or scattered samples and their raster), its axes,
+        frequency, boresight references, source distance, SNR and sign convention.
     telescope : str
         The description's name.
     time_utc : str
@@ -135,8 +155,10 @@ class BeamMapRecord:
         Time per sample of the raster's clock.
     source : str
         What was observed.
-    reference_amplitude : (n_v, n_u) ndarray, optional
+    reference_amplitude : (n_v, n_u) or (M,) ndarray, optional
         The reference channel's amplitude at every map sample.
+    near_field_corrected : bool
+        The phases were already corrected for the source distance.
     """
 
     beam: BeamMap
@@ -147,8 +169,11 @@ class BeamMapRecord:
     sample_time_s: float
     source: str
     reference_amplitude: np.ndarray | None = None
+    near_field_corrected: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.beam, BeamMap | BeamSamples):
+            raise InputError(f"expected a BeamMap or BeamSamples, got {type(self.beam).__name__}")
         meta = {k: v for k, v in self.meta().items() if v is not None}
         _checked_meta("record", {k: (str(v), None) for k, v in meta.items()})
         ref = self.reference_amplitude
@@ -164,6 +189,16 @@ class BeamMapRecord:
     def meta(self):
         """The file's keys and their values (None: left out), in the file's order."""
         b, c = self.beam, self.beam.convention
+        scattered = isinstance(b, BeamSamples)
+        raster = {k: None for k in _RASTER_KEYS}
+        if scattered:
+            raster = {
+                "raster_n_u": b.raster_u.size,
+                "raster_n_v": b.raster_v.size,
+                # The sample after the centre is 1 * step exactly (raster_axis).
+                "raster_step_u": float(b.raster_u[b.raster_u.size // 2 + 1]),
+                "raster_step_v": float(b.raster_v[b.raster_v.size // 2 + 1]),
+            }
         return {
             "format": BEAMMAP_FORMAT,
             "telescope": self.telescope,
@@ -175,7 +210,9 @@ class BeamMapRecord:
             "source": self.source,
             "source_distance_m": b.source_distance_m,
             "snr": b.snr,
-            "sampling": "grid",
+            "sampling": "scattered" if scattered else "grid",
+            **raster,
+            "near_field_corrected": "true" if self.near_field_corrected else None,
             "phase_sign": c.phase_sign,
             "u_sign": c.u_sign,
             "v_sign": c.v_sign,
@@ -194,14 +231,17 @@ def _cell(value):
 def _columns(rec):
     """The table's columns: map rows (row-major), then the boresight rows."""
     b = rec.beam
-    n_v, n_u = b.values.shape
-    gu, gv = np.meshgrid(b.u, b.v)
+    if isinstance(b, BeamSamples):
+        gu, gv, t = b.u, b.v, b.time
+    else:
+        gu, gv = np.meshgrid(b.u, b.v)
+        t = np.arange(b.values.size, dtype=float)
     n_b = b.boresight.size
     cols = {
-        "kind": ["map"] * (n_u * n_v) + ["boresight"] * n_b,
+        "kind": ["map"] * b.values.size + ["boresight"] * n_b,
         "u": np.concatenate([gu.ravel(), np.zeros(n_b)]),
         "v": np.concatenate([gv.ravel(), np.zeros(n_b)]),
-        "time_index": np.concatenate([np.arange(n_u * n_v, dtype=float), b.boresight_time]),
+        "time_index": np.concatenate([t, b.boresight_time]),
         "re": np.concatenate([b.values.real.ravel(), b.boresight.real]),
         "im": np.concatenate([b.values.imag.ravel(), b.boresight.imag]),
     }
@@ -454,11 +494,20 @@ def _checked_meta(name, meta):
     missing = [k for k, (_, req) in _KEYS.items() if req and k not in out]
     if missing:
         raise InputError(f"{name}: key {missing[0]} missing ({len(missing)} missing in all)")
-    if out["sampling"] != "grid":
-        raise InputError(
-            f"{name}: sampling {out['sampling']!r}, expected 'grid' ({BEAMMAP_FORMAT} holds "
-            f"gridded maps only)"
-        )
+    if out["sampling"] not in ("grid", "scattered"):
+        raise InputError(f"{name}: sampling {out['sampling']!r}, expected 'grid' or 'scattered'")
+    given = [k for k in _RASTER_KEYS if k in out]
+    if out["sampling"] == "grid" and given:
+        raise InputError(f"{name}: {given[0]} with sampling 'grid', expected it with 'scattered'")
+    if out["sampling"] == "scattered":
+        missing = [k for k in _RASTER_KEYS if k not in out]
+        if missing:
+            raise InputError(
+                f"{name}: key {missing[0]} missing, expected with sampling 'scattered'"
+            )
+        for key in ("raster_n_u", "raster_n_v"):
+            if out[key] != int(out[key]) or int(out[key]) % 2:
+                raise InputError(f"{name}: {key} is {out[key]:g}, expected an even count")
     return out
 
 
@@ -545,6 +594,16 @@ def _record(name, meta, cols):
     a, b = (_column(name, cols, c, rows_map) for c in pair)
     values = a * np.exp(1j * np.radians(b)) if polar else a + 1j * b
     u, v = _column(name, cols, "u", rows_map), _column(name, cols, "v", rows_map)
+    if rows_b and "time_index" not in cols:
+        raise InputError(f"{name}: boresight rows without the column time_index")
+    bore = np.zeros(0, complex)
+    bore_t = np.zeros(0)
+    if rows_b:
+        ba, bb = (_column(name, cols, c, rows_b) for c in pair)
+        bore = ba * np.exp(1j * np.radians(bb)) if polar else ba + 1j * bb
+        bore_t = _column(name, cols, "time_index", rows_b)
+    if m["sampling"] == "scattered":
+        return _scattered_record(name, m, cols, rows_map, (u, v, values), (bore, bore_t))
     grid_u, iu = np.unique(u, return_inverse=True)
     grid_v, iv = np.unique(v, return_inverse=True)
     cell = iv * grid_u.size + iu
@@ -567,27 +626,12 @@ def _record(name, meta, cols):
             raise InputError(
                 f"{where}: column time_index is {t[bad]:g}, expected {cell[bad]} (row-major raster)"
             )
-    if rows_b and "time_index" not in cols:
-        raise InputError(f"{name}: boresight rows without the column time_index")
-    bore = np.zeros(0, complex)
-    bore_t = np.zeros(0)
-    if rows_b:
-        ba, bb = (_column(name, cols, c, rows_b) for c in pair)
-        bore = ba * np.exp(1j * np.radians(bb)) if polar else ba + 1j * bb
-        bore_t = _column(name, cols, "time_index", rows_b)
     ref = None
     if "ref_amplitude" in cols and rows_map:
         ref_flat = np.empty(raster.size)
         ref_flat[cell] = _column(name, cols, "ref_amplitude", rows_map)
         ref = ref_flat.reshape(raster.shape)
     try:
-        conv = MapConvention(
-            phase_sign=m["phase_sign"],
-            u_sign=m["u_sign"],
-            v_sign=m["v_sign"],
-            swap_uv=m["swap_uv"],
-            defocus_sign=m["defocus_sign"],
-        )
         beam = BeamMap(
             raster,
             grid_u,
@@ -597,18 +641,62 @@ def _record(name, meta, cols):
             bore_t,
             source_distance_m=m.get("source_distance_m"),
             snr=m.get("snr"),
-            convention=conv,
+            convention=_convention(m),
         )
-        return BeamMapRecord(
-            beam,
-            telescope=m["telescope"],
-            time_utc=m["time_utc"],
-            elevation_deg=m["elevation_deg"],
-            centre_az_deg=m["centre_az_deg"],
-            sample_time_s=m["sample_time_s"],
-            source=m["source"],
-            reference_amplitude=ref,
+        return _with_provenance(beam, m, ref)
+    except InputError as exc:
+        raise InputError(f"{name}: {exc}") from None
+
+
+def _convention(m):
+    return MapConvention(
+        phase_sign=m["phase_sign"],
+        u_sign=m["u_sign"],
+        v_sign=m["v_sign"],
+        swap_uv=m["swap_uv"],
+        defocus_sign=m["defocus_sign"],
+    )
+
+
+def _with_provenance(beam, m, ref):
+    return BeamMapRecord(
+        beam,
+        telescope=m["telescope"],
+        time_utc=m["time_utc"],
+        elevation_deg=m["elevation_deg"],
+        centre_az_deg=m["centre_az_deg"],
+        sample_time_s=m["sample_time_s"],
+        source=m["source"],
+        reference_amplitude=ref,
+        near_field_corrected=bool(m.get("near_field_corrected", False)),
+    )
+
+
+def _scattered_record(name, m, cols, rows_map, samples, boresight):
+    """A record of scattered samples (``sampling=scattered``)."""
+    u, v, values = samples
+    t = None
+    if "time_index" in cols and rows_map:
+        t = _column(name, cols, "time_index", rows_map)
+    ref = None
+    if "ref_amplitude" in cols and rows_map:
+        ref = _column(name, cols, "ref_amplitude", rows_map)
+    try:
+        beam = BeamSamples(
+            u,
+            v,
+            values,
+            raster_axis(m["raster_n_u"], m["raster_step_u"]),
+            raster_axis(m["raster_n_v"], m["raster_step_v"]),
+            m["frequency_hz"],
+            time=t,
+            boresight=boresight[0],
+            boresight_time=boresight[1],
+            source_distance_m=m.get("source_distance_m"),
+            snr=m.get("snr"),
+            convention=_convention(m),
         )
+        return _with_provenance(beam, m, ref)
     except InputError as exc:
         raise InputError(f"{name}: {exc}") from None
 
