@@ -28,6 +28,8 @@ FIELDS = (
     "sampling",
     "FITS",
     "table",
+    "sample",
+    "raster_",
 )
 
 
@@ -48,15 +50,32 @@ def _record():
     )
 
 
+def _scattered():
+    from dishsurf.holography.gridding import BeamSamples, raster_axis
+
+    rng = np.random.default_rng(13)
+    axis = raster_axis(6, 1e-3)
+    u, v = rng.uniform(-3e-3, 2e-3, 40), rng.uniform(-3e-3, 2e-3, 40)
+    beam = BeamSamples(u, v, rng.normal(size=40) + 1j * rng.normal(size=40), axis, axis, 12e9)
+    return BeamMapRecord(
+        beam, telescope="generic-small", time_utc="2026-12-01T03:00:00Z", elevation_deg=50.0,
+        centre_az_deg=180.0, sample_time_s=0.1, source="tower", near_field_corrected=True,
+    )  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def seeds():
     rec = _record()
-    return {"beam.txt": beam_map_text(rec).encode(), "beam.fits": beam_map_fits_bytes(rec)}
+    return {
+        "beam.txt": beam_map_text(rec).encode(),
+        "beam.fits": beam_map_fits_bytes(rec),
+        "scattered.txt": beam_map_text(_scattered()).encode(),
+    }
 
 
 def _check(rec):
     b = rec.beam
-    assert b.values.ndim == 2 and np.all(np.isfinite(b.values))
+    assert b.values.ndim in (1, 2) and np.all(np.isfinite(b.values))
     assert b.frequency_hz > 0 and 0.0 <= rec.elevation_deg <= 90.0
     assert rec.sample_time_s > 0 and rec.telescope and rec.source
 
@@ -67,7 +86,7 @@ def test_the_seeds_read(seeds, tmp_path):
         _check(read_beam_map(tmp_path / name))
 
 
-@pytest.mark.parametrize("name", ["beam.txt", "beam.fits"])
+@pytest.mark.parametrize("name", ["beam.txt", "beam.fits", "scattered.txt"])
 @settings(PROFILE)
 @given(data=st.data())
 def test_mutated_beam_maps_read_or_are_refused_in_one_line(seeds, tmp_path_factory, name, data):
