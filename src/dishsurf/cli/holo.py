@@ -106,6 +106,19 @@ def simulate(
     sample_time_s: Annotated[
         float, typer.Option(help="Time per map sample recorded in the file, s (> 0).")
     ] = 0.1,
+    jitter_cells: Annotated[
+        float,
+        typer.Option(
+            help="RMS offset of every sample from its raster point along u and v, raster "
+            "cells (> 0 writes scattered samples; default 0: the raster).",
+        ),
+    ] = 0.0,
+    source_distance_m: Annotated[
+        float | None,
+        typer.Option(
+            help="Distance of the source, m, the feed refocused for it (default: at infinity).",
+        ),
+    ] = None,
 ):
     """Simulate a complex far-field raster of a description, its truth beside it."""
     from dishsurf.io.atomic import check_output_file, write_bytes
@@ -116,6 +129,12 @@ def simulate(
     _finite_positive("--frequency-ghz", frequency_ghz)
     if snr is not None:
         _finite_positive("--snr", snr)
+    if source_distance_m is not None:
+        _finite_positive("--source-distance-m", source_distance_m)
+    if not (math.isfinite(jitter_cells) and 0 <= jitter_cells <= 1):
+        raise InputError(f"--jitter-cells {jitter_cells!r}: expected 0 to 1 raster cells")
+    if jitter_cells and out.suffix.lower() == ".npz":
+        raise InputError("--jitter-cells with an .npz --out: the interim .npz holds rasters only")
     if map_size % 2:
         raise InputError(f"--map-size {map_size}: expected an even number of samples")
     if time_utc is None:
@@ -144,6 +163,8 @@ def simulate(
         drift_rad=drift_rad,
         snr=snr,
         rng=rng,
+        jitter_cells=jitter_cells,
+        source_distance_m=source_distance_m,
     )
     try:
         record = BeamMapRecord(
@@ -174,8 +195,13 @@ def simulate(
         write_bytes(truth_path, buf.getvalue(), option="--out")
         write_beam_map(out, record, option="--out")
     rms_um = float(np.sqrt(np.nanmean(sim.truth_normal_m**2))) * 1e6
+    kind = f"{map_size} x {map_size} map"
+    if jitter_cells:
+        kind = f"{map_size * map_size} samples (jitter {jitter_cells:g} cells) for a {kind}"
+    if source_distance_m is not None:
+        kind += f", source at {source_distance_m:g} m"
     print(
-        f"wrote {out}: {map_size} x {map_size} map of {tel.name} at {frequency_ghz:g} GHz, "
+        f"wrote {out}: {kind} of {tel.name} at {frequency_ghz:g} GHz, "
         f"SNR {'inf' if snr is None else f'{snr:g}'}, true normal RMS {rms_um:.1f} um"
     )
 
@@ -308,6 +334,14 @@ def invert_command(
             min=1, help="Panel samples per side for --strokes, count (as dishsurf measure)."
         ),
     ] = 2,
+    near_field_correct: Annotated[
+        bool,
+        typer.Option(
+            "--near-field-correct",
+            help="Remove the near-field path of the map's source_distance_m (the feed "
+            "refocused for it) before the term fit; default off: a near source is refused.",
+        ),
+    ] = False,
 ):
     """Invert a beam map into a normal surface-error map: RMS, Ruze, terms removed."""
     from dishsurf.holography import invert
@@ -324,7 +358,13 @@ def invert_command(
         raise InputError(
             f"{beam_file} is a map of {record.telescope}, expected one of {tel.name} (--telescope)"
         )
-    res = invert(tel, beam, amplitude_floor_db=amplitude_floor_db)
+    res = invert(
+        tel,
+        beam,
+        amplitude_floor_db=amplitude_floor_db,
+        near_field_corrected=record is not None and record.near_field_corrected,
+        near_field_correct=near_field_correct,
+    )
     doc = {"telescope": tel.name, **res.summary()}
     if record is not None:
         doc.update(
