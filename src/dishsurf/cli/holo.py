@@ -109,8 +109,8 @@ def simulate(
     jitter_cells: Annotated[
         float,
         typer.Option(
-            help="RMS offset of every sample from its raster point along u and v, raster "
-            "cells (> 0 writes scattered samples; default 0: the raster).",
+            help="RMS offset of every sample from its raster point along u and v, in raster "
+            "cells; dimensionless (> 0 writes scattered samples; default 0: the raster).",
         ),
     ] = 0.0,
     source_distance_m: Annotated[
