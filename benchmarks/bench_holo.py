@@ -1,23 +1,30 @@
-"""Speed of the holography inversion of a 512 x 512 map (goal <= 0.5 s); prints JSON.
+"""Speed of the holography inversion of a 512 x 512 map and of its strokes; prints JSON.
 
 The map: qtt at 12 GHz, a random normal field of 0.1 mm RMS, a 2 mm defocus, a
 1-rad reference drift, SNR 3000 (simulated on a grid 4x finer than the inversion's,
 not timed). Timed: :func:`dishsurf.holography.invert` (drift calibration, FFT,
-term fit, masks, figures). Medians of repeated runs beside the machine's speed
-probe (:func:`timing.probe_seconds`), since the machine is shared.
+term fit, masks, figures; goal <= 0.5 s) and
+:func:`dishsurf.holography.handoff.correct_from_map` (the map sampled at the panel
+samples, the best-fit paraboloid, the stroke solve) without the predicted sigma
+(goal <= 0.5 s) and with it (stated). The gridding of scattered samples is not timed
+(the goal excludes it): ``--scattered`` times it apart, on a jittered raster.
+Medians of repeated runs beside the machine's speed probe
+(:func:`timing.probe_seconds`), since the machine is shared.
 
-    .venv/bin/python benchmarks/bench_holo.py [--quick]
+    .venv/bin/python benchmarks/bench_holo.py [--quick] [--scattered]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
 import numpy as np
 
 from dishsurf.holography import invert
+from dishsurf.holography.handoff import correct_from_map
 from dishsurf.simulate.beams import simulate_beam_map
 from dishsurf.simulate.deformation import parse_deformation
 from dishsurf.telescope import load_telescope
@@ -30,6 +37,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
     parser.add_argument("--size", type=int, default=512, help="map samples per axis")
+    parser.add_argument("--scattered", action="store_true", help="also time the gridding")
     args = parser.parse_args()
     tel = load_telescope("qtt")
     rng = np.random.default_rng(3)
@@ -43,19 +51,48 @@ def main():
     )  # fmt: skip
     simulate_s = time.perf_counter() - t0
     res = invert(tel, sim.beam_map)  # warm-up and a check
-    median, best = median_time(lambda: invert(tel, sim.beam_map), 3 if args.quick else 9)
+    repeats = 3 if args.quick else 9
+    median, best = median_time(lambda: invert(tel, sim.beam_map), repeats)
+    plain = dataclasses.replace(res, sigma_normal_m=None)
+    correct_from_map(tel, plain)  # warm-up (imports, the panel samples)
+    strokes_s, _ = median_time(lambda: correct_from_map(tel, plain), repeats)
+    sigma_s, _ = median_time(lambda: correct_from_map(tel, res), repeats)
     out = {
         "map_size": args.size,
         "invert_median_s": median,
         "invert_best_s": best,
         "goal_s": GOAL_S,
+        "strokes_median_s": strokes_s,
+        "strokes_goal_s": GOAL_S,
+        "strokes_with_sigma_median_s": sigma_s,
         "simulate_s": simulate_s,
         "probe_s": probe_seconds(),
         "rms_normal_um": res.rms_normal_m * 1e6,
         "defocus_mm": res.removed["defocus_m"] * 1e3,
         "resolution_m": res.resolution_m,
+        "n_actuators": correct_from_map(tel, plain).correction.summary()["n_actuators"],
     }
+    if args.scattered:
+        out.update(_scattered(tel, args.size, field, rng))
     print(json.dumps(out, indent=1))
+
+
+def _scattered(tel, size, field, rng):
+    """Gridding and inversion of a 0.2-cell jittered raster of the same dish, s."""
+    t0 = time.perf_counter()
+    sim = simulate_beam_map(
+        tel, frequency_hz=12e9, n=size, deviation=field, defocus_m=2e-3, drift_rad=1.0,
+        snr=3000.0, rng=rng, jitter_cells=0.2,
+    )  # fmt: skip
+    simulate_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = invert(tel, sim.beam_map)
+    return {
+        "scattered_simulate_s": simulate_s,
+        "scattered_grid_and_invert_s": time.perf_counter() - t0,
+        "scattered_gridding_iterations": res.gridding["iterations"],
+        "scattered_gridding_residual_rms": res.gridding["residual_rms"],
+    }
 
 
 if __name__ == "__main__":

@@ -98,7 +98,7 @@ def test_holes_and_strays_are_refused(pair):
     _, s = pair
     du = s.raster_u[1] - s.raster_u[0]
     hole = np.hypot(s.u - 5 * du, s.v + 3 * du) > 1.6 * du
-    with pytest.raises(InputError, match=r"hole at raster point .* within a cell"):
+    with pytest.raises(InputError, match=r"hole at .* no gap larger than a cell"):
         invert(load_telescope("generic-small"), _subset(s, hole))
     stray = s.u.copy()
     stray[7] = s.raster_u[-1] + 2.5 * du

@@ -18,9 +18,9 @@ per cent; the fit uses the band limit and is exact on a raster (the DFT restrict
 the disc), and its error comes only from the raster field's own leakage beyond
 ``rho`` (the map window's sidelobes), which the jitter mixes in.
 
-Samples must cover the raster: every raster point has a sample within one cell
-(otherwise the hole is refused in one line), and none lies more than a cell beyond
-the raster's edge.
+Samples must cover the raster: no gap larger than a cell (an empty disc of more than
+:data:`HOLE_CELLS` around a raster point or cell centre is refused in one line), and
+none more than a cell beyond the raster's edge.
 """
 
 from __future__ import annotations
@@ -34,10 +34,20 @@ from dishsurf.holography.aperture import aperture_axes
 from dishsurf.holography.beammap import C_M_PER_S, BeamMap, MapConvention
 from dishsurf.holography.nufft import nufft_adjoint, nufft_forward, nufft_plan
 
-__all__ = ["SUPPORT_FRACTION", "BeamSamples", "grid_samples", "raster_axis", "support_radius_m"]
+__all__ = [
+    "HOLE_CELLS",
+    "SUPPORT_FRACTION",
+    "BeamSamples",
+    "grid_samples",
+    "raster_axis",
+    "support_radius_m",
+]
 
 #: The fitted disc's radius over the diameter (and at most 0.45 of the period).
 SUPPORT_FRACTION = 0.6
+#: The largest empty disc allowed among the samples, radius in raster cells: more
+#: than one missing sample (1.0), less than a missing 2 x 2 block (1.58).
+HOLE_CELLS = 1.2
 
 
 def raster_axis(n, step):
@@ -144,16 +154,19 @@ def _check_coverage(samples):
             f"sample {k} at (u, v) = ({samples.u[k]:.4g}, {samples.v[k]:.4g}) lies "
             f"{beyond[k]:.2g} cells beyond the raster's edge, expected within a cell of it"
         )
-    gu, gv = np.meshgrid(np.arange(lo_u, hi_u + 1), np.arange(lo_v, hi_v + 1))
-    dist, _ = cKDTree(np.column_stack([tu, tv])).query(np.column_stack([gu.ravel(), gv.ravel()]))
-    if dist.max() > 1.0:
+    # The empty disc around every raster point and cell centre: 0.71 cells on a
+    # raster, 1 cell where one sample is missing, 1.58 cells where a 2 x 2 block is.
+    gu, gv = np.meshgrid(np.arange(lo_u, hi_u + 0.75, 0.5), np.arange(lo_v, hi_v + 0.75, 0.5))
+    pts = np.column_stack([gu.ravel(), gv.ravel()])
+    dist, _ = cKDTree(np.column_stack([tu, tv])).query(pts)
+    if dist.max() > HOLE_CELLS:
         k = int(np.argmax(dist))
-        u0 = samples.raster_u[gu.ravel()[k] + n_u // 2]
-        v0 = samples.raster_v[gv.ravel()[k] + n_v // 2]
+        du = samples.raster_u[1] - samples.raster_u[0]
+        dv = samples.raster_v[1] - samples.raster_v[0]
         raise InputError(
-            f"the samples leave a hole at raster point (u, v) = ({u0:.4g}, {v0:.4g}): the "
-            f"nearest sample is {dist[k]:.2g} cells away, expected one within a cell of every "
-            f"raster point"
+            f"the samples leave a hole at (u, v) = ({pts[k, 0] * du:.4g}, {pts[k, 1] * dv:.4g}): "
+            f"no sample within {dist[k]:.2f} cells, expected no gap larger than a cell "
+            f"(an empty disc of radius <= {HOLE_CELLS} cells)"
         )
 
 
