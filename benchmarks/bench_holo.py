@@ -73,22 +73,32 @@ def main():
         "n_actuators": correct_from_map(tel, plain).correction.summary()["n_actuators"],
     }
     if args.scattered:
-        out.update(_scattered(tel, args.size, field, rng))
+        out.update(_scattered(tel, sim.beam_map, rng))
     print(json.dumps(out, indent=1))
 
 
-def _scattered(tel, size, field, rng):
-    """Gridding and inversion of a 0.2-cell jittered raster of the same dish, s."""
+def _scattered(tel, beam, rng):
+    """Gridding and inversion of the map's beam at 0.2-cell jittered points, s.
+
+    The beam there is the raster's own trigonometric polynomial (a non-uniform FFT of
+    its aperture field): a speed probe; direct summation at 262144 scattered points
+    takes minutes. Its accuracy is ``tests/holography/test_gridding.py``'s.
+    """
+    from dishsurf.holography.gridding import BeamSamples
+    from dishsurf.holography.nufft import nufft_forward, nufft_plan
+
+    n = beam.u.size
+    gu, gv = np.meshgrid(np.arange(n) - n // 2, np.arange(n) - n // 2)
+    tu = (gu + 0.2 * rng.standard_normal(gu.shape)).ravel()
+    tv = (gv + 0.2 * rng.standard_normal(gv.shape)).ravel()
+    coef = np.fft.fftshift(np.fft.fft2(np.fft.ifftshift(beam.values))) / beam.values.size
+    values = nufft_forward(nufft_plan(tu, tv, beam.values.shape), coef)
+    du = beam.u[1] - beam.u[0]
+    samples = BeamSamples(tu * du, tv * du, values, beam.u, beam.v, beam.frequency_hz,
+                          snr=beam.snr)  # fmt: skip
     t0 = time.perf_counter()
-    sim = simulate_beam_map(
-        tel, frequency_hz=12e9, n=size, deviation=field, defocus_m=2e-3, drift_rad=1.0,
-        snr=3000.0, rng=rng, jitter_cells=0.2,
-    )  # fmt: skip
-    simulate_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    res = invert(tel, sim.beam_map)
+    res = invert(tel, samples)
     return {
-        "scattered_simulate_s": simulate_s,
         "scattered_grid_and_invert_s": time.perf_counter() - t0,
         "scattered_gridding_iterations": res.gridding["iterations"],
         "scattered_gridding_residual_rms": res.gridding["residual_rms"],

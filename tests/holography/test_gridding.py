@@ -7,7 +7,7 @@ import pytest
 
 from dishsurf.errors import InputError
 from dishsurf.holography import invert
-from dishsurf.holography.gridding import BeamSamples, support_radius_m
+from dishsurf.holography.gridding import BeamSamples, _check_coverage, support_radius_m
 from dishsurf.holography.nufft import nufft_adjoint, nufft_forward, nufft_plan
 from dishsurf.simulate.beams import simulate_beam_map
 from dishsurf.telescope import load_telescope
@@ -97,7 +97,11 @@ def test_a_jittered_raster_inverts_as_the_raster_within_the_predicted_error(tel,
 def test_holes_and_strays_are_refused(pair):
     _, s = pair
     du = s.raster_u[1] - s.raster_u[0]
-    hole = np.hypot(s.u - 5 * du, s.v + 3 * du) > 1.6 * du
+    cell_u, cell_v = np.rint(s.u / du), np.rint(s.v / du)
+    one = ~((cell_u == 5) & (cell_v == -3))
+    _check_coverage(_subset(s, one))  # one sample missing: a hole of one cell, allowed
+    block = np.isin(cell_u, (5, 6)) & np.isin(cell_v, (-3, -2))
+    hole = ~block  # a 2 x 2 block missing: a hole of two cells
     with pytest.raises(InputError, match=r"hole at .* no gap larger than a cell"):
         invert(load_telescope("generic-small"), _subset(s, hole))
     stray = s.u.copy()

@@ -45,9 +45,10 @@ __all__ = [
 
 #: The fitted disc's radius over the diameter (and at most 0.45 of the period).
 SUPPORT_FRACTION = 0.6
-#: The largest empty disc allowed among the samples, radius in raster cells: more
-#: than one missing sample (1.0), less than a missing 2 x 2 block (1.58).
-HOLE_CELLS = 1.2
+#: The largest empty disc allowed among the samples, radius in raster cells: one
+#: missing sample leaves 1.0 (a hole of one cell, allowed), a missing 2 x 2 block 1.58
+#: (refused); a 512 x 512 raster jittered by 0.2 cells RMS reaches about 1.17.
+HOLE_CELLS = 1.5
 
 
 def raster_axis(n, step):
@@ -155,8 +156,9 @@ def _check_coverage(samples):
             f"{beyond[k]:.2g} cells beyond the raster's edge, expected within a cell of it"
         )
     # The empty disc around every raster point and cell centre: 0.71 cells on a
-    # raster, 1 cell where one sample is missing, 1.58 cells where a 2 x 2 block is.
-    gu, gv = np.meshgrid(np.arange(lo_u, hi_u + 0.75, 0.5), np.arange(lo_v, hi_v + 0.75, 0.5))
+    # raster, 1 cell where one sample is missing, 1.58 cells where a 2 x 2 block is
+    # (points inside the raster only: beyond its edge there are no samples to find).
+    gu, gv = np.meshgrid(np.arange(lo_u, hi_u + 0.25, 0.5), np.arange(lo_v, hi_v + 0.25, 0.5))
     pts = np.column_stack([gu.ravel(), gv.ravel()])
     dist, _ = cKDTree(np.column_stack([tu, tv])).query(pts)
     if dist.max() > HOLE_CELLS:
