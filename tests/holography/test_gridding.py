@@ -100,8 +100,8 @@ def test_holes_and_strays_are_refused(pair):
     cell_u, cell_v = np.rint(s.u / du), np.rint(s.v / du)
     one = ~((cell_u == 5) & (cell_v == -3))
     _check_coverage(_subset(s, one))  # one sample missing: a hole of one cell, allowed
-    block = np.isin(cell_u, (5, 6)) & np.isin(cell_v, (-3, -2))
-    hole = ~block  # a 2 x 2 block missing: a hole of two cells
+    block = np.isin(cell_u, (4, 5, 6)) & np.isin(cell_v, (-4, -3, -2))
+    hole = ~block  # a 3 x 3 block missing: an empty disc of about 2 cells
     with pytest.raises(InputError, match=r"hole at .* no gap larger than a cell"):
         invert(load_telescope("generic-small"), _subset(s, hole))
     stray = s.u.copy()

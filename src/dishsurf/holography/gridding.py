@@ -47,7 +47,8 @@ __all__ = [
 SUPPORT_FRACTION = 0.6
 #: The largest empty disc allowed among the samples, radius in raster cells: one
 #: missing sample leaves 1.0 (a hole of one cell, allowed), a missing 2 x 2 block 1.58
-#: (refused); a 512 x 512 raster jittered by 0.2 cells RMS reaches about 1.17.
+#: (refused on a raster; jitter may shrink it below 1.5) and a 3 x 3 block 2.0; a
+#: 512 x 512 raster jittered by 0.2 cells RMS reaches about 1.17.
 HOLE_CELLS = 1.5
 
 
