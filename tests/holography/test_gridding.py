@@ -114,3 +114,22 @@ def _subset(s, keep, u=None):
     u = s.u if u is None else u
     return BeamSamples(u[keep], s.v[keep], s.values[keep], s.raster_u, s.raster_v,
                        s.frequency_hz, time=s.time[keep])  # fmt: skip
+
+
+def test_the_cli_writes_and_inverts_scattered_samples(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from dishsurf.cli.main import app
+
+    out = tmp_path / "otf.txt"
+    args = ["holo", "simulate", "-t", "generic-small", "--map-size", "32", "--jitter-cells",
+            "0.2", "--time-utc", "2026-12-01T03:00:00Z", "--out", str(out)]  # fmt: skip
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.stderr
+    assert "# sampling=scattered" in out.read_text()
+    r = CliRunner().invoke(app, ["holo", "invert", str(out), "-t", "generic-small", "--json"])
+    assert r.exit_code == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["gridding_iterations"] > 0 and doc["gridding_residual_rms"] < 0.05

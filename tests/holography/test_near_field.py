@@ -109,3 +109,28 @@ def test_without_the_correction_the_quartic_path_is_left(maps):
     # Its size: r^4 / 8 F^2 R at the rim, 2.3 mm of path; less its focus-term part.
     f = tel.focal_length_m
     assert 6.0**4 / (8 * f**2 * R) == pytest.approx(2.34e-3, rel=0.01)
+
+
+def test_the_cli_refuses_then_corrects(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from dishsurf.cli.main import app
+
+    def run(*args):
+        r = CliRunner().invoke(app, [str(a) for a in args])
+        return r.exit_code, r.stdout, r.stderr
+
+    beam = tmp_path / "tower.txt"
+    code, _, err = run(
+        "holo", "simulate", "-t", "generic-small", "--map-size", 32, "--source-distance-m", R,
+        "--time-utc", "2026-12-01T03:00:00Z", "--out", beam,
+    )  # fmt: skip
+    assert code == 0, err
+    code, _, err = run("holo", "invert", beam, "-t", "generic-small")
+    assert code == 2 and err.strip().count("\n") == 0 and "--near-field-correct" in err
+    code, out, err = run("holo", "invert", beam, "-t", "generic-small", "--json",
+                         "--near-field-correct")  # fmt: skip
+    assert code == 0, err
+    assert json.loads(out)["near_field_corrected_for_m"] == R
