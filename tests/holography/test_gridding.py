@@ -7,7 +7,12 @@ import pytest
 
 from dishsurf.errors import InputError
 from dishsurf.holography import invert
-from dishsurf.holography.gridding import BeamSamples, _check_coverage, support_radius_m
+from dishsurf.holography.gridding import (
+    BeamSamples,
+    _check_coverage,
+    grid_samples,
+    support_radius_m,
+)
 from dishsurf.holography.nufft import nufft_adjoint, nufft_forward, nufft_plan
 from dishsurf.simulate.beams import simulate_beam_map
 from dishsurf.telescope import load_telescope
@@ -92,6 +97,15 @@ def test_a_jittered_raster_inverts_as_the_raster_within_the_predicted_error(tel,
     # spread is a model: a factor 1.5 either way.
     assert predicted / 1.5 < got < 1.5 * predicted
     assert b.gridding["iterations"] < 50
+    # One step earlier: the gridded raster against the raster truth, in the aperture
+    # inside the disc (what the inversion uses): 0.21 % RMS of the field there against
+    # 0.17 % predicted (the same factor 1.5 on an RMS).
+    sample_values = scattered.values * np.exp(-1j * 2.0 * scattered.time / raster.time.size)
+    gridded, _ = grid_samples(scattered, tel.optics.diameter_m, values=sample_values)
+    error = np.fft.fftshift(np.fft.fft2(np.fft.ifftshift(gridded.values - values)))
+    inside = np.sum(np.abs(error[~beyond]) ** 2) / np.sum(np.abs(field[~beyond]) ** 2)
+    expected = lost.sum() / field.size * (~beyond).sum() / np.sum(np.abs(field[~beyond]) ** 2)
+    assert np.sqrt(expected) / 1.5 < np.sqrt(inside) < 1.5 * np.sqrt(expected)
 
 
 def test_holes_and_strays_are_refused(pair):
