@@ -27,6 +27,13 @@ What the two stages remove is reported apart, in the keys of ``dishsurf measure
 The stroke table's ``deviation_mm`` is the deviation the strokes cancel at every
 actuator: written with ``elevation_deg``, ``time_utc``, ``source`` and
 ``frequency_ghz`` it is a reference map for ``dishsurf measure --reference-map``.
+
+For a comparison with the hub cameras at their actuators,
+:func:`actuator_noise` carries the map's predicted per-pixel sigma to the actuators
+(bilinear sampling and the panel model correlate the pixels' independent errors,
+which the stroke stage's propagation takes as independent samples), and
+:func:`term_shapes` gives the normal deviation of each term the inversion removed,
+so that another measurement can lose the same terms.
 """
 
 from __future__ import annotations
@@ -38,7 +45,14 @@ from scipy.interpolate import RegularGridInterpolator
 
 from dishsurf.errors import InputError
 
-__all__ = ["HoloCorrection", "correct_from_map", "correct_normal_map", "sample_map"]
+__all__ = [
+    "HoloCorrection",
+    "actuator_noise",
+    "correct_from_map",
+    "correct_normal_map",
+    "sample_map",
+    "term_shapes",
+]
 
 _ARCSEC = np.pi / 180 / 3600
 
@@ -146,7 +160,7 @@ def correct_from_map(tel, res, *, samples_per_side=2):
     )
 
 
-def correct_normal_map(tel, res, *, samples_per_side=2):
+def correct_normal_map(tel, res, *, samples_per_side=2, actuator_sigma_m=None):
     """The paraboloid and stroke stage for any normal map on a regular grid.
 
     Parameters
@@ -158,6 +172,11 @@ def correct_normal_map(tel, res, *, samples_per_side=2):
         ``sigma_normal_m`` (or None): a :class:`HoloResult`, an OOF or a Misell answer.
     samples_per_side : int
         Panel samples per side, as :func:`dishsurf.pipeline.measure_epoch` takes it.
+    actuator_sigma_m : (A,) array_like, m, optional
+        The deviation's 1-sigma at the actuators when the caller has it (from
+        :func:`actuator_noise`): the samples' sigmas then only weight the fit, and
+        the stroke stage's propagation (seconds for thousands of actuators, and
+        blind to the samples' correlation) is skipped.
 
     Returns
     -------
@@ -186,5 +205,130 @@ def correct_normal_map(tel, res, *, samples_per_side=2):
     xyz = np.column_stack([xy, (xy[:, 0] ** 2 + xy[:, 1] ** 2) / (4.0 * f)])
     sig = sigma[keep]
     known = bool(np.all(np.isfinite(sig)) and np.all(sig > 0))
-    corr = correct_surface(tel, xyz, normal[keep], sigma_m=sig if known else None)
+    if actuator_sigma_m is not None:
+        corr = correct_surface(
+            tel,
+            xyz,
+            normal[keep],
+            weights=sig**-2.0 if known else None,
+            actuator_sigma_m=actuator_sigma_m,
+        )
+    else:
+        corr = correct_surface(tel, xyz, normal[keep], sigma_m=sig if known else None)
     return corr, int(keep.sum())
+
+
+def actuator_noise(tel, res, *, rng, draws=40, samples_per_side=2):
+    """The map's predicted noise at the actuators, propagated by drawing it.
+
+    Each draw is a map of independent Gaussian pixel errors of the predicted sigma
+    (``res.sigma_normal_m``: the FFT of white noise in the beam map is white in the
+    aperture plane, so the pixels' errors are independent), taken through the same
+    bilinear sampling, best fit (weighted by the sampled sigma) and stroke solve as
+    :func:`correct_normal_map`. The sampling and the panel model correlate the
+    pixels' errors (neighbouring samples share pixels; an actuator's deviation
+    averages several samples), which this holds and an independent-sample
+    propagation does not. The per-actuator variance of ``draws`` draws is smoothed
+    over each actuator and its neighbours on the same panels (the sigma follows the
+    illumination, which varies slowly) so that a few tens of draws suffice.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description the map was inverted with.
+    res : HoloResult
+        With ``sigma_normal_m``.
+    rng : numpy.random.Generator
+        Source of the draws.
+    draws : int
+        Number of noise maps, >= 2.
+    samples_per_side : int
+        As :func:`correct_normal_map`.
+
+    Returns
+    -------
+    (A,) ndarray, m
+        1-sigma of the deviation at each actuator after the best fit.
+
+    Raises
+    ------
+    InputError
+        No predicted sigma, fewer than 2 draws.
+    """
+    from dishsurf.actuators.correction import correct_surface
+    from dishsurf.pipeline import panel_sample_points
+
+    if res.sigma_normal_m is None or not np.any(np.isfinite(res.sigma_normal_m)):
+        raise InputError("the map has no predicted sigma: expected a HoloResult with one")
+    if int(draws) < 2:
+        raise InputError(f"draws must be >= 2, got {draws}")
+    f = tel.focal_length_m
+    xy = panel_sample_points(tel.layout, per_side=samples_per_side)
+    _, sigma = sample_map(res, xy)
+    keep = np.isfinite(sigma) & (sigma > 0)
+    xy, w = xy[keep], sigma[keep] ** -2.0
+    xyz = np.column_stack([xy, (xy[:, 0] ** 2 + xy[:, 1] ** 2) / (4.0 * f)])
+    pixel_sigma = np.where(res.mask, res.sigma_normal_m, 0.0)
+    total = np.zeros(len(tel.layout.actuators))
+    for _ in range(int(draws)):
+        noise = np.where(res.mask, rng.standard_normal(pixel_sigma.shape) * pixel_sigma, np.nan)
+        at = sample_map(_with_normal(res, noise), xy)[0]
+        corr = correct_surface(tel, xyz, at, weights=w)
+        total += corr.actuator_deviation_m**2
+    return np.sqrt(_panel_smoothed(tel.layout, total / int(draws)))
+
+
+def _with_normal(res, normal_m):
+    """A copy of a result with another normal map (sampling needs the axes only)."""
+    from dataclasses import replace
+
+    return replace(res, normal_m=normal_m, sigma_normal_m=None)
+
+
+def _panel_smoothed(layout, values):
+    """Each actuator's value averaged with the actuators sharing a panel with it."""
+    import scipy.sparse as sp
+
+    panels = layout.panels.adjusters
+    rows = np.repeat(np.arange(len(panels)), [len(p) for p in panels])
+    cols = np.concatenate([np.asarray(p, int) for p in panels])
+    member = sp.csr_matrix((np.ones(len(cols)), (rows, cols)), shape=(len(panels), len(values)))
+    near = (member.T @ member).astype(bool).astype(float)
+    return (near @ values) / np.asarray(near.sum(axis=1)).ravel()
+
+
+def term_shapes(tel, res, xy_m):
+    """Normal deviation per unit of each term the inversion removed, at points.
+
+    The inversion removes, from the phase, piston, pointing ``(u, v)``, axial focus
+    and (when fitted) the lateral feed (:data:`~dishsurf.holography.inversion.TERMS`);
+    a normal error ``eps`` is a phase ``2 k eps / sqrt(1 + r^2 / 4F^2)``, so each
+    term's phase shape times ``sqrt(1 + r^2 / 4F^2) / 2k`` is what it removes from a
+    normal map. Another measurement compared with the map loses the same shapes.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description the map was inverted with.
+    res : HoloResult
+        Its wavelength and the terms fitted (``res.terms``).
+    xy_m : (N, 2) array_like, m
+        Points in the dish frame.
+
+    Returns
+    -------
+    (N, T) ndarray, m per unit of each term (rad, direction cosine, m)
+    """
+    from dishsurf.holography.aperture import defocus_axial
+
+    xy = np.asarray(xy_m, float)
+    x, y = xy[:, 0], xy[:, 1]
+    f = tel.focal_length_m
+    k = 2.0 * np.pi / res.wavelength_m
+    r2 = x**2 + y**2
+    lateral = k / (f * (1.0 + r2 / (4.0 * f * f)))
+    phase = [np.ones_like(x), -k * x, -k * y, -k * defocus_axial(tel, np.sqrt(r2))]
+    phase += [lateral * x, lateral * y]
+    secant = np.sqrt(1.0 + r2 / (4.0 * f * f))
+    shapes = np.column_stack(phase[: len(res.terms)])
+    return shapes * (secant / (2.0 * k))[:, None]
