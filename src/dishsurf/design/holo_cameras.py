@@ -68,6 +68,16 @@ class HoloCameraSetup:
         Noise maps per map for :func:`~dishsurf.holography.handoff.actuator_noise`.
     exposures : int
         Camera exposures per epoch.
+    change : {"thermal", "smooth"}
+        "thermal": the gradient on a true structure (:func:`~dishsurf.simulate.truth.
+        true_structure`, tens of seconds to build) with the unknown motion and rigid
+        shift of :func:`~dishsurf.simulate.truth.scenario_truth`; "smooth": a random
+        smooth normal field (``gradient_k`` times 0.05 mm RMS over 25 m) and 0.05 mm of
+        in-surface motion, for a quick check.
+    separate_camera_solve : bool
+        Solve the cameras' change on its own as well as with the reference map; False
+        takes the change as the hand-off's solve less the reference map (the map
+        enters additively, ``tests/holography/test_handoff.py``), one solve fewer.
     """
 
     frequency_hz: float = 12e9
@@ -79,6 +89,8 @@ class HoloCameraSetup:
     gradient_k: float = 3.0
     noise_draws: int = 20
     exposures: int = 4
+    change: str = "thermal"
+    separate_camera_solve: bool = True
 
 
 def _rms(x):
@@ -111,7 +123,7 @@ def _map_truth(tel, sim, res, field):
     """The truth at the actuators as the map sees it: less the inversion's terms,
     then the same sampling, weights and best fit (the field exact at the samples)."""
     from dishsurf.actuators.correction import correct_surface
-    from dishsurf.holography.handoff import sample_map
+    from dishsurf.holography.handoff import sample_map, term_shapes
     from dishsurf.holography.inversion import without_terms
     from dishsurf.pipeline import panel_sample_points
     from dishsurf.structure.fields import normal_component
@@ -123,11 +135,14 @@ def _map_truth(tel, sim, res, field):
     xy, w = xy[keep], sig[keep] ** -2.0
     xyz = np.column_stack([xy, (xy**2).sum(1) / (4.0 * f)])
     grid = sim.truth_normal_m
-    # The terms are smooth: bilinear samples of them are exact to far below a um.
-    terms = np.where(res.mask, grid - without_terms(tel, res, grid), np.nan)
-    from dataclasses import replace
-
-    terms_at = sample_map(replace(res, normal_m=terms, sigma_normal_m=None), xy)[0]
+    # The terms the inversion removed, as the truth holds them (its |A|-weighted fit
+    # on the grid), evaluated at the samples from their coefficients.
+    terms = grid - without_terms(tel, res, grid)
+    gx, gy = np.meshgrid(res.x_m, res.y_m)
+    on = np.isfinite(terms)
+    shapes = term_shapes(tel, res, np.column_stack([gx[on], gy[on]]))
+    coef, *_ = np.linalg.lstsq(shapes, terms[on], rcond=None)
+    terms_at = term_shapes(tel, res, xy) @ coef
     truth = normal_component(field, xyz, f) - terms_at
     return correct_surface(tel, xyz, truth, weights=w).actuator_deviation_m
 
@@ -157,6 +172,47 @@ def _through_csv(tel, corr):
     return np.asarray(values, float)  # m
 
 
+def _change(tel, setup, rng, seed):
+    """The change A -> B (a field the solve's basis does not hold exactly)."""
+    from dishsurf.simulate.deformation import random_smooth_field
+    from dishsurf.simulate.truth import scenario_truth, true_structure
+    from dishsurf.structure.fields import SumField
+
+    f, r = tel.focal_length_m, tel.optics.diameter_m / 2.0
+    if setup.change == "smooth":
+        parts = [
+            random_smooth_field(
+                rng,
+                rms_m=rms,
+                correlation_length_m=length,
+                radius_m=r,
+                focal_length_m=f,
+                components=kind,
+            )
+            for rms, length, kind in (
+                (setup.gradient_k * 0.05e-3, 25.0, "normal"),
+                (0.05e-3, 20.0, "tangential"),
+            )
+        ]
+        return SumField(tuple(parts))
+    if setup.change != "thermal":
+        from dishsurf.errors import InputError
+
+        raise InputError(f"change must be 'thermal' or 'smooth', got {setup.change!r}")
+    azimuth = rng.uniform(0.0, 2.0 * np.pi)
+    per_m = setup.gradient_k / tel.optics.diameter_m
+    return scenario_truth(
+        tel,
+        elevation_deg=setup.elevation_deg,
+        reference_elevation_deg=setup.elevation_deg,
+        rng=rng,
+        structure=true_structure(tel, seed=1000 + int(seed), shape_error=0.3),
+        gradient_k_per_m=(per_m * np.cos(azimuth), per_m * np.sin(azimuth)),
+        random_normal_rms_m=0.03e-3,
+        random_normal_length_m=10.0,
+    )
+
+
 def draw_holo_cameras(tel, setup, *, seed):
     """One draw of both paths on one dish.
 
@@ -177,7 +233,7 @@ def draw_holo_cameras(tel, setup, *, seed):
     from dishsurf.pipeline import measure_epoch, truth_best_fit
     from dishsurf.simulate.readings import simulate_targets
     from dishsurf.simulate.scenarios import random_drift
-    from dishsurf.simulate.truth import SettingField, scenario_truth, true_structure
+    from dishsurf.simulate.truth import SettingField
     from dishsurf.structure.fields import SumField
 
     t0 = time.perf_counter()
@@ -185,27 +241,22 @@ def draw_holo_cameras(tel, setup, *, seed):
     f = tel.focal_length_m
     n_act = len(tel.layout.actuators)
     state_a = SettingField(tel.layout, f, rng.normal(0.0, setup.setting_rms_m, n_act))
-    azimuth = rng.uniform(0.0, 2.0 * np.pi)
-    per_m = setup.gradient_k / tel.optics.diameter_m
-    change = scenario_truth(
-        tel,
-        elevation_deg=setup.elevation_deg,
-        reference_elevation_deg=setup.elevation_deg,
-        rng=rng,
-        structure=true_structure(tel, seed=1000 + int(seed), shape_error=0.3),
-        gradient_k_per_m=(per_m * np.cos(azimuth), per_m * np.sin(azimuth)),
-        random_normal_rms_m=0.03e-3,
-        random_normal_length_m=10.0,
-    )
+    change = _change(tel, setup, rng, seed)
     state_b = SumField((state_a, change))
-    _, res_a, corr_a, sig_a = _holography(tel, setup, state_a, rng)
+    _, _, corr_a, sig_a = _holography(tel, setup, state_a, rng)
     sim_b, res_b, corr_b, sig_b = _holography(tel, setup, state_b, rng)
     t1 = time.perf_counter()
     targets = simulate_targets(
         tel, change.displacement, rng=rng, drift=random_drift(tel, rng), exposures=setup.exposures
     )
-    cam = measure_epoch(tel, None, None, targets=targets)
-    handed = measure_epoch(tel, None, None, targets=targets, reference_map=_through_csv(tel, corr_a))
+    ref_map = _through_csv(tel, corr_a)
+    handed = measure_epoch(tel, None, None, targets=targets, reference_map=ref_map)
+    if setup.separate_camera_solve:
+        cam = measure_epoch(tel, None, None, targets=targets)
+        cam_dev = cam.deviation_m
+    else:
+        # Less the map, up to paraboloid terms (which every comparison removes).
+        cam, cam_dev = handed, handed.deviation_m - ref_map
     t2 = time.perf_counter()
 
     both = ~(corr_a.uncovered | corr_b.uncovered)
@@ -217,10 +268,10 @@ def draw_holo_cameras(tel, setup, *, seed):
     truth_b = _map_truth(tel, sim_b, res_b, state_b)
     err_h = (corr_b.actuator_deviation_m - truth_b)[idx]
     fit = truth_best_fit(tel, change.displacement)
-    err_c = cam.deviation_m - fit.actuator_deviation_m
+    err_c = cam_dev - fit.actuator_deviation_m
     # (b) the change both ways, less the same terms.
     dh = (corr_b.actuator_deviation_m - corr_a.actuator_deviation_m)[idx]
-    d_b = proj(dh - cam.deviation_m[idx])
+    d_b = proj(dh - cam_dev[idx])
     # (c) the cameras' absolute B (map A as reference) against the map of B.
     d_c = proj((handed.deviation_m - corr_b.actuator_deviation_m)[idx])
     return {
