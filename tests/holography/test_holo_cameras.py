@@ -58,6 +58,7 @@ def test_actuator_noise_is_the_spread_of_noisy_maps(small_map):
     spread = devs.std(axis=0, ddof=1)
     covered = ~corr.uncovered
     ratio = np.sqrt(np.mean(spread[covered] ** 2) / np.mean(predicted[covered] ** 2))
+    print(f"spread over predicted: {ratio:.3f}")
     # 30 maps x ~110 actuators: the pooled ratio's own scatter is ~2 %.
     assert ratio == pytest.approx(1.0, abs=0.1), ratio
     assert np.median(predicted[covered]) > 1e-6  # m: a real noise
