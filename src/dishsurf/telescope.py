@@ -60,6 +60,7 @@ from dishsurf.telescope_calibration import Calibration, CameraCalibration
 __all__ = [
     "PANEL_CORNERS",
     "PRESETS",
+    "Aperture",
     "CameraSpec",
     "MotionPriorData",
     "MountedCamera",
@@ -229,6 +230,24 @@ class Optics:
         return self.illumination.amplitude(
             radius_m, radius_rim_m=self.diameter_m / 2.0, edge_taper_db=self.edge_taper_db
         )
+
+
+@dataclass(frozen=True, config=_CONFIG)
+class Aperture:
+    """An off-axis aperture: a section of the parent paraboloid.
+
+    The parent is the ``[optics]`` paraboloid (vertex at the origin, focal length
+    ``optics.focal_length_m``); the aperture is the circle of diameter
+    ``optics.diameter_m`` centred at ``centre_m = (x, y)`` in the parent's dish frame
+    (aperture plane, m). Only a circular outline is supported (``outline =
+    "circle"``); an elliptical or polygonal rim is not. Without ``[aperture]`` the
+    centre is the parent's axis (an on-axis dish). Illumination weights, Ruze and
+    Zernike terms are taken about the centre; the best-fit paraboloid stays the
+    parent's.
+    """
+
+    centre_m: tuple[float, float] = (0.0, 0.0)
+    outline: Literal["circle"] = "circle"
 
 
 @dataclass(frozen=True, config=_CONFIG)
@@ -671,9 +690,11 @@ class Telescope:
     motion_prior: MotionPriorData | None = None
     notes: str = ""
     calibration: Calibration | None = None
+    aperture: Aperture | None = None
 
     @model_validator(mode="after")
     def _consistent(self):
+        _off_axis_supported(self)
         # Building the derived geometry here makes every inconsistency a load error.
         b = self.panels.boundaries_m
         if b and (
@@ -700,6 +721,38 @@ class Telescope:
         return self
 
     # ---- geometry -------------------------------------------------------------------
+
+    @property
+    def aperture_centre_m(self):
+        """Centre of the aperture in the dish frame, (2,) m: ``(0, 0)`` on axis."""
+        if self.aperture is None:
+            return np.zeros(2)
+        return np.asarray(self.aperture.centre_m, dtype=float)
+
+    @property
+    def off_axis(self):
+        """True when the aperture's centre is off the parent's axis."""
+        return bool(np.any(self.aperture_centre_m != 0.0))
+
+    def aperture_radius_m(self, xy_m):
+        """Distance of aperture-plane points from the aperture's centre, m.
+
+        Parameters
+        ----------
+        xy_m : (N, 2) array_like, m
+            Dish-frame x, y (further columns, such as z, are ignored).
+
+        Returns
+        -------
+        (N,) ndarray, m
+            ``hypot(x - cx, y - cy)``: the radius Ruze, the taper and Zernike
+            terms use; on axis exactly ``hypot(x, y)``.
+        """
+        xy = np.asarray(xy_m, dtype=float)
+        if not self.off_axis:
+            return np.hypot(xy[..., 0], xy[..., 1])
+        c = self.aperture_centre_m
+        return np.hypot(xy[..., 0] - c[0], xy[..., 1] - c[1])
 
     @property
     def structure_model(self):
@@ -734,6 +787,7 @@ class Telescope:
                 axis_default=a.axis,
                 stroke_limits_mm=(a.stroke_min_mm, a.stroke_max_mm),
                 rim_m=self.optics.diameter_m / 2,
+                centre_m=tuple(self.aperture_centre_m),
             )
         return PanelLayout(
             tuple(self.panels.boundaries_m),
@@ -985,6 +1039,39 @@ class Telescope:
             "reference_targets": len(self.reference_targets),
             "units": 0 if self.units is None else self.units.count,
         }
+
+
+# The farthest an aperture may reach from the parent's axis, in focal lengths: there
+# the parent's surface is at 63 deg to the aperture plane and the focus sees it 127 deg
+# off the axis; a section beyond is no reflector (a centre in mm read as m).
+_PARENT_EXTENT_F = 4.0
+
+
+def _off_axis_supported(tel):
+    """Refuse what an off-axis description cannot (yet) hold, in one line."""
+    if tel.aperture is None:
+        return
+    c = np.asarray(tel.aperture.centre_m, dtype=float)
+    o = tel.optics
+    reach = float(np.hypot(*c)) + o.diameter_m / 2
+    if reach > _PARENT_EXTENT_F * o.focal_length_m:
+        raise ValueError(
+            f"aperture.centre_m = {list(tel.aperture.centre_m)}: the outline reaches "
+            f"{reach:g} m from the parent's axis, expected at most {_PARENT_EXTENT_F:g} F = "
+            f"{_PARENT_EXTENT_F * o.focal_length_m:g} m (the centre in m, on the parent)"
+        )
+    if not np.any(c != 0.0):
+        return
+    refused = (
+        (o.hub_radius_m > 0, "optics.hub_radius_m > 0 (an off-axis aperture has no hub)"),
+        (tel.panels.table is None, "the ring rule (expected [panels] table and [actuators] table)"),
+        (o.secondary is not None, "[optics.secondary] (not modelled off axis)"),
+        (o.feed_legs.count > 0, "[optics.feed_legs] (not modelled off axis)"),
+        (tel.units is not None or tel.targets is not None, "[units] or [targets] (hub cameras)"),
+    )
+    for bad, what in refused:
+        if bad:
+            raise ValueError(f"an off-axis aperture (aperture.centre_m) cannot take {what}")
 
 
 def _tilt_deg(targets, radius_m, radius_index):

@@ -51,6 +51,9 @@ ACTUATOR_COLUMNS = (
 _SECTOR = ("r_inner_m", "r_outer_m", "azimuth_start_deg", "azimuth_end_deg")
 # A bilinear panel's adjusters must sit this close to its sector corners.
 _CORNER_TOL_M = 1e-6
+# A panel's outline may leave the aperture's circle by this much (rounding of the
+# table's coordinates, a sector's arc sampled between corners on the rim).
+_OUTLINE_TOL_M = 1e-3
 # Points along each arc of a sector's outline (the outline is for people and plots;
 # locating points on a sector uses its radii and azimuths).
 _ARC_POINTS = 8
@@ -108,7 +111,7 @@ def _given(row, keys):
     return [bool(row.get(k, "")) for k in keys]
 
 
-def _actuators(name, rows, *, axis_default, stroke_limits_mm, rim_m):
+def _actuators(name, rows, *, axis_default, stroke_limits_mm, rim_m, centre_m):
     xy = np.empty((len(rows), 2))
     kinds, lo, hi = [], [], []
     for i, r in enumerate(rows):
@@ -144,16 +147,38 @@ def _actuators(name, rows, *, axis_default, stroke_limits_mm, rim_m):
         lo.append(low * 1e-3)
         hi.append(high * 1e-3)
     radius = np.hypot(xy[:, 0], xy[:, 1])
-    if rim_m is not None and np.any(radius > rim_m * (1 + 1e-9)):
-        k = int(np.argmax(radius))
+    off = _from_centre(xy, centre_m)
+    if rim_m is not None and np.any(off > rim_m * (1 + 1e-9)):
+        k = int(np.argmax(off))
+        about = "" if not np.any(centre_m) else f" from the aperture centre {list(centre_m)} m"
         raise InputError(
-            f"{name} row {k + 1} ({rows[k]['id']}): at r = {radius[k]:g} m, beyond the rim "
-            f"({rim_m:g} m), expected positions in m on the dish"
+            f"{name} row {k + 1} ({rows[k]['id']}): at r = {off[k]:g} m{about}, beyond the "
+            f"rim ({rim_m:g} m), expected positions in m on the dish"
         )
     azimuth = np.mod(np.arctan2(xy[:, 1], xy[:, 0]), 2 * np.pi)
     ids = tuple(r["id"] for r in rows)
     act = TableActuators(ids, radius, azimuth, np.full(len(rows), -1))
     return act, tuple(kinds), (np.array(lo), np.array(hi))
+
+
+def _from_centre(xy, centre_m):
+    """Distance of (N, 2) points from the aperture centre; exactly ``hypot`` on axis."""
+    if not np.any(centre_m):
+        return np.hypot(xy[:, 0], xy[:, 1])
+    return np.hypot(xy[:, 0] - centre_m[0], xy[:, 1] - centre_m[1])
+
+
+def _outlines_inside(name, panels, rim_m, centre_m):
+    """Refuse a panel whose outline leaves the aperture's circle by more than the
+    tolerance."""
+    for i, outline in enumerate(panels.outline_m):
+        off = _from_centre(outline, centre_m)
+        if np.any(off > rim_m + _OUTLINE_TOL_M):
+            raise InputError(
+                f"{name} row {i + 1} ({panels.ids[i]}): its outline reaches {off.max():g} m "
+                f"from the aperture centre {list(centre_m)} m, expected within the rim "
+                f"({rim_m:g} m, tolerance {_OUTLINE_TOL_M * 1e3:g} mm)"
+            )
 
 
 def _polygon(name, i, row):
@@ -270,7 +295,13 @@ def _panels(name, rows, act_ids, act_xy):
 
 
 def read_layout_tables(
-    panels_path, actuators_path, *, axis_default="normal", stroke_limits_mm=(-15, 15), rim_m=None
+    panels_path,
+    actuators_path,
+    *,
+    axis_default="normal",
+    stroke_limits_mm=(-15, 15),
+    rim_m=None,
+    centre_m=(0.0, 0.0),
 ):
     """Read and check a panel table and an actuator table.
 
@@ -283,7 +314,11 @@ def read_layout_tables(
     stroke_limits_mm : (float, float)
         Travel of actuators whose limit cells are blank, mm.
     rim_m : float, optional
-        Radius of the rim: actuators beyond it are refused (a unit mistake, mm for m).
+        Radius of the rim: actuators and panel outlines beyond it are refused (a unit
+        mistake, mm for m).
+    centre_m : (float, float)
+        Centre of the aperture's circle in the table's frame (the parent's dish
+        frame), m: off the axis for an off-axis aperture.
 
     Returns
     -------
@@ -291,13 +326,20 @@ def read_layout_tables(
     """
     a_name, a_rows = _rows(actuators_path, ACTUATOR_COLUMNS, "actuators")
     act, kinds, limits = _actuators(
-        a_name, a_rows, axis_default=axis_default, stroke_limits_mm=stroke_limits_mm, rim_m=rim_m
+        a_name,
+        a_rows,
+        axis_default=axis_default,
+        stroke_limits_mm=stroke_limits_mm,
+        rim_m=rim_m,
+        centre_m=tuple(float(v) for v in centre_m),
     )
     xy = np.column_stack(
         [act.radius_m * np.cos(act.azimuth_rad), act.radius_m * np.sin(act.azimuth_rad)]
     )
     p_name, p_rows = _rows(panels_path, PANEL_COLUMNS, "panels")
     panels = _panels(p_name, p_rows, act.ids, xy)
+    if rim_m is not None:
+        _outlines_inside(p_name, panels, rim_m, tuple(float(v) for v in centre_m))
     return TableLayout(panels, act, kinds, limits)
 
 
