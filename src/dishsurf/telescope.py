@@ -776,6 +776,19 @@ class Telescope:
         """Focal length of the design paraboloid, m."""
         return self.optics.focal_length_m
 
+    def zernike(self, n, m):
+        """The Zernike term ``(n, m)`` of this aperture: unit RMS on the disc of radius
+        ``optics.diameter_m / 2`` about the aperture's centre.
+
+        Returns
+        -------
+        dishsurf.structure.zernike.ZernikePattern
+        """
+        from dishsurf.structure.zernike import ZernikePattern
+
+        centre = tuple(float(v) for v in self.aperture_centre_m)
+        return ZernikePattern(n, m, self.optics.diameter_m / 2.0, centre_m=centre)
+
     @cached_property
     def layout(self):
         """The panel layout (panels and actuators): the rings, or the two tables."""

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from dishsurf.actuators.corrections import stroke_table
 from dishsurf.actuators.panels import (
@@ -41,7 +42,7 @@ from dishsurf.actuators.panels import (
 )
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import half_path_factor, normal_distance, normals
-from dishsurf.surface.metrics import efficiency_table, illumination_weights
+from dishsurf.surface.metrics import area_weights, efficiency_table, illumination_weights
 
 __all__ = [
     "PARABOLOID_TERMS",
@@ -193,7 +194,9 @@ def beam_deviation_factor(tel, *, samples=400):
 
     with ``w`` the description's amplitude taper
     (:func:`~dishsurf.surface.metrics.illumination_weights`; the hub's shadow left
-    out). About 0.83 for qtt (F/D = 0.33, 12 dB).
+    out). About 0.83 for qtt (F/D = 0.33, 12 dB). Off axis, the taper is about the
+    aperture's centre and ``r`` in the turn is each point's distance from the parent's
+    axis (the sum runs over the aperture's area).
 
     Parameters
     ----------
@@ -211,6 +214,13 @@ def beam_deviation_factor(tel, *, samples=400):
     edges = np.linspace(o.hub_radius_m, o.diameter_m / 2.0, int(samples) + 1)
     r = 0.5 * (edges[1:] + edges[:-1])
     w = illumination_weights(r, diameter_m=o.diameter_m, edge_taper_db=o.edge_taper_db) * r
+    if tel.off_axis:
+        # The taper is about the aperture's centre, the turn of each ray set by its
+        # distance from the parent's axis: the same sum over the aperture's area.
+        phi = (np.arange(int(samples)) + 0.5) * (2 * np.pi / int(samples))
+        c = tel.aperture_centre_m
+        rp = np.hypot(c[0] + np.outer(r, np.cos(phi)), c[1] + np.outer(r, np.sin(phi)))
+        return float(np.sum(w[:, None] / (1.0 + (rp / (2.0 * f)) ** 2)) / (np.sum(w) * len(phi)))
     return float(np.sum(w / (1.0 + (r / (2.0 * f)) ** 2)) / np.sum(w))
 
 
@@ -746,11 +756,14 @@ def correct_surface(
     # 4. What the correction leaves.
     g = influence_matrix(layout, f, pts[:, :2])
     on = np.diff(g.indptr) > 0
-    r = np.hypot(pts[on, 0], pts[on, 1])
+    # The taper is about the aperture's centre; the half-path factor is the parent's
+    # (the normal's tilt from the parent's axis).
     ill = illumination_weights(
-        r, diameter_m=tel.optics.diameter_m, edge_taper_db=tel.optics.edge_taper_db
+        tel.aperture_radius_m(pts[on]),
+        diameter_m=tel.optics.diameter_m,
+        edge_taper_db=tel.optics.edge_taper_db,
     )
-    hpf = half_path_factor(r, f)
+    hpf = half_path_factor(np.hypot(pts[on, 0], pts[on, 1]), f)
     half = sol.residual_m[on] * hpf
     # The variance at the samples from that at the actuators through the panel model's
     # weights: the variance interpolated as the strokes interpolate the surface.
@@ -831,6 +844,22 @@ def _far_from_samples(act_xyz, pts, near_m):
     return d > near
 
 
+def _turned_onto_aperture(pts, used, tel):
+    """Dish-frame points turned about the axis so that the cloud lies on the aperture.
+
+    The fit fixes the axis and the vertex, not the turn about the axis (a paraboloid
+    of revolution does not see it). Off axis, the aperture does: the area-weighted
+    centroid of the used points (each area counted once, so a densely scanned patch
+    does not pull it) is turned onto the azimuth of the aperture's centre.
+    """
+    xy = pts[used, :2]
+    w = area_weights(xy)
+    centroid = np.average(xy, axis=0, weights=w)
+    c = tel.aperture_centre_m
+    angle = np.arctan2(c[1], c[0]) - np.arctan2(centroid[1], centroid[0])
+    return Rotation.from_rotvec([0.0, 0.0, angle]).apply(pts)
+
+
 def correct_cloud(
     tel,
     points_m,
@@ -891,6 +920,8 @@ def correct_cloud(
         )
         used = np.asarray(fit.inliers, dtype=bool)
         pts = fit.to_dish_frame(pts)
+        if tel.off_axis:
+            pts = _turned_onto_aperture(pts, used, tel)
     dn, foot, _ = normal_distance(pts[used], tel.focal_length_m, return_foot=True)
     correction = correct_surface(
         tel,

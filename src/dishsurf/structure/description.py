@@ -32,10 +32,10 @@ def _describe_pattern(p):
     if isinstance(p, ConstantPattern):
         return {"kind": "constant", "parameters": {"value": p.value}}
     if isinstance(p, ZernikePattern):
-        return {
-            "kind": "zernike",
-            "parameters": {"n": p.n, "m": p.m, "radius_m": p.radius_m, "indexing": "(n, m)"},
-        }
+        params = {"n": p.n, "m": p.m, "radius_m": p.radius_m, "indexing": "(n, m)"}
+        if p.centre_m != (0.0, 0.0):  # an off-axis aperture's; on axis the text is unchanged
+            params["centre_m"] = list(p.centre_m)
+        return {"kind": "zernike", "parameters": params}
     if isinstance(p, RandomSmoothPattern):
         return {
             "kind": "random_smooth",
@@ -131,7 +131,8 @@ def _pattern_from(d):
     if kind == "constant":
         return ConstantPattern(p["value"])
     if kind == "zernike":
-        return ZernikePattern(int(p["n"]), int(p["m"]), p["radius_m"])
+        centre = tuple(p.get("centre_m", (0.0, 0.0)))
+        return ZernikePattern(int(p["n"]), int(p["m"]), p["radius_m"], centre_m=centre)
     if kind == "random_smooth":
         return RandomSmoothPattern(
             p["wavevectors_per_m"], p["phases_rad"], p["scale"], p["correlation_length_m"]

@@ -57,6 +57,9 @@ class ZernikePattern:
         Signed azimuthal order, ``|m| <= n`` and ``n - |m|`` even.
     radius_m : float, m
         Radius of the disc the polynomial is defined on.
+    centre_m : (float, float), m
+        Centre of the disc in the aperture plane (an off-axis aperture's centre in
+        the parent's frame); ``rho`` and ``theta`` are taken about it.
 
     Examples
     --------
@@ -67,6 +70,7 @@ class ZernikePattern:
     n: int
     m: int
     radius_m: float
+    centre_m: tuple = (0.0, 0.0)
 
     def __post_init__(self):
         n, m = self.n, self.m
@@ -77,6 +81,12 @@ class ZernikePattern:
         object.__setattr__(self, "n", int(n))
         object.__setattr__(self, "m", int(m))
         object.__setattr__(self, "radius_m", _positive("radius_m", self.radius_m))
+        c = np.asarray(self.centre_m, dtype=float)
+        if c.shape != (2,) or not np.all(np.isfinite(c)):
+            raise InputError(
+                f"Zernike centre_m must be two finite numbers (m), got {self.centre_m!r}"
+            )
+        object.__setattr__(self, "centre_m", (float(c[0]), float(c[1])))
 
     def values(self, x_m, y_m):
         """Pattern value at aperture positions.
@@ -92,6 +102,8 @@ class ZernikePattern:
             The normalised Zernike polynomial there.
         """
         x, y = np.broadcast_arrays(np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float))
+        if self.centre_m != (0.0, 0.0):
+            x, y = x - self.centre_m[0], y - self.centre_m[1]
         rho = np.hypot(x, y) / self.radius_m
         am = abs(self.m)
         radial = np.zeros_like(rho)
