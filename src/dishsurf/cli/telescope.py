@@ -85,6 +85,7 @@ def show(
             "title": tel.title,
             "focal_length_m": tel.focal_length_m,
             "diameter_m": tel.optics.diameter_m,
+            "aperture_centre_m": tel.aperture_centre_m.tolist(),
             **counts,
             "actuators_per_boundary": per_boundary,
             "layout": tel.layout.kind,
@@ -103,6 +104,12 @@ def show(
         f"hub radius {o.hub_radius_m} m, edge taper {o.edge_taper_db} dB, "
         f"rigging elevation {tel.frame.rigging_elevation_deg} deg"
     )
+    if tel.off_axis:
+        cx, cy = tel.aperture_centre_m
+        console.print(
+            f"off-axis aperture: a circle of D about ({cx:g}, {cy:g}) m in the parent's frame "
+            f"(F is the parent's)"
+        )
     if rings:
         rings = tel.panels.panels_per_ring
         console.print(
