@@ -181,11 +181,11 @@ def test_a_known_deformation_is_recovered_at_the_actuators(offaxis, deformed_clo
     scan, dish = deformed_cloud
     c = correct_cloud(offaxis, scan).correction
     # The cloud was turned back onto the aperture: the samples sit over the truth's
-    # points to 0.05 deg of azimuth (5 cm at the far rim).
+    # points to 0.02 deg of azimuth (4 cm at the far rim; 0.005 deg measured).
     turn = np.arctan2(c.sample_xyz_m[:, 1], c.sample_xyz_m[:, 0]) - np.arctan2(
         dish[:, 1], dish[:, 0]
     )
-    assert abs(np.degrees(np.mean(turn))) < 0.05
+    assert abs(np.degrees(np.mean(turn))) < 0.02
     act = c.actuator_xyz_m
     truth = _truth(act[:, 0], act[:, 1])
     a = paraboloid_terms(act, 60.0).T

@@ -844,19 +844,42 @@ def _far_from_samples(act_xyz, pts, near_m):
     return d > near
 
 
+# The turn of a cloud onto an off-axis aperture: searched this far either side of the
+# centroid's estimate, in these steps; a point counts as outside the rim beyond this.
+_TURN_SEARCH_RAD = np.radians(1.0)
+_TURN_STEP_RAD = np.radians(0.0005)
+_RIM_TOL_M = 5e-3
+
+
 def _turned_onto_aperture(pts, used, tel):
     """Dish-frame points turned about the axis so that the cloud lies on the aperture.
 
     The fit fixes the axis and the vertex, not the turn about the axis (a paraboloid
-    of revolution does not see it). Off axis, the aperture does: the area-weighted
-    centroid of the used points (each area counted once, so a densely scanned patch
-    does not pull it) is turned onto the azimuth of the aperture's centre.
+    of revolution does not see it). Off axis, the aperture does: every measured point
+    lies inside the rim. A first turn puts the area-weighted centroid of the used
+    points on the centre's azimuth; then, among the turns within 1 deg of it, those
+    that leave the fewest points outside the circle (by more than 5 mm) form an
+    interval, and its middle is taken. Shadows inside the aperture do not move it;
+    only the rim's coverage does.
     """
     xy = pts[used, :2]
-    w = area_weights(xy)
-    centroid = np.average(xy, axis=0, weights=w)
     c = tel.aperture_centre_m
-    angle = np.arctan2(c[1], c[0]) - np.arctan2(centroid[1], centroid[0])
+    rim = tel.optics.diameter_m / 2.0
+    centroid = np.average(xy, axis=0, weights=area_weights(xy))
+    first = np.arctan2(c[1], c[0]) - np.arctan2(centroid[1], centroid[0])
+    turns = first + np.arange(-_TURN_SEARCH_RAD, _TURN_SEARCH_RAD, _TURN_STEP_RAD)
+    # Only points near the rim can leave it in a turn this small.
+    start = Rotation.from_rotvec([0.0, 0.0, first]).apply(np.column_stack([xy, 0 * xy[:, 0]]))
+    reach = _TURN_SEARCH_RAD * (np.hypot(*c) + rim)
+    near = np.hypot(start[:, 0] - c[0], start[:, 1] - c[1]) > rim - reach
+    p = xy[near]
+    outside = np.empty(len(turns), dtype=int)
+    for k, t in enumerate(turns):
+        ct, st = np.cos(t), np.sin(t)
+        x, y = ct * p[:, 0] - st * p[:, 1], st * p[:, 0] + ct * p[:, 1]
+        outside[k] = np.count_nonzero(np.hypot(x - c[0], y - c[1]) > rim + _RIM_TOL_M)
+    best = turns[outside == outside.min()]
+    angle = 0.5 * (best.min() + best.max())
     return Rotation.from_rotvec([0.0, 0.0, angle]).apply(pts)
 
 
@@ -886,7 +909,9 @@ def correct_cloud(
         (:func:`~dishsurf.surface.fit.fit_paraboloid`, ``method="fixed-focal"``, the
         telescope's F), which fixes the axis and the vertex but not the azimuth:
         the cloud's x axis must then lie along the dish's +x (the panels are placed
-        by azimuth), and the removed terms are those left after that fit (~0).
+        by azimuth), and the removed terms are those left after that fit (~0). An
+        off-axis aperture fixes the azimuth too: the cloud is turned onto it
+        (:func:`_turned_onto_aperture`).
     sigma_m : float or (N,) array_like, m, optional
         1-sigma normal noise of each point, propagated to the strokes.
     free_focal : bool
