@@ -212,3 +212,16 @@ def test_fit_strokes_on_the_preset_from_the_command_line(deformed_cloud, tmp_pat
     with open(out) as fh:
         rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
     assert len(rows) == 2114 and rows[0]["id"].startswith("A")
+
+
+def test_an_off_centre_zernike_field_keeps_its_centre_in_a_description():
+    from dishsurf.structure.description import describe, from_description
+    from dishsurf.structure.fields import NormalField
+    from dishsurf.structure.zernike import ZernikePattern
+
+    field = NormalField(1e-3, ZernikePattern(2, 2, 50.0, centre_m=(54.0, 0.0)), focal_length_m=60.0)
+    back = from_description(describe(field))
+    x, y = np.array([54.0, 80.0, 30.0]), np.array([0.0, 10.0, -40.0])
+    assert np.array_equal(back.pattern.values(x, y), field.pattern.values(x, y))
+    centred = describe(NormalField(1e-3, ZernikePattern(2, 2, 50.0), focal_length_m=60.0))
+    assert "centre_m" not in centred["parameters"]["pattern"]["parameters"]
