@@ -22,6 +22,10 @@ lenses, pixels and actuator travel, unique ids. A bad file raises
 :class:`~dishsurf.errors.InputError` with one line naming the file, the key (such
 as ``cameras[3].centre_m``), the value and what was expected.
 
+An optional ``[aperture]`` block (:class:`Aperture`) makes the dish an off-axis
+section of the ``[optics]`` paraboloid: a circle of ``diameter_m`` about
+``centre_m`` in the parent's frame, which the tables must lie in.
+
 An optional ``[calibration]`` block (:mod:`dishsurf.telescope_calibration`) holds a
 survey's result: per mounted camera its calibrated pose and lens, and the surveyed
 places of targets and reference targets, which then replace the design's. A
