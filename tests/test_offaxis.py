@@ -75,7 +75,7 @@ table = "a.csv"
 def test_the_preset_has_the_public_panel_count_and_an_off_axis_circle(offaxis):
     lay = offaxis.layout
     assert offaxis.off_axis and np.array_equal(offaxis.aperture_centre_m, CENTRE_M)
-    assert len(lay.panels) == 2004 and len(lay.actuators) == 2114  # 2209 public: see notes
+    assert len(lay.panels) == 2004 and len(lay.actuators) == 2161  # 2209 public: see notes
     hoops = {i.split("-")[0] for i in lay.panels.ids}
     assert len(hoops) == 44
     # Every panel corner in the circle; the bilinear model on every (sector) panel.
@@ -86,7 +86,7 @@ def test_the_preset_has_the_public_panel_count_and_an_off_axis_circle(offaxis):
     # out): sector areas against pi R^2.
     p = lay.panels
     area = 0.5 * (p.r_outer_m**2 - p.r_inner_m**2) * (p.phi_end_rad - p.phi_start_rad)
-    assert 0.85 < area.sum() / (np.pi * RADIUS_M**2) < 1.0
+    assert 0.94 < area.sum() / (np.pi * RADIUS_M**2) < 1.0
 
 
 def test_metrics_are_about_the_aperture_centre(offaxis):
@@ -193,12 +193,12 @@ def test_a_known_deformation_is_recovered_at_the_actuators(offaxis, deformed_clo
     diff = c.actuator_deviation_m - truth
     rest = diff - a @ np.linalg.lstsq(a, diff, rcond=None)[0]  # up to a paraboloid's terms
     ok = ~c.uncovered
-    # 99 um of the truth lies beyond the paraboloid; the strokes recover it to 40 um
-    # RMS at the covered actuators (noise over ~8 points a panel, and the narrow
-    # panels near the vertex that few points fall on).
+    # 99 um of the truth lies beyond the paraboloid; the strokes recover it to 35 um
+    # RMS at the covered actuators (27.7 um measured: the noise over ~8 points a
+    # panel, and the bilinear panels' misfit to the bumps).
     assert np.sqrt(np.mean(beyond**2)) == pytest.approx(99e-6, abs=2e-6)
-    assert np.sqrt(np.mean(rest[ok] ** 2)) < 40e-6
-    assert np.percentile(np.abs(rest[ok]), 95) < 70e-6
+    assert np.sqrt(np.mean(rest[ok] ** 2)) < 35e-6
+    assert np.percentile(np.abs(rest[ok]), 95) < 60e-6
 
 
 def test_fit_strokes_on_the_preset_from_the_command_line(deformed_cloud, tmp_path):
@@ -208,10 +208,10 @@ def test_fit_strokes_on_the_preset_from_the_command_line(deformed_cloud, tmp_pat
     args = ["fit", str(cloud), "--robust", "--telescope", "offaxis-100", "--strokes", str(out)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.stderr
-    assert "2114 actuators" in result.stdout
+    assert "2161 actuators" in result.stdout
     with open(out) as fh:
         rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
-    assert len(rows) == 2114 and rows[0]["id"].startswith("A")
+    assert len(rows) == 2161 and rows[0]["id"].startswith("A")
 
 
 def test_an_off_centre_zernike_field_keeps_its_centre_in_a_description():
