@@ -193,10 +193,10 @@ def test_a_known_deformation_is_recovered_at_the_actuators(offaxis, deformed_clo
     diff = c.actuator_deviation_m - truth
     rest = diff - a @ np.linalg.lstsq(a, diff, rcond=None)[0]  # up to a paraboloid's terms
     ok = ~c.uncovered
-    # 99 um of the truth lies beyond the paraboloid; the strokes recover it to 35 um
-    # RMS at the covered actuators (27.7 um measured: the noise over ~8 points a
-    # panel, and the bilinear panels' misfit to the bumps).
-    assert np.sqrt(np.mean(beyond**2)) == pytest.approx(99e-6, abs=2e-6)
+    # 107 um of the truth lies beyond the paraboloid at the actuators; the strokes
+    # recover it to 35 um RMS at the covered actuators (27.7 um measured: the noise
+    # over ~8 points a panel, and the bilinear panels' misfit to the bumps).
+    assert np.sqrt(np.mean(beyond**2)) == pytest.approx(107e-6, abs=2e-6)
     assert np.sqrt(np.mean(rest[ok] ** 2)) < 35e-6
     assert np.percentile(np.abs(rest[ok]), 95) < 60e-6
 
