@@ -208,7 +208,9 @@ def test_fit_strokes_on_the_preset_from_the_command_line(deformed_cloud, tmp_pat
     args = ["fit", str(cloud), "--robust", "--telescope", "offaxis-100", "--strokes", str(out)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.stderr
-    assert "2161 actuators" in result.stdout
+    assert (
+        "2161 actuators" in result.stdout and "turned onto the off-axis aperture" in result.stdout
+    )
     with open(out) as fh:
         rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
     assert len(rows) == 2161 and rows[0]["id"].startswith("A")

@@ -72,6 +72,7 @@ def strokes_from_cloud(points_m, *, telescope, out, dish_frame, sigma_mm, robust
         "as given (dish frame)"
         if dish_frame
         else f"by the fixed-focal fit, F = {tel.focal_length_m:g} m"
+        + (", turned onto the off-axis aperture by its rim" if tel.off_axis else "")
     )
     eff = ", ".join(
         f"{e:.3f} at {w:g} mm"
