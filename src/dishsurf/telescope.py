@@ -1452,6 +1452,9 @@ def check_physics(tel, *, source="<dict>"):
     """Check that a description is physically possible, not merely well typed.
 
     * ``optics``: F within 0.1 m to 1 km, D within 0.3 m to 1 km;
+    * ``aperture`` (on loading): an outline within 4 F of the parent's axis, the
+      tables' actuators and panel outlines inside the circle; off the axis no ring
+      rule, hub, secondary, feed legs or hub cameras;
     * ``actuators``: a travel that contains 0 (the position at the reference
       epoch) and stays within +-100 mm;
     * ``targets``: every target on the dish, between the hub and the rim;
