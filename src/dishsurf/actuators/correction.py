@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from dishsurf.actuators.corrections import stroke_table
 from dishsurf.actuators.panels import (
@@ -41,7 +42,7 @@ from dishsurf.actuators.panels import (
 )
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import half_path_factor, normal_distance, normals
-from dishsurf.surface.metrics import efficiency_table, illumination_weights
+from dishsurf.surface.metrics import area_weights, efficiency_table, illumination_weights
 
 __all__ = [
     "PARABOLOID_TERMS",
@@ -193,7 +194,9 @@ def beam_deviation_factor(tel, *, samples=400):
 
     with ``w`` the description's amplitude taper
     (:func:`~dishsurf.surface.metrics.illumination_weights`; the hub's shadow left
-    out). About 0.83 for qtt (F/D = 0.33, 12 dB).
+    out). About 0.83 for qtt (F/D = 0.33, 12 dB). Off axis, the taper is about the
+    aperture's centre and ``r`` in the turn is each point's distance from the parent's
+    axis (the sum runs over the aperture's area).
 
     Parameters
     ----------
@@ -211,6 +214,13 @@ def beam_deviation_factor(tel, *, samples=400):
     edges = np.linspace(o.hub_radius_m, o.diameter_m / 2.0, int(samples) + 1)
     r = 0.5 * (edges[1:] + edges[:-1])
     w = illumination_weights(r, diameter_m=o.diameter_m, edge_taper_db=o.edge_taper_db) * r
+    if tel.off_axis:
+        # The taper is about the aperture's centre, the turn of each ray set by its
+        # distance from the parent's axis: the same sum over the aperture's area.
+        phi = (np.arange(int(samples)) + 0.5) * (2 * np.pi / int(samples))
+        c = tel.aperture_centre_m
+        rp = np.hypot(c[0] + np.outer(r, np.cos(phi)), c[1] + np.outer(r, np.sin(phi)))
+        return float(np.sum(w[:, None] / (1.0 + (rp / (2.0 * f)) ** 2)) / (np.sum(w) * len(phi)))
     return float(np.sum(w / (1.0 + (r / (2.0 * f)) ** 2)) / np.sum(w))
 
 
@@ -746,11 +756,14 @@ def correct_surface(
     # 4. What the correction leaves.
     g = influence_matrix(layout, f, pts[:, :2])
     on = np.diff(g.indptr) > 0
-    r = np.hypot(pts[on, 0], pts[on, 1])
+    # The taper is about the aperture's centre; the half-path factor is the parent's
+    # (the normal's tilt from the parent's axis).
     ill = illumination_weights(
-        r, diameter_m=tel.optics.diameter_m, edge_taper_db=tel.optics.edge_taper_db
+        tel.aperture_radius_m(pts[on]),
+        diameter_m=tel.optics.diameter_m,
+        edge_taper_db=tel.optics.edge_taper_db,
     )
-    hpf = half_path_factor(r, f)
+    hpf = half_path_factor(np.hypot(pts[on, 0], pts[on, 1]), f)
     half = sol.residual_m[on] * hpf
     # The variance at the samples from that at the actuators through the panel model's
     # weights: the variance interpolated as the strokes interpolate the surface.
@@ -831,6 +844,45 @@ def _far_from_samples(act_xyz, pts, near_m):
     return d > near
 
 
+# The turn of a cloud onto an off-axis aperture: searched this far either side of the
+# centroid's estimate, in these steps; a point counts as outside the rim beyond this.
+_TURN_SEARCH_RAD = np.radians(1.0)
+_TURN_STEP_RAD = np.radians(0.0005)
+_RIM_TOL_M = 5e-3
+
+
+def _turned_onto_aperture(pts, used, tel):
+    """Dish-frame points turned about the axis so that the cloud lies on the aperture.
+
+    The fit fixes the axis and the vertex, not the turn about the axis (a paraboloid
+    of revolution does not see it). Off axis, the aperture does: every measured point
+    lies inside the rim. A first turn puts the area-weighted centroid of the used
+    points on the centre's azimuth; then, among the turns within 1 deg of it, those
+    that leave the fewest points outside the circle (by more than 5 mm) form an
+    interval, and its middle is taken. Shadows inside the aperture do not move it;
+    only the rim's coverage does.
+    """
+    xy = pts[used, :2]
+    c = tel.aperture_centre_m
+    rim = tel.optics.diameter_m / 2.0
+    centroid = np.average(xy, axis=0, weights=area_weights(xy))
+    first = np.arctan2(c[1], c[0]) - np.arctan2(centroid[1], centroid[0])
+    turns = first + np.arange(-_TURN_SEARCH_RAD, _TURN_SEARCH_RAD, _TURN_STEP_RAD)
+    # Only points near the rim can leave it in a turn this small.
+    start = Rotation.from_rotvec([0.0, 0.0, first]).apply(np.column_stack([xy, 0 * xy[:, 0]]))
+    reach = _TURN_SEARCH_RAD * (np.hypot(*c) + rim)
+    near = np.hypot(start[:, 0] - c[0], start[:, 1] - c[1]) > rim - reach
+    p = xy[near]
+    outside = np.empty(len(turns), dtype=int)
+    for k, t in enumerate(turns):
+        ct, st = np.cos(t), np.sin(t)
+        x, y = ct * p[:, 0] - st * p[:, 1], st * p[:, 0] + ct * p[:, 1]
+        outside[k] = np.count_nonzero(np.hypot(x - c[0], y - c[1]) > rim + _RIM_TOL_M)
+    best = turns[outside == outside.min()]
+    angle = 0.5 * (best.min() + best.max())
+    return Rotation.from_rotvec([0.0, 0.0, angle]).apply(pts)
+
+
 def correct_cloud(
     tel,
     points_m,
@@ -857,7 +909,9 @@ def correct_cloud(
         (:func:`~dishsurf.surface.fit.fit_paraboloid`, ``method="fixed-focal"``, the
         telescope's F), which fixes the axis and the vertex but not the azimuth:
         the cloud's x axis must then lie along the dish's +x (the panels are placed
-        by azimuth), and the removed terms are those left after that fit (~0).
+        by azimuth), and the removed terms are those left after that fit (~0). An
+        off-axis aperture fixes the azimuth too: the cloud is turned onto it
+        (:func:`_turned_onto_aperture`).
     sigma_m : float or (N,) array_like, m, optional
         1-sigma normal noise of each point, propagated to the strokes.
     free_focal : bool
@@ -891,6 +945,8 @@ def correct_cloud(
         )
         used = np.asarray(fit.inliers, dtype=bool)
         pts = fit.to_dish_frame(pts)
+        if tel.off_axis:
+            pts = _turned_onto_aperture(pts, used, tel)
     dn, foot, _ = normal_distance(pts[used], tel.focal_length_m, return_foot=True)
     correction = correct_surface(
         tel,
