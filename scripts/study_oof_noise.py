@@ -48,6 +48,7 @@ SNR = np.array([205.0, 520.0, 66.0])  # the SRT maps' (minus, in focus, plus)
 # Phase, rad: of the size the SRT maps show (defocus and coma-like terms largest).
 TRUTH_4 = {(2, 0): 0.6, (2, 2): 0.2, (2, -2): -0.15, (3, -1): 0.7, (3, -3): 0.3,
            (3, 1): -0.1, (4, 0): -0.15, (4, 4): -0.1, (4, -2): 0.12}  # fmt: skip
+TRUTH_6 = {**TRUTH_4, (5, -1): -0.2, (5, -5): -0.15, (6, 0): 0.12, (6, 4): -0.1}
 TRUTH_8 = {**TRUTH_4, (5, -1): -0.2, (5, -5): -0.15, (6, 0): 0.12, (6, 4): -0.1,
            (7, -3): 0.1, (8, 2): 0.08, (8, -6): -0.08}  # fmt: skip
 
@@ -62,8 +63,9 @@ def truth_phase(truth, x, y, radius):
     return sum(c * ZernikePattern(n, m, radius).values(x, y) for (n, m), c in truth.items())
 
 
-def simulate(tel, truth, n_side=100, extent=1.62e-3):
-    """Noise-free power maps of the phase ``truth`` by direct summation, 0.25 m cells."""
+def simulate(tel, truth, n_side=100, extent=1.62e-3, dz_m=DZ):
+    """Noise-free power maps of the phase ``truth`` by direct summation, 0.25 m cells,
+    defocus -dz_m, 0, +dz_m."""
     radius = tel.optics.diameter_m / 2.0
     f = tel.focal_length_m
     step = 0.25
@@ -74,10 +76,10 @@ def simulate(tel, truth, n_side=100, extent=1.62e-3):
     dn = -path * np.sqrt(1 + (gx**2 + gy**2) / (4 * f * f)) / 2.0
     uv = np.linspace(-extent, extent, n_side)
     power = []
-    for dz in (-DZ, 0.0, DZ):
+    for dz in (-dz_m, 0.0, dz_m):
         field = aperture_field(tel, gx, gy, wavelength_m=LAM, normal_m=dn, defocus_m=dz)
         power.append(np.abs(far_field(field, xf, xf, uv, uv, wavelength_m=LAM)) ** 2)
-    return OofMaps(uv, uv, np.array(power), np.array([-DZ, 0.0, DZ]), FREQ)
+    return OofMaps(uv, uv, np.array(power), np.array([-dz_m, 0.0, dz_m]), FREQ)
 
 
 def path_error_m(tel, fit, truth):
@@ -110,39 +112,47 @@ def truncation_m(tel, truth, order, n_grid=48, taper_db=None):
     return float(np.sqrt(np.sum(w * rest**2) / np.sum(w)) / model.k)
 
 
+def noisy(clean, factor, rng):
+    """The maps with white noise at the SRT maps' SNR times ``factor``."""
+    sigma = clean.power.max(axis=(1, 2)) / (SNR * factor)
+    return dataclasses.replace(
+        clean, power=clean.power + sigma[:, None, None] * rng.normal(size=clean.power.shape)
+    )
+
+
+def pooled(terms, e, s):
+    """Per term, RMS over the seeds of e / s; and all terms pooled."""
+    q = (e / s) ** 2
+    per = dict(zip(map(str, terms), np.sqrt(np.mean(q, axis=0)).round(3).tolist(), strict=True))
+    return {"per_term": per, "pooled": round(float(np.sqrt(np.mean(q))), 3)}
+
+
 def noise_study(seeds, factor, resample, n_side):
     tel = gaussian_srt()
     clean = simulate(tel, TRUTH_4, n_side=n_side)
     terms = zernike_terms(4)
     k_true = np.array([TRUTH_4.get(t, 0.0) for t in terms])
     ref = fit_oof(tel, clean, order=4)[-1].coeffs_rad
-    peaks = clean.power.max(axis=(1, 2))
-    sigma = peaks / (SNR * factor)
-    err, s_res, s_for, surf = [], [], [], []
+    k, s_res, s_sys, s_for, s_noise, surf = [], [], [], [], [], []
     t0 = time.perf_counter()
     for seed in range(seeds):
         rng = np.random.default_rng(1000 + seed)
-        noisy = clean.power + sigma[:, None, None] * rng.normal(size=clean.power.shape)
-        maps = dataclasses.replace(clean, power=noisy)
-        fits = fit_oof(tel, maps, order=4, resample=resample, rng=rng)
+        fits = fit_oof(tel, noisy(clean, factor, rng), order=4, resample=resample, rng=rng,
+                       resample_from=4)  # fmt: skip
         last = fits[-1]
-        err.append(last.coeffs_rad)
+        k.append(last.coeffs_rad)
         s_res.append(last.sigma_resampled_rad)
+        s_sys.append(last.sigma_systematic_rad)
         s_for.append(last.sigma_formal_rad)
+        s_noise.append(last.noise_sigma)
         surf.append([path_error_m(tel, f, TRUTH_4) for f in fits])
-    k = np.array(err)
-    s_res, s_for, surf = np.array(s_res), np.array(s_for), np.array(surf)
-
-    def pooled(e, s):
-        return dict(
-            zip(
-                [f"{t}" for t in terms],
-                np.sqrt(np.mean((e / s) ** 2, axis=0)).round(3).tolist(),
-                strict=True,
-            )
-        )
-
-    out = {
+        print(f"seed {seed}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    k, s_res, s_sys, s_for = map(np.array, (k, s_res, s_sys, s_for))
+    surf = np.array(surf)
+    s_tot = np.hypot(s_res, s_sys)
+    per_pixel = clean.power.max(axis=(1, 2)) / (SNR * factor)
+    per_pixel = per_pixel / (clean.power.max(axis=(1, 2)) - clean.power.min(axis=(1, 2)))
+    return {
         "raster": f"{n_side} x {n_side}, +-1.62 mrad",
         "snr": (SNR * factor).tolist(),
         "seeds": seeds,
@@ -150,11 +160,16 @@ def noise_study(seeds, factor, resample, n_side):
         "noise_free_fit_minus_truth_rad": dict(
             zip(map(str, terms), (ref - k_true).round(4).tolist(), strict=True)
         ),
-        "rms_err_over_sigma_resampled_vs_truth": pooled(k - k_true, s_res),
-        "rms_err_over_sigma_resampled_vs_noise_free_fit": pooled(k - ref, s_res),
-        "rms_err_over_sigma_formal_vs_noise_free_fit": pooled(k - ref, s_for),
+        "noise_per_pixel_true_normalised": np.round(per_pixel, 5).tolist(),
+        "noise_per_pixel_estimated_median": np.median(s_noise, axis=0).round(5).tolist(),
+        "ratio_sigma_resampled_vs_noise_free_fit": pooled(terms, k - ref, s_res),
+        "ratio_sigma_formal_vs_noise_free_fit": pooled(terms, k - ref, s_for),
+        "ratio_sigma_total_vs_truth": pooled(terms, k - k_true, s_tot),
+        "ratio_sigma_resampled_vs_truth": pooled(terms, k - k_true, s_res),
         "median_sigma_resampled_rad": float(np.median(s_res)),
+        "median_sigma_systematic_rad": float(np.median(s_sys)),
         "median_sigma_formal_rad": float(np.median(s_for)),
+        "rms_bias_noise_free_fit_rad": float(np.sqrt(np.mean((ref - k_true) ** 2))),
         "scatter_rad": dict(
             zip(map(str, terms), k.std(axis=0, ddof=1).round(4).tolist(), strict=True)
         ),
@@ -163,7 +178,48 @@ def noise_study(seeds, factor, resample, n_side):
         "lambda_over_50_um": LAM / 50 * 1e6,
         "seconds": time.perf_counter() - t0,
     }
-    return out
+
+
+def defocus_study(seeds, factors, multiples, orders, n_side):
+    """Per d_z, SNR and order: coefficient error RMS (rad) and path error (um)."""
+    tel = gaussian_srt()
+    terms_true = zernike_terms(max(orders))
+    rows = []
+    t0 = time.perf_counter()
+    for mult in multiples:
+        clean = simulate(tel, TRUTH_6, n_side=n_side, dz_m=mult * DZ)
+        for factor in factors:
+            err = {n: [] for n in orders}
+            path = {n: [] for n in orders}
+            for seed in range(seeds):
+                rng = np.random.default_rng(2000 + seed)
+                fits = fit_oof(tel, noisy(clean, factor, rng), order=max(orders))
+                for f in fits:
+                    if f.order not in orders:
+                        continue
+                    k_true = np.array([TRUTH_6.get(t, 0.0) for t in f.terms])
+                    # tilt (1, m) is pointing: left out of the coefficient error.
+                    keep = [i for i, t in enumerate(f.terms) if t[0] >= 2]
+                    err[f.order].append(np.sqrt(np.mean((f.coeffs_rad - k_true)[keep] ** 2)))
+                    path[f.order].append(path_error_m(tel, f, TRUTH_6))
+            for n in orders:
+                rows.append({
+                    "dz_mm": round(mult * DZ * 1e3, 1),
+                    "snr_factor": factor,
+                    "order": n,
+                    "coeff_error_rms_rad_median": round(float(np.median(err[n])), 4),
+                    "path_error_um_median": round(float(np.median(path[n])) * 1e6, 1),
+                    "path_error_um_worst": round(float(np.max(path[n])) * 1e6, 1),
+                })  # fmt: skip
+            print(json.dumps(rows[-len(orders) :]), file=sys.stderr, flush=True)
+    return {
+        "truth": "Zernike orders 2-6 (TRUTH_6), beams by direct summation (0.25 m)",
+        "terms_scored": f"orders 2..fit order of {len(terms_true)} (tilt left out)",
+        "seeds": seeds,
+        "lambda_over_50_um": LAM / 50 * 1e6,
+        "rows": rows,
+        "seconds": time.perf_counter() - t0,
+    }
 
 
 def outside_study(n_side, order=5):
@@ -188,14 +244,25 @@ def outside_study(n_side, order=5):
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("part", choices=["noise", "outside"])
+    p.add_argument("part", choices=["noise", "outside", "defocus"])
     p.add_argument("--snr-factor", type=float, default=1.0)
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--resample", type=int, default=10)
     p.add_argument("--n-side", type=int, default=100)
+    p.add_argument("--dz-multiples", default="0.5,1,2,3", help="d_z / 27 mm, comma separated")
+    p.add_argument("--orders", default="3,4,5,6")
+    p.add_argument("--snr-factors", default="1,0.25")
     a = p.parse_args()
     if a.part == "noise":
         out = noise_study(a.seeds, a.snr_factor, a.resample, a.n_side)
+    elif a.part == "defocus":
+
+        def floats(t):
+            return [float(x) for x in t.split(",")]
+
+        orders = [int(x) for x in a.orders.split(",")]
+        out = defocus_study(a.seeds, floats(a.snr_factors), floats(a.dz_multiples), orders,
+                            a.n_side)  # fmt: skip
     else:
         out = outside_study(a.n_side)
     print(json.dumps(out, indent=1))

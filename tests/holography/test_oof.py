@@ -131,10 +131,16 @@ def _flat(values, x, y):
     return values[ok] - a @ coef
 
 
-def test_recovers_a_simulated_truth_to_lambda_over_200():
+@pytest.fixture(scope="module")
+def simulated_fit():
+    """The Gaussian SRT, its simulated maps of TRUTH_PATH_M and their order-3 fit."""
     tel = _gaussian_srt()
     maps = _simulated(tel, (-DZ, 0.0, DZ))
-    fit = fit_oof(tel, maps, order=3, n_grid=48)[-1]
+    return tel, maps, fit_oof(tel, maps, order=3, n_grid=48)[-1]
+
+
+def test_recovers_a_simulated_truth_to_lambda_over_200(simulated_fit):
+    tel, _, fit = simulated_fit
     lam = C_M_PER_S / FREQ
     assert fit.converged
     gx, gy = np.meshgrid(fit.x_m, fit.x_m)
@@ -147,12 +153,10 @@ def test_recovers_a_simulated_truth_to_lambda_over_200():
     assert np.all(fit.residual_rms < 1e-2)  # the fit's 1.3 m cells against a 0.25 m sum
 
 
-def test_twin_fits_the_swapped_labels_equally_well():
+def test_twin_fits_the_swapped_labels_equally_well(simulated_fit):
     """Surface negated and rotated 180 deg: K(n, m) -> (-1)^(n + 1) K(n, m)."""
-    tel = _gaussian_srt()
-    maps = _simulated(tel, (-DZ, 0.0, DZ))
+    tel, maps, right = simulated_fit
     swapped = dataclasses.replace(maps, defocus_m=-maps.defocus_m)
-    right = fit_oof(tel, maps, order=3, n_grid=48)[-1]
     twin = fit_oof(tel, swapped, order=3, n_grid=48)[-1]
     assert np.all(twin.residual_rms < 1e-2) and np.all(right.residual_rms < 1e-2)
     parity = np.array([(-1) ** (n + 1) for n, _ in right.terms])
@@ -292,8 +296,114 @@ def test_summary_gives_the_pyoof_coefficients_and_sigmas():
 
     fit = fit_oof(load_telescope("srt"), srt_maps(), order=1, resample=2)[-1]
     doc = fit.summary()
+    assert doc["sigma_systematic_rad"] == fit.sigma_systematic_rad.tolist()
+    assert np.allclose(doc["sigma_total_rad"], np.hypot(fit.sigma_resampled_rad,
+                                                        fit.sigma_systematic_rad))  # fmt: skip
     assert np.allclose(doc["coefficients_pyoof_waves"],
                        np.asarray(doc["coefficients_rad"]) * 2 / (2 * np.pi))  # fmt: skip
     assert np.allclose(doc["sigma_resampled_pyoof_waves"],
                        to_pyoof_coefficients(fit.terms, fit.sigma_resampled_rad))  # fmt: skip
     assert len(doc["sigma_formal_pyoof_waves"]) == len(fit.terms) == 2
+
+
+def test_real_maps_noise_floor_is_the_border_scatter_and_grows_on_the_beam():
+    """On the real maps the part beyond D / lambda (the data's own: a model has none
+    there) has the border's robust scatter where the map is below its median (within
+    20 %); on the beam (> 30 % of the peak) it is 4-15 times larger: the noise grows
+    with the signal, which the per-pixel (wild) bootstrap keeps."""
+    from dishsurf.holography.misell import border_noise
+    from dishsurf.holography.oof import noise_part
+
+    tel = load_telescope("srt")
+    maps = srt_maps()
+    data = maps.normalised
+    noise, _ = noise_part(data, maps.u, maps.v, tel.optics.diameter_m / (C_M_PER_S / FREQ))
+    span = maps.power.max(axis=(1, 2)) - maps.power.min(axis=(1, 2))
+    border = border_noise(maps.power) / span
+    for d in (0, 1):  # the plus map's border (0.0136) is noisier than its floor (0.0090)
+        floor = np.sqrt(np.mean(noise[d][data[d] < np.median(data[d])] ** 2))
+        beam = np.sqrt(np.mean(noise[d][data[d] > 0.3] ** 2))
+        assert floor == pytest.approx(border[d], rel=0.2)
+        assert 4 * floor < beam < 15 * floor
+
+
+def test_band_split_puts_the_beam_in_band_and_white_noise_out():
+    """A noise-free model map has no power beyond D / lambda; white noise's level is
+    read back from the part beyond it, whatever smooth misfit is added."""
+    from dishsurf.holography.oof import band_limit_cycles_per_rad, band_split, noise_sigma
+
+    tel = _gaussian_srt()
+    uv = np.linspace(-1.6e-3, 1.6e-3, 56)
+    maps = OofMaps(uv, uv, np.ones((3, 56, 56)), np.array([-DZ, 0.0, DZ]), FREQ)
+    model = _Model(tel, maps, 3, 48)
+    coeffs = np.array([TRUTH_PATH_M.get(t, 0.0) for t in model.terms]) * model.k
+    b = model.beams(coeffs, 12.0)
+    maps = dataclasses.replace(maps, power=b.real**2 + b.imag**2)
+    limit = band_limit_cycles_per_rad(model)
+    beam = maps.normalised[1]
+    _, rest, in_band = band_split(beam, maps.u, maps.v, limit)
+    assert np.sqrt(np.mean(rest**2)) < 1e-3 * np.sqrt(np.mean(beam**2))
+    assert 0.05 < in_band < 0.3
+    rng = np.random.default_rng(3)
+    sigma = np.array([0.005, 0.002, 0.015])
+    misfit = 0.01 * maps.normalised[::-1]  # smooth, larger than two of the noises
+    resid = misfit + sigma[:, None, None] * rng.normal(size=misfit.shape)
+    assert np.allclose(noise_sigma(resid, maps.u, maps.v, limit), sigma, rtol=0.05)
+
+
+class _Surface:
+    """A normal map on the fit's grid: what the handoff samples."""
+
+    def __init__(self, x_m, normal_m):
+        self.x_m = self.y_m = x_m
+        self.normal_m = normal_m
+        self.sigma_normal_m = None
+
+
+def test_oof_strokes_read_back_and_cancel_the_simulated_truth(tmp_path, simulated_fit):
+    """The strokes of ``holo oof --strokes`` (its writer) read back as a reference map
+    and match the strokes of the truth's own normal map within 40 um RMS."""
+    from dishsurf.cli.holo import _normal_map_strokes
+    from dishsurf.geometry.layout import actuator_ids
+    from dishsurf.holography.handoff import correct_normal_map
+    from dishsurf.io.actuator_maps import read_actuator_values
+
+    tel, _, fit = simulated_fit
+    out = tmp_path / "strokes.csv"
+    doc = _normal_map_strokes(tel, fit, "oof", [MINUS, FOCUS, PLUS], 22.23, out)
+    ids = actuator_ids(tel.layout)
+    stroke_m, meta = read_actuator_values(out, ids, column="stroke_mm", accept_units=True)
+    dev_m, _ = read_actuator_values(out, ids, column="deviation_mm", accept_units=True)
+    assert meta["source"].startswith("dishsurf holo oof")
+    assert doc["surface_best_fit"]["n_actuators"] == len(ids)
+    # The truth's normal deviation, on the same grid and mask (the path is -2 dn cos a).
+    gx, gy = np.meshgrid(fit.x_m, fit.x_m)
+    a2 = (gx**2 + gy**2) / (4 * tel.focal_length_m**2)
+    dn = -_truth_path(gx, gy, tel.optics.diameter_m / 2) * np.sqrt(1 + a2) / 2.0
+    truth, _ = correct_normal_map(tel, _Surface(fit.x_m, np.where(np.isfinite(fit.normal_m),
+                                                                  dn, np.nan)))  # fmt: skip
+    t = truth.strokes
+    truth_stroke = np.array([r["stroke_mm"] for r in t.rows()]) * 1e-3
+    ok = np.isfinite(truth_stroke) & np.isfinite(stroke_m)
+    assert ok.sum() > 0.9 * len(ids)
+    assert np.sqrt(np.mean(truth_stroke[ok] ** 2)) > 150e-6  # the truth needs strokes
+    assert np.sqrt(np.mean((stroke_m[ok] - truth_stroke[ok]) ** 2)) < 40e-6
+    truth_dev = np.array([r["deviation_mm"] for r in t.rows()]) * 1e-3
+    assert np.sqrt(np.mean((dev_m[ok] - truth_dev[ok]) ** 2)) < 30e-6
+
+
+def test_cli_oof_strokes_and_resample_refusal(tmp_path, capsys):
+    import json
+
+    from dishsurf.cli.main import main
+
+    args = ["holo", "oof", "--in-focus", str(FOCUS), "--minus", str(MINUS), "--plus", str(PLUS),
+            "--order", "1"]  # fmt: skip
+    out = tmp_path / "strokes.csv"
+    assert main([*args, "--resample", "0", "--strokes", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["strokes"]["file"] == str(out) and doc["strokes"]["n_panel_samples"] > 1000
+    assert "# source=dishsurf holo oof" in out.read_text()
+    assert main([*args, "--resample", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--resample 1" in err and "\n" not in err

@@ -453,13 +453,22 @@ def oof_command(
     resample: Annotated[
         int,
         typer.Option(
-            min=0, help="Residual-block resamplings for the coefficient sigmas, count (0: none)."
+            min=0,
+            help="Refits for each of the noise and the systematic sigma, count (0: none, "
+            "else >= 2).",
         ),
     ] = 10,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     plot: Annotated[
         Path | None,
         typer.Option(help="Also draw the phase map and the residuals to this PNG (default: none)."),
+    ] = None,
+    strokes: Annotated[
+        Path | None,
+        typer.Option(
+            help="Also write the actuator strokes from the last order's normal map to this "
+            "CSV, mm (default: none)."
+        ),
     ] = None,
 ):
     """Fit Zernike aperture phases, orders 1..N, to three power maps in and out of focus."""
@@ -468,8 +477,11 @@ def oof_command(
 
     _finite_positive("--frequency-ghz", frequency_ghz)
     _finite_positive("--defocus-mm", defocus_mm)
-    if plot is not None:
-        check_output_file(plot, inputs=[in_focus, minus, plus], option="--plot")
+    if resample == 1:
+        raise InputError("--resample 1: one refit has no spread, expected 0 (none) or >= 2")
+    for option, target in (("--plot", plot), ("--strokes", strokes)):
+        if target is not None:
+            check_output_file(target, inputs=[in_focus, minus, plus], option=option)
     tel = load_telescope(telescope)
     maps = _three_maps(minus, in_focus, plus, defocus_mm, frequency_ghz)
     fits = fit_oof(tel, maps, order=order, taper_db=taper_db, resample=resample,
@@ -492,8 +504,13 @@ def oof_command(
             "rms_path_no_defocus": "as rms_path, defocus (r^2) also removed",
             "rms_normal": "normal surface error, dn = phi lambda sqrt(1+(r/2F)^2)/(4 pi), "
             "F the primary's focal length, piston and tilt removed",
-            "sigma_resampled": "std of refits to model + residuals resampled in 10 x 10 "
-            "pixel blocks",
+            "sigma_resampled": "noise: std of refits to model + white noise of each map's "
+            "noise_sigma_per_map, the residual's RMS beyond the band limit D / lambda "
+            "(cycles / rad; min-max normalised units)",
+            "sigma_systematic": "the smooth misfit: refits to model + the residual's part "
+            "within D / lambda resampled in 10 x 10 pixel blocks, less the noise's "
+            "covariance",
+            "sigma_total": "the two in quadrature; the strokes' sigma",
             "coefficients_pyoof": "pyoof's K(n, l), waves: phi = 2 pi sum K U_nl, U Born & "
             "Wolf unnormalised (R(1) = 1); K_pyoof = K N_nm / (2 pi), N = sqrt(n+1) (m = 0) "
             "or sqrt(2(n+1)); the same phase map, on the same x, y",
@@ -504,6 +521,10 @@ def oof_command(
     if plot is not None:
         _plot_oof(last, maps, plot)
         doc["plot"] = str(plot)
+    if strokes is not None and last.converged:  # no strokes from a fit that did not
+        doc["strokes"] = _normal_map_strokes(
+            tel, last, "oof", [minus, in_focus, plus], frequency_ghz, strokes
+        )
     if as_json:
         print(json.dumps(doc, indent=1))
     else:
@@ -516,6 +537,9 @@ def oof_command(
                 f"{f.seconds:.2f} s"
                 + (f"; at a bound: {', '.join(f.at_bound)}" if f.at_bound else "")
             )
+        if "strokes" in doc:
+            c = doc["strokes"]["surface_best_fit"]
+            print(f"strokes: {c['n_actuators']} actuators, written to {strokes}")
     if not all(f.converged for f in fits):
         bad = [f.order for f in fits if not f.converged]
         raise typer.Exit(_not_converged(bad))
@@ -619,7 +643,9 @@ def retrieve_command(
         **res.summary(),
     }
     if strokes is not None and res.converged:  # no strokes from a retrieval that did not
-        doc["strokes"] = _misell_strokes(tel, res, [minus, in_focus, plus], frequency_ghz, strokes)
+        doc["strokes"] = _normal_map_strokes(
+            tel, res, "retrieve", [minus, in_focus, plus], frequency_ghz, strokes
+        )
     if as_json:
         print(json.dumps(doc, indent=1))
     else:
@@ -640,15 +666,15 @@ def retrieve_command(
         raise typer.Exit(3)
 
 
-def _misell_strokes(tel, res, maps, frequency_ghz, path):
-    """Strokes from the retrieved normal map to ``path``; the stage's summary."""
+def _normal_map_strokes(tel, res, command, maps, frequency_ghz, path):
+    """Strokes from an OOF or Misell normal map to ``path``; the stage's summary."""
     from dishsurf.actuators.corrections import stroke_csv_text
     from dishsurf.holography.handoff import correct_normal_map
     from dishsurf.io.atomic import write_text
 
     corr, n = correct_normal_map(tel, res)
     header = {
-        "source": "dishsurf holo retrieve " + " ".join(Path(m).name for m in maps),
+        "source": f"dishsurf holo {command} " + " ".join(Path(m).name for m in maps),
         "telescope": tel.name,
         "frequency_ghz": repr(float(frequency_ghz)),
     }

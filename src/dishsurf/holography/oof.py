@@ -48,9 +48,13 @@ from dishsurf.structure.zernike import ZernikePattern
 __all__ = [
     "OofFit",
     "OofMaps",
+    "band_limit_cycles_per_rad",
+    "band_split",
     "beam_by_fft",
     "fit_oof",
     "leave_one_map_out",
+    "noise_part",
+    "noise_sigma",
     "peer_surface_rms",
     "predict_map",
     "to_pyoof_coefficients",
@@ -228,7 +232,11 @@ class OofFit:
     """One order's OOF answer.
 
     Coefficients ``K_j`` (rad) of ``terms`` with formal and resampled sigmas; maps on
-    the fit's aperture grid (NaN off the reflecting aperture).
+    the fit's aperture grid (NaN off the reflecting aperture). With resampling:
+    ``sigma_resampled_rad`` the noise's part, ``sigma_systematic_rad`` the smooth
+    misfit's (:func:`_resampled`), ``noise_sigma`` each map's white-noise sigma
+    (min-max normalised units) and ``sigma_normal_m`` the normal map's sigma of both
+    parts in quadrature (the covariances added).
     """
 
     order: int
@@ -256,6 +264,21 @@ class OofFit:
     nfev: int
     model: np.ndarray = field(repr=False)
     wavelength_m: float = float("nan")
+    sigma_systematic_rad: np.ndarray | None = None
+    noise_sigma: np.ndarray | None = None
+    sigma_normal_m: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def y_m(self):
+        """The aperture grid's y axis, m (the grid is square: the x axis)."""
+        return self.x_m
+
+    @property
+    def sigma_total_rad(self):
+        """The noise and systematic sigmas in quadrature (None without resampling)."""
+        if self.sigma_resampled_rad is None:
+            return None
+        return np.hypot(self.sigma_resampled_rad, self.sigma_systematic_rad)
 
     def summary(self):
         """A JSON-ready dict (units in the keys)."""
@@ -266,6 +289,9 @@ class OofFit:
             "coefficients_rad": self.coeffs_rad.tolist(),
             "sigma_formal_rad": self.sigma_formal_rad.tolist(),
             "sigma_resampled_rad": None if sig is None else sig.tolist(),
+            "sigma_systematic_rad": _list(self.sigma_systematic_rad),
+            "sigma_total_rad": _list(self.sigma_total_rad),
+            "noise_sigma_per_map": _list(self.noise_sigma),
             "coefficients_pyoof_waves": to_pyoof_coefficients(self.terms, self.coeffs_rad).tolist(),
             "sigma_formal_pyoof_waves": to_pyoof_coefficients(
                 self.terms, self.sigma_formal_rad
@@ -287,6 +313,10 @@ class OofFit:
             "phase_efficiency": self.efficiency,
             "seconds": self.seconds,
         }
+
+
+def _list(a):
+    return None if a is None else np.asarray(a).tolist()
 
 
 def _names(terms, taper_free, n_maps):
@@ -364,6 +394,7 @@ def fit_oof(
     block=10,
     rng=None,
     start=None,
+    resample_from=1,
 ):
     """Fit Zernike aperture phases of orders 1..``order`` to the maps, each from the last.
 
@@ -381,13 +412,18 @@ def fit_oof(
     taper_db : float, optional
         Fix the Gaussian edge taper, dB; free (0..40 dB) without it.
     resample : int
-        Residual-block resamplings for ``sigma_resampled_rad`` (0: none).
+        Refits for each of the noise and the systematic sigma (0: none, else >= 2):
+        ``sigma_resampled_rad`` from white noise of each map's level beyond the band
+        limit, ``sigma_systematic_rad`` from the residual's smooth part block
+        resampled (:func:`_resampled`).
     block : int
-        Block size of the resampling, pixels per side.
+        Block size of the systematic's resampling, pixels per side.
     rng : numpy.random.Generator, optional
         For the resampling.
     start : dict, optional
         ``{(n, m): K}`` to start order 1 from (default zero).
+    resample_from : int
+        Resample only the orders from this one up (the lower ones are steps).
 
     Returns
     -------
@@ -395,12 +431,15 @@ def fit_oof(
         One per order, 1..``order``.
     """
     with one_blas_thread():
-        return _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start)
+        return _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start,
+                           resample_from)  # fmt: skip
 
 
-def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start):
+def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start, resample_from):
     if not (isinstance(order, int) and 1 <= order <= 10):
         raise InputError(f"order {order!r}, expected an integer 1 to 10")
+    if resample == 1 or resample < 0:
+        raise InputError(f"resample {resample!r}, expected 0 (none) or a count >= 2")
     lam = C_M_PER_S / maps.frequency_hz
     umax = max(np.abs(maps.u).max(), np.abs(maps.v).max())
     if tel.optics.diameter_m / n_grid > lam / (2 * umax):
@@ -426,8 +465,9 @@ def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start)
             )
         res, lo, hi = _solve(model, data, p0, taper_db)
         fit = _report(model, maps, data, res, lo, hi, taper_db, n, t0)
-        if resample:
-            fit.sigma_resampled_rad = _resampled(model, data, res, taper_db, resample, block, rng)
+        if resample >= 2 and n >= resample_from:
+            _attach_sigmas(fit, model, _resampled(model, maps, data, res, taper_db, resample,
+                                                  block, rng))  # fmt: skip
         fit.seconds = time.perf_counter() - t0
         fits.append(fit)
         prev = dict(zip(model.terms, res.x[: len(idx)], strict=True))
@@ -435,6 +475,13 @@ def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start)
         extra = list(res.x[nz : nz + len(extra)])
         lin = list(res.x[nz + len(extra) :])
     return fits
+
+
+def _attach_sigmas(fit, model, sig):
+    fit.noise_sigma = sig.noise_per_map
+    fit.sigma_resampled_rad = np.sqrt(np.clip(np.diag(sig.cov_noise), 0, None))
+    fit.sigma_systematic_rad = np.sqrt(np.clip(np.diag(sig.cov_systematic), 0, None))
+    fit.sigma_normal_m = _normal_sigma(model, sig.cov_noise + sig.cov_systematic, fit.taper_db)
 
 
 def _scale_guess(model, p, taper_fixed, data):
@@ -497,32 +544,171 @@ def _report(model, maps, data, res, lo, hi, taper_fixed, order, t0):
     )
 
 
-def _resampled(model, data, res, taper_fixed, count, block, rng):
-    """Sigma of the coefficients over refits to model + block-resampled residuals.
+def band_limit_cycles_per_rad(model):
+    """The highest spatial frequency a power map of the aperture holds, cycles / rad.
 
-    The residuals are correlated over a beam width, so single pixels resampled would
-    understate the scatter as the formal sigma does; blocks of ``block`` x ``block``
-    pixels (about a beam) are drawn with replacement, per map, and the refits start
-    at the answer.
+    ``P = |E|^2`` and ``E(u)`` is the aperture's transform, so ``P``'s spectrum is the
+    aperture's autocorrelation: nothing beyond ``D / lambda``. The model's maps and
+    their derivatives (the Jacobian) are band-limited the same way.
+    """
+    return 2.0 * model.radius / model.lam
+
+
+def band_split(residual, u, v, limit):
+    """A residual map's smooth part (spatial frequency <= ``limit``) and the rest.
+
+    Parameters
+    ----------
+    residual : (n_v, n_u) ndarray
+        Data - model on a regular raster.
+    u, v : (n_u,), (n_v,) ndarray, rad
+        The raster's axes.
+    limit : float, cycles / rad
+        The band limit, :func:`band_limit_cycles_per_rad`.
+
+    Returns
+    -------
+    smooth, rest : (n_v, n_u) ndarray
+        ``smooth + rest == residual``.
+    in_band : float
+        The fraction of the raster's spectrum inside the band.
+    """
+    fu = np.fft.fftfreq(len(u), u[1] - u[0])
+    fv = np.fft.fftfreq(len(v), v[1] - v[0])
+    band = np.hypot(fu[None, :], fv[:, None]) <= limit
+    smooth = np.fft.ifft2(np.fft.fft2(residual) * band).real
+    return smooth, residual - smooth, float(band.mean())
+
+
+def noise_part(residual, u, v, limit):
+    """Each map's noise: its residual beyond the band limit, scaled to the whole band.
+
+    Beyond ``D / lambda`` neither the sky nor the model has power, so what is there is
+    noise whatever the model's misfit. White noise keeps the fraction ``1 - in_band``
+    of its variance there, hence the scale ``1 / sqrt(1 - in_band)``: the pixel's
+    squared value then estimates its noise variance (the real maps' noise grows with
+    the signal, so one sigma per map would not do).
+
+    Parameters
+    ----------
+    residual : (n_maps, n_v, n_u) ndarray
+        Data - model per map (or the data: a model has no power beyond the limit).
+    u : (n_u,) ndarray, rad
+        The raster's u axis.
+    v : (n_v,) ndarray, rad
+        The raster's v axis.
+    limit : float, cycles / rad
+        The band limit, :func:`band_limit_cycles_per_rad`.
+
+    Returns
+    -------
+    noise, smooth : (n_maps, n_v, n_u) ndarray
+        The scaled noise part and the residual's part within the band.
+    """
+    noise, smooth = [], []
+    for r in residual:
+        low, rest, in_band = band_split(r, u, v, limit)
+        noise.append(rest / np.sqrt(1.0 - in_band))
+        smooth.append(low)
+    return np.array(noise), np.array(smooth)
+
+
+def noise_sigma(residual, u, v, limit):
+    """Each map's noise RMS per pixel, from :func:`noise_part` (the residual's units).
+
+    Parameters
+    ----------
+    residual : (n_maps, n_v, n_u) ndarray
+        Data - model per map.
+    u : (n_u,) ndarray, rad
+        The raster's u axis.
+    v : (n_v,) ndarray, rad
+        The raster's v axis.
+    limit : float, cycles / rad
+        The band limit.
+
+    Returns
+    -------
+    (n_maps,) ndarray
+    """
+    noise, _ = noise_part(residual, u, v, limit)
+    return np.sqrt(np.mean(noise**2, axis=(1, 2)))
+
+
+def _block_draw(r, block, rng):
+    """``r`` (n_maps, n_v, n_u) with its ``block`` x ``block`` blocks drawn with
+    replacement, per map (the edge strips past the last whole block stay zero)."""
+    out = np.zeros_like(r)
+    _, nv, nu = r.shape
+    bv, bu = nv // block, nu // block
+    for d in range(r.shape[0]):
+        for i in range(bv):
+            for j in range(bu):
+                si, sj = rng.integers(bv), rng.integers(bu)
+                out[d, i * block : (i + 1) * block, j * block : (j + 1) * block] = r[
+                    d, si * block : (si + 1) * block, sj * block : (sj + 1) * block
+                ]
+    return out
+
+
+def _refits(model, pred, res, taper_fixed, perturbations):
+    """Coefficients refitted to ``pred`` + each perturbation, started at the answer."""
+    nz = len(model.terms)
+    return np.array(
+        [_solve(model, pred + p, res.x, taper_fixed, max_nfev=50)[0].x[:nz] for p in perturbations]
+    )
+
+
+def _psd_part(c):
+    """A symmetric matrix with its negative eigenvalues set to zero."""
+    w, q = np.linalg.eigh((c + c.T) / 2.0)
+    return (q * np.clip(w, 0.0, None)) @ q.T
+
+
+@dataclass
+class _Sigmas:
+    noise_per_map: np.ndarray
+    cov_noise: np.ndarray
+    cov_systematic: np.ndarray
+
+
+def _resampled(model, maps, data, res, taper_fixed, count, block, rng):
+    """Coefficient covariances: the noise's, and the smooth misfit's as a systematic.
+
+    The residual is split at the band limit (:func:`band_split`). The part beyond it
+    is noise alone (:func:`noise_part`); ``count`` refits to the model plus that part
+    with a random sign per pixel (a wild bootstrap: white noise of each pixel's own
+    variance, in band as well) give the noise covariance. The smooth part holds the
+    model's own misfit, the same in every noise draw: resampled as noise (the earlier
+    sigma) it made the sigma about twice the scatter at the maps' SNR. It is block
+    resampled here, ``block`` x ``block`` pixels (about a beam), ``count`` refits;
+    that scatter less the noise's (the smooth part also holds the in-band noise) is
+    the systematic covariance: what a misfit of this size moves the coefficients by
+    were it placed at random.
     """
     rng = rng or np.random.default_rng(0)
     pred = model.power(res.x, taper_fixed)
     r = data - pred
-    _, nv, nu = r.shape
-    bv, bu = nv // block, nu // block
-    draws = []
-    for _ in range(count):
-        fake = pred.copy()
-        for d in range(r.shape[0]):
-            for i in range(bv):
-                for j in range(bu):
-                    si, sj = rng.integers(bv), rng.integers(bu)
-                    fake[d, i * block : (i + 1) * block, j * block : (j + 1) * block] += r[
-                        d, si * block : (si + 1) * block, sj * block : (sj + 1) * block
-                    ]
-        sol, _, _ = _solve(model, fake, res.x, taper_fixed, max_nfev=50)
-        draws.append(sol.x[: len(model.terms)])
-    return np.std(np.array(draws), axis=0, ddof=1)
+    limit = band_limit_cycles_per_rad(model)
+    part, smooth = noise_part(r, maps.u, maps.v, limit)
+    sig = np.sqrt(np.mean(part**2, axis=(1, 2)))
+    noise = [part * rng.choice([-1.0, 1.0], size=r.shape) for _ in range(count)]
+    blocks = [_block_draw(smooth, block, rng) for _ in range(count)]
+    c_noise = np.atleast_2d(np.cov(_refits(model, pred, res, taper_fixed, noise), rowvar=False))
+    c_block = np.atleast_2d(np.cov(_refits(model, pred, res, taper_fixed, blocks), rowvar=False))
+    return _Sigmas(sig, c_noise, _psd_part(c_block - c_noise))
+
+
+def _normal_sigma(model, cov, taper_db):
+    """The normal map's sigma (NaN off the aperture) of a coefficient covariance:
+    the normal map is linear in the coefficients (piston and tilt removed)."""
+    nz = len(model.terms)
+    rows = np.array([_surface(model, np.eye(nz)[j], taper_db)[2].ravel() for j in range(nz)])
+    ok = np.isfinite(rows[0])
+    var = np.full(rows.shape[1], np.nan)
+    b = rows[:, ok]
+    var[ok] = np.einsum("ip,ij,jp->p", b, cov, b)
+    return np.sqrt(np.clip(var, 0.0, None)).reshape(model.shape)
 
 
 def predict_map(tel, fit, maps, index, *, n_grid=48):
