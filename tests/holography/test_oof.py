@@ -362,7 +362,7 @@ class _Surface:
 
 def test_oof_strokes_read_back_and_cancel_the_simulated_truth(tmp_path, simulated_fit):
     """The strokes of ``holo oof --strokes`` (its writer) read back as a reference map
-    and match the strokes of the truth's own normal map within 40 um RMS."""
+    and match the strokes of the truth's own normal map within 10 um RMS (of 324)."""
     from dishsurf.cli.holo import _normal_map_strokes
     from dishsurf.geometry.layout import actuator_ids
     from dishsurf.holography.handoff import correct_normal_map
@@ -387,9 +387,9 @@ def test_oof_strokes_read_back_and_cancel_the_simulated_truth(tmp_path, simulate
     ok = np.isfinite(truth_stroke) & np.isfinite(stroke_m)
     assert ok.sum() > 0.9 * len(ids)
     assert np.sqrt(np.mean(truth_stroke[ok] ** 2)) > 150e-6  # the truth needs strokes
-    assert np.sqrt(np.mean((stroke_m[ok] - truth_stroke[ok]) ** 2)) < 40e-6
+    assert np.sqrt(np.mean((stroke_m[ok] - truth_stroke[ok]) ** 2)) < 10e-6  # 1.3 um measured
     truth_dev = np.array([r["deviation_mm"] for r in t.rows()]) * 1e-3
-    assert np.sqrt(np.mean((dev_m[ok] - truth_dev[ok]) ** 2)) < 30e-6
+    assert np.sqrt(np.mean((dev_m[ok] - truth_dev[ok]) ** 2)) < 10e-6
 
 
 def test_cli_oof_strokes_and_resample_refusal(tmp_path, capsys):
