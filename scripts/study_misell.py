@@ -2,6 +2,7 @@
 real SRT maps against the OOF fit. Prints JSON; the numbers are in docs/oof.md.
 
     .venv/bin/python scripts/study_misell.py            # ~3 min on two shared cores
+    .venv/bin/python scripts/study_misell.py defocus    # d_z 13.5-81 mm, SNR 1 and 10 x
 
 The truth is not the retrieval's model: beams by direct summation on a 0.25 m grid
 (the retrieval's is about 1.3 m) with the description's pedestal illumination (the
@@ -57,7 +58,7 @@ def smooth_field(gx, gy, rms_m, length_m, rng):
     return f * rms_m / f.std()
 
 
-def simulate(tel, rng, snr, beyond_rms_m=0.15e-3):
+def simulate(tel, rng, snr, beyond_rms_m=0.15e-3, dz_m=DZ):
     lam = C_M_PER_S / FREQ
     radius = tel.optics.diameter_m / 2.0
     f = tel.focal_length_m
@@ -71,13 +72,13 @@ def simulate(tel, rng, snr, beyond_rms_m=0.15e-3):
     dn = -path * np.sqrt(1 + (gx**2 + gy**2) / (4 * f * f)) / 2.0
     uv = real_maps().u
     power = []
-    for dz in (-DZ, 0.0, DZ):
+    for dz in (-dz_m, 0.0, dz_m):
         field = aperture_field(tel, gx, gy, wavelength_m=lam, normal_m=dn, defocus_m=dz)
         power.append(np.abs(far_field(field, xf, xf, uv, uv, wavelength_m=lam)) ** 2)
     power = np.array(power)
     peak = power[1].max()
     noisy = power + (peak / snr)[:, None, None] * rng.normal(size=power.shape)
-    maps = OofMaps(uv, uv, noisy, np.array([-DZ, 0.0, DZ]), FREQ)
+    maps = OofMaps(uv, uv, noisy, np.array([-dz_m, 0.0, dz_m]), FREQ)
     return maps, (xf, dn)
 
 
@@ -95,7 +96,29 @@ def surface_error(x_m, normal_m, truth):
     return float(np.sqrt(np.mean(d**2)))
 
 
+def defocus_study():
+    """One draw of two starts per d_z (0.5-3 x 27 mm) and SNR (the maps', 10 x)."""
+    tel = load_telescope("srt")
+    real = real_maps()
+    peaks = real.power.max(axis=(1, 2)) - np.median(real.power, axis=(1, 2))
+    snr_real = peaks / border_noise(real.power)
+    rng = np.random.default_rng(2027)
+    rows = []
+    for mult in (0.5, 1.0, 2.0, 3.0):
+        for factor in (1.0, 10.0):
+            maps, truth = simulate(tel, rng, snr_real * factor, dz_m=mult * DZ)
+            res = retrieve_phase(tel, maps, starts=2, taper_db="fit", seed=int(rng.integers(1e6)))
+            errs = [surface_error(res.x_m, n, truth) for n in res.start_normal_m]
+            rows.append({"dz_mm": mult * DZ * 1e3, "snr_factor": factor,
+                         "surface_error_um": [round(e * 1e6, 1) for e in errs],
+                         "stopped_by_rule": [s.converged for s in res.starts]})  # fmt: skip
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    print(json.dumps({"lambda_over_50_um": C_M_PER_S / FREQ / 50 * 1e6, "rows": rows}, indent=1))
+
+
 def main():
+    if sys.argv[1:] == ["defocus"]:
+        return defocus_study()
     tel = load_telescope("srt")
     lam = C_M_PER_S / FREQ
     real = real_maps()

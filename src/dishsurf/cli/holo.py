@@ -504,9 +504,9 @@ def oof_command(
             "rms_path_no_defocus": "as rms_path, defocus (r^2) also removed",
             "rms_normal": "normal surface error, dn = phi lambda sqrt(1+(r/2F)^2)/(4 pi), "
             "F the primary's focal length, piston and tilt removed",
-            "sigma_resampled": "noise: std of refits to model + white noise of each map's "
-            "noise_sigma_per_map, the residual's RMS beyond the band limit D / lambda "
-            "(cycles / rad; min-max normalised units)",
+            "sigma_resampled": "noise: std of refits to model + the residual's part beyond "
+            "the band limit D / lambda (cycles / rad), scaled to the whole band, a random "
+            "sign per pixel; noise_sigma_per_map its RMS (min-max normalised units)",
             "sigma_systematic": "the smooth misfit: refits to model + the residual's part "
             "within D / lambda resampled in 10 x 10 pixel blocks, less the noise's "
             "covariance",
