@@ -91,3 +91,12 @@ def test_targets_on_one_line_are_refused():
     s = StationTargets(ids, x, np.full(5, 1e-3))
     with pytest.raises(InputError, match="not on one line"):
         register_stations([s, StationTargets(ids, x + 1.0, np.full(5, 1e-3))])
+
+
+def test_malformed_targets_are_refused_naming_the_station_from_one():
+    x = np.random.default_rng(0).uniform(-30, 30, (6, 3))
+    ids = [f"T{i}" for i in range(6)]
+    good = StationTargets(ids, x, np.full(6, 1e-3))
+    for sigma in (np.full(4, 1e-3), np.full(9, 1e-3)):
+        with pytest.raises(InputError, match="station 2: expected one"):
+            register_stations([good, StationTargets(ids, x, sigma)])

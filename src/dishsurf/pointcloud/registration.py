@@ -20,6 +20,9 @@ degrees of freedom) exceeds the Bonferroni limit at p = 0.001 over all observati
 and the adjustment is repeated. A target seen from only two stations shares its error
 equally between them: it is named, with both stations, as ``ambiguous``.
 
+Messages number the stations from 1, as the command line does; indices in the results
+(``Registration.transform``, ``blunders``) count from 0.
+
 Rigid, not a similarity: a scanner's range scale error is a property of the instrument
 (a few ppm), identical at every station of one instrument, and so leaves the stations
 consistent with each other; it scales the focal length the fit finds, which the fit
@@ -205,12 +208,13 @@ def _check(stations):
         raise InputError(f"registration needs at least two stations, got {len(stations)}")
     for k, s in enumerate(stations):
         xyz = np.asarray(s.xyz_m, float)
-        if xyz.ndim != 2 or xyz.shape[1] != 3 or len(xyz) != len(s.ids) != len(s.sigma_m):
-            raise InputError(f"station {k}: expected one (x, y, z) and one sigma per target id")
+        sigma = np.asarray(s.sigma_m, float)
+        if xyz.ndim != 2 or xyz.shape[1] != 3 or not (len(xyz) == len(s.ids) == sigma.size):
+            raise InputError(f"station {k + 1}: expected one (x, y, z) and one sigma per target id")
         if len(set(s.ids)) != len(s.ids):
-            raise InputError(f"station {k}: a target id appears twice; expected each once")
-        if not (np.isfinite(xyz).all() and (np.asarray(s.sigma_m) > 0).all()):
-            raise InputError(f"station {k}: target coordinates must be finite and sigmas > 0")
+            raise InputError(f"station {k + 1}: a target id appears twice; expected each once")
+        if not (np.isfinite(xyz).all() and (sigma > 0).all()):
+            raise InputError(f"station {k + 1}: target coordinates must be finite and sigmas > 0")
 
 
 def _spread_ok(points, sigma):
@@ -246,7 +250,7 @@ def _start(stations):
         xyz, sig = np.asarray(s.xyz_m, float), np.asarray(s.sigma_m, float)
         if not rows or not _spread_ok(xyz[rows], float(np.max(sig[rows]))):
             raise InputError(
-                f"station {k} shares {len(rows)} target(s) with the stations registered "
+                f"station {k + 1} shares {len(rows)} target(s) with the stations registered "
                 f"before it; expected at least {MIN_COMMON_TARGETS} not on one line"
             )
         a = np.array([placed[s.ids[i]] for i in rows])
@@ -369,7 +373,7 @@ def register_stations(stations):
         if kept < MIN_COMMON_TARGETS:
             named = ", ".join(b["id"] for b in blunders) or "none"
             raise InputError(
-                f"station {k} keeps {kept} tie target(s) after removing blunders ({named}); "
+                f"station {k + 1} keeps {kept} tie target(s) after removing blunders ({named}); "
                 f"expected at least {MIN_COMMON_TARGETS}"
             )
     return Registration(
