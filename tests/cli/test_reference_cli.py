@@ -44,6 +44,10 @@ def test_renew_writes_a_map_measure_reads_and_its_lineage(epochs, tmp_path):
     right = read_measurement_inputs(epochs / "e2", epochs / "e3", reference_map=out).notes
     assert any("the reference map describes epoch" in n for n in wrong)
     assert not any("describes epoch" in n for n in right)
+    # Renewing from another epoch than the one the map describes is refused.
+    again = ["reference", "renew", epochs / "ref", epochs / "e3", "--reference-map", out]
+    _refused(cli(*again, "--out", tmp_path / "n2.csv"), "the map describes epoch")
+    assert not (tmp_path / "n2.csv").exists()
 
 
 def test_unknown_ids_and_outputs_over_inputs_are_refused(epochs, tmp_path):

@@ -12,10 +12,21 @@ import typer
 from dishsurf.cli.checks import CENTRE_UNCERTAINTY_MM, POSE_UNCERTAINTY_DEG, in_range
 from dishsurf.cli.errors import friendly
 from dishsurf.cli.measure import _zernike_order
+from dishsurf.errors import InputError
 
 __all__ = ["app", "renew_command"]
 
 app = typer.Typer(help="Reference epochs: renew one, the absolute state carried.")
+
+
+def _check_map_epoch(path, meta, old):
+    """Refuse a map that names another epoch than the old reference (a renewed map)."""
+    named, actual = meta.get("reference_content_id"), old.meta.get("content_id")
+    if named and actual and named != actual:
+        raise InputError(
+            f"{path}: the map describes epoch {named[:12]}, the old reference is "
+            f"{actual[:12]}; expected the map of the old reference epoch"
+        )
 
 
 @app.command("renew")
@@ -103,7 +114,8 @@ def renew_command(
         ids = actuator_ids(tel.layout)
         old_map = old_sigma = None
         if reference_map is not None:
-            old_map, _ = read_actuator_values(reference_map, ids, column="deviation_mm")
+            old_map, map_meta = read_actuator_values(reference_map, ids, column="deviation_mm")
+            _check_map_epoch(reference_map, map_meta, old)
             old_sigma = read_map_sigma(reference_map, ids)
         targets = target_displacements(
             tel,
