@@ -50,6 +50,8 @@ from scipy.optimize import least_squares
 from dishsurf.errors import DishsurfWarning, FitError, InputError
 from dishsurf.geometry.frames import DishPose, axis_angles, pose_matrix, pose_matrix_derivatives
 from dishsurf.geometry.paraboloid import normal_distance
+from dishsurf.surface.posed_paraboloid import columns, distances_and_jacobian
+from dishsurf.surface.posed_paraboloid import distances as column_distances
 
 __all__ = [
     "CONDITION_LIMIT",
@@ -192,9 +194,11 @@ class _Paraboloid:
 
     def distances(self, points):
         """Signed normal distance (N,) and half-path factor (N,) of each point."""
-        pose = DishPose(self.alpha, self.beta, self.vertex)
-        dn, _, n = normal_distance(pose.to_dish(points), self.focal_length, return_foot=True)
-        return dn, n[:, 2]
+        return self.column_distances(columns(points))
+
+    def column_distances(self, cols):
+        """The same of the points' coordinate columns (three (N,) arrays)."""
+        return column_distances(cols, self.alpha, self.beta, self.vertex, self.focal_length)
 
 
 @dataclass(frozen=True)
@@ -246,7 +250,16 @@ def _covariance(jac, residuals, n_dof):
     """
     norms = np.linalg.norm(jac, axis=0)
     norms[norms == 0] = 1.0
-    _, s, vt = np.linalg.svd(jac / norms, full_matrices=False)
+    scaled = jac / norms
+    # The singular values from the 6 x 6 Gram matrix: on a million points a fraction
+    # of the SVD's cost, and as exact while the condition number stays below 1e5
+    # (the Gram matrix squares it; double precision then keeps 1e-6 of the smallest
+    # singular value). Beyond, where it decides whether a fit is determined, the SVD.
+    lam, vecs = np.linalg.eigh(scaled.T @ scaled)
+    if lam[0] > 1e-10 * lam[-1]:
+        s, vt = np.sqrt(lam[::-1]), vecs[:, ::-1].T
+    else:
+        _, s, vt = np.linalg.svd(scaled, full_matrices=False)
     cond = float(s[0] / s[-1]) if s[-1] > 0 else np.inf
     variance = float(residuals @ residuals) / n_dof if n_dof > 0 else np.nan
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -290,11 +303,7 @@ def _pose_jacobian(points, alpha, beta, vertex, grad_dish, d_focal):
 def _orthogonal_model(points, alpha, beta, vertex, focal_length):
     """Orthogonal distances and their Jacobian (the envelope theorem: the foot point
     moves, but to first order only the normal component of a motion counts)."""
-    pose = DishPose(alpha, beta, vertex)
-    dn, foot, n = normal_distance(pose.to_dish(points), focal_length, return_foot=True)
-    rho2 = foot[:, 0] ** 2 + foot[:, 1] ** 2
-    d_focal = n[:, 2] * rho2 / (4.0 * focal_length**2)
-    return dn, _pose_jacobian(points, alpha, beta, vertex, n, d_focal)
+    return distances_and_jacobian(columns(points), alpha, beta, vertex, focal_length)
 
 
 def _algebraic_model(points, alpha, beta, vertex, focal_length):
@@ -425,7 +434,16 @@ def _solve_rigid(
     else:
         alpha, beta, vertex, f0 = start
         f0 = focal_length if fixed else f0
-    model = _orthogonal_model if residual == "orthogonal" else _algebraic_model
+    cols = columns(points)
+    if residual == "orthogonal":
+
+        def model(*pose):
+            return distances_and_jacobian(cols, *pose)
+    else:
+
+        def model(*pose):
+            return _algebraic_model(points, *pose)
+
     sw = np.sqrt(weights)
 
     def unpack(p):
@@ -438,7 +456,7 @@ def _solve_rigid(
         key = p.tobytes()
         if key not in cache:
             cache.clear()
-            dn, j = model(points, *unpack(p))
+            dn, j = model(*unpack(p))
             cache[key] = (sw * dn, sw[:, None] * (j[:, :5] if fixed else j))
         return cache[key]
 
@@ -463,7 +481,7 @@ def _solve_rigid(
     if not f > 0:
         raise FitError(f"the fit ended with a focal length of {f:.6g} m, which is not a dish")
     # Uncertainties always from the orthogonal distances, whatever was minimised.
-    dn, j = _orthogonal_model(points, a, b, t, f)
+    dn, j = distances_and_jacobian(cols, a, b, t, f)
     j = j[:, :5] if fixed else j
     cov, cond, null = _covariance(sw[:, None] * j, sw * dn, len(points) - p.size)
     geometry = np.r_[a, b, t, f]
@@ -696,7 +714,12 @@ class _Normalised:
     scale: float
 
     def distances(self, points):
-        dn, factor = self.surface.distances((points - self.centre) / self.scale)
+        if isinstance(self.surface, _Paraboloid):
+            # Column by column: no (N, 3) temporaries of the shifted cloud.
+            cols = tuple((points[:, k] - self.centre[k]) / self.scale for k in range(3))
+            dn, factor = self.surface.column_distances(cols)
+        else:
+            dn, factor = self.surface.distances((points - self.centre) / self.scale)
         return dn * self.scale, factor
 
 
@@ -1072,29 +1095,64 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
     sigma. For the iterative methods a first pass with a soft-L1 loss at the robust
     scale keeps gross outliers from dragging the fit before any is rejected; the
     answer is always a plain least-squares fit of the retained points.
+
+    A large cloud (rigid methods) settles its rejection on an even subsample of
+    :data:`_SUBSAMPLE` points first: the subsample places the surface and sets the
+    robust scale as well as the whole cloud (to ``1/sqrt(20000)`` of the scale), so
+    the whole cloud then needs only the last one or two rounds, each started from
+    the previous solution (one or two solver steps).
     """
+    floor = 1e-12 * float(np.ptp(pts, axis=0).max())
+    rigid = method in ("rigid", "fixed-focal")
+    if not (rigid and np.count_nonzero(keep) > 2 * _SUBSAMPLE):
+        solution, fitted_on = _first_pass(method, pts, w, keep, floor, options)
+        return _rejection_rounds(
+            method, pts, w, keep, solution, fitted_on, n_params, k, floor, options
+        )
+    sub = slice(None, None, len(pts) // _SUBSAMPLE)
+    solution, fitted_on = _first_pass(method, pts[sub], w[sub], keep[sub], floor, options)
+    solution, sub_keep, sub_rounds = _rejection_rounds(
+        method, pts[sub], w[sub], keep[sub], solution, fitted_on, n_params, k, floor, options
+    )
+    # The whole cloud's first rejection at the subsample's solution and scale.
+    r = np.sqrt(w) * solution.surface.distances(pts)[0]
+    keep = _rejected(r, r[sub][sub_keep], w, k, floor)
+    solution, keep, rounds = _rejection_rounds(
+        method, pts, w, keep, solution, None, n_params, k, floor, options, residuals=r
+    )
+    return solution, keep, sub_rounds + rounds
+
+
+def _first_pass(method, pts, w, keep, floor, options):
+    """The first fit of the retained points, and the set it was fitted on (None:
+    a soft-L1 fit that is not yet the least-squares answer of any set)."""
+    solver = _SOLVERS[method]
+    solution = solver(pts[keep], w[keep], **options)
+    if method not in ("rigid", "fixed-focal"):
+        return solution, keep
+    dn = solution.surface.distances(pts[keep])[0]
+    scale = max(_robust_scale(np.sqrt(w[keep]) * dn), floor)
+    opts = dict(options, start=_start_of(solution), loss="soft_l1", f_scale=scale)
+    return solver(pts[keep], w[keep], **opts), None
+
+
+def _rejected(r, r_scale, w, k, floor):
+    """Points within ``k`` robust sigmas (of ``r_scale``, about its median) of zero misfit."""
+    centre = float(np.median(r_scale))
+    scale = max(_robust_scale(r_scale), floor)
+    return (np.abs(r - centre) <= k * scale) & (w > 0)
+
+
+def _rejection_rounds(
+    method, pts, w, keep, solution, fitted_on, n_params, k, floor, options, residuals=None
+):
+    """Reject at the robust scale of the retained set and refit, until the set is stable."""
     solver = _SOLVERS[method]
     sw = np.sqrt(w)
-    floor = 1e-12 * float(np.ptp(pts, axis=0).max())
-    first = keep
-    if method in ("rigid", "fixed-focal") and np.count_nonzero(keep) > 2 * _SUBSAMPLE:
-        # The first two passes only place the surface for the rejection: an even
-        # subsample of a large cloud does that as well, at a fraction of the cost.
-        index = np.flatnonzero(keep)
-        first = np.zeros_like(keep)
-        first[index[:: len(index) // _SUBSAMPLE]] = True
-    solution = solver(pts[first], w[first], **options)
-    fitted_on = first
-    if method in ("rigid", "fixed-focal"):
-        dn = solution.surface.distances(pts[first])[0]
-        scale = max(_robust_scale(sw[first] * dn), floor)
-        opts = dict(options, start=_start_of(solution), loss="soft_l1", f_scale=scale)
-        solution, fitted_on = solver(pts[first], w[first], **opts), None
     for rounds in range(1, 21):
-        r = sw * solution.surface.distances(pts)[0]
-        centre = float(np.median(r[keep]))
-        scale = max(_robust_scale(r[keep]), floor)
-        new_keep = (np.abs(r - centre) <= k * scale) & (w > 0)
+        r = sw * solution.surface.distances(pts)[0] if residuals is None else residuals
+        residuals = None
+        new_keep = _rejected(r, r[keep], w, k, floor)
         if np.count_nonzero(new_keep) <= n_params:
             raise FitError(
                 f"robust rejection left {np.count_nonzero(new_keep)} points, too few for "
@@ -1107,7 +1165,7 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
         if method in ("rigid", "fixed-focal"):
             opts = dict(options, start=_start_of(solution))
         solution, fitted_on = solver(pts[keep], w[keep], **opts), keep
-    warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=3)
+    warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=4)
     return solution, keep, rounds
 
 

@@ -1,0 +1,128 @@
+"""Orthogonal distances of a cloud from a posed paraboloid, and their Jacobian, by columns.
+
+The rigid fit evaluates the distances of every point from a paraboloid in a pose
+(``X = R X_d + T``, :mod:`dishsurf.geometry.frames`) and their derivatives with respect
+to (alpha, beta, T, F) a few times per solve, and a robust fit of a million scanner
+points solves several times. Written on the three coordinate columns with elementwise
+arithmetic, the evaluation needs no ``(N, 3) @ (3, 3)`` products (each starts BLAS
+threads for a few flops a point, which on a shared two-core machine cost more than the
+arithmetic) and no per-axis normals or foot points: the foot lies in the point's
+meridian plane, so only its radius ``rho`` is needed.
+
+With ``r`` and ``z`` the point's radius and height in the dish frame, the foot radius
+is the real root of ``rho^3 + 4F(2F - z) rho - 8F^2 r = 0``
+(:func:`dishsurf.geometry.paraboloid.foot_point`); the unit normal there is
+``c (-x u, -y u, 1)`` with ``u = rho / (2 F r)`` and ``c = 1 / sqrt(1 + rho^2 / 4F^2)``,
+and the signed distance ``c (z - rho^2 / 4F - (r - rho) rho / 2F)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dishsurf.geometry.frames import pose_matrix, pose_matrix_derivatives
+from dishsurf.geometry.paraboloid import foot_point
+
+__all__ = ["columns", "distances", "distances_and_jacobian"]
+
+
+def columns(points):
+    """The x, y and z columns of an (N, 3) cloud, each contiguous (one copy)."""
+    pts = np.asarray(points, dtype=float)
+    return tuple(np.ascontiguousarray(pts[:, k]) for k in range(3))
+
+
+def _dish_columns(cols, alpha, beta, vertex):
+    """Dish-frame columns ``R^T (X - T)`` of the point columns."""
+    rot = pose_matrix(alpha, beta)
+    rel = [c - t for c, t in zip(cols, np.asarray(vertex, dtype=float), strict=True)]
+    return [rel[0] * rot[0, j] + rel[1] * rot[1, j] + rel[2] * rot[2, j] for j in range(3)]
+
+
+def _foot_radius(r, z, f):
+    """Radius of the closest point of the paraboloid ``z = rho^2 / 4F`` (exact).
+
+    Inside the centre of curvature (``z < 2F``, every surface point and any return
+    near it) the cubic has one real root, the hyperbolic closed form; a point beyond
+    it is left to :func:`dishsurf.geometry.paraboloid.foot_point`. One Newton step
+    polishes the last bits, as there.
+    """
+    p = 4.0 * f * (2.0 * f - z)
+    q = -8.0 * f * f * r
+    inside = p > 0
+    if inside.all():
+        s = np.sqrt(p / 3.0)
+        rho = -2.0 * s * np.sinh(np.arcsinh(1.5 * q / (p * s)) / 3.0)
+        rho -= (rho * (rho * rho + p) + q) / (3.0 * rho * rho + p)
+        return rho, p
+    rho = np.empty_like(r)
+    rho[inside] = _foot_radius(r[inside], z[inside], f)[0]
+    out = ~inside
+    meridian = np.column_stack([r[out], np.zeros(np.count_nonzero(out)), z[out]])
+    rho[out] = foot_point(meridian, f)[:, 0]
+    return rho, p
+
+
+def distances(cols, alpha, beta, vertex, f):
+    """Signed orthogonal distance (N,) and half-path factor (N,) of each point.
+
+    Parameters
+    ----------
+    cols : tuple of three (N,) ndarray
+        The points' coordinate columns (:func:`columns`).
+    alpha, beta : float, rad
+        Pose angles.
+    vertex : (3,) array_like
+        The vertex (pose translation), in the points' units.
+    f : float
+        Focal length, in the points' units.
+
+    Returns
+    -------
+    dn, factor : (N,) ndarray
+        Distances (positive toward the focus) and the axial cosine of the normal.
+
+    Examples
+    --------
+    >>> cols = columns([[0.0, 0.0, 0.001], [2.0, 0.0, 1.0]])
+    >>> dn, factor = distances(cols, 0.0, 0.0, [0.0, 0.0, 0.0], 1.0)
+    >>> dn.round(12).tolist(), factor.round(6).tolist()
+    ([0.001, 0.0], [1.0, 0.707107])
+    """
+    x, y, z = _dish_columns(cols, alpha, beta, vertex)
+    return _distance(np.hypot(x, y), z, f)[:2]
+
+
+def _distance(r, z, f):
+    rho, p = _foot_radius(r, z, f)
+    c = 1.0 / np.sqrt(1.0 + (rho / (2.0 * f)) ** 2)
+    dn = c * (z - rho * rho / (4.0 * f) - (r - rho) * rho / (2.0 * f))
+    return dn, c, rho, p
+
+
+def distances_and_jacobian(cols, alpha, beta, vertex, f):
+    """Distances (N,) and their Jacobian (N, 6) with respect to (alpha, beta, T, F).
+
+    The foot point moves with the parameters, but to first order only the normal
+    component of a motion counts (the envelope theorem): ``d dn / d X_d = n``, so a
+    rotation contributes ``n . (dR^T R) X_d``, the vertex ``-R n`` and the focal length
+    ``n_z rho^2 / 4F^2``. The Jacobian is Fortran-ordered, as MINPACK wants it.
+    """
+    xd = _dish_columns(cols, alpha, beta, vertex)
+    r = np.hypot(xd[0], xd[1])
+    dn, c, rho, p = _distance(r, xd[2], f)
+    # rho / r tends to 8F^2 / p on the axis, where the meridian is undefined.
+    ratio = np.divide(rho, r, out=8.0 * f * f / np.where(p > 0, p, np.inf), where=r > 0)
+    cu = -c * ratio / (2.0 * f)
+    n = (cu * xd[0], cu * xd[1], c)
+    rot = pose_matrix(alpha, beta)
+    jac = np.empty((6, len(r))).T
+    for col, d_rot in zip((0, 1), pose_matrix_derivatives(alpha, beta), strict=True):
+        a = d_rot.T @ rot
+        jac[:, col] = sum(
+            n[j] * (a[j, 0] * xd[0] + a[j, 1] * xd[1] + a[j, 2] * xd[2]) for j in range(3)
+        )
+    for m in range(3):
+        jac[:, 2 + m] = -(rot[m, 0] * n[0] + rot[m, 1] * n[1] + rot[m, 2] * n[2])
+    jac[:, 5] = c * rho * rho / (4.0 * f * f)
+    return dn, jac
