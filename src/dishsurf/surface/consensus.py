@@ -30,6 +30,8 @@ import numpy as np
 from dishsurf.errors import FitError
 from dishsurf.geometry.frames import DishPose, axis_angles, pose_matrix
 from dishsurf.geometry.paraboloid import normal_distance
+from dishsurf.surface.posed_paraboloid import columns
+from dishsurf.surface.posed_paraboloid import distances as column_distances
 
 __all__ = ["CONFIDENCE", "SAMPLE_SIZE", "THRESHOLD_OF_SIZE", "Consensus", "consensus_start"]
 
@@ -218,5 +220,6 @@ def consensus_start(points, *, seed=0, threshold=None):
             "(a plane, a saddle or too few points?)"
         )
     alpha, beta, vertex, f = best
-    inliers = np.abs(_distances(best, points)) < t
+    # The whole cloud by coordinate columns (no (N, 3) products or temporaries).
+    inliers = np.abs(column_distances(columns(points), alpha, beta, vertex, f)[0]) < t
     return Consensus(alpha, beta, np.asarray(vertex), float(f), inliers, t, k)

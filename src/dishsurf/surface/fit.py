@@ -410,9 +410,53 @@ _SUBSAMPLE = 20_000  # points used to find the start of a large cloud
 _TOLERANCE = 1e-10
 
 
+def _gauss_newton(evaluate, p0, max_iterations):
+    """Gauss-Newton steps from a start next to the optimum (the previous round's).
+
+    Stops when the next step would lower the sum of squares by under
+    :data:`_TOLERANCE` of it (on a million points, a hundredth of a sigma of every
+    parameter; that step is still taken). Returns the parameters, the evaluations and
+    the weighted residuals and Jacobian of the last one, or None when a step did not
+    lower the cost: the start was not close, and Levenberg-Marquardt takes over.
+    """
+    p = np.array(p0, dtype=float)
+    r, j = evaluate(p)
+    cost = float(r @ r)
+    for nfev in range(1, max_iterations + 1):
+        gram, grad = j.T @ j, j.T @ r
+        d = np.sqrt(np.diag(gram))
+        d[d == 0] = 1.0
+        try:
+            step = -np.linalg.solve(gram / np.outer(d, d), grad / d) / d
+        except np.linalg.LinAlgError:
+            return None
+        p_next = p + step
+        if not -float(grad @ step) > _TOLERANCE * cost:
+            return p_next, nfev, r, j
+        if nfev == max_iterations:
+            return None
+        r_next, j_next = evaluate(p_next)
+        cost_next = float(r_next @ r_next)
+        if not cost_next < cost:
+            return None
+        p, r, j, cost = p_next, r_next, j_next, cost_next
+    return None
+
+
 def _solve_rigid(
-    points, weights, *, focal_length, residual, start, max_iterations, loss="linear", f_scale=1.0
+    points,
+    weights,
+    *,
+    focal_length,
+    residual,
+    start,
+    max_iterations,
+    loss="linear",
+    f_scale=1.0,
+    polish=False,
 ):
+    """The rigid (or fixed-focal) fit; ``polish``: the start is next to the optimum,
+    try Gauss-Newton steps before Levenberg-Marquardt (see :func:`_gauss_newton`)."""
     fixed = focal_length is not None
     if start is None and len(points) > 2 * _SUBSAMPLE:
         # A large cloud: converge on an even subsample first, so the full cloud
@@ -428,7 +472,7 @@ def _solve_rigid(
             loss=loss,
             f_scale=f_scale,
         )
-        start = _start_of(pre)
+        start, polish = _start_of(pre), loss == "linear"
     if start is None:
         alpha, beta, vertex, f0 = _initial_paraboloid(points, weights, focal_length)
     else:
@@ -461,29 +505,29 @@ def _solve_rigid(
         return cache[key]
 
     p0 = np.r_[alpha, beta, vertex, [] if fixed else [f0]]
-    sol = least_squares(
-        lambda p: evaluate(p)[0],
-        p0,
-        jac=lambda p: evaluate(p)[1],
-        method="lm" if loss == "linear" else "trf",
-        loss=loss,
-        f_scale=f_scale,
-        x_scale="jac",
-        xtol=_TOLERANCE,
-        ftol=_TOLERANCE,
-        gtol=_TOLERANCE,
-        max_nfev=max_iterations,
-    )
-    p = sol.x
+    newton = None
+    if polish and loss == "linear" and residual == "orthogonal":
+        newton = _gauss_newton(evaluate, p0, max_iterations)
+    if newton is not None:
+        p, nfev, r_last, j_last = newton
+        status, message = 1, "Gauss-Newton steps from the previous solution converged"
+    else:
+        sol = _least_squares(evaluate, p0, loss, f_scale, max_iterations)
+        p, nfev, status, message, r_last = sol.x, sol.nfev, sol.status, sol.message, None
     a, b, t, f = unpack(p)
-    a, b, _ = _normalised_angles(a, b)
-    p[:2] = a, b
+    a, b, flipped = _normalised_angles(a, b)
     if not f > 0:
         raise FitError(f"the fit ended with a focal length of {f:.6g} m, which is not a dish")
-    # Uncertainties always from the orthogonal distances, whatever was minimised.
-    dn, j = distances_and_jacobian(cols, a, b, t, f)
-    j = j[:, :5] if fixed else j
-    cov, cond, null = _covariance(sw[:, None] * j, sw * dn, len(points) - p.size)
+    if r_last is not None and not flipped:
+        # Uncertainties from the last evaluation, a hundredth of a sigma away (a turn
+        # of an angle by 2 pi leaves the Jacobian as it is; a flip of the axis not).
+        r_w, j_w = r_last, j_last
+    else:
+        # Uncertainties always from the orthogonal distances, whatever was minimised.
+        dn, j = distances_and_jacobian(cols, a, b, t, f)
+        r_w, j_w = sw * dn, sw[:, None] * (j[:, :5] if fixed else j)
+    p[:2] = a, b
+    cov, cond, null = _covariance(j_w, r_w, len(points) - p.size)
     geometry = np.r_[a, b, t, f]
     geometry_cov = np.zeros((6, 6))
     geometry_cov[: p.size, : p.size] = cov
@@ -495,12 +539,29 @@ def _solve_rigid(
         covariance=cov,
         geometry=geometry,
         geometry_covariance=geometry_cov,
-        iterations=int(sol.nfev),
-        converged=bool(sol.status > 0),
+        iterations=int(nfev),
+        converged=bool(status > 0),
         condition_number=cond,
         null_direction=null,
-        message=str(sol.message),
+        message=str(message),
         extra={"residual": residual},
+    )
+
+
+def _least_squares(evaluate, p0, loss, f_scale, max_iterations):
+    """scipy's Levenberg-Marquardt (trust-region reflective for a robust loss)."""
+    return least_squares(
+        lambda p: evaluate(p)[0],
+        p0,
+        jac=lambda p: evaluate(p)[1],
+        method="lm" if loss == "linear" else "trf",
+        loss=loss,
+        f_scale=f_scale,
+        x_scale="jac",
+        xtol=_TOLERANCE,
+        ftol=_TOLERANCE,
+        gtol=_TOLERANCE,
+        max_nfev=max_iterations,
     )
 
 
@@ -1030,11 +1091,12 @@ def fit_paraboloid(
     }
     if robust:
         keep, options["start"] = _consensus(method, local, keep, n_params, options["start"], seed)
-        solution, keep, rounds = _robust_solve(
+        solution, keep, rounds, distances = _robust_solve(
             method, local, w, keep, n_params, rejection_sigma, options
         )
     else:
         solution, rounds = _SOLVERS[method](local[keep], w[keep], **options), 1
+        distances = None
     if not solution.converged and strict:
         if method == "linear":
             raise FitError(f"the linear fit is not valid here: {solution.message}")
@@ -1052,7 +1114,12 @@ def fit_paraboloid(
         raise FitError(f"{problem}; the result is not usable")
     if problem is not None:
         warnings.warn(problem, DishsurfWarning, stacklevel=2)
-    return _result(method, solution, pts, w, keep, rounds, determined=problem is None)
+    if distances is not None:
+        # The last round's distances, in the solvers' frame: to the user's.
+        distances = (distances[0] * scale, distances[1])
+    return _result(
+        method, solution, pts, w, keep, rounds, determined=problem is None, distances=distances
+    )
 
 
 def _consensus(method, local, keep, n_params, start, seed):
@@ -1111,16 +1178,17 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
         )
     sub = slice(None, None, len(pts) // _SUBSAMPLE)
     solution, fitted_on = _first_pass(method, pts[sub], w[sub], keep[sub], floor, options)
-    solution, sub_keep, sub_rounds = _rejection_rounds(
+    solution, sub_keep, sub_rounds, _ = _rejection_rounds(
         method, pts[sub], w[sub], keep[sub], solution, fitted_on, n_params, k, floor, options
     )
     # The whole cloud's first rejection at the subsample's solution and scale.
-    r = np.sqrt(w) * solution.surface.distances(pts)[0]
+    distances = solution.surface.distances(pts)
+    r = np.sqrt(w) * distances[0]
     keep = _rejected(r, r[sub][sub_keep], w, k, floor)
-    solution, keep, rounds = _rejection_rounds(
-        method, pts, w, keep, solution, None, n_params, k, floor, options, residuals=r
+    solution, keep, rounds, distances = _rejection_rounds(
+        method, pts, w, keep, solution, None, n_params, k, floor, options, distances
     )
-    return solution, keep, sub_rounds + rounds
+    return solution, keep, sub_rounds + rounds, distances
 
 
 def _first_pass(method, pts, w, keep, floor, options):
@@ -1139,19 +1207,24 @@ def _first_pass(method, pts, w, keep, floor, options):
 def _rejected(r, r_scale, w, k, floor):
     """Points within ``k`` robust sigmas (of ``r_scale``, about its median) of zero misfit."""
     centre = float(np.median(r_scale))
-    scale = max(_robust_scale(r_scale), floor)
+    scale = max(1.4826 * float(np.median(np.abs(r_scale - centre))), floor)
     return (np.abs(r - centre) <= k * scale) & (w > 0)
 
 
 def _rejection_rounds(
-    method, pts, w, keep, solution, fitted_on, n_params, k, floor, options, residuals=None
+    method, pts, w, keep, solution, fitted_on, n_params, k, floor, options, distances=None
 ):
-    """Reject at the robust scale of the retained set and refit, until the set is stable."""
+    """Reject at the robust scale of the retained set and refit, until the set is stable.
+
+    Returns the solution, the retained set, the rounds and the solution's (distances,
+    half-path factors) of all points (None when it did not settle).
+    """
     solver = _SOLVERS[method]
     sw = np.sqrt(w)
     for rounds in range(1, 21):
-        r = sw * solution.surface.distances(pts)[0] if residuals is None else residuals
-        residuals = None
+        if distances is None:
+            distances = solution.surface.distances(pts)
+        r = sw * distances[0]
         new_keep = _rejected(r, r[keep], w, k, floor)
         if np.count_nonzero(new_keep) <= n_params:
             raise FitError(
@@ -1159,18 +1232,18 @@ def _rejection_rounds(
                 f"{n_params} parameters and their uncertainties"
             )
         if fitted_on is not None and np.array_equal(new_keep, fitted_on):
-            return solution, keep, rounds
-        keep = new_keep
+            return solution, keep, rounds, distances
+        keep, distances = new_keep, None
         opts = options
         if method in ("rigid", "fixed-focal"):
-            opts = dict(options, start=_start_of(solution))
+            opts = dict(options, start=_start_of(solution), polish=True)
         solution, fitted_on = solver(pts[keep], w[keep], **opts), keep
     warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=4)
-    return solution, keep, rounds
+    return solution, keep, rounds, None
 
 
-def _result(method, solution, pts, w, keep, rounds, *, determined=True):
-    dn, factor = solution.surface.distances(pts)
+def _result(method, solution, pts, w, keep, rounds, *, determined=True, distances=None):
+    dn, factor = solution.surface.distances(pts) if distances is None else distances
     wk = w[keep]
 
     def wrms(v):
