@@ -28,9 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from dishsurf.errors import FitError
-from dishsurf.geometry.frames import DishPose, axis_angles, pose_matrix
+from dishsurf.geometry.frames import DishPose, axis_angles
 from dishsurf.geometry.paraboloid import normal_distance
-from dishsurf.surface.posed_paraboloid import columns
+from dishsurf.surface.posed_paraboloid import columns, rotation
 from dishsurf.surface.posed_paraboloid import distances as column_distances
 
 __all__ = ["CONFIDENCE", "SAMPLE_SIZE", "THRESHOLD_OF_SIZE", "Consensus", "consensus_start"]
@@ -107,7 +107,7 @@ def _quadric_axes(points):
 def _along_axis(points, axis):
     """(alpha, beta, vertex, F, RMS axial misfit) of the paraboloid with this axis."""
     alpha, beta = axis_angles(axis)
-    rot = pose_matrix(alpha, beta)
+    rot = rotation(alpha, beta)
     x, y, z = (points @ rot).T
     design = np.column_stack([x * x + y * y, x, y, np.ones_like(x)])
     coef, *_ = np.linalg.lstsq(design, z, rcond=None)
@@ -137,7 +137,7 @@ def _hypothesis(points):
 
 def _distances(h, points):
     alpha, beta, vertex, f = h
-    return normal_distance(DishPose(alpha, beta, vertex).to_dish(points), f)
+    return normal_distance((points - vertex) @ rotation(alpha, beta), f)
 
 
 def _msac_cost(d, t):

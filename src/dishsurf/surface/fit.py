@@ -401,6 +401,10 @@ def _initial_paraboloid(points, weights, focal_length=None):
 
 
 _SUBSAMPLE = 20_000  # points used to find the start of a large cloud
+# Points on which a large cloud's robust rejection settles before the whole cloud's
+# last rounds: the robust scale to 1.5 % (1 / sqrt(2 n) of a MAD), the surface to
+# well within the threshold (a ten-thousandth of the points' spread).
+_REJECTION_SUBSAMPLE = 10_000
 
 # Tolerances of the iterative solvers (relative, in the solvers' unit-scale frame).
 # 1e-10 stops one step before the rounding floor: the parameters are then within
@@ -423,15 +427,12 @@ def _gauss_newton(evaluate, p0, max_iterations):
     r, j = evaluate(p)
     cost = float(r @ r)
     for nfev in range(1, max_iterations + 1):
-        gram, grad = j.T @ j, j.T @ r
-        d = np.sqrt(np.diag(gram))
-        d[d == 0] = 1.0
         try:
-            step = -np.linalg.solve(gram / np.outer(d, d), grad / d) / d
+            step, decrease = _gauss_newton_step(r, j)
         except np.linalg.LinAlgError:
             return None
         p_next = p + step
-        if not -float(grad @ step) > _TOLERANCE * cost:
+        if not decrease > _TOLERANCE * cost:
             return p_next, nfev, r, j
         if nfev == max_iterations:
             return None
@@ -440,6 +441,42 @@ def _gauss_newton(evaluate, p0, max_iterations):
         if not cost_next < cost:
             return None
         p, r, j, cost = p_next, r_next, j_next, cost_next
+    return None
+
+
+def _gauss_newton_step(r, j):
+    """The Gauss-Newton step (column-scaled normal equations) and its predicted decrease."""
+    gram, grad = j.T @ j, j.T @ r
+    d = np.sqrt(np.diag(gram))
+    d[d == 0] = 1.0
+    step = -np.linalg.solve(gram / np.outer(d, d), grad / d) / d
+    return step, -float(grad @ step)
+
+
+def _soft_l1(evaluate, p0, f_scale, max_iterations):
+    """The soft-L1 fit (scipy's loss ``2 f^2 (sqrt(1 + (r / f)^2) - 1)``) by reweighting.
+
+    Each evaluation weights the residuals by ``(1 + (r / f)^2)^(-1/2)``, the loss's
+    derivative, and takes a Gauss-Newton step of the weighted problem, until the step
+    would lower the weighted sum of squares by under 1e-8 of it (the fit only starts
+    the rejection). Returns (parameters, evaluations), or None when the robust cost
+    rose or it did not settle: the trust-region solver takes over.
+    """
+    p, cost = np.array(p0, dtype=float), np.inf
+    for nfev in range(1, min(max_iterations, 30) + 1):
+        r, j = evaluate(p)
+        z = (r / f_scale) ** 2
+        new_cost = float(np.sum(np.sqrt(1.0 + z) - 1.0))
+        if not new_cost <= cost:
+            return None
+        sw = (1.0 + z) ** -0.25
+        try:
+            step, decrease = _gauss_newton_step(r * sw, j * sw[:, None])
+        except np.linalg.LinAlgError:
+            return None
+        p, cost = p + step, new_cost
+        if not decrease > 1e-8 * float(np.sum((r * sw) ** 2)):
+            return p, nfev
     return None
 
 
@@ -508,6 +545,10 @@ def _solve_rigid(
     newton = None
     if polish and loss == "linear" and residual == "orthogonal":
         newton = _gauss_newton(evaluate, p0, max_iterations)
+    elif polish and loss == "soft_l1" and residual == "orthogonal":
+        reweighted = _soft_l1(evaluate, p0, f_scale, max_iterations)
+        if reweighted is not None:
+            newton = (*reweighted, None, None)
     if newton is not None:
         p, nfev, r_last, j_last = newton
         status, message = 1, "Gauss-Newton steps from the previous solution converged"
@@ -1164,19 +1205,19 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
     answer is always a plain least-squares fit of the retained points.
 
     A large cloud (rigid methods) settles its rejection on an even subsample of
-    :data:`_SUBSAMPLE` points first: the subsample places the surface and sets the
-    robust scale as well as the whole cloud (to ``1/sqrt(20000)`` of the scale), so
+    :data:`_REJECTION_SUBSAMPLE` points first: the subsample places the surface and
+    sets the robust scale nearly as well as the whole cloud (to 1.5 %), so
     the whole cloud then needs only the last one or two rounds, each started from
     the previous solution (one or two solver steps).
     """
     floor = 1e-12 * float(np.ptp(pts, axis=0).max())
     rigid = method in ("rigid", "fixed-focal")
-    if not (rigid and np.count_nonzero(keep) > 2 * _SUBSAMPLE):
+    if not (rigid and np.count_nonzero(keep) > 2 * _REJECTION_SUBSAMPLE):
         solution, fitted_on = _first_pass(method, pts, w, keep, floor, options)
         return _rejection_rounds(
             method, pts, w, keep, solution, fitted_on, n_params, k, floor, options
         )
-    sub = slice(None, None, len(pts) // _SUBSAMPLE)
+    sub = slice(None, None, len(pts) // _REJECTION_SUBSAMPLE)
     solution, fitted_on = _first_pass(method, pts[sub], w[sub], keep[sub], floor, options)
     solution, sub_keep, sub_rounds, _ = _rejection_rounds(
         method, pts[sub], w[sub], keep[sub], solution, fitted_on, n_params, k, floor, options
@@ -1195,12 +1236,13 @@ def _first_pass(method, pts, w, keep, floor, options):
     """The first fit of the retained points, and the set it was fitted on (None:
     a soft-L1 fit that is not yet the least-squares answer of any set)."""
     solver = _SOLVERS[method]
-    solution = solver(pts[keep], w[keep], **options)
     if method not in ("rigid", "fixed-focal"):
-        return solution, keep
+        return solver(pts[keep], w[keep], **options), keep
+    # From the consensus start, Gauss-Newton steps (Levenberg-Marquardt if they fail).
+    solution = solver(pts[keep], w[keep], **options, polish=options["start"] is not None)
     dn = solution.surface.distances(pts[keep])[0]
     scale = max(_robust_scale(np.sqrt(w[keep]) * dn), floor)
-    opts = dict(options, start=_start_of(solution), loss="soft_l1", f_scale=scale)
+    opts = dict(options, start=_start_of(solution), loss="soft_l1", f_scale=scale, polish=True)
     return solver(pts[keep], w[keep], **opts), None
 
 

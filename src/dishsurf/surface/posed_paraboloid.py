@@ -20,10 +20,27 @@ from __future__ import annotations
 
 import numpy as np
 
-from dishsurf.geometry.frames import pose_matrix, pose_matrix_derivatives
 from dishsurf.geometry.paraboloid import foot_point
 
-__all__ = ["columns", "distances", "distances_and_jacobian"]
+__all__ = ["columns", "distances", "distances_and_jacobian", "rotation", "rotation_derivatives"]
+
+
+def rotation(alpha, beta):
+    """``R_y(beta) R_x(alpha)``, the matrix of :func:`dishsurf.geometry.frames.pose_matrix`.
+
+    Written out: a fit builds it hundreds of times, and the general rotation class
+    costs a fraction of a millisecond a call.
+    """
+    ca, sa, cb, sb = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
+    return np.array([[cb, sb * sa, sb * ca], [0.0, ca, -sa], [-sb, cb * sa, cb * ca]])
+
+
+def rotation_derivatives(alpha, beta):
+    """d/d alpha and d/d beta of :func:`rotation` (3, 3) each."""
+    ca, sa, cb, sb = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
+    d_alpha = np.array([[0.0, sb * ca, -sb * sa], [0.0, -sa, -ca], [0.0, cb * ca, -cb * sa]])
+    d_beta = np.array([[-sb, cb * sa, cb * ca], [0.0, 0.0, 0.0], [-cb, -sb * sa, -sb * ca]])
+    return d_alpha, d_beta
 
 
 def columns(points):
@@ -34,7 +51,7 @@ def columns(points):
 
 def _dish_columns(cols, alpha, beta, vertex):
     """Dish-frame columns ``R^T (X - T)`` of the point columns."""
-    rot = pose_matrix(alpha, beta)
+    rot = rotation(alpha, beta)
     rel = [c - t for c, t in zip(cols, np.asarray(vertex, dtype=float), strict=True)]
     return [rel[0] * rot[0, j] + rel[1] * rot[1, j] + rel[2] * rot[2, j] for j in range(3)]
 
@@ -115,9 +132,9 @@ def distances_and_jacobian(cols, alpha, beta, vertex, f):
     ratio = np.divide(rho, r, out=8.0 * f * f / np.where(p > 0, p, np.inf), where=r > 0)
     cu = -c * ratio / (2.0 * f)
     n = (cu * xd[0], cu * xd[1], c)
-    rot = pose_matrix(alpha, beta)
+    rot = rotation(alpha, beta)
     jac = np.empty((6, len(r))).T
-    for col, d_rot in zip((0, 1), pose_matrix_derivatives(alpha, beta), strict=True):
+    for col, d_rot in zip((0, 1), rotation_derivatives(alpha, beta), strict=True):
         a = d_rot.T @ rot
         jac[:, col] = sum(
             n[j] * (a[j, 0] * xd[0] + a[j, 1] * xd[1] + a[j, 2] * xd[2]) for j in range(3)
