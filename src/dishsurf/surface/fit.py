@@ -426,7 +426,9 @@ def _gauss_newton(evaluate, p0, max_iterations):
     p = np.array(p0, dtype=float)
     r, j = evaluate(p)
     cost = float(r @ r)
-    for nfev in range(1, max_iterations + 1):
+    # Next to the optimum it takes two to four steps; more mean a flat valley.
+    limit = min(max_iterations, 10)
+    for nfev in range(1, limit + 1):
         try:
             step, decrease = _gauss_newton_step(r, j)
         except np.linalg.LinAlgError:
@@ -434,7 +436,7 @@ def _gauss_newton(evaluate, p0, max_iterations):
         p_next = p + step
         if not decrease > _TOLERANCE * cost:
             return p_next, nfev, r, j
-        if nfev == max_iterations:
+        if nfev == limit:
             return None
         r_next, j_next = evaluate(p_next)
         cost_next = float(r_next @ r_next)
@@ -1218,7 +1220,9 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
             method, pts, w, keep, solution, fitted_on, n_params, k, floor, options
         )
     sub = slice(None, None, len(pts) // _REJECTION_SUBSAMPLE)
-    solution, fitted_on = _first_pass(method, pts[sub], w[sub], keep[sub], floor, options)
+    solution, fitted_on = _first_pass(
+        method, pts[sub], w[sub], keep[sub], floor, options, polish=True
+    )
     solution, sub_keep, sub_rounds, _ = _rejection_rounds(
         method, pts[sub], w[sub], keep[sub], solution, fitted_on, n_params, k, floor, options
     )
@@ -1232,17 +1236,22 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
     return solution, keep, sub_rounds + rounds, distances
 
 
-def _first_pass(method, pts, w, keep, floor, options):
+def _first_pass(method, pts, w, keep, floor, options, polish=False):
     """The first fit of the retained points, and the set it was fitted on (None:
-    a soft-L1 fit that is not yet the least-squares answer of any set)."""
+    a soft-L1 fit that is not yet the least-squares answer of any set).
+
+    ``polish``: the start is the consensus of a large cloud, near the optimum, so
+    both fits try Gauss-Newton steps first. A small cloud keeps the plain solvers,
+    whose path its tests know (a noisy plane's flat valley included).
+    """
     solver = _SOLVERS[method]
     if method not in ("rigid", "fixed-focal"):
         return solver(pts[keep], w[keep], **options), keep
-    # From the consensus start, Gauss-Newton steps (Levenberg-Marquardt if they fail).
-    solution = solver(pts[keep], w[keep], **options, polish=options["start"] is not None)
+    polish = polish and options["start"] is not None
+    solution = solver(pts[keep], w[keep], **options, polish=polish)
     dn = solution.surface.distances(pts[keep])[0]
     scale = max(_robust_scale(np.sqrt(w[keep]) * dn), floor)
-    opts = dict(options, start=_start_of(solution), loss="soft_l1", f_scale=scale, polish=True)
+    opts = dict(options, start=_start_of(solution), loss="soft_l1", f_scale=scale, polish=polish)
     return solver(pts[keep], w[keep], **opts), None
 
 
