@@ -89,3 +89,18 @@ def test_a_noisy_plane_stays_undetermined_in_robust_mode():
     plane = np.column_stack([rng.uniform(-10, 10, (500, 2)), rng.normal(0, 0.3e-3, 500)])
     with pytest.raises(FitError, match=r"undetermined|no paraboloid|did not converge"):
         fit_paraboloid(plane, robust=True)
+
+
+def test_the_answer_is_the_least_squares_fit_of_a_stable_retained_set(scanned):
+    # The rejection settles on a subsample and ends on the whole cloud: the result must
+    # still be the plain fit of the points it kept, and rejecting at 4 robust sigmas of
+    # its own residuals must keep exactly those points.
+    cloud, fit = scanned
+    ref = fit_paraboloid(cloud.points_m[fit.inliers])
+    assert abs(fit.focal_length_m - ref.focal_length_m) <= 1e-3 * ref.focal_length_sigma_m
+    assert np.all(np.abs(fit.vertex_m - ref.vertex_m) <= 1e-3 * ref.vertex_sigma_m)
+    assert fit.focal_length_sigma_m == pytest.approx(ref.focal_length_sigma_m, rel=1e-6)
+    r = fit.residuals_m
+    centre = np.median(r[fit.inliers])
+    scale = 1.4826 * np.median(np.abs(r[fit.inliers] - centre))
+    assert np.array_equal(np.abs(r - centre) <= 4.0 * scale, fit.inliers)
