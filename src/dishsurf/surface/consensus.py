@@ -136,8 +136,7 @@ def _hypothesis(points):
 
 
 def _distances(h, points):
-    alpha, beta, vertex, f = h
-    return normal_distance((points - vertex) @ rotation(alpha, beta), f)
+    return column_distances(columns(points), *h)[0]
 
 
 def _msac_cost(d, t):
