@@ -3,7 +3,10 @@
 Goals on the 2-core reference machine (speed probe ~0.2 s): the robust fit of a 56,000
 point off-axis 100 m section with 2 % of its points on other structures <= 0.3 s, and
 of 10^6 points <= 3 s. The probe (``timing.probe_seconds``) says how fast the machine
-ran today, so figures from different days can be compared. Medians of repeated runs.
+ran today, so figures from different days can be compared: the goals scale with it
+(``goal_at_probe_s`` = goal x probe / 0.2 s, the probe the mean of the one before and
+the one after the runs), and ``meets_goal`` compares the median with that. Medians of
+repeated runs.
 
     .venv/bin/python benchmarks/bench_scan_fit.py [--quick]
 """
@@ -17,6 +20,9 @@ from dishsurf.simulate.scan import scan_cloud
 from dishsurf.surface.consensus import consensus_start
 from dishsurf.surface.fit import fit_paraboloid
 from timing import median_time, probe_seconds
+
+# The probe of the machine the goals were set on, s.
+REFERENCE_PROBE_S = 0.2
 
 
 def main():
@@ -37,7 +43,6 @@ def main():
             "consensus_median_s": cons_median,
             "repeats": repeats,
             "goal_s": goal,
-            "meets_goal": median <= goal,
             "evaluations": fit.iterations,
             "robust_rounds": fit.extra["robust_rounds"],
             "focal_length_error_m": abs(fit.focal_length_m - cloud.focal_length_scanned_m),
@@ -45,6 +50,11 @@ def main():
             "n_outliers_true": int(cloud.outlier.sum()),
         }
     out["probe_after_s"] = probe_seconds()
+    probe = 0.5 * (out["probe_s"] + out["probe_after_s"])
+    for key, value in out.items():
+        if key.startswith("robust_rigid_fit_"):
+            value["goal_at_probe_s"] = value["goal_s"] * probe / REFERENCE_PROBE_S
+            value["meets_goal"] = value["median_s"] <= value["goal_at_probe_s"]
     print(json.dumps(out, indent=2))
 
 
