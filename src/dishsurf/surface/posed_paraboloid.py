@@ -52,32 +52,53 @@ def columns(points):
 def _dish_columns(cols, alpha, beta, vertex):
     """Dish-frame columns ``R^T (X - T)`` of the point columns."""
     rot = rotation(alpha, beta)
-    rel = [c - t for c, t in zip(cols, np.asarray(vertex, dtype=float), strict=True)]
-    return [rel[0] * rot[0, j] + rel[1] * rot[1, j] + rel[2] * rot[2, j] for j in range(3)]
+    shift = np.asarray(vertex, dtype=float) @ rot  # R^T T, so that X needs no copy
+    x, y, z = cols
+    return [x * rot[0, j] + y * rot[1, j] + z * rot[2, j] - shift[j] for j in range(3)]
 
 
 def _foot_radius(r, z, f):
     """Radius of the closest point of the paraboloid ``z = rho^2 / 4F`` (exact).
+
+    Two Newton steps from the point's own radius, which is within its distance of the
+    foot: inside the centre of curvature (``z < 2F``) the cubic rises monotonically,
+    so they cannot run off, and a last step under 1e-8 F leaves an error of order
+    1e-17 F (the convergence is quadratic). The points whose steps were larger (far
+    returns) or that lie beyond the centre of curvature take :func:`_closed_form`.
+    """
+    p = 4.0 * f * (2.0 * f - z)
+    q = -8.0 * f * f * r
+    rho = r.copy()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(2):
+            rho2 = rho * rho
+            step = (rho * (rho2 + p) + q) / (3.0 * rho2 + p)
+            rho -= step
+    slow = ~(np.abs(step) <= 1e-8 * f) | ~(p > 0)
+    if slow.any():
+        rho[slow] = _closed_form(r[slow], z[slow], p[slow], q[slow], f)
+    return rho, p
+
+
+def _closed_form(r, z, p, q, f):
+    """The foot cubic's root in closed form.
 
     Inside the centre of curvature (``z < 2F``, every surface point and any return
     near it) the cubic has one real root, the hyperbolic closed form; a point beyond
     it is left to :func:`dishsurf.geometry.paraboloid.foot_point`. One Newton step
     polishes the last bits, as there.
     """
-    p = 4.0 * f * (2.0 * f - z)
-    q = -8.0 * f * f * r
     inside = p > 0
-    if inside.all():
-        s = np.sqrt(p / 3.0)
-        rho = -2.0 * s * np.sinh(np.arcsinh(1.5 * q / (p * s)) / 3.0)
-        rho -= (rho * (rho * rho + p) + q) / (3.0 * rho * rho + p)
-        return rho, p
     rho = np.empty_like(r)
-    rho[inside] = _foot_radius(r[inside], z[inside], f)[0]
+    pi, qi = p[inside], q[inside]
+    s = np.sqrt(pi / 3.0)
+    ri = -2.0 * s * np.sinh(np.arcsinh(1.5 * qi / (pi * s)) / 3.0)
+    rho[inside] = ri - (ri * (ri * ri + pi) + qi) / (3.0 * ri * ri + pi)
     out = ~inside
-    meridian = np.column_stack([r[out], np.zeros(np.count_nonzero(out)), z[out]])
-    rho[out] = foot_point(meridian, f)[:, 0]
-    return rho, p
+    if out.any():
+        meridian = np.column_stack([r[out], np.zeros(np.count_nonzero(out)), z[out]])
+        rho[out] = foot_point(meridian, f)[:, 0]
+    return rho
 
 
 def distances(cols, alpha, beta, vertex, f):
@@ -123,7 +144,9 @@ def distances_and_jacobian(cols, alpha, beta, vertex, f):
     The foot point moves with the parameters, but to first order only the normal
     component of a motion counts (the envelope theorem): ``d dn / d X_d = n``, so a
     rotation contributes ``n . (dR^T R) X_d``, the vertex ``-R n`` and the focal length
-    ``n_z rho^2 / 4F^2``. The Jacobian is Fortran-ordered, as MINPACK wants it.
+    ``n_z rho^2 / 4F^2``. ``A = dR^T R`` is antisymmetric and the normal lies in the
+    point's meridian plane, so ``n . A X_d = (c_u z - c) (A_02 x + A_12 y)``. The
+    Jacobian is Fortran-ordered, as MINPACK wants it.
     """
     xd = _dish_columns(cols, alpha, beta, vertex)
     r = np.hypot(xd[0], xd[1])
@@ -134,11 +157,10 @@ def distances_and_jacobian(cols, alpha, beta, vertex, f):
     n = (cu * xd[0], cu * xd[1], c)
     rot = rotation(alpha, beta)
     jac = np.empty((6, len(r))).T
+    g = cu * xd[2] - c
     for col, d_rot in zip((0, 1), rotation_derivatives(alpha, beta), strict=True):
         a = d_rot.T @ rot
-        jac[:, col] = sum(
-            n[j] * (a[j, 0] * xd[0] + a[j, 1] * xd[1] + a[j, 2] * xd[2]) for j in range(3)
-        )
+        jac[:, col] = g * (a[0, 2] * xd[0] + a[1, 2] * xd[1])
     for m in range(3):
         jac[:, 2 + m] = -(rot[m, 0] * n[0] + rot[m, 1] * n[1] + rot[m, 2] * n[2])
     jac[:, 5] = c * rho * rho / (4.0 * f * f)
