@@ -50,6 +50,8 @@ from scipy.optimize import least_squares
 from dishsurf.errors import DishsurfWarning, FitError, InputError
 from dishsurf.geometry.frames import DishPose, axis_angles, pose_matrix, pose_matrix_derivatives
 from dishsurf.geometry.paraboloid import normal_distance
+from dishsurf.surface.posed_paraboloid import columns, distances_and_jacobian
+from dishsurf.surface.posed_paraboloid import distances as column_distances
 
 __all__ = [
     "CONDITION_LIMIT",
@@ -192,9 +194,11 @@ class _Paraboloid:
 
     def distances(self, points):
         """Signed normal distance (N,) and half-path factor (N,) of each point."""
-        pose = DishPose(self.alpha, self.beta, self.vertex)
-        dn, _, n = normal_distance(pose.to_dish(points), self.focal_length, return_foot=True)
-        return dn, n[:, 2]
+        return self.column_distances(columns(points))
+
+    def column_distances(self, cols):
+        """The same of the points' coordinate columns (three (N,) arrays)."""
+        return column_distances(cols, self.alpha, self.beta, self.vertex, self.focal_length)
 
 
 @dataclass(frozen=True)
@@ -246,7 +250,16 @@ def _covariance(jac, residuals, n_dof):
     """
     norms = np.linalg.norm(jac, axis=0)
     norms[norms == 0] = 1.0
-    _, s, vt = np.linalg.svd(jac / norms, full_matrices=False)
+    scaled = jac / norms
+    # The singular values from the 6 x 6 Gram matrix: on a million points a fraction
+    # of the SVD's cost, and as exact while the condition number stays below 1e5
+    # (the Gram matrix squares it; double precision then keeps 1e-6 of the smallest
+    # singular value). Beyond, where it decides whether a fit is determined, the SVD.
+    lam, vecs = np.linalg.eigh(scaled.T @ scaled)
+    if lam[0] > 1e-10 * lam[-1]:
+        s, vt = np.sqrt(lam[::-1]), vecs[:, ::-1].T
+    else:
+        _, s, vt = np.linalg.svd(scaled, full_matrices=False)
     cond = float(s[0] / s[-1]) if s[-1] > 0 else np.inf
     variance = float(residuals @ residuals) / n_dof if n_dof > 0 else np.nan
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -290,11 +303,7 @@ def _pose_jacobian(points, alpha, beta, vertex, grad_dish, d_focal):
 def _orthogonal_model(points, alpha, beta, vertex, focal_length):
     """Orthogonal distances and their Jacobian (the envelope theorem: the foot point
     moves, but to first order only the normal component of a motion counts)."""
-    pose = DishPose(alpha, beta, vertex)
-    dn, foot, n = normal_distance(pose.to_dish(points), focal_length, return_foot=True)
-    rho2 = foot[:, 0] ** 2 + foot[:, 1] ** 2
-    d_focal = n[:, 2] * rho2 / (4.0 * focal_length**2)
-    return dn, _pose_jacobian(points, alpha, beta, vertex, n, d_focal)
+    return distances_and_jacobian(columns(points), alpha, beta, vertex, focal_length)
 
 
 def _algebraic_model(points, alpha, beta, vertex, focal_length):
@@ -392,6 +401,10 @@ def _initial_paraboloid(points, weights, focal_length=None):
 
 
 _SUBSAMPLE = 20_000  # points used to find the start of a large cloud
+# Points on which a large cloud's robust rejection settles before the whole cloud's
+# last rounds: the robust scale to 1.5 % (1 / sqrt(2 n) of a MAD), the surface to
+# well within the threshold (a ten-thousandth of the points' spread).
+_REJECTION_SUBSAMPLE = 10_000
 
 # Tolerances of the iterative solvers (relative, in the solvers' unit-scale frame).
 # 1e-10 stops one step before the rounding floor: the parameters are then within
@@ -401,9 +414,88 @@ _SUBSAMPLE = 20_000  # points used to find the start of a large cloud
 _TOLERANCE = 1e-10
 
 
+def _gauss_newton(evaluate, p0, max_iterations):
+    """Gauss-Newton steps from a start next to the optimum (the previous round's).
+
+    Stops when the next step would lower the sum of squares by under
+    :data:`_TOLERANCE` of it (on a million points, a hundredth of a sigma of every
+    parameter; that step is still taken). Returns the parameters, the evaluations and
+    the weighted residuals and Jacobian of the last one, or None when a step did not
+    lower the cost: the start was not close, and Levenberg-Marquardt takes over.
+    """
+    p = np.array(p0, dtype=float)
+    r, j = evaluate(p)
+    cost = float(r @ r)
+    # Next to the optimum it takes two to four steps; more mean a flat valley.
+    limit = min(max_iterations, 10)
+    for nfev in range(1, limit + 1):
+        try:
+            step, decrease = _gauss_newton_step(r, j)
+        except np.linalg.LinAlgError:
+            return None
+        p_next = p + step
+        if not decrease > _TOLERANCE * cost:
+            return p_next, nfev, r, j
+        if nfev == limit:
+            return None
+        r_next, j_next = evaluate(p_next)
+        cost_next = float(r_next @ r_next)
+        if not cost_next < cost:
+            return None
+        p, r, j, cost = p_next, r_next, j_next, cost_next
+    return None
+
+
+def _gauss_newton_step(r, j):
+    """The Gauss-Newton step (column-scaled normal equations) and its predicted decrease."""
+    gram, grad = j.T @ j, j.T @ r
+    d = np.sqrt(np.diag(gram))
+    d[d == 0] = 1.0
+    step = -np.linalg.solve(gram / np.outer(d, d), grad / d) / d
+    return step, -float(grad @ step)
+
+
+def _soft_l1(evaluate, p0, f_scale, max_iterations):
+    """The soft-L1 fit (scipy's loss ``2 f^2 (sqrt(1 + (r / f)^2) - 1)``) by reweighting.
+
+    Each evaluation weights the residuals by ``(1 + (r / f)^2)^(-1/2)``, the loss's
+    derivative, and takes a Gauss-Newton step of the weighted problem, until the step
+    would lower the weighted sum of squares by under 1e-8 of it (the fit only starts
+    the rejection). Returns (parameters, evaluations), or None when the robust cost
+    rose or it did not settle: the trust-region solver takes over.
+    """
+    p, cost = np.array(p0, dtype=float), np.inf
+    for nfev in range(1, min(max_iterations, 30) + 1):
+        r, j = evaluate(p)
+        z = (r / f_scale) ** 2
+        new_cost = float(np.sum(np.sqrt(1.0 + z) - 1.0))
+        if not new_cost <= cost:
+            return None
+        sw = (1.0 + z) ** -0.25
+        try:
+            step, decrease = _gauss_newton_step(r * sw, j * sw[:, None])
+        except np.linalg.LinAlgError:
+            return None
+        p, cost = p + step, new_cost
+        if not decrease > 1e-8 * float(np.sum((r * sw) ** 2)):
+            return p, nfev
+    return None
+
+
 def _solve_rigid(
-    points, weights, *, focal_length, residual, start, max_iterations, loss="linear", f_scale=1.0
+    points,
+    weights,
+    *,
+    focal_length,
+    residual,
+    start,
+    max_iterations,
+    loss="linear",
+    f_scale=1.0,
+    polish=False,
 ):
+    """The rigid (or fixed-focal) fit; ``polish``: the start is next to the optimum,
+    try Gauss-Newton steps before Levenberg-Marquardt (see :func:`_gauss_newton`)."""
     fixed = focal_length is not None
     if start is None and len(points) > 2 * _SUBSAMPLE:
         # A large cloud: converge on an even subsample first, so the full cloud
@@ -419,13 +511,22 @@ def _solve_rigid(
             loss=loss,
             f_scale=f_scale,
         )
-        start = _start_of(pre)
+        start, polish = _start_of(pre), loss == "linear"
     if start is None:
         alpha, beta, vertex, f0 = _initial_paraboloid(points, weights, focal_length)
     else:
         alpha, beta, vertex, f0 = start
         f0 = focal_length if fixed else f0
-    model = _orthogonal_model if residual == "orthogonal" else _algebraic_model
+    cols = columns(points)
+    if residual == "orthogonal":
+
+        def model(*pose):
+            return distances_and_jacobian(cols, *pose)
+    else:
+
+        def model(*pose):
+            return _algebraic_model(points, *pose)
+
     sw = np.sqrt(weights)
 
     def unpack(p):
@@ -438,34 +539,38 @@ def _solve_rigid(
         key = p.tobytes()
         if key not in cache:
             cache.clear()
-            dn, j = model(points, *unpack(p))
+            dn, j = model(*unpack(p))
             cache[key] = (sw * dn, sw[:, None] * (j[:, :5] if fixed else j))
         return cache[key]
 
     p0 = np.r_[alpha, beta, vertex, [] if fixed else [f0]]
-    sol = least_squares(
-        lambda p: evaluate(p)[0],
-        p0,
-        jac=lambda p: evaluate(p)[1],
-        method="lm" if loss == "linear" else "trf",
-        loss=loss,
-        f_scale=f_scale,
-        x_scale="jac",
-        xtol=_TOLERANCE,
-        ftol=_TOLERANCE,
-        gtol=_TOLERANCE,
-        max_nfev=max_iterations,
-    )
-    p = sol.x
+    newton = None
+    if polish and loss == "linear" and residual == "orthogonal":
+        newton = _gauss_newton(evaluate, p0, max_iterations)
+    elif polish and loss == "soft_l1" and residual == "orthogonal":
+        reweighted = _soft_l1(evaluate, p0, f_scale, max_iterations)
+        if reweighted is not None:
+            newton = (*reweighted, None, None)
+    if newton is not None:
+        p, nfev, r_last, j_last = newton
+        status, message = 1, "Gauss-Newton steps from the previous solution converged"
+    else:
+        sol = _least_squares(evaluate, p0, loss, f_scale, max_iterations)
+        p, nfev, status, message, r_last = sol.x, sol.nfev, sol.status, sol.message, None
     a, b, t, f = unpack(p)
-    a, b, _ = _normalised_angles(a, b)
-    p[:2] = a, b
+    a, b, flipped = _normalised_angles(a, b)
     if not f > 0:
         raise FitError(f"the fit ended with a focal length of {f:.6g} m, which is not a dish")
-    # Uncertainties always from the orthogonal distances, whatever was minimised.
-    dn, j = _orthogonal_model(points, a, b, t, f)
-    j = j[:, :5] if fixed else j
-    cov, cond, null = _covariance(sw[:, None] * j, sw * dn, len(points) - p.size)
+    if r_last is not None and not flipped:
+        # Uncertainties from the last evaluation, a hundredth of a sigma away (a turn
+        # of an angle by 2 pi leaves the Jacobian as it is; a flip of the axis not).
+        r_w, j_w = r_last, j_last
+    else:
+        # Uncertainties always from the orthogonal distances, whatever was minimised.
+        dn, j = distances_and_jacobian(cols, a, b, t, f)
+        r_w, j_w = sw * dn, sw[:, None] * (j[:, :5] if fixed else j)
+    p[:2] = a, b
+    cov, cond, null = _covariance(j_w, r_w, len(points) - p.size)
     geometry = np.r_[a, b, t, f]
     geometry_cov = np.zeros((6, 6))
     geometry_cov[: p.size, : p.size] = cov
@@ -477,12 +582,29 @@ def _solve_rigid(
         covariance=cov,
         geometry=geometry,
         geometry_covariance=geometry_cov,
-        iterations=int(sol.nfev),
-        converged=bool(sol.status > 0),
+        iterations=int(nfev),
+        converged=bool(status > 0),
         condition_number=cond,
         null_direction=null,
-        message=str(sol.message),
+        message=str(message),
         extra={"residual": residual},
+    )
+
+
+def _least_squares(evaluate, p0, loss, f_scale, max_iterations):
+    """scipy's Levenberg-Marquardt (trust-region reflective for a robust loss)."""
+    return least_squares(
+        lambda p: evaluate(p)[0],
+        p0,
+        jac=lambda p: evaluate(p)[1],
+        method="lm" if loss == "linear" else "trf",
+        loss=loss,
+        f_scale=f_scale,
+        x_scale="jac",
+        xtol=_TOLERANCE,
+        ftol=_TOLERANCE,
+        gtol=_TOLERANCE,
+        max_nfev=max_iterations,
     )
 
 
@@ -696,7 +818,12 @@ class _Normalised:
     scale: float
 
     def distances(self, points):
-        dn, factor = self.surface.distances((points - self.centre) / self.scale)
+        if isinstance(self.surface, _Paraboloid):
+            # Column by column: no (N, 3) temporaries of the shifted cloud.
+            cols = tuple((points[:, k] - self.centre[k]) / self.scale for k in range(3))
+            dn, factor = self.surface.column_distances(cols)
+        else:
+            dn, factor = self.surface.distances((points - self.centre) / self.scale)
         return dn * self.scale, factor
 
 
@@ -1007,11 +1134,12 @@ def fit_paraboloid(
     }
     if robust:
         keep, options["start"] = _consensus(method, local, keep, n_params, options["start"], seed)
-        solution, keep, rounds = _robust_solve(
+        solution, keep, rounds, distances = _robust_solve(
             method, local, w, keep, n_params, rejection_sigma, options
         )
     else:
         solution, rounds = _SOLVERS[method](local[keep], w[keep], **options), 1
+        distances = None
     if not solution.converged and strict:
         if method == "linear":
             raise FitError(f"the linear fit is not valid here: {solution.message}")
@@ -1029,7 +1157,12 @@ def fit_paraboloid(
         raise FitError(f"{problem}; the result is not usable")
     if problem is not None:
         warnings.warn(problem, DishsurfWarning, stacklevel=2)
-    return _result(method, solution, pts, w, keep, rounds, determined=problem is None)
+    if distances is not None:
+        # The last round's distances, in the solvers' frame: to the user's.
+        distances = (distances[0] * scale, distances[1])
+    return _result(
+        method, solution, pts, w, keep, rounds, determined=problem is None, distances=distances
+    )
 
 
 def _consensus(method, local, keep, n_params, start, seed):
@@ -1072,47 +1205,96 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
     sigma. For the iterative methods a first pass with a soft-L1 loss at the robust
     scale keeps gross outliers from dragging the fit before any is rejected; the
     answer is always a plain least-squares fit of the retained points.
+
+    A large cloud (rigid methods) settles its rejection on an even subsample of
+    :data:`_REJECTION_SUBSAMPLE` points first: the subsample places the surface and
+    sets the robust scale nearly as well as the whole cloud (to 1.5 %), so
+    the whole cloud then needs only the last one or two rounds, each started from
+    the previous solution (one or two solver steps).
+    """
+    floor = 1e-12 * float(np.ptp(pts, axis=0).max())
+    rigid = method in ("rigid", "fixed-focal")
+    if not (rigid and np.count_nonzero(keep) > 2 * _REJECTION_SUBSAMPLE):
+        solution, fitted_on = _first_pass(method, pts, w, keep, floor, options)
+        return _rejection_rounds(
+            method, pts, w, keep, solution, fitted_on, n_params, k, floor, options
+        )
+    sub = slice(None, None, len(pts) // _REJECTION_SUBSAMPLE)
+    solution, fitted_on = _first_pass(
+        method, pts[sub], w[sub], keep[sub], floor, options, polish=True
+    )
+    solution, sub_keep, sub_rounds, _ = _rejection_rounds(
+        method, pts[sub], w[sub], keep[sub], solution, fitted_on, n_params, k, floor, options
+    )
+    # The whole cloud's first rejection at the subsample's solution and scale.
+    distances = solution.surface.distances(pts)
+    r = np.sqrt(w) * distances[0]
+    keep = _rejected(r, r[sub][sub_keep], w, k, floor)
+    solution, keep, rounds, distances = _rejection_rounds(
+        method, pts, w, keep, solution, None, n_params, k, floor, options, distances
+    )
+    return solution, keep, sub_rounds + rounds, distances
+
+
+def _first_pass(method, pts, w, keep, floor, options, polish=False):
+    """The first fit of the retained points, and the set it was fitted on (None:
+    a soft-L1 fit that is not yet the least-squares answer of any set).
+
+    ``polish``: the start is the consensus of a large cloud, near the optimum, so
+    both fits try Gauss-Newton steps first. A small cloud keeps the plain solvers,
+    whose path its tests know (a noisy plane's flat valley included).
+    """
+    solver = _SOLVERS[method]
+    if method not in ("rigid", "fixed-focal"):
+        return solver(pts[keep], w[keep], **options), keep
+    polish = polish and options["start"] is not None
+    solution = solver(pts[keep], w[keep], **options, polish=polish)
+    dn = solution.surface.distances(pts[keep])[0]
+    scale = max(_robust_scale(np.sqrt(w[keep]) * dn), floor)
+    opts = dict(options, start=_start_of(solution), loss="soft_l1", f_scale=scale, polish=polish)
+    return solver(pts[keep], w[keep], **opts), None
+
+
+def _rejected(r, r_scale, w, k, floor):
+    """Points within ``k`` robust sigmas (of ``r_scale``, about its median) of zero misfit."""
+    centre = float(np.median(r_scale))
+    scale = max(1.4826 * float(np.median(np.abs(r_scale - centre))), floor)
+    return (np.abs(r - centre) <= k * scale) & (w > 0)
+
+
+def _rejection_rounds(
+    method, pts, w, keep, solution, fitted_on, n_params, k, floor, options, distances=None
+):
+    """Reject at the robust scale of the retained set and refit, until the set is stable.
+
+    Returns the solution, the retained set, the rounds and the solution's (distances,
+    half-path factors) of all points (None when it did not settle).
     """
     solver = _SOLVERS[method]
     sw = np.sqrt(w)
-    floor = 1e-12 * float(np.ptp(pts, axis=0).max())
-    first = keep
-    if method in ("rigid", "fixed-focal") and np.count_nonzero(keep) > 2 * _SUBSAMPLE:
-        # The first two passes only place the surface for the rejection: an even
-        # subsample of a large cloud does that as well, at a fraction of the cost.
-        index = np.flatnonzero(keep)
-        first = np.zeros_like(keep)
-        first[index[:: len(index) // _SUBSAMPLE]] = True
-    solution = solver(pts[first], w[first], **options)
-    fitted_on = first
-    if method in ("rigid", "fixed-focal"):
-        dn = solution.surface.distances(pts[first])[0]
-        scale = max(_robust_scale(sw[first] * dn), floor)
-        opts = dict(options, start=_start_of(solution), loss="soft_l1", f_scale=scale)
-        solution, fitted_on = solver(pts[first], w[first], **opts), None
     for rounds in range(1, 21):
-        r = sw * solution.surface.distances(pts)[0]
-        centre = float(np.median(r[keep]))
-        scale = max(_robust_scale(r[keep]), floor)
-        new_keep = (np.abs(r - centre) <= k * scale) & (w > 0)
+        if distances is None:
+            distances = solution.surface.distances(pts)
+        r = sw * distances[0]
+        new_keep = _rejected(r, r[keep], w, k, floor)
         if np.count_nonzero(new_keep) <= n_params:
             raise FitError(
                 f"robust rejection left {np.count_nonzero(new_keep)} points, too few for "
                 f"{n_params} parameters and their uncertainties"
             )
         if fitted_on is not None and np.array_equal(new_keep, fitted_on):
-            return solution, keep, rounds
-        keep = new_keep
+            return solution, keep, rounds, distances
+        keep, distances = new_keep, None
         opts = options
         if method in ("rigid", "fixed-focal"):
-            opts = dict(options, start=_start_of(solution))
+            opts = dict(options, start=_start_of(solution), polish=True)
         solution, fitted_on = solver(pts[keep], w[keep], **opts), keep
-    warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=3)
-    return solution, keep, rounds
+    warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=4)
+    return solution, keep, rounds, None
 
 
-def _result(method, solution, pts, w, keep, rounds, *, determined=True):
-    dn, factor = solution.surface.distances(pts)
+def _result(method, solution, pts, w, keep, rounds, *, determined=True, distances=None):
+    dn, factor = solution.surface.distances(pts) if distances is None else distances
     wk = w[keep]
 
     def wrms(v):
