@@ -97,7 +97,8 @@ def test_the_carried_map_is_the_true_state_at_the_new_reference(world):
     z = (r.deviation_m - truth) / r.sigma_m
     assert np.sqrt(np.mean(z**2)) < 1.5
     assert np.max(np.abs(z)) < 4.0
-    assert np.sqrt(np.mean((r.deviation_m - truth) ** 2)) < 0.25e-3  # m; truth 0.23 mm RMS
+    # generic-small's readings (0.16 mm sigma) do not resolve this tie's 0.03 mm:
+    # how well a larger change is carried is the next test.
     assert np.all(r.sigma_m >= r.old_sigma_m) and np.all(r.sigma_m >= r.tie_sigma_m)
     # Read without leaving them out, the jumps and the serviced camera's shift are
     # taken for surface change.
@@ -109,6 +110,38 @@ def test_the_carried_map_is_the_true_state_at_the_new_reference(world):
     # Measured: 0.88 mm against 0.46 mm at the worst actuator, 0.23 against 0.18 mm RMS.
     assert np.abs(e_raw).max() > 1.5 * np.abs(e).max()
     assert np.sqrt(np.mean(e_raw**2)) > np.sqrt(np.mean(e**2))
+
+
+def test_a_tie_change_above_the_noise_is_carried(world):
+    # A tie of 0.6 mm of coma and astigmatism (nothing replaced or serviced): the map
+    # left as it was errs by all of it, the renewed one by the readings' noise. The
+    # tie lies inside the order-3 basis here on purpose: this checks the carrying;
+    # generic-small's 48 targets cannot carry a change outside its basis (the fixture's
+    # random tie is checked against its sigma above).
+    tel = world["tel"]
+    f, radius = tel.focal_length_m, tel.optics.diameter_m / 2
+    rng = np.random.default_rng(14)
+    big = parse_deformation(
+        ["zernike:n=3,m=1,rms_mm=0.5", "zernike:n=2,m=2,rms_mm=0.3"],
+        focal_length_m=f,
+        radius_m=radius,
+        rng=rng,
+    )
+    r = renew_reference(
+        tel,
+        simulate_targets(tel, big.displacement, rng=4),
+        old_map_m=world["old_map"],
+        old_sigma_m=world["old_sigma"],
+        zernike_order=ORDER,
+    )
+    truth = truth_after_best_fit(
+        tel, lambda x: world["absolute"].displacement(x) + big.displacement(x)
+    )
+    kept = np.sqrt(np.mean((world["old_map"] - truth) ** 2))
+    err = r.deviation_m - truth
+    # Measured: 0.136 mm renewed against 0.322 mm kept.
+    assert np.sqrt(np.mean(err**2)) < 0.6 * kept
+    assert np.sqrt(np.mean((err / r.sigma_m) ** 2)) < 1.5
 
 
 def test_a_later_epoch_through_both_chains_agrees_within_sigma(world):
