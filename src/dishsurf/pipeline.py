@@ -179,13 +179,63 @@ class EpochMeasurement:
 
 
 def panel_sample_points(layout, *, per_side=3):
-    """Points spread over every panel (``per_side**2`` each, at cell centres), (P*n, 2)."""
+    """Points spread over every panel, ``per_side**2`` each, panel by panel, (P*n, 2) m.
+
+    A ring sector's are the centres of a ``per_side`` x ``per_side`` grid of cells in
+    radius and azimuth. A table layout's polygon with four corners takes the same
+    grid mapped bilinearly onto it; any other polygon ``per_side`` fractions of the
+    way from its vertex centroid to ``per_side`` points spaced evenly round its
+    outline (square-root spaced, so that cells hold equal areas of a triangle). The
+    points lie inside every convex outline (and every outline star-shaped about its
+    vertex centroid).
+
+    Parameters
+    ----------
+    layout : dishsurf.geometry.layout.PanelLayout or TableLayout
+        The panels.
+    per_side : int
+        Points along each side of a panel's grid.
+
+    Returns
+    -------
+    (P * per_side**2, 2) ndarray, m
+        Points ``i * per_side**2`` to ``(i + 1) * per_side**2 - 1`` lie on panel ``i``.
+    """
     p = layout.panels
     f = (np.arange(per_side) + 0.5) / per_side
     u, v = np.meshgrid(f, f, indexing="ij")
-    r = p.r_inner_m[:, None] + (p.r_outer_m - p.r_inner_m)[:, None] * u.ravel()[None]
-    phi = p.phi_start_rad[:, None] + (p.phi_end_rad - p.phi_start_rad)[:, None] * v.ravel()[None]
+    if getattr(layout, "kind", "rings") == "tables" and not np.all(p.sector):
+        return np.concatenate(
+            [
+                _sector_samples(p, [i], u, v) if p.sector[i] else _polygon_samples(o, u, v)
+                for i, o in enumerate(p.outline_m)
+            ]
+        )
+    return _sector_samples(p, slice(None), u, v)
+
+
+def _sector_samples(p, rows, u, v):
+    """Grid points (u radial, v azimuth fractions) on the ring sectors ``rows``."""
+    r_in, r_out = p.r_inner_m[rows], p.r_outer_m[rows]
+    a, b = p.phi_start_rad[rows], p.phi_end_rad[rows]
+    r = r_in[:, None] + (r_out - r_in)[:, None] * u.ravel()[None]
+    phi = a[:, None] + (b - a)[:, None] * v.ravel()[None]
     return np.column_stack([(r * np.cos(phi)).ravel(), (r * np.sin(phi)).ravel()])
+
+
+def _polygon_samples(outline, u, v):
+    """Grid points on one polygon outline, (n, 2): bilinear on a quadrilateral, else
+    a fan from the vertex centroid (see :func:`panel_sample_points`)."""
+    u, v = u.ravel()[:, None], v.ravel()[:, None]
+    if len(outline) == 4:
+        c0, c1, c2, c3 = outline
+        return (1 - u) * ((1 - v) * c0 + v * c1) + u * ((1 - v) * c3 + v * c2)
+    closed = np.vstack([outline, outline[:1]])
+    length = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(closed, axis=0).T))])
+    along = v[:, 0] * length[-1]
+    rim = np.column_stack([np.interp(along, length, closed[:, k]) for k in (0, 1)])
+    centre = outline.mean(axis=0)
+    return centre + np.sqrt(u) * (rim - centre)
 
 
 def measurement_basis(tel, *, structure=None, zernike_order=6, tangential_order=-1):

@@ -33,6 +33,7 @@ __all__ = [
     "TableLayout",
     "TablePanels",
     "actuator_ids",
+    "panel_pairs",
 ]
 
 
@@ -205,6 +206,12 @@ class PanelLayout:
         y = p.r_outer_m * np.sin(p.phi_start_rad)
         return np.column_stack([x, y, sag(x, y, focal_length_m)])
 
+    @cached_property
+    def neighbour_pairs(self):
+        """Pairs of actuators on one panel edge, (E, 2) int, each pair once (see
+        :func:`panel_pairs`)."""
+        return panel_pairs(self.panels.adjusters, np.ones(len(self.panels), dtype=bool))
+
 
 # --------------------------------------------------------------------------------------
 # Layouts given as tables (any panel shape, any number of adjusters per panel).
@@ -316,6 +323,55 @@ class TableLayout:
     def actuator_ids(self):
         """The observatory's actuator ids."""
         return self.actuators.ids
+
+    @cached_property
+    def neighbour_pairs(self):
+        """Pairs of actuators that adjust one panel, (E, 2) int, each pair once (see
+        :func:`panel_pairs`)."""
+        return panel_pairs(self.panels.adjusters, self.panels.bilinear)
+
+
+def panel_pairs(adjusters, bilinear):
+    """The actuator pairs whose difference bends or strains a panel.
+
+    Neighbours are found through the panels, not through distances: two actuators
+    are neighbours when they adjust one panel. A bilinear panel (four adjusters at the
+    corners of a ring sector, in the order inner-start, inner-end, outer-end,
+    outer-start) pairs each corner with the next one round its edges, as the ring
+    rule does; any other panel pairs every two of its adjusters, since they all hold
+    one plate. Actuators of different panels that share none are never neighbours
+    (a step between panels that sit on their own adjusters strains neither).
+
+    Parameters
+    ----------
+    adjusters : sequence of int ndarray
+        Actuator rows of each panel's adjusters.
+    bilinear : (P,) bool array_like
+        Which panels pair round their edges only.
+
+    Returns
+    -------
+    (E, 2) int ndarray
+        Sorted within a row (smaller index first), rows sorted and unique; a pair of
+        one actuator with itself (a ring of one panel) left out.
+
+    Examples
+    --------
+    >>> panel_pairs([np.array([0, 1, 2, 3])], [True]).tolist()
+    [[0, 1], [0, 3], [1, 2], [2, 3]]
+    >>> len(panel_pairs([np.array([0, 1, 2, 3])], [False]))
+    6
+    """
+    parts = [np.zeros((0, 2), dtype=int)]
+    for adj, edges_only in zip(adjusters, bilinear, strict=True):
+        adj = np.asarray(adj, dtype=int)
+        if edges_only:
+            parts.append(np.column_stack([adj, np.roll(adj, -1)]))
+        else:
+            i, j = np.triu_indices(len(adj), 1)
+            parts.append(np.column_stack([adj[i], adj[j]]))
+    pairs = np.unique(np.sort(np.concatenate(parts), axis=1), axis=0)
+    return pairs[pairs[:, 0] != pairs[:, 1]]
 
 
 def actuator_ids(layout):

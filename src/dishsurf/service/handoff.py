@@ -296,16 +296,19 @@ class ControlLock:
 
 
 def panel_neighbours(layout):
-    """The pairs of actuators on one panel edge, (E, 2) int, each pair once.
+    """The pairs of actuators of one panel, (E, 2) int, each pair once.
+
+    The layout's :attr:`neighbour_pairs` (:func:`dishsurf.geometry.layout.panel_pairs`):
+    neighbours through shared panels, not distances. A ring layout's, and a table
+    layout's bilinear panels', are the four corner pairs round each panel's edges; a
+    table layout's other panels pair every two of their adjusters.
 
     Parameters
     ----------
-    layout : dishsurf.geometry.layout.PanelLayout
+    layout : dishsurf.geometry.layout.PanelLayout or TableLayout
         The panel layout.
     """
-    c = layout.panels.corners
-    pairs = np.vstack([c[:, [0, 1]], c[:, [1, 2]], c[:, [2, 3]], c[:, [3, 0]]])
-    return np.unique(np.sort(pairs, axis=1), axis=0)
+    return np.asarray(layout.neighbour_pairs, dtype=int)
 
 
 def check_strokes(stroke_set, limits, now_m, neighbours):
@@ -320,7 +323,7 @@ def check_strokes(stroke_set, limits, now_m, neighbours):
     now_m : (A,) ndarray, m
         The controller's indicated positions now.
     neighbours : (E, 2) int ndarray
-        Pairs of actuator indices on one panel edge.
+        Pairs of actuator indices of one panel (:func:`panel_neighbours`).
 
     Returns
     -------

@@ -27,6 +27,21 @@ its four corners follows the bilinear interpolation of their normal motions. The
   Its size is chosen to be a visible model error, not derived from a panel's
   stiffness.
 
+  A table layout's bilinear panels (four adjusters at the corners of a sector) bend
+  the same way. Its other panels (any outline, k >= 3 adjusters) are, to the stroke
+  solve, rigid plates: the least-squares plane through their adjusters' normal
+  displacements (:func:`~dishsurf.actuators.panels.influence_matrix`). The plant
+  adds ``c`` times the thin-plate spline (minimal bending energy, with a linear
+  part) through the adjusters' residuals from that plane: zero for a lift or a tilt
+  (the residuals vanish; three adjusters always fit a plane), growing with the
+  adjusters' departure from a plane, through every adjuster for ``c = 1``. Such a
+  panel's edges move on their own (it shares no adjuster with its neighbours). A
+  stand-in too, not a plate solution.
+
+Actuator axes: a ring layout's are the design normals at the corners; a table
+layout's its own (``axis`` column: the normal or the dish axis,
+:func:`~dishsurf.actuators.panels.actuator_axes`). The true axes tilt from these.
+
 Signs and units follow :mod:`dishsurf.actuators.panels`: a stroke > 0 moves a corner
 toward the focus; normal displacements > 0 are toward the focus; metres throughout.
 """
@@ -34,9 +49,10 @@ toward the focus; normal displacements > 0 are toward the focus; metres througho
 from __future__ import annotations
 
 import numpy as np
+from scipy.interpolate import RBFInterpolator
 from scipy.spatial import cKDTree
 
-from dishsurf.actuators.panels import actuator_normals, locate
+from dishsurf.actuators.panels import actuator_axes, actuator_normals, influence_matrix, locate
 from dishsurf.errors import InputError
 
 __all__ = ["Plant"]
@@ -54,19 +70,44 @@ def _tangent_basis(n):
     return e1, e2
 
 
+def _plate_bending(adj_xy, d, p):
+    """Thin-plate spline through the adjusters' residuals from their best-fit plane.
+
+    Parameters
+    ----------
+    adj_xy : (k, 2) ndarray, m
+        The panel's adjusters.
+    d : (k,) ndarray, m
+        Their normal displacements.
+    p : (n, 2) ndarray, m
+        Points on the panel.
+
+    Returns
+    -------
+    (n,) ndarray, m
+    """
+    design = np.column_stack([np.ones(len(adj_xy)), adj_xy - adj_xy.mean(axis=0)])
+    residual = d - design @ np.linalg.lstsq(design, d, rcond=None)[0]
+    if not np.any(residual):
+        return np.zeros(len(p))
+    spline = RBFInterpolator(adj_xy, residual, kernel="thin_plate_spline", degree=1)
+    return spline(p)
+
+
 class Plant:
     """Actuators with gain and axis errors, whole steps and bending panels.
 
     Parameters
     ----------
-    layout : dishsurf.geometry.layout.PanelLayout
-        The panels and their corner actuators.
+    layout : dishsurf.geometry.layout.PanelLayout or TableLayout
+        The panels and their actuators (rings, or tables of any panels).
     focal_length_m : float
         Focal length of the design paraboloid, m.
     gain_error : float
         Each actuator's gain is drawn uniform in ``1 +- gain_error``.
     axis_error_deg : float
-        Each actuator's axis is tilted from the design normal by up to this, deg.
+        Each actuator's axis is tilted from its nominal axis (module docstring) by up
+        to this, deg.
     step_m : float
         Commanded strokes are executed in whole steps of this, m (0: continuous).
     plate_bending : bool
@@ -115,16 +156,23 @@ class Plant:
         self.step_m = float(step_m)
         self.bending = float(bending) if plate_bending else 0.0
         self.normals = actuator_normals(layout, self.focal_length_m)
+        nominal = self._nominal_axes()
         n_act = len(self.normals)
         self.gain = 1.0 + rng.uniform(-gain_error, gain_error, n_act)
         tilt = np.radians(axis_error_deg) * rng.uniform(0.0, 1.0, n_act)
         psi = rng.uniform(0.0, 2 * np.pi, n_act)
-        e1, e2 = _tangent_basis(self.normals)
+        e1, e2 = _tangent_basis(nominal)
         side = np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2
-        self.axes = np.cos(tilt)[:, None] * self.normals + np.sin(tilt)[:, None] * side
+        self.axes = np.cos(tilt)[:, None] * nominal + np.sin(tilt)[:, None] * side
         self.stroke_m = np.zeros(n_act)
         self.commanded_m = np.zeros(n_act)
         self._tree = cKDTree(layout.actuators.xyz(self.focal_length_m)[:, :2])
+
+    def _nominal_axes(self):
+        """The axes the stroke solve assumes: a table layout's own, else the normals."""
+        if getattr(self.layout, "kind", "rings") == "tables":
+            return actuator_axes(self.layout, self.focal_length_m)
+        return self.normals
 
     @property
     def displacement_m(self):
@@ -162,10 +210,12 @@ class Plant:
     def surface_normal_m(self, xy_m):
         """Normal displacement of the panel surfaces at points, (N,) m (0 off the panels).
 
-        Bilinear in the corner normal displacements plus the bending stand-in of the
-        module docstring.
+        Bilinear in the corner normal displacements (a rigid plate on a table
+        layout's other panels) plus the bending stand-in of the module docstring.
         """
         xy = np.asarray(xy_m, dtype=float)
+        if getattr(self.layout, "kind", "rings") == "tables":
+            return self._table_surface(xy)
         panel, u, v = locate(self.layout, xy)
         out = np.zeros(len(xy))
         on = panel >= 0
@@ -174,6 +224,26 @@ class Plant:
         w = np.column_stack([(1 - u) * (1 - v), (1 - u) * v, u * v, u * (1 - v)])
         twist = d[:, 0] + d[:, 2] - d[:, 1] - d[:, 3]
         out[on] = np.sum(w * d, axis=1) + self.bending * twist * 4 * u * (1 - u) * v * (1 - v)
+        return out
+
+    def _table_surface(self, xy):
+        """:meth:`surface_normal_m` of a table layout, panel by panel."""
+        d = self.corner_normal_m
+        out = influence_matrix(self.layout, self.focal_length_m, xy) @ d  # the solver's model
+        if self.bending == 0.0:
+            return out
+        panels = self.layout.panels
+        panel, u, v = locate(self.layout, xy)
+        act_xy = self.layout.actuators.xyz(self.focal_length_m)[:, :2]
+        for i in np.unique(panel[panel >= 0]):
+            at = np.flatnonzero(panel == i)
+            adj = panels.adjusters[i]
+            if panels.bilinear[i]:
+                c = d[adj]  # inner-start, inner-end, outer-end, outer-start
+                bulge = 4 * u[at] * (1 - u[at]) * v[at] * (1 - v[at])
+                out[at] += self.bending * (c[0] + c[2] - c[1] - c[3]) * bulge
+            elif len(adj) > 3:
+                out[at] += self.bending * _plate_bending(act_xy[adj], d[adj], xy[at])
         return out
 
     def target_displacement(self, xyz_targets_m):
