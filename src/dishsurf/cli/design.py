@@ -505,9 +505,10 @@ def target_count(
     as_json: JsonOpt = False,
 ):
     """Fig. 3 of seeds/000: fitted-surface error at the panel corners against target count."""
-    from dishsurf.design.target_count import DEFAULT_COUNTS, target_count_study
+    from dishsurf.design.target_count import DEFAULT_COUNTS, check_ring_layout, target_count_study
 
     tel = load_telescope(telescope)
+    check_ring_layout(tel.layout)  # before tel.units, which a table layout may lack
 
     def study_of(method, per_unit):
         return target_count_study(

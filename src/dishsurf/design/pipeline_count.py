@@ -32,7 +32,11 @@ Subsets (one *trial*)
         ``frac(t / trials + 0.618 i)`` in trial ``t``: ring after ring the kept targets
         move on by the golden ratio of a step, so that they do not all sit on the same
         radial lines (for the QTT, 160 targets keep every camera at least one target,
-        20 targets sit on 20 different lines).
+        20 targets sit on 20 different lines). A table layout's panels need not lie
+        in rings (a grid of panels puts its targets on many radii, a few each): its
+        radii share the count by systematic rounding with the trial's phase, which
+        spreads the extra targets over all radii instead of giving them to the inner
+        ones.
     ``lines``
         Whole radial lines, evenly spaced in azimuth: ``L = count / (targets per line)``
         of the ``n`` lines, numbers ``floor((j + t / trials) n / L)``. The cameras of the
@@ -137,6 +141,19 @@ def _largest_remainder(sizes, count):
     return share
 
 
+def _systematic(sizes, count, phase):
+    """Split ``count`` over groups in proportion to ``sizes`` by systematic rounding.
+
+    Group ``i`` gets ``floor(Q_i + phase) - floor(Q_{i-1} + phase)`` with ``Q_i`` the
+    cumulative quota: the floor or the ceiling of its quota, the ceilings spread
+    evenly over the groups in order rather than heaped on the inner ones (many small
+    groups of equal size, as the radii of a grid of panels give, tie everywhere).
+    """
+    cum = np.concatenate([[0.0], np.cumsum(count * np.asarray(sizes, float) / np.sum(sizes))])
+    cum[-1] = count  # rounding of the sum must not lose the last target
+    return np.diff(np.floor(cum + phase)).astype(int)
+
+
 def _evenly(n, k, phase):
     """``k`` of ``n`` positions evenly spaced, starting ``phase`` of a step in."""
     return np.floor((np.arange(k) + phase) * n / k).astype(int)
@@ -227,7 +244,10 @@ def subset_ids(tel, count, *, rule="rings", phase=0.0):
         chosen = np.isin(tt.line, keep)
     else:
         rings = _rings(tt)
-        share = _largest_remainder([len(r) for r in rings], count)
+        if tel.layout.kind == "rings":
+            share = _largest_remainder([len(r) for r in rings], count)
+        else:
+            share = _systematic([len(r) for r in rings], count, phase)
         chosen = np.zeros(len(tt), dtype=bool)
         for i, (ring, k) in enumerate(zip(rings, share, strict=True)):
             if k:
@@ -755,10 +775,14 @@ def design_level_study(tel, study, *, trials=1000, seed=0):
     Returns
     -------
     TargetCountStudy or None
-        None when the readings give no noise (no good reading).
+        None when the readings give no noise (no good reading), or when the telescope
+        has no rings or no measurement units to define the curve on (a table layout:
+        :func:`~dishsurf.design.target_count.check_ring_layout`).
     """
     from dishsurf.design.target_count import target_count_study
 
+    if tel.layout.kind != "rings" or tel.units is None:
+        return None
     noise = study.reading_sigma_rms_m
     if not (np.isfinite(noise) and noise > 0):
         return None

@@ -66,6 +66,7 @@ __all__ = [
     "PAPER_CLAIM_COUNT",
     "PAPER_CLAIM_RMS_M",
     "TargetCountStudy",
+    "check_ring_layout",
     "equal_interval_target_indices",
     "equal_interval_targets",
     "measurement_unit",
@@ -101,6 +102,37 @@ def _focal_length(focal_length_m):
     if not (np.isfinite(f) and f > 0):
         raise InputError(f"focal length must be a positive number of metres, got {focal_length_m}")
     return f
+
+
+def check_ring_layout(layout):
+    """Refuse a layout without rings: the study is defined ring by ring.
+
+    Its targets are each ring's panels' upper-left corners (outer boundary, start
+    azimuth) taken in ring order (seeds/000 s3.2), which a table of panels of any
+    shape does not give.
+
+    Parameters
+    ----------
+    layout : PanelLayout or TableLayout
+        The panels.
+
+    Returns
+    -------
+    PanelLayout
+        ``layout``, when it is a ring layout.
+
+    Raises
+    ------
+    InputError
+        A table layout.
+    """
+    if getattr(layout, "kind", "rings") != "rings":
+        raise InputError(
+            "the target-count study needs a ring layout ([panels] boundaries_m and "
+            "panels_per_ring: targets on each ring's upper-left panel corners), got "
+            "panels and actuators given as tables"
+        )
+    return layout
 
 
 def measurement_unit(azimuth_rad, *, n_units=16, unit_offset_rad=0.0):
@@ -174,8 +206,8 @@ def equal_interval_target_indices(layout, *, count, n_units=16, unit_offset_rad=
     Raises
     ------
     InputError
-        ``count`` not a positive multiple of ``n_units``, or more targets per unit
-        than a unit has panels.
+        ``count`` not a positive multiple of ``n_units``, more targets per unit
+        than a unit has panels, or a table layout (:func:`check_ring_layout`).
 
     Examples
     --------
@@ -193,7 +225,7 @@ def equal_interval_target_indices(layout, *, count, n_units=16, unit_offset_rad=
             "every unit gets the same number of targets"
         )
     m = count // n_units
-    panels = layout.panels
+    panels = check_ring_layout(layout).panels
     phi = panels.phi_start_rad
     unit = measurement_unit(phi, n_units=n_units, unit_offset_rad=unit_offset_rad)
     width = 2.0 * np.pi / n_units
@@ -480,7 +512,8 @@ def target_count_study(
     ------
     InputError
         Bad counts (see :func:`equal_interval_target_indices`), trials < 1,
-        ``noise_m`` not > 0, an unknown method or a bad focal length.
+        ``noise_m`` not > 0, an unknown method, a bad focal length or a table layout
+        (:func:`check_ring_layout`).
 
     Examples
     --------
@@ -491,6 +524,7 @@ def target_count_study(
     ((2,), True)
     """
     f = _focal_length(focal_length_m)
+    check_ring_layout(layout)
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
     trials = _positive_int(trials, "trials")
