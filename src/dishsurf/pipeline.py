@@ -183,11 +183,12 @@ def panel_sample_points(layout, *, per_side=3):
 
     A ring sector's are the centres of a ``per_side`` x ``per_side`` grid of cells in
     radius and azimuth. A table layout's polygon with four corners takes the same
-    grid mapped bilinearly onto it; any other polygon ``per_side`` fractions of the
-    way from its vertex centroid to ``per_side`` points spaced evenly round its
-    outline (square-root spaced, so that cells hold equal areas of a triangle). The
-    points lie inside every convex outline (and every outline star-shaped about its
-    vertex centroid).
+    grid mapped bilinearly onto it; any other polygon a sunflower (Vogel) spiral
+    stretched onto it: point ``k`` of ``n = per_side**2`` lies a fraction
+    ``sqrt((k + 0.5) / n)`` of the way from the vertex centroid to the outline, at
+    the fraction ``frac(0.618 k)`` of the outline's length round it (equal areas
+    per point on a disc, no two on one ray). The points lie inside every convex
+    outline (and every outline star-shaped about its vertex centroid).
 
     Parameters
     ----------
@@ -214,6 +215,10 @@ def panel_sample_points(layout, *, per_side=3):
     return _sector_samples(p, slice(None), u, v)
 
 
+# Turn of a sunflower spiral between successive points, as a fraction of a turn.
+_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+
+
 def _sector_samples(p, rows, u, v):
     """Grid points (u radial, v azimuth fractions) on the ring sectors ``rows``."""
     r_in, r_out = p.r_inner_m[rows], p.r_outer_m[rows]
@@ -224,18 +229,19 @@ def _sector_samples(p, rows, u, v):
 
 
 def _polygon_samples(outline, u, v):
-    """Grid points on one polygon outline, (n, 2): bilinear on a quadrilateral, else
-    a fan from the vertex centroid (see :func:`panel_sample_points`)."""
+    """Points on one polygon outline, (n, 2): the grid mapped bilinearly onto a
+    quadrilateral, else a sunflower spiral (see :func:`panel_sample_points`)."""
     u, v = u.ravel()[:, None], v.ravel()[:, None]
     if len(outline) == 4:
         c0, c1, c2, c3 = outline
         return (1 - u) * ((1 - v) * c0 + v * c1) + u * ((1 - v) * c3 + v * c2)
+    k = np.arange(len(u))
     closed = np.vstack([outline, outline[:1]])
     length = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(closed, axis=0).T))])
-    along = v[:, 0] * length[-1]
-    rim = np.column_stack([np.interp(along, length, closed[:, k]) for k in (0, 1)])
+    along = np.mod(k * _GOLDEN, 1.0) * length[-1]
+    rim = np.column_stack([np.interp(along, length, closed[:, c]) for c in (0, 1)])
     centre = outline.mean(axis=0)
-    return centre + np.sqrt(u) * (rim - centre)
+    return centre + np.sqrt((k + 0.5) / len(k))[:, None] * (rim - centre)
 
 
 def measurement_basis(tel, *, structure=None, zernike_order=6, tangential_order=-1):
