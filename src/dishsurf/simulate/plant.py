@@ -234,15 +234,22 @@ class Plant:
             return out
         panels = self.layout.panels
         panel, u, v = locate(self.layout, xy)
+        on = np.flatnonzero(panel >= 0)
+        bilinear = on[panels.bilinear[panel[on]]]
+        if bilinear.size:
+            corners = np.zeros((len(panels), 4), dtype=int)  # rows of bilinear panels only
+            rows = np.flatnonzero(panels.bilinear)
+            corners[rows] = np.stack([panels.adjusters[i] for i in rows])
+            c = d[corners[panel[bilinear]]]  # inner-start, inner-end, outer-end, outer-start
+            uu, vv = u[bilinear], v[bilinear]
+            twist = c[:, 0] + c[:, 2] - c[:, 1] - c[:, 3]
+            out[bilinear] += self.bending * twist * 4 * uu * (1 - uu) * vv * (1 - vv)
+        plates = on[~panels.bilinear[panel[on]]]
+        plates = plates[np.argsort(panel[plates], kind="stable")]
         act_xy = self.layout.actuators.xyz(self.focal_length_m)[:, :2]
-        for i in np.unique(panel[panel >= 0]):
-            at = np.flatnonzero(panel == i)
-            adj = panels.adjusters[i]
-            if panels.bilinear[i]:
-                c = d[adj]  # inner-start, inner-end, outer-end, outer-start
-                bulge = 4 * u[at] * (1 - u[at]) * v[at] * (1 - v[at])
-                out[at] += self.bending * (c[0] + c[2] - c[1] - c[3]) * bulge
-            elif len(adj) > 3:
+        for at in np.split(plates, np.flatnonzero(np.diff(panel[plates])) + 1):
+            adj = panels.adjusters[panel[at[0]]] if at.size else ()
+            if len(adj) > 3:  # three adjusters always fit their plane
                 out[at] += self.bending * _plate_bending(act_xy[adj], d[adj], xy[at])
         return out
 
