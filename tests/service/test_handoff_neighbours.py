@@ -79,6 +79,7 @@ def test_five_adjuster_panels_pair_all_their_own_adjusters_and_nothing_else():
             )
         )
     )
+    assert np.hypot(*(xy[other] - xy[a])) == pytest.approx(0.3, abs=1e-9)  # m
     p = np.zeros(len(ids))
     p[a], p[other] = 1.8e-3, -1.8e-3
     assert _dry_run(layout, p).passed
