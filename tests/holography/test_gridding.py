@@ -147,3 +147,15 @@ def test_the_cli_writes_and_inverts_scattered_samples(tmp_path):
     assert r.exit_code == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["gridding_iterations"] > 0 and doc["gridding_residual_rms"] < 0.05
+
+
+def test_the_simulator_writes_only_samples_the_inversion_accepts(tel):
+    # Jitter of 0.6 cells put edge samples more than a cell beyond the raster, which
+    # the inversion refuses: the simulator keeps them within 0.9 cells.
+    rng = np.random.default_rng(5)
+    sim = simulate_beam_map(tel, frequency_hz=FREQ, n=32, jitter_cells=0.6, rng=rng)
+    b = sim.beam_map
+    cell = b.raster_u[1] - b.raster_u[0]
+    assert np.abs(b.u).max() <= np.abs(b.raster_u).max() + 0.9 * cell + 1e-12
+    res = invert(tel, b)
+    assert np.isfinite(res.normal_m[res.mask]).all()

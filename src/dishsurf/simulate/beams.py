@@ -35,7 +35,8 @@ with a subreflector. What is left is about the quartic ``r^4 / 8 F^2 R`` at prim
 (docs/holography.md, "Near-field maps").
 
 Scattered samples (``jitter_cells``): every raster sample is moved by a Gaussian
-offset in u and v (RMS in raster cells) and the beam summed there instead.
+offset in u and v (RMS in raster cells), kept within 0.9 cells beyond the raster's
+edge, and the beam summed there instead.
 """
 
 from __future__ import annotations
@@ -306,8 +307,11 @@ def simulate_beam_map(
     pu, pv = (float(v) for v in pointing_uv)
     if jitter_cells:
         su, sv = np.meshgrid(uv, uv)
-        su = su + jitter_cells * du * rng.standard_normal(su.shape)
-        sv = sv + jitter_cells * du * rng.standard_normal(sv.shape)
+        # Clipped to within 0.9 cells beyond the raster's edge, where a scan turns
+        # round (and where the inversion accepts samples).
+        lo, hi = uv[0] - 0.9 * du, uv[-1] + 0.9 * du
+        su = np.clip(su + jitter_cells * du * rng.standard_normal(su.shape), lo, hi)
+        sv = np.clip(sv + jitter_cells * du * rng.standard_normal(sv.shape), lo, hi)
         values = far_field_at(field, xf, xf, su - pu, sv - pv, wavelength_m=lam).reshape(n, n)
     else:
         values = far_field(field, xf, xf, uv - pu, uv - pv, wavelength_m=lam)
