@@ -13,7 +13,7 @@ from dishsurf.holography.gridding import (
     grid_samples,
     support_radius_m,
 )
-from dishsurf.holography.nufft import nufft_adjoint, nufft_forward, nufft_plan
+from dishsurf.holography.nufft import TOLERANCE, nufft_adjoint, nufft_forward, nufft_plan
 from dishsurf.simulate.beams import simulate_beam_map
 from dishsurf.telescope import load_telescope
 
@@ -38,20 +38,24 @@ def pair(tel):
     return raster.beam_map, scattered.beam_map
 
 
-def test_the_nufft_is_the_direct_sum_and_its_adjoint():
+@pytest.mark.parametrize(("n_v", "n_u"), [(16, 20), (15, 21)])
+def test_the_nufft_is_the_direct_sum_and_its_adjoint(n_v, n_u):
     rng = np.random.default_rng(1)
-    n_v, n_u, m = 16, 20, 300
+    m = 300
     c = rng.standard_normal((n_v, n_u)) + 1j * rng.standard_normal((n_v, n_u))
-    tu, tv = rng.uniform(-12, 12, m), rng.uniform(-9, 9, m)
+    # Points beyond one period too: the polynomial is periodic in n cells.
+    tu, tv = rng.uniform(-1.2 * n_u, 1.2 * n_u, m), rng.uniform(-9, 9, m)
     p, q = np.arange(n_v) - n_v // 2, np.arange(n_u) - n_u // 2
     phase = tu[:, None, None] * q[None, None, :] / n_u + tv[:, None, None] * p[None, :, None] / n_v
     e = np.exp(2j * np.pi * phase).reshape(m, -1)
     plan = nufft_plan(tu, tv, (n_v, n_u))
+    # Requested 1e-12 (TOLERANCE); measured at most 1.3e-12 of the largest value.
     direct = e @ c.ravel()
-    assert np.abs(nufft_forward(plan, c) - direct).max() < 1e-6 * np.abs(direct).max()
+    assert TOLERANCE == 1e-12
+    assert np.abs(nufft_forward(plan, c) - direct).max() < 1e-11 * np.abs(direct).max()
     r = rng.standard_normal(m) + 1j * rng.standard_normal(m)
     adj = (e.conj().T @ r).reshape(n_v, n_u)
-    assert np.abs(nufft_adjoint(plan, r) - adj).max() < 1e-6 * np.abs(adj).max()
+    assert np.abs(nufft_adjoint(plan, r) - adj).max() < 1e-11 * np.abs(adj).max()
 
 
 def test_raster_points_as_samples_invert_as_the_raster(tel, pair):

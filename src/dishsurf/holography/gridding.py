@@ -10,7 +10,7 @@ squares, and evaluates its transform on the raster:
     minimise sum_s |V_s - sum_{|x| <= rho} c(x) exp(+j k (u_s x + v_s y))|^2,
 
 the model evaluated at the scattered points by a non-uniform FFT
-(:mod:`dishsurf.holography.nufft`, exact to about 1e-6) and solved by conjugate
+(:mod:`dishsurf.holography.nufft`, FINUFFT to 1e-12) and solved by conjugate
 gradients on the normal equations. Why not interpolate ``re`` and ``im``: the beam
 has about four samples per period of its fastest fringe (the rim's), where a linear
 interpolation 0.2 cell off a sample is wrong by about 20 %, and a cubic one by a few
