@@ -7,7 +7,15 @@ panel samples the hub-camera pipeline uses
 handed to :func:`~dishsurf.actuators.correction.correct_surface`: the same best-fit
 paraboloid of the design focal length, the same stroke solve. Samples whose four
 neighbouring pixels are not all inside the inversion's mask are left out (the
-actuators with none near are flagged ``uncovered``).
+actuators with none near are flagged ``uncovered``). The actuators' sigma (the stroke
+table's ``sigma_mm``) is :func:`actuator_noise`'s, unsmoothed, from
+:data:`NOISE_DRAWS` maps of the predicted pixel noise (seed :data:`NOISE_SEED`): the
+stroke stage's own propagation takes the samples as independent with an
+interpolated sigma, where a bilinear sample's variance is ``sum w^2 sigma^2`` and
+neighbouring samples share pixels, and overstated the sigma by 1.4x (64 x 64 maps)
+to 1.9x (48 x 48). An exact analytic propagation needs the stroke estimator's dense
+inverse with the samples' covariance inside it, which the stroke stage does not take;
+the draws use it as it is.
 
 What the two stages remove is reported apart, in the keys of ``dishsurf measure
 --json``:
@@ -46,6 +54,8 @@ from scipy.interpolate import RegularGridInterpolator
 from dishsurf.errors import InputError
 
 __all__ = [
+    "NOISE_DRAWS",
+    "NOISE_SEED",
     "HoloCorrection",
     "actuator_noise",
     "correct_from_map",
@@ -55,6 +65,13 @@ __all__ = [
 ]
 
 _ARCSEC = np.pi / 180 / 3600
+
+#: Noise maps :func:`correct_from_map` draws for the actuators' sigma, unsmoothed:
+#: each actuator's sigma scatters by ``1 / sqrt(2 * 50)``, 10 %, about its truth
+#: (the pooled sigma over a dish's actuators by much less).
+NOISE_DRAWS = 50
+#: Their seed: the same map gives the same stroke table.
+NOISE_SEED = 0
 
 
 def sample_map(res, xy_m):
@@ -124,8 +141,14 @@ class HoloCorrection:
         }
 
 
-def correct_from_map(tel, res, *, samples_per_side=2):
+def correct_from_map(
+    tel, res, *, samples_per_side=2, noise_draws=NOISE_DRAWS, noise_seed=NOISE_SEED
+):
     """Strokes, pointing and feed correction from a holography result.
+
+    With the map's predicted sigma, the actuators' sigma (the stroke table's
+    ``sigma_mm``) is :func:`actuator_noise`'s: ``noise_draws`` maps of the predicted
+    pixel noise, seeded by ``noise_seed`` so that one map always gives one table.
 
     Parameters
     ----------
@@ -136,6 +159,10 @@ def correct_from_map(tel, res, *, samples_per_side=2):
     samples_per_side : int
         Panel samples per side (``samples_per_side**2`` per panel), as
         :func:`dishsurf.pipeline.measure_epoch` takes it.
+    noise_draws : int
+        Noise maps drawn for the actuators' sigma, default :data:`NOISE_DRAWS`.
+    noise_seed : int
+        Seed of those draws, default :data:`NOISE_SEED`.
 
     Returns
     -------
@@ -146,7 +173,15 @@ def correct_from_map(tel, res, *, samples_per_side=2):
     InputError
         Too few panel samples inside the map's mask.
     """
-    corr, n_samples = correct_normal_map(tel, res, samples_per_side=samples_per_side)
+    sigma = None
+    if res.sigma_normal_m is not None and np.any(np.isfinite(res.sigma_normal_m)):
+        rng = np.random.default_rng(noise_seed)
+        sigma = actuator_noise(
+            tel, res, rng=rng, draws=noise_draws, samples_per_side=samples_per_side, smooth=False
+        )
+    corr, n_samples = correct_normal_map(
+        tel, res, samples_per_side=samples_per_side, actuator_sigma_m=sigma
+    )
     r = res.removed
     s = 1.0 if tel.frame.x_axis_raises_elevation else -1.0
     # sky_offset_uv inverted: u = s sin(xel), v = -s sin(el).
@@ -218,7 +253,7 @@ def correct_normal_map(tel, res, *, samples_per_side=2, actuator_sigma_m=None):
     return corr, int(keep.sum())
 
 
-def actuator_noise(tel, res, *, rng, draws=40, samples_per_side=2):
+def actuator_noise(tel, res, *, rng, draws=40, samples_per_side=2, smooth=True):
     """The map's predicted noise at the actuators, propagated by drawing it.
 
     Each draw is a map of independent Gaussian pixel errors of the predicted sigma
@@ -230,7 +265,13 @@ def actuator_noise(tel, res, *, rng, draws=40, samples_per_side=2):
     averages several samples), which this holds and an independent-sample
     propagation does not. The per-actuator variance of ``draws`` draws is smoothed
     over each actuator and its neighbours on the same panels (the sigma follows the
-    illumination, which varies slowly) so that a few tens of draws suffice.
+    illumination, which varies slowly) so that a few tens of draws suffice; but the
+    actuators' variance also depends on where they sit (an outer-ring actuator, its
+    stroke extrapolated from one side, has several times its inner neighbours'), and
+    the smoothing shares it across them: the pooled sigma came out 4 % low on a
+    64 x 64 generic-small map and 4-19 % low on a 48 x 48 one. ``smooth=False``
+    gives each actuator its own draws' variance (unbiased; relative scatter
+    ``1 / sqrt(2 draws)``).
 
     Parameters
     ----------
@@ -244,6 +285,9 @@ def actuator_noise(tel, res, *, rng, draws=40, samples_per_side=2):
         Number of noise maps, >= 2.
     samples_per_side : int
         As :func:`correct_normal_map`.
+    smooth : bool
+        Average each actuator's variance with its panel neighbours' (default, as
+        before; biased low at the rim), or not.
 
     Returns
     -------
@@ -275,7 +319,8 @@ def actuator_noise(tel, res, *, rng, draws=40, samples_per_side=2):
         at = sample_map(_with_normal(res, noise), xy)[0]
         corr = correct_surface(tel, xyz, at, weights=w)
         total += corr.actuator_deviation_m**2
-    return np.sqrt(_panel_smoothed(tel.layout, total / int(draws)))
+    variance = total / int(draws)
+    return np.sqrt(_panel_smoothed(tel.layout, variance) if smooth else variance)
 
 
 def _with_normal(res, normal_m):
