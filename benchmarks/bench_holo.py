@@ -6,8 +6,10 @@ not timed). Timed: :func:`dishsurf.holography.invert` (drift calibration, FFT,
 term fit, masks, figures; goal <= 0.5 s) and
 :func:`dishsurf.holography.handoff.correct_from_map` (the map sampled at the panel
 samples, the best-fit paraboloid, the stroke solve) without the predicted sigma
-(goal <= 0.5 s) and with it (stated). The gridding of scattered samples is not timed
-(the goal excludes it): ``--scattered`` times it apart, on a jittered raster.
+(goal <= 0.5 s) and with it (stated: the sigma is :data:`~dishsurf.holography.handoff.
+NOISE_DRAWS` noise maps through the same stages). The gridding of scattered samples
+is not timed (the goal excludes it): ``--scattered`` times it apart, on a jittered
+raster.
 Medians of repeated runs beside the machine's speed probe
 (:func:`timing.probe_seconds`), since the machine is shared.
 
@@ -24,7 +26,7 @@ import time
 import numpy as np
 
 from dishsurf.holography import invert
-from dishsurf.holography.handoff import correct_from_map
+from dishsurf.holography.handoff import NOISE_DRAWS, correct_from_map
 from dishsurf.simulate.beams import simulate_beam_map
 from dishsurf.simulate.deformation import parse_deformation
 from dishsurf.telescope import load_telescope
@@ -65,6 +67,7 @@ def main():
         "strokes_median_s": strokes_s,
         "strokes_goal_s": GOAL_S,
         "strokes_with_sigma_median_s": sigma_s,
+        "strokes_sigma_draws": NOISE_DRAWS,
         "simulate_s": simulate_s,
         "probe_s": probe_seconds(),
         "rms_normal_um": res.rms_normal_m * 1e6,
@@ -80,9 +83,9 @@ def main():
 def _scattered(tel, beam, rng):
     """Gridding and inversion of the map's beam at 0.2-cell jittered points, s.
 
-    The beam there is the raster's own trigonometric polynomial (a non-uniform FFT of
-    its aperture field): a speed probe; direct summation at 262144 scattered points
-    takes minutes. Its accuracy is ``tests/holography/test_gridding.py``'s.
+    The beam there is the raster's own trigonometric polynomial (FINUFFT of its
+    aperture field, to 1e-12): a speed probe; direct summation at 262144 scattered
+    points takes minutes. Its accuracy is ``tests/holography/test_gridding.py``'s.
     """
     from dishsurf.holography.gridding import BeamSamples
     from dishsurf.holography.nufft import nufft_forward, nufft_plan

@@ -268,8 +268,9 @@ def actuator_noise(tel, res, *, rng, draws=40, samples_per_side=2, smooth=True):
     illumination, which varies slowly) so that a few tens of draws suffice; but the
     actuators' variance also depends on where they sit (an outer-ring actuator, its
     stroke extrapolated from one side, has several times its inner neighbours'), and
-    the smoothing shares it across them: the pooled sigma came out 4 % low on a
-    64 x 64 generic-small map and 4-19 % low on a 48 x 48 one. ``smooth=False``
+    the smoothing shares it across them: on 48 x 48 generic-small maps the spread
+    of noisy maps was 1.07-1.18 of the smoothed sigma, 0.94-1.04 of the unsmoothed
+    one (``scripts/study_stroke_sigma.py``). ``smooth=False``
     gives each actuator its own draws' variance (unbiased; relative scatter
     ``1 / sqrt(2 draws)``).
 
