@@ -49,3 +49,21 @@ def test_the_stroke_sigma_is_the_spread_of_noisy_maps():
         # the independent-sample propagation this replaces gave 0.52-0.57.
         assert ratio == pytest.approx(1.0, abs=0.15), (name, ratio)
     assert np.median(sigma_dev[covered]) > 1e-6  # m: a real noise
+
+
+def test_a_map_that_misses_the_panels_is_refused_in_one_line():
+    from dataclasses import replace
+
+    from dishsurf.errors import InputError
+
+    res = invert(TEL, simulate_beam_map(TEL, frequency_hz=12e9, n=32, defocus_m=5e-4).beam_map)
+    one = np.zeros_like(res.mask)
+    one[16, 16] = True  # the centre pixel: the hub, no panel
+    bad = replace(
+        res,
+        mask=one,
+        normal_m=np.where(one, res.normal_m, np.nan),
+        sigma_normal_m=np.where(one, res.sigma_normal_m, np.nan),
+    )
+    with pytest.raises(InputError, match="panel samples fall inside the map's mask"):
+        correct_from_map(TEL, bad)

@@ -298,7 +298,7 @@ def actuator_noise(tel, res, *, rng, draws=40, samples_per_side=2, smooth=True):
     Raises
     ------
     InputError
-        No predicted sigma, fewer than 2 draws.
+        No predicted sigma, fewer than 2 draws, too few panel samples in the mask.
     """
     from dishsurf.actuators.correction import correct_surface
     from dishsurf.pipeline import panel_sample_points
@@ -311,6 +311,11 @@ def actuator_noise(tel, res, *, rng, draws=40, samples_per_side=2, smooth=True):
     xy = panel_sample_points(tel.layout, per_side=samples_per_side)
     _, sigma = sample_map(res, xy)
     keep = np.isfinite(sigma) & (sigma > 0)
+    if keep.sum() < 10:
+        raise InputError(
+            f"only {int(keep.sum())} panel samples fall inside the map's mask, expected a map "
+            f"that covers the panels"
+        )
     xy, w = xy[keep], sigma[keep] ** -2.0
     xyz = np.column_stack([xy, (xy[:, 0] ** 2 + xy[:, 1] ** 2) / (4.0 * f)])
     pixel_sigma = np.where(res.mask, res.sigma_normal_m, 0.0)
