@@ -44,6 +44,7 @@ from dishsurf.photogrammetry.find import (
 )
 from dishsurf.photogrammetry.frames import MeanFrames
 from dishsurf.photogrammetry.integrity import compare_to_reference
+from dishsurf.photogrammetry.turbulence import exposure_series, pooled_turbulence
 
 __all__ = [
     "CameraResult",
@@ -320,6 +321,48 @@ def _found(tel, mc, src, xyz, sizes, opts, pose_uncertainty_deg, centre_uncertai
     return found.uv_px, flags, unmatched, float(np.degrees(np.linalg.norm(found.rotation_rad)))
 
 
+def _camera_setup(tel, mc, drift, options):
+    """A camera's points (targets, then references), count of targets, image sizes,
+    window and centroid options."""
+    tt = tel.target_table
+    refs = tel.references_seen(mc) if drift else np.zeros(0, dtype=int)
+    rt = tel.reference_table
+    xyz = np.vstack([tt.xyz_m[mc.targets], rt.xyz_m[refs]])
+    n_t = len(mc.targets)
+    sizes = np.concatenate(
+        [
+            _image_px(tel, mc, xyz[:n_t], tel.targets.diameter_m),
+            _image_px(tel, mc, xyz[n_t:], rt.diameter_m[refs]),
+        ]
+    )
+    window = _window_px(tel, mc, mc.targets, tt.xyz_m[mc.targets], sizes_px=sizes[n_t:])
+    opts = {
+        "saturation_dn": min(65535.0, mc.spec.full_well_e / mc.spec.gain_e_per_dn),
+        "gain_e_per_dn": mc.spec.gain_e_per_dn,
+        "read_noise_e": mc.spec.read_noise_e,
+        **options,
+    }
+    return xyz, n_t, sizes, window, opts
+
+
+def _turbulence(tel, reference, epoch, drift, angle_rad, options):
+    """The pair's jitter from every camera's exposures (designed images' windows)."""
+    series = ([], [])
+    for mc in tel.cameras_mounted:
+        if reference.failed.get(mc.id) or epoch.failed.get(mc.id):
+            continue
+        xyz, _, _, window, opts = _camera_setup(tel, mc, drift, options)
+        uv = mc.camera.project(xyz)
+        for out, src in zip(series, (reference.sources[mc.id], epoch.sources[mc.id]), strict=True):
+            if src.n_exposures < 3:
+                raise InputError(
+                    f"turbulence from the exposures' scatter needs at least 3 exposures; "
+                    f"camera {mc.id} has {src.n_exposures}"
+                )
+            out.append(exposure_series(src, uv, window_px=window, **opts))
+    return pooled_turbulence(*series, angle_rad)
+
+
 def _noise(opts, n):
     """Centroid options for the mean of n exposures (see MeanFrames)."""
     if n == 1:
@@ -347,27 +390,14 @@ def _measure_camera(
     centre_uncertainty_m=0.0,
     fit_translation=True,
     reference_readings=None,
+    turbulence_px2=0.0,
 ):
-    """One camera's rows from its frames: the centroids, then :func:`camera_readings`."""
-    tt = tel.target_table
-    refs = tel.references_seen(mc) if drift else np.zeros(0, dtype=int)
-    rt = tel.reference_table
-    xyz = np.vstack([tt.xyz_m[mc.targets], rt.xyz_m[refs]])
-    n_t = len(mc.targets)
+    """One camera's rows from its frames: the centroids, then :func:`camera_readings`.
+
+    ``turbulence_px2``: the offsets' jitter variance, added to their sigmas.
+    """
+    xyz, n_t, sizes, window, opts = _camera_setup(tel, mc, drift, options)
     cam = mc.camera
-    sizes = np.concatenate(
-        [
-            _image_px(tel, mc, xyz[:n_t], tel.targets.diameter_m),
-            _image_px(tel, mc, xyz[n_t:], rt.diameter_m[refs]),
-        ]
-    )
-    window = _window_px(tel, mc, mc.targets, tt.xyz_m[mc.targets], sizes_px=sizes[n_t:])
-    opts = {
-        "saturation_dn": min(65535.0, mc.spec.full_well_e / mc.spec.gain_e_per_dn),
-        "gain_e_per_dn": mc.spec.gain_e_per_dn,
-        "read_noise_e": mc.spec.read_noise_e,
-        **options,
-    }
     raw_ref = ref_src
     if average:
         # One centroid of the mean exposure; its noise is that of n-fold gain and
@@ -419,6 +449,8 @@ def _measure_camera(
         np.column_stack([ref.sigma_u_px, ref.sigma_v_px]),
         np.column_stack([ep.sigma_u_px, ep.sigma_v_px]),
     )
+    if turbulence_px2:
+        sig = np.sqrt(sig**2 + turbulence_px2)
     flags = np.asarray(ref.flags, dtype=int) | np.asarray(ep.flags, dtype=int) | found_flags
     # A glint or a shadow changes the image's flux or shape, not only its centre.
     flags |= compare_to_reference(ref, ep).flags
@@ -649,6 +681,7 @@ def target_displacements(
     centre_uncertainty_m=DEFAULT_CENTRE_UNCERTAINTY_M,
     fit_translation=True,
     reference_readings=None,
+    turbulence_angle_rad=None,
     **options,
 ):
     """Normal displacement of every target between a reference epoch and an epoch.
@@ -688,6 +721,13 @@ def target_displacements(
         ``compute()``'s, or those a cache kept under the same reference, camera and
         ``settings`` (a JSON-ready dict of everything they depend on besides the
         frames and the telescope). Default: computed for every call.
+    turbulence_angle_rad : float, rad, optional
+        Estimate the air's jitter from the scatter of each epoch's exposures (at
+        least 3; every exposure centroided at the designed images, pooled over the
+        cameras: :func:`~dishsurf.photogrammetry.turbulence.pooled_turbulence`), add
+        it to the offsets' sigmas and record it in ``EpochTargets.weather`` with
+        this correlation angle between a camera's sight lines. Default None: no
+        estimate (the exposures are not read one by one).
     **options
         Passed to the centroiding (``threshold_sigma``, ``min_snr``, ...).
 
@@ -714,6 +754,9 @@ def target_displacements(
         stages[stage] += now - since
         return now
 
+    weather, jitter2 = {}, 0.0
+    if turbulence_angle_rad is not None:
+        weather, jitter2 = _turbulence(tel, reference, epoch, drift, turbulence_angle_rad, options)
     total = len(tel.cameras_mounted)
     for n, mc in enumerate(tel.cameras_mounted, 1):
         tc = time.perf_counter()
@@ -738,6 +781,7 @@ def target_displacements(
             centre_uncertainty_m=centre_uncertainty_m,
             fit_translation=fit_translation,
             reference_readings=reference_readings,
+            turbulence_px2=jitter2,
         )
         per_camera[mc.id] = time.perf_counter() - tc
         rows.extend(r)
@@ -749,7 +793,7 @@ def target_displacements(
     rows, three_d = cross_check(tel, rows, offsets)
     t2 = time.perf_counter()
     timings = {**stages, "measure_s": t1 - t0, "cross_check_s": t2 - t1}
-    return EpochTargets(tuple(rows), tuple(cams), three_d, timings, per_camera)
+    return EpochTargets(tuple(rows), tuple(cams), three_d, timings, per_camera, weather)
 
 
 def cross_check(tel, rows, offsets):

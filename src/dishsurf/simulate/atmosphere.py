@@ -33,8 +33,9 @@ over the epoch's ``n`` exposures, whose variance is ``sigma_j^2 F(rho, n) / n`` 
 ``F = 1 + 2 sum_(k=1)^(n-1) (1 - k/n) rho^k`` (:func:`ar1_variance_factor`): the gain
 from averaging is ``sqrt(n / F)`` instead of ``sqrt(n)``.
 
-:func:`estimate_turbulence` recovers ``sigma_j`` and ``rho`` from the per-exposure
-centroids' scatter about their means, exactly unbiased in expectation for this model.
+:func:`estimate_turbulence` (:mod:`dishsurf.photogrammetry.turbulence`, re-exported)
+recovers ``sigma_j`` and ``rho`` from the per-exposure centroids' scatter about their
+means, exactly unbiased in expectation for this model.
 """
 
 from __future__ import annotations
@@ -43,9 +44,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from dishsurf.errors import InputError
+from dishsurf.photogrammetry.turbulence import ar1_variance_factor, estimate_turbulence
 
 __all__ = [
     "DN_DT_PER_K",
@@ -56,6 +57,7 @@ __all__ = [
     "bend_m",
     "estimate_turbulence",
     "jitter_series",
+    "sight_line_jitter_px",
     "weather_from_meta",
 ]
 
@@ -207,18 +209,6 @@ def apparent_shift_m(weather, origin_m, xyz_m):
     return out
 
 
-def ar1_variance_factor(rho, n):
-    """``F(rho, n)``: the variance of an n-exposure mean is ``sigma^2 F / n``.
-
-    Examples
-    --------
-    >>> ar1_variance_factor(0.0, 10)
-    1.0
-    """
-    k = np.arange(1, int(n))
-    return float(1.0 + 2.0 * np.sum((1.0 - k / n) * float(rho) ** k))
-
-
 def _correlation_root(directions, angle_rad):
     """Lower factor of a camera's sight-line correlation ``exp(-theta^2 / 2 theta_c^2)``."""
     cos = np.clip(directions @ directions.T, -1.0, 1.0)
@@ -262,72 +252,39 @@ def jitter_series(rng, directions, n, weather):
     return weather.turbulence_px * out
 
 
-def _moments(n, rho):
-    """Expected demeaned sum of squares and lag-1 products of one unit AR(1) series."""
-    i = np.arange(n)
-    r = float(rho) ** np.abs(i[:, None] - i[None, :])
-    m = np.eye(n) - 1.0 / n
-    s = np.eye(n, k=1)
-    return float(np.trace(m @ r)), float(np.trace(m @ s @ m @ r))
+def sight_line_jitter_px(rng, centre_m, xyz_m, n, weather):
+    """Per-exposure turbulence jitter of the images of points seen from one camera, px.
 
-
-def estimate_turbulence(series_px, white_sigma_px):
-    """Jitter level and time correlation from per-exposure centroids.
+    The one jitter model of simulated readings and rendered frames: the sight lines
+    from ``centre_m`` to the points through :func:`jitter_series`.
 
     Parameters
     ----------
-    series_px : (n, M) ndarray, px
-        Per-exposure centroid coordinates of M sight-line axes (any offsets: each
-        column's mean is removed).
-    white_sigma_px : float, px
-        The centroid's own per-exposure noise (independent between exposures).
+    rng : numpy.random.Generator
+        Source of the jitter.
+    centre_m : (3,) array_like, m
+        The camera's centre.
+    xyz_m : (K, 3) ndarray, m
+        The points it sees.
+    n : int
+        Exposures.
+    weather : Weather
+        Level, cadence and correlations.
 
     Returns
     -------
-    sigma_px : float
-        Per-exposure jitter, 1-sigma per axis (0 when the scatter exceeds the white
-        noise's by less than 3 standard errors).
-    rho : float
-        Lag-1 correlation of the jitter.
+    (n, K, 2) ndarray, px
+        Image shift ``(du, dv)`` of each point in each exposure.
 
-    Notes
-    -----
-    The demeaned sum of squares ``V`` and lag-1 sum ``C`` over the columns have
-    expectations ``M [s_w^2 (n - 1) + s_j^2 a(rho)]`` and ``M [s_w^2 b_0 + s_j^2
-    b(rho)]`` with ``a = tr(M R)``, ``b = tr(M S M R)`` (``M`` the demeaning matrix,
-    ``R`` the AR(1) correlation, ``S`` the lag-1 shift). ``rho`` solves the ratio;
-    ``s_j^2`` follows from ``V``. A scatter about the mean alone underestimates
-    ``s_j^2`` by ``a(rho) / (n - 1)`` (0.54 at 4 exposures with ``rho = 0.61``).
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> sight_line_jitter_px(rng, (0, 0, 0), np.eye(3), 4, Weather(turbulence_px=0.1)).shape
+    (4, 3, 2)
     """
-    x = np.asarray(series_px, dtype=float)
-    n, m = x.shape
-    if n < 3:
-        raise InputError(f"the scatter needs at least 3 exposures, got {n}")
-    x = x - x.mean(axis=0)
-    v = float(np.sum(x**2)) / m
-    c = float(np.sum(x[1:] * x[:-1])) / m
-    w2 = float(white_sigma_px) ** 2
-    b0 = _moments(n, 0.0)[1]
-
-    def level(rho):
-        a, _ = _moments(n, rho)
-        return (v - w2 * (n - 1)) / a
-
-    def misfit(rho):
-        return c - w2 * b0 - level(rho) * _moments(n, rho)[1]
-
-    # No more scatter than the white noise's, within 3 of its standard errors
-    # (sd of V / m is w^2 sqrt(2 (n - 1) / m)): no turbulence, and rho unread
-    # (a near-1 rho would blow the small excess up through a(rho) -> 0).
-    if v - w2 * (n - 1) <= 3.0 * w2 * math.sqrt(2.0 * (n - 1) / m):
-        return 0.0, 0.0
-    lo, hi = 0.0, 0.995
-    f_lo, f_hi = misfit(lo), misfit(hi)
-    if f_lo * f_hi > 0:
-        rho = lo if abs(f_lo) < abs(f_hi) else hi
-    else:
-        rho = brentq(misfit, lo, hi, xtol=1e-6)
-    return math.sqrt(max(level(rho), 0.0)), float(rho)
+    lines = np.asarray(xyz_m, dtype=float).reshape(-1, 3) - np.asarray(centre_m, dtype=float)
+    lines /= np.linalg.norm(lines, axis=1, keepdims=True)
+    return jitter_series(rng, lines, int(n), weather)
 
 
 def weather_from_meta(meta, **settings):

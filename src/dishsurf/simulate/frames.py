@@ -96,6 +96,7 @@ from scipy import ndimage, signal, special, stats
 from dishsurf.camera.defocus import blur_diameter_m
 from dishsurf.errors import InputError
 from dishsurf.photogrammetry.frames import RoiFrames
+from dishsurf.simulate.atmosphere import Air, Weather, apparent_shift_m, sight_line_jitter_px
 
 __all__ = [
     "DEFAULT_BACKGROUND_DN",
@@ -838,6 +839,36 @@ def _paint(canvas, u0, v0, images, scale):
         canvas[a_v - v0 : b_v - v0, a_u - u0 : b_u - u0] += scale * im.brightness_per_m2 * part
 
 
+def _shifted(im, duv):
+    """``im`` moved on the sensor by ``duv`` px: whole pixels by its origin, the rest by
+    bilinear interpolation, which moves the intensity centroid by exactly the fraction
+    (and widens the image by ``f (1 - f)`` px^2 of variance per axis, ``f`` the fraction;
+    an exposure's image is smeared by the air's faster motion too)."""
+    if not im.drawn:
+        return im
+    whole = np.floor(duv)
+    fu, fv = (float(x) for x in duv - whole)
+    c = np.pad(im.coverage, ((0, 1), (0, 1)))
+    c = (1.0 - fu) * c + fu * np.roll(c, 1, axis=1)
+    c = (1.0 - fv) * c + fv * np.roll(c, 1, axis=0)
+    return replace(im, u0=im.u0 + int(whole[0]), v0=im.v0 + int(whole[1]), coverage=c)
+
+
+def _jittered_frames(camera, images, plan, shifts, **kw):
+    """Frames whose exposure ``t`` draws every image moved by ``shifts[t]`` (n, K, 2) px."""
+    parts = [
+        _camera_frames(camera, [_shifted(im, d) for im, d in zip(images, dt, strict=True)],
+                       plan, exposures=1, **kw)
+        for dt in shifts
+    ]  # fmt: skip
+    if not plan.roi:
+        return np.concatenate(parts, axis=0)
+    windows = np.concatenate([p.windows for p in parts], axis=1)
+    return RoiFrames(
+        camera.id, plan.roi_origins.copy(), windows, parts[0].width_px, parts[0].height_px
+    )
+
+
 def _camera_frames(camera, images, plan, *, exposures, background_dn, noise, rng):
     width, height = camera.intrinsics.width_px, camera.intrinsics.height_px
     scale = plan.exposure_scale_dn_m2
@@ -1211,6 +1242,7 @@ def render_epoch(
     supersample=DEFAULT_SUPERSAMPLE,
     cameras=None,
     as_built=None,
+    air=None,
     rng=None,
 ):
     """Render every camera's frames of one epoch.
@@ -1251,6 +1283,15 @@ def render_epoch(
         ``drift`` on top, and sets new plans (exposure, ROIs). The targets, the
         reference targets included, stay where the description puts them. Default:
         the description's camera.
+    air : dishsurf.simulate.atmosphere.Weather or Air, optional
+        The air of this epoch (an ``Air``: its ``now``); default none (still,
+        isothermal air, and frames bit for bit as without the option). Refraction
+        draws every disc (targets and reference targets) where the camera sees it
+        (:func:`~dishsurf.simulate.atmosphere.apparent_shift_m`); turbulence moves
+        every image in every exposure by the jitter of simulated readings
+        (:func:`~dishsurf.simulate.atmosphere.sight_line_jitter_px`, drawn from
+        ``rng`` before the camera's noise). The truths' positions and centroids are
+        the refracted ones, without the jitter.
     rng : numpy.random.Generator or int, optional
         Noise source (or its seed); cameras draw from it in telescope order.
 
@@ -1274,6 +1315,7 @@ def render_epoch(
     drift = dict(drift or {})
     plan = dict(plan or {})
     as_built = dict(as_built or {})
+    weather = _weather_of(air)
     still = not np.any(disp)
     frames, truths, plans = {}, [], {}
     for mc in _selected(telescope, cameras):
@@ -1284,6 +1326,8 @@ def render_epoch(
         built = as_built.get(mc.id, mc.camera)
         cam = d.apply(built) if d is not None else built
         lens = _lens(mc.spec)
+        if weather is not None:
+            moved = moved + apparent_shift_m(weather, cam.pose.centre_m, moved)
         images = render_targets(
             cam, moved, fac, diam, psf_sigma_px=psf_sigma_px, supersample=supersample, **lens
         )
@@ -1306,15 +1350,12 @@ def render_epoch(
             )
         images = _as_bright_as(images, kinds, p.exposure_scale_dn_m2, peak_dn)
         n = mc.spec.exposures if exposures is None else int(exposures)
-        frames[mc.id] = _camera_frames(
-            cam,
-            images,
-            p,
-            exposures=n,
-            background_dn=background_dn,
-            noise=SensorNoise.from_spec(mc.spec),
-            rng=rng,
-        )
+        kw = dict(background_dn=background_dn, noise=SensorNoise.from_spec(mc.spec), rng=rng)
+        if weather is not None and weather.turbulence_px > 0:
+            shifts = sight_line_jitter_px(rng, cam.pose.centre_m, moved, n, weather)
+            frames[mc.id] = _jittered_frames(cam, images, p, shifts, **kw)
+        else:
+            frames[mc.id] = _camera_frames(cam, images, p, exposures=n, **kw)
         plans[mc.id] = p
         on = cam.in_sensor(np.array([im.uv_px for im in images]).reshape(-1, 2))
         scale = p.exposure_scale_dn_m2
@@ -1338,6 +1379,17 @@ def render_epoch(
                 )
             )
     return EpochRender(frames, tuple(truths), plans)
+
+
+def _weather_of(air):
+    """The :class:`~dishsurf.simulate.atmosphere.Weather` of ``air`` (an Air's now), or None."""
+    if air is None:
+        return None
+    if isinstance(air, Air):
+        return air.now
+    if not isinstance(air, Weather):
+        raise InputError(f"air must be an atmosphere.Weather or Air, got {type(air).__name__}")
+    return air
 
 
 def plan_from_epoch(epoch):

@@ -129,7 +129,7 @@ def _air_extra(air, cam, moved_cam, xyz, moved, n, white_px, rng):
     recorded gradients' error (K, 2) px, and each epoch's per-exposure centroid
     scatter (n, 2K) px for :func:`~dishsurf.simulate.atmosphere.estimate_turbulence`.
     """
-    from dishsurf.simulate.atmosphere import Weather, jitter_series
+    from dishsurf.simulate.atmosphere import Weather, sight_line_jitter_px
 
     rec_now = air.recorded_now or air.now
     rec_ref = air.recorded_reference or air.reference
@@ -148,12 +148,9 @@ def _air_extra(air, cam, moved_cam, xyz, moved, n, white_px, rng):
         ):
             # Two epochs' recorded gradients, independent errors.
             floor2 += 2.0 * _refraction_px(cam, w, xyz) ** 2
-    centre = np.asarray(cam.pose.centre_m)
-    lines = xyz - centre
-    lines /= np.linalg.norm(lines, axis=1, keepdims=True)
     scatter = []
     for sign, weather in ((-1.0, air.reference), (1.0, air.now)):
-        series = jitter_series(rng, lines, n, weather)
+        series = sight_line_jitter_px(rng, cam.pose.centre_m, xyz, n, weather)
         extra += sign * series.mean(axis=0)
         white = rng.normal(0.0, white_px, series.shape)
         scatter.append((series + white).reshape(n, -1))
