@@ -315,9 +315,14 @@ def draw_scenario(
         (:func:`~dishsurf.photogrammetry.drift.estimate_drift`); False: rotations and
         scale alone.
     air : callable, optional
-        ``air(rng) -> dishsurf.simulate.atmosphere.Air`` of the draw (simulated
-        readings only; called after the drift is drawn): refraction and turbulence
-        along the sight lines. None: still, isothermal air.
+        ``air(rng) -> dishsurf.simulate.atmosphere.Air`` of the draw (called after
+        the drift is drawn): refraction and turbulence along the sight lines. None:
+        still, isothermal air. Rendered: each epoch is drawn in its air
+        (:func:`~dishsurf.simulate.frames.render_epoch` ``air``) and, with turbulence,
+        measured with the jitter estimated from the exposures' scatter
+        (``target_displacements(turbulence_angle_rad=...)``, the recorded correlation
+        angle); the rendered path applies no refraction correction from the recorded
+        gradients (the simulated one does).
 
     Returns
     -------
@@ -327,6 +332,7 @@ def draw_scenario(
     from dishsurf.io.epoch import epoch_in_memory
     from dishsurf.photogrammetry.epoch import target_displacements
     from dishsurf.pipeline import USABLE_FLAGS, measure_epoch, truth_best_fit
+    from dishsurf.simulate.atmosphere import Air
     from dishsurf.simulate.readings import simulate_targets
     from dishsurf.simulate.scenarios import random_drift, random_mount_shift, render_pair
     from dishsurf.simulate.truth import outside_basis, scenario_truth, true_structure
@@ -362,8 +368,9 @@ def draw_scenario(
     drift = random_drift(tel, rng)
     # Drawn only when asked, so that draws without a shift keep their random streams.
     shifts = random_mount_shift(tel, rng, mount_shift_m) if mount_shift_m else {}
-    if air is not None and readings != "simulated":
-        raise InputError("air needs readings='simulated' (the renderer has no air)")
+    the_air = None if air is None else air(rng)
+    if the_air is not None and not isinstance(the_air, Air):
+        raise InputError(f"air(rng) must return an atmosphere.Air, got {type(the_air).__name__}")
     if readings == "simulated":
         targets = simulate_targets(
             tel,
@@ -373,17 +380,28 @@ def draw_scenario(
             exposures=exposures,
             mount_translation_m=shifts,
             fit_translation=fit_translation,
-            air=None if air is None else air(rng),
+            air=the_air,
         )
     else:
         for cid, t in shifts.items():
             drift[cid] = drift[cid].with_shift(tel.camera(cid).camera, t)
-        ref, ep = render_pair(tel, truth, exposures=exposures, rng=rng, drift=drift)
+        if the_air is None:
+            ref, ep = render_pair(tel, truth, exposures=exposures, rng=rng, drift=drift)
+        else:
+            ref, ep = _render_pair_in(
+                tel, truth, the_air, exposures=exposures, rng=rng, drift=drift
+            )
         reference = epoch_in_memory(
             tel.name, ref.frames, meta={"elevation_deg": tel.frame.rigging_elevation_deg}
         )
         epoch = epoch_in_memory(tel.name, ep.frames, meta={"elevation_deg": scenario.elevation_deg})
-        targets = target_displacements(tel, reference, epoch, fit_translation=fit_translation)
+        turbulent = the_air is not None and (
+            the_air.now.turbulence_px > 0 or the_air.reference.turbulence_px > 0
+        )
+        angle = (the_air.recorded_now or the_air.now).correlation_angle_rad if turbulent else None
+        targets = target_displacements(
+            tel, reference, epoch, fit_translation=fit_translation, turbulence_angle_rad=angle
+        )
     f = tel.focal_length_m
     act = tel.layout.actuators.xyz(f)
     true_fit = truth_best_fit(tel, truth.displacement)
@@ -421,6 +439,23 @@ def draw_scenario(
             reading_error_m=reading_err,
         )
     return out
+
+
+def _render_pair_in(tel, field, air, *, exposures, rng, drift):
+    """:func:`~dishsurf.simulate.scenarios.render_pair` with each epoch in its air."""
+    from dishsurf.simulate.frames import render_epoch
+
+    ref = render_epoch(tel, exposures=exposures, rng=rng, air=air.reference)
+    ep = render_epoch(
+        tel,
+        displacement_m=field.displacement(tel.target_table.xyz_m),
+        drift=drift,
+        plan=ref.plan,
+        exposures=exposures,
+        rng=rng,
+        air=air.now,
+    )
+    return ref, ep
 
 
 def run_scenario(tel, scenario, *, draws=10, seed=0, progress=None, **options):
