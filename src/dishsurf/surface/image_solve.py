@@ -96,7 +96,7 @@ class Readings:
         ``(sigma_px, correlation_angle_rad)``: each offset's jitter (already in its
         ``sigma_px``) correlates with the same axis of another reading of its camera
         by ``exp(-theta^2 / 2 theta_c^2)`` (:mod:`dishsurf.surface.turbulence_errors`);
-        the dense solve carries it, the reduced one the sigmas alone.
+        both solves carry it (the reduced one as a factor per camera).
     """
 
     cameras: tuple

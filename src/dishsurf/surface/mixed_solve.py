@@ -12,7 +12,9 @@ its random parts as unknowns of their own::
   reduced (Nystrom / Karhunen-Loeve) bases (:mod:`dishsurf.surface.field_basis`),
   ``N(0, I)``;
 * ``z``: each camera's drift-estimate error, whitened (:mod:`dishsurf.surface.
-  drift_errors`), ``N(0, I)``;
+  drift_errors`), ``N(0, I)``, and with turbulence its jitter shared between its
+  sight lines, whitened (:func:`~dishsurf.surface.turbulence_errors.
+  turbulence_design`), in one block per camera;
 * ``l_t``: per target, its own normal term (the setting change, variance
   ``setting_rms**2``, plus what the normal field's reduced basis misses there) and
   in-surface terms (what the in-surface basis misses), seen only by that target's
@@ -47,6 +49,7 @@ from dishsurf.structure.fields import tangent_frame
 from dishsurf.surface.drift_errors import drift_design
 from dishsurf.surface.field_basis import field_basis
 from dishsurf.surface.random_motion import COINCIDENT_TOLERANCE_M, MotionPrior
+from dishsurf.surface.turbulence_errors import turbulence_design
 
 __all__ = ["MixedPosterior", "solve_mixed"]
 
@@ -352,6 +355,33 @@ def _targets(jac, sig2, b, labels, frame, v_n, v_t, drift):
         }
 
 
+def _with_turbulence(drift, readings, sig2):
+    """The drift's design with each camera's jitter factor beside it, and the offsets'
+    own variances less the part the factor carries.
+
+    The jitter's unknowns (:func:`~dishsurf.surface.turbulence_errors.
+    turbulence_design`) join their camera's drift unknowns as further ``N(0, I)``
+    columns of one block per camera, so that every step of the drift's elimination
+    carries them too.
+    """
+    blocks, column, _ = drift
+    t_blocks, t_column, _, t_var = turbulence_design(
+        readings.cameras, readings.xyz_m, readings.turbulence
+    )
+    own = sig2 - np.repeat(t_var, 2)
+    if np.any(own <= 1e-12 * sig2):
+        raise InputError(
+            "the turbulence sigma must be part of the offsets' sigmas (each at least "
+            f"{readings.turbulence[0]:.3g} px), got smaller ones"
+        )
+    width = blocks.shape[2] + t_blocks.shape[2]
+    # One block per (drift camera, jitter camera) pair: the same camera in both.
+    keys = list(zip(column.tolist(), t_column.tolist(), strict=True))
+    start = {key: width * i for i, key in enumerate(dict.fromkeys(keys))}
+    merged = np.concatenate([blocks, t_blocks], axis=2)
+    return (merged, np.array([start[key] for key in keys]), width * len(start)), own
+
+
 def _scatter_drift(h, g, groups, f_t, labels, n_drift):
     """Add the drift unknowns' terms to the normal matrix ``h`` and right side ``g``."""
     k = labels.size
@@ -459,6 +489,8 @@ def solve_mixed(
     b = np.asarray(readings.offset_px).reshape(-1)
     m = design.shape[1]
     drift = drift_design(readings.cameras, readings.xyz_m, factors)
+    if readings.turbulence is not None and readings.turbulence[0] > 0:
+        drift, sig2 = _with_turbulence(drift, readings, sig2)
     n_drift = drift[2]
     p_x = f_t.shape[2]
     p = n_drift + p_x
