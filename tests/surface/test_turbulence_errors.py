@@ -1,6 +1,7 @@
 """Turbulence carried through the solve: its covariance, and honest sigmas with it on."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from dishsurf.pipeline import measure_epoch, truth_best_fit
 from dishsurf.simulate.atmosphere import Air, Weather
 from dishsurf.simulate.readings import simulate_targets
 from dishsurf.surface.image_solve import Readings
-from dishsurf.surface.turbulence_errors import turbulence_offset_covariance
+from dishsurf.surface.turbulence_errors import turbulence_design, turbulence_offset_covariance
 from dishsurf.telescope import load_telescope
 
 
@@ -88,3 +89,47 @@ def test_refraction_alone_needs_no_scatter_estimate(small):
     targets = simulate_targets(small, _lift, rng=0, exposures=2, air=Air(now=weather))
     assert "turbulence_offset_px" not in targets.weather
     assert len(targets.rows) > 0
+
+
+def test_design_factor_is_the_dense_covariance(small):
+    mcs = small.cameras_mounted[:2]
+    cams = tuple(mc.camera for mc in mcs for _ in mc.targets)
+    xyz = np.vstack([small.target_table.xyz_m[mc.targets] for mc in mcs])
+    turb = (0.2, math.radians(20.0))
+    blocks, column, width, var = turbulence_design(cams, xyz, turb)
+    k = len(cams)
+    full = np.zeros((2 * k, width))
+    for i in range(k):
+        full[2 * i : 2 * i + 2, column[i] : column[i] + blocks.shape[2]] = blocks[i]
+    cov = full @ full.T
+    dense = turbulence_offset_covariance(cams, xyz, turb)
+    off = ~np.eye(2 * k, dtype=bool)
+    assert np.allclose(cov[off], dense[off], atol=1e-12)  # px^2
+    assert np.allclose(var, 0.2**2, rtol=1e-6)  # the factor carries the whole jitter
+
+
+def _bowl(xyz):
+    # Rigid lift and tilt plus a 0.1 mm bowl: within the order-4 basis.
+    return _lift(xyz) + np.column_stack([0 * xyz[:, :2], 0.1e-3 * (xyz[:, 1] / 3.0) ** 2])
+
+
+def test_reduced_solve_carries_the_correlation_as_the_dense_one(small):
+    # Jitter 0.3 px correlated over 20 deg between a camera's lines (a camera sees
+    # its targets over ~60 deg): the correlation moves the dense solve's estimates
+    # by ~1.4 sigma and its sigmas by 13-54 %; the reduced solve must follow it.
+    weather = Weather(turbulence_px=0.3, correlation_angle_rad=math.radians(20.0))
+    targets = simulate_targets(
+        small, _bowl, rng=2, exposures=8, air=Air(now=weather, reference=weather)
+    )
+    kw = dict(targets=targets, zernike_order=4)
+    dense = measure_epoch(small, None, None, solve_method="dense", **kw)
+    reduced = measure_epoch(small, None, None, solve_method="reduced", **kw)
+    assert reduced.solution.method == "reduced"
+    diff = np.abs(reduced.deviation_m - dense.deviation_m) / dense.sigma_m
+    assert diff.max() < 0.1
+    assert np.allclose(reduced.sigma_m, dense.sigma_m, rtol=0.1)
+    # The check can fail: without the correlation the dense solve moves well beyond.
+    kw["targets"] = replace(targets, weather={})
+    alone = measure_epoch(small, None, None, solve_method="dense", **kw)
+    assert (np.abs(alone.deviation_m - dense.deviation_m) / dense.sigma_m).max() > 0.5
+    assert np.abs(alone.sigma_m / dense.sigma_m - 1).max() > 0.1
