@@ -23,6 +23,12 @@ machine, ~25 min for 10 draws)::
 
     .venv/bin/python scripts/study_field.py --draws 10 > field.json
     .venv/bin/python scripts/study_field.py --draws 2 --study span
+    .venv/bin/python scripts/study_field.py --draws 3 --study turbulence --levels 0.05 \
+        --readings rendered > turbulence-rendered.json
+
+``--readings rendered`` renders both epochs of every condition in its air
+(``render_epoch(air=...)``) and measures the frames, the jitter estimated from the
+exposures' scatter (``target_displacements(turbulence_angle_rad=...)``).
 """
 
 import argparse
@@ -35,8 +41,11 @@ from pathlib import Path
 import numpy as np
 
 from dishsurf.design.accuracy import SCENARIOS
+from dishsurf.io.epoch import epoch_in_memory
+from dishsurf.photogrammetry.epoch import target_displacements
 from dishsurf.pipeline import measure_epoch, truth_best_fit
 from dishsurf.simulate.atmosphere import Air, Weather, ar1_variance_factor
+from dishsurf.simulate.frames import render_epoch
 from dishsurf.simulate.readings import simulate_targets
 from dishsurf.simulate.scenarios import random_drift
 from dishsurf.simulate.truth import scenario_truth, true_structure
@@ -56,12 +65,15 @@ def up_at(elevation_deg):
     return (0.0, math.cos(el), math.sin(el))
 
 
-def conditions(study):
+LEVELS_PX = (0.025, 0.05, 0.1, 0.2, 0.4)
+
+
+def conditions(study, levels=LEVELS_PX):
     """Name -> (exposures, air factory or None) of each condition of a study."""
     out = {}
     if study in ("turbulence", "all"):
         out["still"] = (4, None)
-        for lev in (0.025, 0.05, 0.1, 0.2, 0.4):
+        for lev in levels:
             out[f"turbulence_{lev}px"] = (4, _turbulent(lev))
     if study in ("span", "all"):
         out.setdefault("still", (4, None))
@@ -113,7 +125,28 @@ def _gradient(g, corrected=True):
     return air
 
 
-def draw(tel, scenario, seed, conds):
+def _rendered_targets(tel, truth, drift, n, air, rng):
+    """Both epochs rendered in their air and measured from the frames (the jitter
+    estimated from the exposures' scatter when there is turbulence)."""
+    ref = render_epoch(tel, exposures=n, rng=rng, air=None if air is None else air.reference)
+    ep = render_epoch(
+        tel,
+        displacement_m=truth.displacement(tel.target_table.xyz_m),
+        drift=drift,
+        plan=ref.plan,
+        exposures=n,
+        rng=rng,
+        air=None if air is None else air.now,
+    )
+    reference, epoch = (
+        epoch_in_memory(tel.name, e.frames, meta={"elevation_deg": el})
+        for e, el in ((ref, tel.frame.rigging_elevation_deg), (ep, SCENARIOS[5].elevation_deg))
+    )
+    angle = None if air is None else air.now.correlation_angle_rad
+    return target_displacements(tel, reference, epoch, turbulence_angle_rad=angle)
+
+
+def draw(tel, scenario, seed, conds, readings="simulated"):
     """Every condition measured on one truth: name -> (error_rms_m, z, weather)."""
     rng = np.random.default_rng(int(seed))
     structure = true_structure(tel, seed=1000 + int(seed), shape_error=0.3, shapes="true")
@@ -136,14 +169,13 @@ def draw(tel, scenario, seed, conds):
     out = {}
     for k, (name, (n, air)) in enumerate(conds.items()):
         r = np.random.default_rng([int(seed), k])
-        targets = simulate_targets(
-            tel,
-            truth.displacement,
-            rng=r,
-            drift=drift,
-            exposures=n,
-            air=None if air is None else air(r, up),
-        )
+        the_air = None if air is None else air(r, up)
+        if readings == "rendered":
+            targets = _rendered_targets(tel, truth, drift, n, the_air, r)
+        else:
+            targets = simulate_targets(
+                tel, truth.displacement, rng=r, drift=drift, exposures=n, air=the_air
+            )
         m = measure_epoch(tel, None, None, targets=targets, solve_method="dense")
         err = m.deviation_m - fit.actuator_deviation_m
         du = np.array(
@@ -230,6 +262,20 @@ def main():
         "--out", default=None, help="also write the JSON here after every draw (default: no)"
     )
     p.add_argument(
+        "--readings",
+        choices=("simulated", "rendered"),
+        default="simulated",
+        help="simulate the readings or render both epochs and measure the frames "
+        "(~100x slower; default simulated)",
+    )
+    p.add_argument(
+        "--levels",
+        type=float,
+        nargs="+",
+        default=list(LEVELS_PX),
+        help="turbulence study's jitter levels, px per exposure (default 0.025 0.05 0.1 0.2 0.4)",
+    )
+    p.add_argument(
         "--relative-floor",
         type=float,
         default=GRADIENT_RELATIVE_SIGMA,
@@ -238,28 +284,29 @@ def main():
     args = p.parse_args()
     globals()["GRADIENT_RELATIVE_SIGMA"] = args.relative_floor
     tel = load_telescope("qtt-stereo")
-    conds = conditions(args.study)
+    conds = conditions(args.study, tuple(args.levels))
     t0 = time.perf_counter()
     results = []
     for i in range(args.draws):
-        results.append(draw(tel, SCENARIOS[5], args.seed + i, conds))
+        results.append(draw(tel, SCENARIOS[5], args.seed + i, conds, args.readings))
         print(f"draw {i + 1}/{args.draws}, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
         if args.out:
             # Written aside and renamed: a reader never sees half a file.
             tmp = Path(args.out).with_suffix(".part")
-            tmp.write_text(json.dumps(report(results, conds, t0), indent=1) + "\n")
+            tmp.write_text(json.dumps(report(results, conds, t0, args.readings), indent=1) + "\n")
             tmp.replace(args.out)
-    json.dump(report(results, conds, t0), sys.stdout, indent=1)
+    json.dump(report(results, conds, t0, args.readings), sys.stdout, indent=1)
     print()
 
 
-def report(results, conds, t0):
+def report(results, conds, t0, readings="simulated"):
     """The JSON document of the draws so far."""
     table = summary(results, conds)
     rho = Weather().rho
     doc = {
         "telescope": "qtt-stereo",
         "scenario": SCENARIOS[5].title,
+        "readings": readings,
         "draws": len(results),
         "cadence_s": Weather().exposure_interval_s,
         "correlation_time_s": Weather().correlation_time_s,
