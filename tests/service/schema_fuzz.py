@@ -22,7 +22,7 @@ import numpy as np
 from hypothesis import HealthCheck, Phase
 from hypothesis import strategies as st
 
-from dishsurf.service.adapters import DocumentOutbox, take_next
+from dishsurf.service.adapters import DocumentOutbox, report_status, take_next
 from dishsurf.service.api import create_app
 from dishsurf.service.archive import Archive
 from dishsurf.service.audit import AuditLog
@@ -61,6 +61,7 @@ def _service(folder):
     a = Archive(folder / "root")
     log = AuditLog(a.engine, KEY, anchor_file=folder / "audit.anchor")
     box = DocumentOutbox(folder / "outbox", IDS)
+    report_status(box.folder, IDS, np.zeros(len(IDS)), mode="remote")  # positions known
     h = Handoff(a, log, box, limits=LIMITS, neighbours=[[0, 1], [1, 2], [2, 3]])
     drop(fake_epoch(folder / "e", "2026-01-01T00:00:00Z"), folder / "root/inbox")
     Inbox(a, log, folder / "root/inbox").scan()
@@ -75,7 +76,7 @@ def _service(folder):
         expiry_s=3600.0,
     )
     sha = h.propose(ss, actor="setup")
-    h.dry_run(sha, actor="setup")
+    assert h.dry_run(sha, actor="setup").passed
     box.command(ss.positions_m, stroke_set=ss)
     _, doc = take_next(box.folder)
     tid, token, digest = new_token()

@@ -46,6 +46,8 @@ def _set(seed, from_m=None):
 def _handoff(archive, folder, **kw):
     a, log = archive
     box = DocumentOutbox(folder, IDS, elevation_window_rad=math.radians(2.0))
+    # The controller tells its positions before the first command (unknown until then).
+    report_status(box.folder, IDS, np.zeros(len(IDS)), mode="remote")
     return Handoff(a, log, box, limits=LIMITS, neighbours=CHAIN, **kw), box
 
 
@@ -66,7 +68,7 @@ def test_file_drop_round_trips_bit_identical_strokes(archive, tmp_path):
     np.testing.assert_array_equal(_bits(doc.positions_m), _bits(ss.positions_m))
     assert doc.validity["elevation_rad"] == EL and doc.validity["temperature_c"] == 11.5
     assert doc.predicted_residual_m is None  # NaN is written null, never NaN
-    assert [p.name for p in box.folder.iterdir()] == [path.name]  # no temporary left
+    assert sorted(p.name for p in box.folder.iterdir()) == ["status.json", path.name]  # no tmp
     # Before the acknowledgement the positions are not reported there: verify fails.
     assert h.verify(sha, actor="op") == IDS[1:]  # A0 moves 0.3 um: within the tolerance
     acknowledge(box.folder, path, doc, doc.positions_m)

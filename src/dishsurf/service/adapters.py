@@ -164,13 +164,24 @@ class DocumentOutbox:
                 continue  # a broken report says nothing; an older one may
         return None
 
-    def indicated_m(self):
-        """The positions last reported, (A,) m: zero before any report, NaN for an id missing."""
+    def unreported(self):
+        """The ids the newest report does not give a position for (every id before any)."""
         r = self._latest_report()
-        if r is None:
-            return np.zeros(len(self.ids))
-        got = r["indicated_m"]
-        return np.array([float(got.get(a, np.nan)) for a in self.ids])
+        got = {} if r is None else r["indicated_m"]
+        return tuple(a for a in self.ids if a not in got)
+
+    def indicated_m(self):
+        """The positions last reported, (A,) m; NaN everywhere before a report of every id.
+
+        A report that leaves out an actuator counts as no report: positions are never
+        guessed (a zero would pass the dry run's step check for an actuator that may
+        be anywhere), and NaN fails every check and the verify.
+        """
+        r = self._latest_report()
+        got = {} if r is None else r["indicated_m"]
+        if any(a not in got for a in self.ids):
+            return np.full(len(self.ids), np.nan)
+        return np.array([float(got[a]) for a in self.ids])
 
     def mode(self):
         """The controller's mode last reported (``remote`` before any report)."""

@@ -16,7 +16,8 @@ is its identity. :class:`Handoff` keeps the rules:
    its elevation window; a second apply of the same set does nothing; an automatic
    apply is refused while an alarm is active;
 4. **verify**: the controller's indicated positions against the commanded ones
-   (``verify_tolerance_m``, enabled actuators); a failure raises an alarm, which halts
+   (``verify_tolerance_m``, enabled actuators; one not reported fails, and the alarm
+   names it); a failure raises an alarm, which halts
    automatic apply until an engineer clears it;
 5. **rollback**: to the newest verified set before the current one, or to zero.
 
@@ -342,10 +343,11 @@ def check_strokes(stroke_set, limits, now_m, neighbours):
         flag("disabled", ok & ~on & (s != 0), s, 0.0)
         flag("travel", ok & (p < limits.travel_min_m), p, limits.travel_min_m)
         flag("travel", ok & (p > limits.travel_max_m), p, limits.travel_max_m)
+        # Written so that NaN fails: a position not reported (NaN) is never within a limit.
         step = np.abs(p - now_m)
-        flag("step", ok & (step > limits.max_step_m), step, limits.max_step_m)
+        flag("step", ok & ~(step <= limits.max_step_m), step, limits.max_step_m)
         stale = np.abs(p - s - now_m)
-        flag("stale", ok & (stale > limits.stale_tolerance_m), stale, limits.stale_tolerance_m)
+        flag("stale", ok & ~(stale <= limits.stale_tolerance_m), stale, limits.stale_tolerance_m)
         i, j = np.asarray(neighbours).T
         d = np.abs(p[i] - p[j])
         for k in np.flatnonzero(ok[i] & ok[j] & (d > limits.max_neighbour_difference_m)):
@@ -370,8 +372,9 @@ class Handoff:
     log : dishsurf.service.audit.AuditLog
         The audit chain.
     controller : object
-        ``ids``, ``command(positions_m)``, ``indicated_m()``
-        (:class:`~dishsurf.service.sim_controller.SimulatedController`).
+        ``ids``, ``command(positions_m)``, ``indicated_m()`` (NaN where not reported),
+        optionally ``unreported()`` (the ids missing from its report, named by a failed
+        verify) (:class:`~dishsurf.service.sim_controller.SimulatedController`).
     limits : CheckLimits
         What dry runs check.
     neighbours : (E, 2) int ndarray
@@ -634,11 +637,14 @@ class Handoff:
         on = np.asarray(ss.enabled)
         t_end = time.monotonic() + timeout_s
         while True:
-            off = on & (np.abs(self.controller.indicated_m() - want) > self.verify_tolerance_m)
+            now_m = self.controller.indicated_m()
+            # NaN (not reported) fails: never "within the tolerance".
+            off = on & ~(np.abs(now_m - want) <= self.verify_tolerance_m)
             if not off.any() or time.monotonic() >= t_end:
                 break
             time.sleep(poll_s)
         bad = [ss.ids[i] for i in np.flatnonzero(off)]
+        unreported = self._unreported(now_m) if bad else []
         with self._tx() as conn:
             if not bad:
                 self._set_state(
@@ -649,13 +655,18 @@ class Handoff:
                     f"stroke set {sha[:12]}: {len(bad)} actuators not where commanded "
                     f"({', '.join(bad[:5])})"
                 )
+                if unreported:
+                    msg += (
+                        f"; {len(unreported)} not reported by the controller "
+                        f"({', '.join(unreported[:5])})"
+                    )
                 self._set_state(
                     conn,
                     sha,
                     "verify-failed",
                     actor,
                     "strokes-verify-failed",
-                    detail={"actuators": bad[:50]},
+                    detail={"actuators": bad[:50], "unreported": unreported[:50]},
                 )
                 conn.execute(
                     sa.insert(alarms).values(time_utc=utc_now(), kind="verify", message=msg)
@@ -664,6 +675,13 @@ class Handoff:
                     conn, actor=actor, action="alarm-raised", subject=sha, detail={"message": msg}
                 )
         return bad
+
+    def _unreported(self, now_m):
+        """The actuators with no reported position: the controller's word, else the NaNs."""
+        ask = getattr(self.controller, "unreported", None)
+        if ask is not None:
+            return list(ask())
+        return [a for a, x in zip(self.controller.ids, now_m, strict=True) if not np.isfinite(x)]
 
     def clear_alarms(self, *, actor):
         """Clear every active alarm (an engineer's decision): automatic apply resumes."""
