@@ -10,8 +10,12 @@ acquisition time) until they fit. It keeps:
 * every epoch's ``epoch.json`` (its manifest: what was there, with each file's
   SHA-256), its database rows and its products;
 * the frames of epochs not yet ``archived`` or ``rejected`` (still to be measured);
-* the frames of each telescope's newest archived reference epoch (every new epoch is
-  measured against it). The cap is a target: these may keep the total above it.
+* the frames of every archived reference epoch: an epoch is measured against its
+  telescope's newest reference at or before its own time, so an epoch that arrives
+  late (acquired between two references) needs the older one, and no pass can know
+  which late epochs are still to come. References are few (one per re-setting of
+  the panels), so keeping them all costs little. The cap is a target: these may
+  keep the total above it.
 
 Each deletion is recorded twice: an audit entry ``raw-deleted`` (bytes and files
 freed) and a file ``raw-deleted.json`` beside the manifest.
@@ -68,20 +72,12 @@ def _protected(conn):
             sa.select(epochs.c.content_id).where(epochs.c.state.in_(("received", "processing")))
         )
     )
-    newest = (
-        sa.select(epochs.c.telescope, sa.func.max(epochs.c.time_utc).label("t"))
-        .where(epochs.c.is_reference.is_(True), epochs.c.state == "archived")
-        .group_by(epochs.c.telescope)
-        .subquery()
-    )
+    # Every archived reference, not only the newest: an epoch is measured against the
+    # newest reference at or before its own time, and one that arrives late (or is
+    # not received yet) may need an older one.
     refs = conn.scalars(
-        sa.select(epochs.c.content_id).join(
-            newest,
-            sa.and_(
-                epochs.c.telescope == newest.c.telescope,
-                epochs.c.time_utc == newest.c.t,
-                epochs.c.is_reference.is_(True),
-            ),
+        sa.select(epochs.c.content_id).where(
+            epochs.c.is_reference.is_(True), epochs.c.state == "archived"
         )
     )
     return pending | set(refs)
