@@ -145,8 +145,23 @@ def restore_command(
     from dishsurf.service.settings import load_settings
 
     s = load_settings(settings)
-    manifest = restore(backup_dir, s.root, s.database_url, force=force)
+    manifest = restore(
+        backup_dir,
+        s.root,
+        s.database_url,
+        force=force,
+        key=s.audit_key(),
+        anchor_file=s.audit_anchor_file,
+    )
     typer.echo(f"{s.root}: restored {manifest['rows']['epochs']} epochs from {backup_dir}")
+    if manifest["audit_problem"]:
+        typer.echo(
+            f"audit chain: does not verify under {s.audit_key_file} "
+            f"({manifest['audit_problem']}); not anchored"
+        )
+    else:
+        where = f"anchored at entry {manifest['anchored_seq']} in {s.audit_anchor_file}"
+        typer.echo(f"audit chain: 'restored-from-backup' appended, {where}")
 
 
 @archive_app.command("retain")

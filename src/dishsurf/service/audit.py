@@ -241,15 +241,36 @@ class AuditLog:
                     return old[0]
             if head is None:
                 return None
-            doc = {
-                "format": ANCHOR_FORMAT,
-                "seq": head.seq,
-                "mac": head.mac,
-                "time_utc": utc_now(),
-                "hmac": self._anchor_mac(head.seq, head.mac),
-            }
-            write_bytes(self.anchor_file, (json.dumps(doc) + "\n").encode())
-            return head.seq
+            return self._write_anchor(head)
+
+    def reanchor(self):
+        """Anchor the newest committed entry whatever the anchor named before.
+
+        For a chain put in place as a whole (a restore): the old anchor may name an
+        entry past the restored chain's end, and :meth:`anchor` would then never move
+        again. Only for a chain already checked with :meth:`verify_chain_only`.
+
+        Returns
+        -------
+        int or None
+            The anchored ``seq`` (None: not anchored, or the chain is empty).
+        """
+        if self.anchor_file is None:
+            return None
+        with self._anchor_mutex, _file_lock(self.anchor_file), self.engine.connect() as conn:
+            head = self._head(conn)
+            return None if head is None else self._write_anchor(head)
+
+    def _write_anchor(self, head):
+        doc = {
+            "format": ANCHOR_FORMAT,
+            "seq": head.seq,
+            "mac": head.mac,
+            "time_utc": utc_now(),
+            "hmac": self._anchor_mac(head.seq, head.mac),
+        }
+        write_bytes(self.anchor_file, (json.dumps(doc) + "\n").encode())
+        return head.seq
 
     def verify(self):
         """Check every link and MAC of the chain, and that it holds the anchored entry.
@@ -262,6 +283,14 @@ class AuditLog:
             anchored = self.read_anchor()
         except InputError as exc:
             return ChainCheck(False, 0, None, str(exc))
+        return self._check(anchored)
+
+    def verify_chain_only(self):
+        """Check every link and MAC of the chain, the anchor left out (:class:`ChainCheck`)."""
+        return self._check(None)
+
+    def _check(self, anchored):
+        """The chain's links and MACs, and the entry ``anchored`` ``(seq, mac)`` if given."""
         a_seq = None if anchored is None else anchored[0]
         prev, n, expected_seq = GENESIS, 0, 1
         with self.engine.connect() as conn:

@@ -21,12 +21,16 @@ either, and the copy is the one :func:`verify_backup` checks. ``pg_dump`` (on th
 PATH in production; pgserver bundles one under ``pgserver/pginstall/bin``) stays the
 tool for a whole cluster.
 
-:func:`restore` checks the backup, refuses a target that holds anything unless told
-(``force``: its rows are deleted first), brings the target's schema to the backup's
-revision, copies the rows in the order the foreign keys need (PostgreSQL's id
-sequences then set past the copied ids), then migrates to the newest revision and
-copies the folders. The audit chain is copied as it was: it verifies with the
-service's key, which is not in the backup (keep the key file apart, as a secret).
+:func:`restore` checks the backup, migrates a temporary copy of its database to the
+newest revision (the migrations are the truth of how older rows become newer ones; a
+backup of a revision the code does not know is refused), refuses a target that holds
+anything unless told (``force``: its rows are deleted first), brings the target to
+the newest revision, copies the rows in the order the foreign keys need
+(PostgreSQL's id sequences then set past the copied ids) and copies the folders.
+The audit chain is copied as it was: it verifies with the service's key, which is
+not in the backup (keep the key file apart, as a secret). Given that key, the
+restore appends an entry ``restored-from-backup`` and anchors the restored chain's
+head: an anchor left from before would name an entry past it.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ import json
 import os
 import shutil
 import sqlite3
+import tempfile
 from pathlib import Path
 
 import sqlalchemy as sa
@@ -248,7 +253,60 @@ def _is_empty(archive):
     return rows == 0 and not files
 
 
-def restore(folder, root, url=None, *, force=False):
+def _at_head(folder, tmp):
+    """A copy of the backup's database in ``tmp``, migrated to the code's newest revision.
+
+    The migrations say how each revision's rows become the next one's, so the rows are
+    copied from the copy (the backup itself is left as it was).
+
+    Raises
+    ------
+    InputError
+        A backup of a revision this code does not know (made by a newer version).
+    """
+    from alembic.util.exc import CommandError
+
+    src = sqlite3.connect(folder / _DB)
+    out = sqlite3.connect(tmp / _DB)
+    try:
+        with out:
+            src.backup(out)
+    finally:
+        out.close()
+        src.close()
+    engine = make_engine(f"sqlite:///{tmp / _DB}")
+    try:
+        upgrade(engine)
+    except CommandError:
+        rev = current_revision(engine)
+        engine.dispose()
+        raise InputError(
+            f"{folder}: a backup at schema revision {rev!r}, which this version does not "
+            "know; expected one made by this version or an older one"
+        ) from None
+    return engine
+
+
+def _audit_restored(target, folder, key, anchor_file):
+    """Record the restore in the restored chain and anchor its head (see :func:`restore`)."""
+    from dishsurf.service.audit import AuditLog
+
+    log = AuditLog(target.engine, key, anchor_file=anchor_file)
+    check = log.verify_chain_only()
+    if not check.ok:
+        return None, f"entry {check.first_bad_seq}: {check.reason}"
+    with target.engine.begin() as conn:
+        log.append(
+            conn,
+            actor="restore",
+            action="restored-from-backup",
+            subject=str(folder),
+            detail={"backup": str(folder), "entries_restored": check.n_entries},
+        )
+    return (log.reanchor() if anchor_file is not None else None), ""
+
+
+def restore(folder, root, url=None, *, force=False, key=None, anchor_file=None):
     """Restore a backup into an archive root and database.
 
     Parameters
@@ -262,45 +320,54 @@ def restore(folder, root, url=None, *, force=False):
     force : bool
         Restore into an archive that holds rows or folders (its rows are deleted
         first; its folders kept, the backup's added).
+    key : bytes, optional
+        The service's audit key. When the restored chain verifies under it, the
+        restore appends an entry ``restored-from-backup`` and anchors the chain's head
+        in ``anchor_file``, whatever the old anchor named (it may name an entry past
+        the restored chain, after which anchoring would stop).
+    anchor_file : str or Path, optional
+        The settings' ``audit_anchor_file``.
 
     Returns
     -------
     dict
-        The backup's manifest.
+        The backup's manifest, with ``anchored_seq`` (the entry anchored, or None) and
+        ``audit_problem`` (why the chain did not verify under ``key``, or "").
 
     Raises
     ------
     InputError
-        A backup that does not check, or a target not empty without ``force``.
+        A backup that does not check or was made by a newer version, or a target not
+        empty without ``force``.
     """
     folder = Path(folder)
     manifest = verify_backup(folder)
     target = Archive(root, url, migrate=False)
     try:
-        have = current_revision(target.engine)
-        if have is not None and have != manifest["revision"]:
-            upgrade(target.engine)  # then the rows' columns are the newest revision's
-        elif have is None:
-            upgrade(target.engine, manifest["revision"])
-        if not _is_empty(target) and not force:
-            raise InputError(
-                f"restore into {root}: the archive is not empty; expected an empty one (or force)"
-            )
-        source = make_engine(f"sqlite:///{folder / _DB}")
-        try:
-            with source.connect() as src, target.engine.begin() as out:
-                for table in reversed(metadata.sorted_tables):
-                    out.execute(sa.delete(table))
-                _copy_rows(src, out)
-                if target.engine.dialect.name == "postgresql":
-                    _reset_sequences(out)
-        finally:
-            source.dispose()
-        upgrade(target.engine)
+        with tempfile.TemporaryDirectory(prefix=".restore-", dir=target.root) as tmp:
+            source = _at_head(folder, Path(tmp))
+            try:
+                upgrade(target.engine)  # both at the newest revision: the same columns
+                if not _is_empty(target) and not force:
+                    raise InputError(
+                        f"restore into {root}: the archive is not empty; "
+                        "expected an empty one (or force)"
+                    )
+                with source.connect() as src, target.engine.begin() as out:
+                    for table in reversed(metadata.sorted_tables):
+                        out.execute(sa.delete(table))
+                    _copy_rows(src, out)
+                    if target.engine.dialect.name == "postgresql":
+                        _reset_sequences(out)
+            finally:
+                source.dispose()
         _copy_missing(folder, target.root)
+        seq, problem = (
+            (None, "no key") if key is None else _audit_restored(target, folder, key, anchor_file)
+        )
     finally:
         target.close()
-    return manifest
+    return {**manifest, "anchored_seq": seq, "audit_problem": problem}
 
 
 def _reset_sequences(conn):
