@@ -147,6 +147,9 @@ def series(archive, what, *, since=None, until=None):
             continue
         summary = json.loads(summary_text)
         rows.append(base | {name: get(summary) for name, _, get in EXPORTS[what]})
+    # By the parsed time, as filtered: the text sorts "2026-01-01T01:30:00+02:00"
+    # (23:30 UTC the day before) after "2026-01-01T00:00:00Z". Stable: cameras in order.
+    rows.sort(key=lambda r: r["time_utc"])
     return rows
 
 
