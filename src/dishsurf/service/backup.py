@@ -71,9 +71,8 @@ def _counts(conn):
     }
 
 
-def _sqlite_copy(archive, dest):
-    """SQLite's online backup of the archive's database into ``dest``."""
-    src_path = archive.engine.url.database
+def _sqlite_copy(src_path, dest):
+    """SQLite's online backup of the database file ``src_path`` into ``dest``."""
     src = sqlite3.connect(src_path)
     out = sqlite3.connect(dest)
     try:
@@ -168,7 +167,7 @@ def backup(archive, out):
     tmp = out / f"{_DB}.tmp-{os.getpid()}"
     tmp.unlink(missing_ok=True)
     if archive.engine.dialect.name == "sqlite":
-        _sqlite_copy(archive, tmp)
+        _sqlite_copy(archive.engine.url.database, tmp)
     else:
         _logical_copy(archive, tmp)
     copy = make_engine(f"sqlite:///{tmp}")
@@ -266,14 +265,7 @@ def _at_head(folder, tmp):
     """
     from alembic.util.exc import CommandError
 
-    src = sqlite3.connect(folder / _DB)
-    out = sqlite3.connect(tmp / _DB)
-    try:
-        with out:
-            src.backup(out)
-    finally:
-        out.close()
-        src.close()
+    _sqlite_copy(folder / _DB, tmp / _DB)
     engine = make_engine(f"sqlite:///{tmp / _DB}")
     try:
         upgrade(engine)
