@@ -12,7 +12,7 @@ from dishsurf.service.archive import Archive, downgrade, epochs
 from dishsurf.service.audit import AuditLog
 from dishsurf.service.backup import BACKUP_JSON, backup, restore
 from service.archive_ops_support import archive_epochs
-from service.service_support import KEY
+from service.service_support import BACKENDS, KEY
 
 
 def _set_revision(bk, revision):
@@ -34,13 +34,19 @@ def _set_revision(bk, revision):
     (bk / BACKUP_JSON).write_text(json.dumps({**manifest, "revision": revision}))
 
 
-def test_a_backup_at_revision_0001_restores_through_the_migrations(archive, tmp_path):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_backup_at_revision_0001_restores_through_the_migrations(
+    archive, backend, tmp_path, request
+):
     a, log = archive
     ids = archive_epochs(a, log, tmp_path, [30.0, 40.0])
     backup(a, tmp_path / "bk")
     _set_revision(tmp_path / "bk", "0001")  # as a backup made before `attempts` existed
-    restore(tmp_path / "bk", tmp_path / "restored")
-    b = Archive(tmp_path / "restored")
+    url = None
+    if backend == "postgresql":
+        _, url = request.getfixturevalue("pg_cluster").new_database()
+    restore(tmp_path / "bk", tmp_path / "restored", url)
+    b = Archive(tmp_path / "restored", url)
     try:
         with b.engine.connect() as conn:
             got = dict(conn.execute(sa.select(epochs.c.content_id, epochs.c.attempts)).all())
