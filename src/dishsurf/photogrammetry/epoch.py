@@ -401,9 +401,9 @@ def _measure_camera(
             "pose_uncertainty_deg": float(pose_uncertainty_deg),
             "centre_uncertainty_m": float(centre_uncertainty_m),
             "xyz_m": np.asarray(xyz, dtype=float).tolist(),
-            # They set the search's image sizes and are not in the geometry digest.
-            "target_diameter_m": np.asarray(tel.targets.diameter_m, dtype=float).tolist(),
-            "reference_diameters_m": np.asarray(rt.diameter_m[refs], dtype=float).tolist(),
+            # The images' sizes the search looks for: the targets' and reference
+            # targets' diameters set them, and the geometry digest leaves those out.
+            "size_px": np.asarray(sizes, dtype=float).tolist(),
         }
         found_flags, unmatched, pose_deg, ref = reference_readings(
             mc.id, settings, measure_reference

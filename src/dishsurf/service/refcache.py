@@ -10,8 +10,8 @@ cached_json`, written atomically), under a key of everything it depends on:
 * the telescope's geometry digest (:func:`dishsurf.io.epoch.geometry_digest`);
 * the camera and the centroid settings :func:`~dishsurf.photogrammetry.epoch.
   target_displacements` hands over (window, noise model, search reach, the targets'
-  positions, the targets' and reference targets' diameters: they set the search's
-  image sizes and are not in the geometry digest);
+  positions, the image sizes searched for, which the targets' and reference targets'
+  diameters set and the geometry digest leaves out);
 * a fingerprint of the source of the centroiding, the search and the epoch's
   measurement, so that a change of code misses instead of answering stale.
 
