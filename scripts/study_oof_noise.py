@@ -228,6 +228,30 @@ def defocus_study(seeds, factors, multiples, orders, n_side):
     }
 
 
+def grid_study(n_side, grids, order=4):
+    """The noise-free fit's coefficient bias against the truth per aperture grid."""
+    tel = gaussian_srt()
+    clean = simulate(tel, TRUTH_4, n_side=n_side)
+    terms = zernike_terms(order)
+    k_true = np.array([TRUTH_4.get(t, 0.0) for t in terms])
+    rows = []
+    for n in grids:
+        t0 = time.perf_counter()
+        fit = fit_oof(tel, clean, order=order, n_grid=n)[-1]
+        bias = fit.coeffs_rad - k_true
+        rows.append({
+            "n_grid": n,
+            "cell_m": round(tel.optics.diameter_m / n, 3),
+            "bias_rms_rad": round(float(np.sqrt(np.mean(bias**2))), 5),
+            "bias_max_rad": round(float(np.abs(bias).max()), 5),
+            "bias_rad": bias.round(5).tolist(),
+            "seconds": round(time.perf_counter() - t0, 2),
+        })  # fmt: skip
+        print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    return {"truth": "orders 2-4 (TRUTH_4), noise-free", "order": order,
+            "terms": [list(t) for t in terms], "rows": rows}  # fmt: skip
+
+
 def outside_study(n_side, order=5):
     tel = gaussian_srt()
     maps = simulate(tel, TRUTH_8, n_side=n_side)
@@ -250,7 +274,8 @@ def outside_study(n_side, order=5):
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("part", choices=["noise", "outside", "defocus"])
+    p.add_argument("part", choices=["noise", "outside", "defocus", "grid"])
+    p.add_argument("--grids", default="32,48,64,96", help="aperture grids, comma separated")
     p.add_argument("--snr-factor", type=float, default=1.0)
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--resample", type=int, default=10)
@@ -269,6 +294,8 @@ def main():
         orders = [int(x) for x in a.orders.split(",")]
         out = defocus_study(a.seeds, floats(a.snr_factors), floats(a.dz_multiples), orders,
                             a.n_side)  # fmt: skip
+    elif a.part == "grid":
+        out = grid_study(a.n_side, [int(x) for x in a.grids.split(",")])
     else:
         out = outside_study(a.n_side)
     print(json.dumps(out, indent=1))

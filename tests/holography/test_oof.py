@@ -407,3 +407,20 @@ def test_cli_oof_strokes_and_resample_refusal(tmp_path, capsys):
     assert main([*args, "--resample", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--resample 1" in err and "\n" not in err
+
+
+def test_noise_part_refuses_maps_sampled_too_coarsely_for_a_noise_estimate():
+    """A raster whose whole spectrum lies within D / lambda has no noise-only part:
+    the scale 1 / sqrt(1 - in_band) would be infinite (the sigma NaN)."""
+    from dishsurf.holography.oof import noise_part
+
+    lam = C_M_PER_S / FREQ
+    limit = 64.0 / lam  # D / lambda, cycles / rad
+    rng = np.random.default_rng(5)
+    coarse = np.arange(-20, 21) * lam / (1.2 * 64.0)
+    with pytest.raises(InputError, match=r"beyond the band limit.*sample at most"):
+        noise_part(rng.normal(size=(3, 41, 41)), coarse, coarse, limit)
+    fine = np.arange(-30, 31) * lam / (2.0 * 64.0)  # half the band's sampling: fine
+    noise, _ = noise_part(rng.normal(size=(3, 61, 61)), fine, fine, limit)
+    assert np.all(np.isfinite(noise))
+    assert np.sqrt(np.mean(noise**2)) == pytest.approx(1.0, rel=0.1)  # white, sigma 1

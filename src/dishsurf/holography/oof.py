@@ -62,6 +62,7 @@ __all__ = [
 ]
 
 _TAPER_BOUNDS_DB = (0.0, 40.0)
+_MIN_OUT_OF_BAND = 0.05  # the spectrum's least fraction beyond the band for a noise sigma
 _K_BOUND_RAD = 20.0
 
 
@@ -580,6 +581,17 @@ def band_split(residual, u, v, limit):
     return smooth, residual - smooth, float(band.mean())
 
 
+def _max_step_rad(limit):
+    """The raster step that leaves ``_MIN_OUT_OF_BAND`` of the spectrum beyond ``limit``.
+
+    The band is a disc of radius ``limit`` in a square of side ``1 / step``; the disc
+    less its four segments past the square's sides covers 95 % of the square when its
+    radius is 0.599 of the side (solved once): ``step = 0.599 / limit``, about
+    ``lambda / (1.67 D)``.
+    """
+    return 0.599 / limit
+
+
 def noise_part(residual, u, v, limit):
     """Each map's noise: its residual beyond the band limit, scaled to the whole band.
 
@@ -604,10 +616,24 @@ def noise_part(residual, u, v, limit):
     -------
     noise, smooth : (n_maps, n_v, n_u) ndarray
         The scaled noise part and the residual's part within the band.
+
+    Raises
+    ------
+    InputError
+        When less than 5 % of the raster's spectrum lies beyond the band limit (the
+        maps are sampled coarser than about ``lambda / (1.2 D)``): no noise to see.
     """
     noise, smooth = [], []
     for r in residual:
         low, rest, in_band = band_split(r, u, v, limit)
+        if 1.0 - in_band < _MIN_OUT_OF_BAND:
+            # Too few samples beyond the band for a variance: the scale would blow up.
+            step = max(abs(u[1] - u[0]), abs(v[1] - v[0]))
+            raise InputError(
+                f"map samples {step:.3g} rad apart leave {1.0 - in_band:.1%} of the spectrum "
+                f"beyond the band limit, expected >= {_MIN_OUT_OF_BAND:.0%}: sample at most "
+                f"{_max_step_rad(limit):.3g} rad (lambda / (1.67 D)) for a noise estimate"
+            )
         noise.append(rest / np.sqrt(1.0 - in_band))
         smooth.append(low)
     return np.array(noise), np.array(smooth)
