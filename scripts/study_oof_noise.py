@@ -139,7 +139,7 @@ def noise_study(seeds, factor, resample, n_side):
     terms = zernike_terms(4)
     k_true = np.array([TRUTH_4.get(t, 0.0) for t in terms])
     ref = fit_oof(tel, clean, order=4)[-1].coeffs_rad
-    k, s_res, s_sys, s_for, s_noise, surf = [], [], [], [], [], []
+    k, s_res, s_sys, s_for, s_noise, surf, s_tot, s_dis = [], [], [], [], [], [], [], []
     t0 = time.perf_counter()
     for seed in range(seeds):
         rng = np.random.default_rng(1000 + seed)
@@ -149,13 +149,19 @@ def noise_study(seeds, factor, resample, n_side):
         k.append(last.coeffs_rad)
         s_res.append(last.sigma_resampled_rad)
         s_sys.append(last.sigma_systematic_rad)
+        s_tot.append(last.sigma_total_rad)
+        s_dis.append(last.sigma_discretisation_rad)
         s_for.append(last.sigma_formal_rad)
         s_noise.append(last.noise_sigma)
         surf.append([path_error_m(tel, f, TRUTH_4) for f in fits])
-        print(f"seed {seed}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        print(json.dumps({"seed": seed, "seconds": round(time.perf_counter() - t0),
+                          "error_rad": (last.coeffs_rad - k_true).tolist(),
+                          "sigma_total_rad": last.sigma_total_rad.tolist()}),
+              file=sys.stderr, flush=True)  # fmt: skip
     k, s_res, s_sys, s_for = map(np.array, (k, s_res, s_sys, s_for))
     surf = np.array(surf)
-    s_tot = np.hypot(s_res, s_sys)
+    s_tot, s_dis = np.array(s_tot), np.array(s_dis)
+    s_two = np.hypot(s_res, s_sys)  # without the grid's part: the earlier sigma_total
     per_pixel = clean.power.max(axis=(1, 2)) / (SNR * factor)
     per_pixel = per_pixel / (clean.power.max(axis=(1, 2)) - clean.power.min(axis=(1, 2)))
     return {
@@ -171,9 +177,11 @@ def noise_study(seeds, factor, resample, n_side):
         "ratio_sigma_resampled_vs_noise_free_fit": pooled(terms, k - ref, s_res),
         "ratio_sigma_formal_vs_noise_free_fit": pooled(terms, k - ref, s_for),
         "ratio_sigma_total_vs_truth": pooled(terms, k - k_true, s_tot),
+        "ratio_sigma_noise_systematic_vs_truth": pooled(terms, k - k_true, s_two),
         "ratio_sigma_resampled_vs_truth": pooled(terms, k - k_true, s_res),
         "median_sigma_resampled_rad": float(np.median(s_res)),
         "median_sigma_systematic_rad": float(np.median(s_sys)),
+        "median_sigma_discretisation_rad": float(np.median(s_dis)),
         "median_sigma_formal_rad": float(np.median(s_for)),
         "rms_bias_noise_free_fit_rad": float(np.sqrt(np.mean((ref - k_true) ** 2))),
         "scatter_rad": dict(

@@ -424,3 +424,31 @@ def test_noise_part_refuses_maps_sampled_too_coarsely_for_a_noise_estimate():
     noise, _ = noise_part(rng.normal(size=(3, 61, 61)), fine, fine, limit)
     assert np.all(np.isfinite(noise))
     assert np.sqrt(np.mean(noise**2)) == pytest.approx(1.0, rel=0.1)  # white, sigma 1
+
+
+def test_discretisation_sigma_holds_the_grid_bias_against_the_truth(simulated_fit):
+    """Noise-free maps by a 0.25 m direct sum: the 48 x 48 fit's error against the truth
+    is mostly the grid's (1.3 m cells), which the noise and misfit sigmas miss; the
+    refit on 72 x 72 estimates it without the truth."""
+    tel, maps, _ = simulated_fit
+    fit = fit_oof(tel, maps, order=3, resample=2, resample_from=3)[-1]
+    path = np.array([TRUTH_PATH_M.get(t, 0.0) for t in fit.terms])
+    err = fit.coeffs_rad + path * 2 * np.pi / (C_M_PER_S / FREQ)  # phase = -k path
+    grid = fit.sigma_discretisation_rad
+    assert np.all(np.isfinite(grid)) and np.all(grid >= 0)
+    assert np.allclose(fit.sigma_total_rad**2, fit.sigma_resampled_rad**2
+                       + fit.sigma_systematic_rad**2 + grid**2)  # fmt: skip
+    assert fit.summary()["sigma_discretisation_rad"] == grid.tolist()
+    without = np.hypot(fit.sigma_resampled_rad, fit.sigma_systematic_rad)
+    assert np.max(np.abs(err) / without) > 3.0  # the grid's bias outruns those sigmas
+    assert np.max(np.abs(err) / fit.sigma_total_rad) < 2.0
+    rms_err, rms_grid = np.sqrt(np.mean(err**2)), np.sqrt(np.mean(grid**2))
+    assert 0.5 * rms_err < rms_grid < 2.5 * rms_err  # of the bias's size, not inflated
+    none = fit_oof(tel, maps, order=1, resample=2, n_grid_check=0)[-1]
+    assert none.sigma_discretisation_rad is None
+
+
+def test_check_grid_refuses_the_fit_grid(simulated_fit):
+    tel, maps, _ = simulated_fit
+    with pytest.raises(InputError, match="check grid"):
+        fit_oof(tel, maps, order=1, resample=2, n_grid_check=48)

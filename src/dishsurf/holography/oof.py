@@ -235,9 +235,10 @@ class OofFit:
     Coefficients ``K_j`` (rad) of ``terms`` with formal and resampled sigmas; maps on
     the fit's aperture grid (NaN off the reflecting aperture). With resampling:
     ``sigma_resampled_rad`` the noise's part, ``sigma_systematic_rad`` the smooth
-    misfit's (:func:`_resampled`), ``noise_sigma`` each map's white-noise sigma
-    (min-max normalised units) and ``sigma_normal_m`` the normal map's sigma of both
-    parts in quadrature (the covariances added).
+    misfit's (:func:`_resampled`), ``sigma_discretisation_rad`` the aperture grid's
+    (:func:`_discretisation_sigma`), ``noise_sigma`` each map's white-noise sigma
+    (min-max normalised units) and ``sigma_normal_m`` the normal map's sigma of all
+    three in quadrature (the covariances added; the grid's taken as uncorrelated).
     """
 
     order: int
@@ -268,6 +269,7 @@ class OofFit:
     sigma_systematic_rad: np.ndarray | None = None
     noise_sigma: np.ndarray | None = None
     sigma_normal_m: np.ndarray | None = field(default=None, repr=False)
+    sigma_discretisation_rad: np.ndarray | None = None
 
     @property
     def y_m(self):
@@ -276,10 +278,14 @@ class OofFit:
 
     @property
     def sigma_total_rad(self):
-        """The noise and systematic sigmas in quadrature (None without resampling)."""
+        """The noise, systematic and discretisation sigmas in quadrature (None without
+        resampling; the discretisation's left out where it was not estimated)."""
         if self.sigma_resampled_rad is None:
             return None
-        return np.hypot(self.sigma_resampled_rad, self.sigma_systematic_rad)
+        total = np.hypot(self.sigma_resampled_rad, self.sigma_systematic_rad)
+        if self.sigma_discretisation_rad is None:
+            return total
+        return np.hypot(total, self.sigma_discretisation_rad)
 
     def summary(self):
         """A JSON-ready dict (units in the keys)."""
@@ -291,6 +297,7 @@ class OofFit:
             "sigma_formal_rad": self.sigma_formal_rad.tolist(),
             "sigma_resampled_rad": None if sig is None else sig.tolist(),
             "sigma_systematic_rad": _list(self.sigma_systematic_rad),
+            "sigma_discretisation_rad": _list(self.sigma_discretisation_rad),
             "sigma_total_rad": _list(self.sigma_total_rad),
             "noise_sigma_per_map": _list(self.noise_sigma),
             "coefficients_pyoof_waves": to_pyoof_coefficients(self.terms, self.coeffs_rad).tolist(),
@@ -396,6 +403,7 @@ def fit_oof(
     rng=None,
     start=None,
     resample_from=1,
+    n_grid_check=None,
 ):
     """Fit Zernike aperture phases of orders 1..``order`` to the maps, each from the last.
 
@@ -425,6 +433,9 @@ def fit_oof(
         ``{(n, m): K}`` to start order 1 from (default zero).
     resample_from : int
         Resample only the orders from this one up (the lower ones are steps).
+    n_grid_check : int, optional
+        With resampling, the second aperture grid whose refit gives
+        ``sigma_discretisation_rad`` (default ``round(1.5 n_grid)``; 0: none).
 
     Returns
     -------
@@ -433,10 +444,11 @@ def fit_oof(
     """
     with one_blas_thread():
         return _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start,
-                           resample_from)  # fmt: skip
+                           resample_from, n_grid_check)  # fmt: skip
 
 
-def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start, resample_from):
+def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start, resample_from,
+                n_grid_check=None):  # fmt: skip
     if not (isinstance(order, int) and 1 <= order <= 10):
         raise InputError(f"order {order!r}, expected an integer 1 to 10")
     if resample == 1 or resample < 0:
@@ -445,8 +457,13 @@ def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start,
     umax = max(np.abs(maps.u).max(), np.abs(maps.v).max())
     if tel.optics.diameter_m / n_grid > lam / (2 * umax):
         raise InputError(f"aperture grid {n_grid} too coarse for the map's extent")
+    if n_grid_check is None:
+        n_grid_check = round(1.5 * n_grid)
+    if n_grid_check and (not isinstance(n_grid_check, int) or n_grid_check == n_grid):
+        raise InputError(f"check grid {n_grid_check!r}, expected 0 (none) or another size")
     data = maps.normalised
     full = _Model(tel, maps, order, n_grid)
+    check = _Model(tel, maps, order, n_grid_check) if resample >= 2 and n_grid_check else None
     n_maps = full.n_maps
     fits, prev = [], dict(start or {})
     taper0 = float(tel.optics.edge_taper_db) if taper_db is None else float(taper_db)
@@ -454,11 +471,8 @@ def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start,
     lin = [1.0] * n_maps + [0.0] * n_maps
     for n in range(1, order + 1):
         t0 = time.perf_counter()
-        model = _Model.__new__(_Model)
-        model.__dict__.update(full.__dict__)
         idx = [i for i, t in enumerate(full.terms) if t[0] <= n]
-        model.terms = [full.terms[i] for i in idx]
-        model.basis = full.basis[idx]
+        model = _subset(full, idx)
         p0 = np.array([prev.get(t, 0.0) for t in model.terms] + extra + lin)
         if n == 1:
             p0[len(idx) + len(extra) : len(idx) + len(extra) + n_maps] = _scale_guess(
@@ -469,6 +483,8 @@ def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start,
         if resample >= 2 and n >= resample_from:
             _attach_sigmas(fit, model, _resampled(model, maps, data, res, taper_db, resample,
                                                   block, rng))  # fmt: skip
+            if check is not None:
+                _attach_discretisation(fit, model, _subset(check, idx), data, res, taper_db)
         fit.seconds = time.perf_counter() - t0
         fits.append(fit)
         prev = dict(zip(model.terms, res.x[: len(idx)], strict=True))
@@ -476,6 +492,38 @@ def _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start,
         extra = list(res.x[nz : nz + len(extra)])
         lin = list(res.x[nz + len(extra) :])
     return fits
+
+
+def _subset(full, idx):
+    """``full`` (a :class:`_Model`) with only its terms ``idx``."""
+    model = _Model.__new__(_Model)
+    model.__dict__.update(full.__dict__)
+    model.terms = [full.terms[i] for i in idx]
+    model.basis = full.basis[idx]
+    return model
+
+
+def _discretisation_sigma(check, data, res, taper_fixed, nz):
+    """Each coefficient's error from the aperture grid: its refit on a second grid.
+
+    The fit's far field sums over square cells (1.3 m on 48 x 48 for the SRT); the
+    disc's edge, the hub and the legs fall on the cells as a staircase, whose error
+    in the coefficients jumps about with the grid's size rather than shrinking as a
+    power of the cell (the noise-free study in docs/oof.md: 0.0061, 0.0048, 0.0017,
+    0.0030 rad RMS at 32, 48, 64, 72 cells), so no Richardson extrapolation. Two
+    grids' errors are then of like size and unrelated, and their difference has
+    ``sqrt(2)`` times either's spread: ``|K(n) - K(n')| / sqrt(2)`` per coefficient.
+    """
+    other, _, _ = _solve(check, data, res.x, taper_fixed, max_nfev=50)
+    return np.abs(other.x[:nz] - res.x[:nz]) / math.sqrt(2.0)
+
+
+def _attach_discretisation(fit, model, check, data, res, taper_fixed):
+    sig = _discretisation_sigma(check, data, res, taper_fixed, len(model.terms))
+    fit.sigma_discretisation_rad = sig
+    if fit.sigma_normal_m is not None:  # the grid's part added to the normal map's sigma
+        grid = _normal_sigma(model, np.diag(sig**2), fit.taper_db)
+        fit.sigma_normal_m = np.hypot(fit.sigma_normal_m, grid)
 
 
 def _attach_sigmas(fit, model, sig):
