@@ -297,8 +297,8 @@ def test_summary_gives_the_pyoof_coefficients_and_sigmas():
     fit = fit_oof(load_telescope("srt"), srt_maps(), order=1, resample=2)[-1]
     doc = fit.summary()
     assert doc["sigma_systematic_rad"] == fit.sigma_systematic_rad.tolist()
-    assert np.allclose(doc["sigma_total_rad"], np.hypot(fit.sigma_resampled_rad,
-                                                        fit.sigma_systematic_rad))  # fmt: skip
+    parts = (fit.sigma_resampled_rad, fit.sigma_systematic_rad, fit.sigma_discretisation_rad)
+    assert np.allclose(doc["sigma_total_rad"], np.sqrt(sum(p**2 for p in parts)))
     assert np.allclose(doc["coefficients_pyoof_waves"],
                        np.asarray(doc["coefficients_rad"]) * 2 / (2 * np.pi))  # fmt: skip
     assert np.allclose(doc["sigma_resampled_pyoof_waves"],
