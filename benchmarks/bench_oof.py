@@ -5,7 +5,7 @@ tests/data/srt-oof-2019-04-26, beside the machine's speed probe
 (:func:`timing.probe_seconds`, ~0.2 s on a quiet machine), since the machine is
 shared. One BLAS thread (as the command line): a second thread stalls on a busy core.
 
-    .venv/bin/python benchmarks/bench_oof.py [--repeats N]
+    .venv/bin/python benchmarks/bench_oof.py [--repeats N] [--n-grid 48]
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--order", type=int, default=5)
+    parser.add_argument("--n-grid", type=int, default=48, help="aperture cells across")
     args = parser.parse_args()
     rasters = [read_power_raster(DATA / f"20190426-{f}.txt") for f in FILES]
     u, v, _ = rasters[0]
@@ -40,7 +41,7 @@ def main():
     tel = load_telescope("srt")
     fits = []
     median, best = median_time(
-        lambda: fits.append(fit_oof(tel, maps, order=args.order)), args.repeats
+        lambda: fits.append(fit_oof(tel, maps, order=args.order, n_grid=args.n_grid)), args.repeats
     )
     last = fits[-1]
     print(json.dumps({
@@ -48,6 +49,7 @@ def main():
         "median_s": median,
         "min_s": best,
         "goal_s": GOAL_S,
+        "n_grid": args.n_grid,
         "orders": [
             {"order": f.order, "residual_rms_per_map": f.residual_rms.round(4).tolist(),
              "rms_path_um": round(f.rms_path_m * 1e6, 1),
