@@ -6,6 +6,7 @@ Two parts; prints JSON, the numbers are in docs/oof.md.
     .venv/bin/python scripts/study_oof_noise.py noise --snr-factor 0.25
     .venv/bin/python scripts/study_oof_noise.py outside               # truth beyond order 5
     .venv/bin/python scripts/study_oof_noise.py defocus --seeds 3     # which d_z work
+    .venv/bin/python scripts/study_oof_noise.py grid                  # the aperture grid
 
 *noise*: a truth of Zernike orders 2-4, beams by direct summation on a 0.25 m grid
 (not the fit's 48 x 48 grid), the SRT preset with a Gaussian illumination, white noise
@@ -15,12 +16,16 @@ orders 1-4, the sigmas at order 4 (noise: the residual beyond the band limit, wi
 bootstrap; systematic: its smooth part block resampled); per coefficient of order 4
 the RMS(error / sigma) is reported for the resampled (noise), formal and total
 sigma, the error taken against the noise-free fit (the model's own bias removed)
-and against the truth. The surface error per order (path, illumination weighted, piston and tilt
+and against the truth (there with ``sigma_total``, the grid's part in it, and
+without the grid's part). The surface error per order (path, illumination weighted, piston and tilt
 removed) against lambda / 50.
 
 *defocus*: a truth of orders 2-6, d_z of ``--dz-multiples`` x 27 mm, SNR factors
 ``--snr-factors``, fitted at orders 1-6 (no resampling): per case the median over the
 seeds of the coefficient error RMS (orders >= 2, rad) and of the path error (um).
+
+*grid*: the noise-free maps of *noise* fitted at order 4 on ``--grids`` aperture
+grids: the coefficient bias against the truth (RMS, largest) and the fit's time.
 
 *outside*: a truth of orders 2-8 (noise-free), fitted at order 5: the fit's path
 error against the truth, beside the truth's part beyond order 5 (what is left after
