@@ -6,6 +6,7 @@ Two parts; prints JSON, the numbers are in docs/oof.md.
     .venv/bin/python scripts/study_oof_noise.py noise --snr-factor 0.25
     .venv/bin/python scripts/study_oof_noise.py outside               # truth beyond order 5
     .venv/bin/python scripts/study_oof_noise.py defocus --seeds 3     # which d_z work
+    .venv/bin/python scripts/study_oof_noise.py grid                  # the aperture grid
 
 *noise*: a truth of Zernike orders 2-4, beams by direct summation on a 0.25 m grid
 (not the fit's 48 x 48 grid), the SRT preset with a Gaussian illumination, white noise
@@ -15,12 +16,16 @@ orders 1-4, the sigmas at order 4 (noise: the residual beyond the band limit, wi
 bootstrap; systematic: its smooth part block resampled); per coefficient of order 4
 the RMS(error / sigma) is reported for the resampled (noise), formal and total
 sigma, the error taken against the noise-free fit (the model's own bias removed)
-and against the truth. The surface error per order (path, illumination weighted, piston and tilt
+and against the truth (there with ``sigma_total``, the grid's part in it, and
+without the grid's part). The surface error per order (path, illumination weighted, piston and tilt
 removed) against lambda / 50.
 
 *defocus*: a truth of orders 2-6, d_z of ``--dz-multiples`` x 27 mm, SNR factors
 ``--snr-factors``, fitted at orders 1-6 (no resampling): per case the median over the
 seeds of the coefficient error RMS (orders >= 2, rad) and of the path error (um).
+
+*grid*: the noise-free maps of *noise* fitted at order 4 on ``--grids`` aperture
+grids: the coefficient bias against the truth (RMS, largest) and the fit's time.
 
 *outside*: a truth of orders 2-8 (noise-free), fitted at order 5: the fit's path
 error against the truth, beside the truth's part beyond order 5 (what is left after
@@ -139,7 +144,7 @@ def noise_study(seeds, factor, resample, n_side):
     terms = zernike_terms(4)
     k_true = np.array([TRUTH_4.get(t, 0.0) for t in terms])
     ref = fit_oof(tel, clean, order=4)[-1].coeffs_rad
-    k, s_res, s_sys, s_for, s_noise, surf = [], [], [], [], [], []
+    k, s_res, s_sys, s_for, s_noise, surf, s_tot, s_dis = [], [], [], [], [], [], [], []
     t0 = time.perf_counter()
     for seed in range(seeds):
         rng = np.random.default_rng(1000 + seed)
@@ -149,13 +154,19 @@ def noise_study(seeds, factor, resample, n_side):
         k.append(last.coeffs_rad)
         s_res.append(last.sigma_resampled_rad)
         s_sys.append(last.sigma_systematic_rad)
+        s_tot.append(last.sigma_total_rad)
+        s_dis.append(last.sigma_discretisation_rad)
         s_for.append(last.sigma_formal_rad)
         s_noise.append(last.noise_sigma)
         surf.append([path_error_m(tel, f, TRUTH_4) for f in fits])
-        print(f"seed {seed}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        print(json.dumps({"seed": seed, "seconds": round(time.perf_counter() - t0),
+                          "error_rad": (last.coeffs_rad - k_true).tolist(),
+                          "sigma_total_rad": last.sigma_total_rad.tolist()}),
+              file=sys.stderr, flush=True)  # fmt: skip
     k, s_res, s_sys, s_for = map(np.array, (k, s_res, s_sys, s_for))
     surf = np.array(surf)
-    s_tot = np.hypot(s_res, s_sys)
+    s_tot, s_dis = np.array(s_tot), np.array(s_dis)
+    s_two = np.hypot(s_res, s_sys)  # without the grid's part: the earlier sigma_total
     per_pixel = clean.power.max(axis=(1, 2)) / (SNR * factor)
     per_pixel = per_pixel / (clean.power.max(axis=(1, 2)) - clean.power.min(axis=(1, 2)))
     return {
@@ -171,9 +182,11 @@ def noise_study(seeds, factor, resample, n_side):
         "ratio_sigma_resampled_vs_noise_free_fit": pooled(terms, k - ref, s_res),
         "ratio_sigma_formal_vs_noise_free_fit": pooled(terms, k - ref, s_for),
         "ratio_sigma_total_vs_truth": pooled(terms, k - k_true, s_tot),
+        "ratio_sigma_noise_systematic_vs_truth": pooled(terms, k - k_true, s_two),
         "ratio_sigma_resampled_vs_truth": pooled(terms, k - k_true, s_res),
         "median_sigma_resampled_rad": float(np.median(s_res)),
         "median_sigma_systematic_rad": float(np.median(s_sys)),
+        "median_sigma_discretisation_rad": float(np.median(s_dis)),
         "median_sigma_formal_rad": float(np.median(s_for)),
         "rms_bias_noise_free_fit_rad": float(np.sqrt(np.mean((ref - k_true) ** 2))),
         "scatter_rad": dict(
@@ -228,6 +241,30 @@ def defocus_study(seeds, factors, multiples, orders, n_side):
     }
 
 
+def grid_study(n_side, grids, order=4):
+    """The noise-free fit's coefficient bias against the truth per aperture grid."""
+    tel = gaussian_srt()
+    clean = simulate(tel, TRUTH_4, n_side=n_side)
+    terms = zernike_terms(order)
+    k_true = np.array([TRUTH_4.get(t, 0.0) for t in terms])
+    rows = []
+    for n in grids:
+        t0 = time.perf_counter()
+        fit = fit_oof(tel, clean, order=order, n_grid=n)[-1]
+        bias = fit.coeffs_rad - k_true
+        rows.append({
+            "n_grid": n,
+            "cell_m": round(tel.optics.diameter_m / n, 3),
+            "bias_rms_rad": round(float(np.sqrt(np.mean(bias**2))), 5),
+            "bias_max_rad": round(float(np.abs(bias).max()), 5),
+            "bias_rad": bias.round(5).tolist(),
+            "seconds": round(time.perf_counter() - t0, 2),
+        })  # fmt: skip
+        print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    return {"truth": "orders 2-4 (TRUTH_4), noise-free", "order": order,
+            "terms": [list(t) for t in terms], "rows": rows}  # fmt: skip
+
+
 def outside_study(n_side, order=5):
     tel = gaussian_srt()
     maps = simulate(tel, TRUTH_8, n_side=n_side)
@@ -250,7 +287,8 @@ def outside_study(n_side, order=5):
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("part", choices=["noise", "outside", "defocus"])
+    p.add_argument("part", choices=["noise", "outside", "defocus", "grid"])
+    p.add_argument("--grids", default="32,48,64,96", help="aperture grids, comma separated")
     p.add_argument("--snr-factor", type=float, default=1.0)
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--resample", type=int, default=10)
@@ -269,6 +307,8 @@ def main():
         orders = [int(x) for x in a.orders.split(",")]
         out = defocus_study(a.seeds, floats(a.snr_factors), floats(a.dz_multiples), orders,
                             a.n_side)  # fmt: skip
+    elif a.part == "grid":
+        out = grid_study(a.n_side, [int(x) for x in a.grids.split(",")])
     else:
         out = outside_study(a.n_side)
     print(json.dumps(out, indent=1))
