@@ -163,3 +163,14 @@ def test_the_simulator_writes_only_samples_the_inversion_accepts(tel):
     assert np.abs(b.u).max() <= np.abs(b.raster_u).max() + 0.9 * cell + 1e-12
     res = invert(tel, b)
     assert np.isfinite(res.normal_m[res.mask]).all()
+
+
+def test_gridding_that_does_not_converge_is_refused(tel, pair, monkeypatch):
+    from dishsurf.errors import FitError
+    from dishsurf.holography import gridding
+
+    _, scattered = pair
+    solve = gridding._solve
+    monkeypatch.setattr(gridding, "_solve", lambda *a, **k: solve(*a, **{**k, "max_iter": 2}))
+    with pytest.raises(FitError, match="did not converge in 2 iterations"):
+        invert(tel, scattered)

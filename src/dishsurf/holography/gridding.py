@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dishsurf.errors import InputError
+from dishsurf.errors import FitError, InputError
 from dishsurf.holography.aperture import aperture_axes
 from dishsurf.holography.beammap import C_M_PER_S, BeamMap, MapConvention
 from dishsurf.holography.nufft import nufft_adjoint, nufft_forward, nufft_plan
@@ -213,6 +213,14 @@ def _solve(plan, data, support, *, tol=1e-10, max_iter=200):
         p = r + (rr_new / rr) * p
         rr = rr_new
         iterations += 1
+    if rr > stop:
+        # Not a raster to trust: samples that leave part of it undetermined converge
+        # slowly or not at all.
+        raise FitError(
+            f"gridding the samples did not converge in {max_iter} iterations (relative "
+            f"residual {np.sqrt(rr / (stop / tol**2)):.1e}, expected {tol:.0e}); the samples "
+            "may not determine the raster"
+        )
     return c, iterations
 
 
