@@ -49,7 +49,7 @@ def test_a_token_is_needed_and_roles_are_kept(client):
     tid = auth["viewer"]["Authorization"].split()[1].split(".")[0]
     assert c.get("/epochs", headers={"Authorization": f"Bearer {tid}.wrong"}).status_code == 401
     r = c.get("/epochs", headers=auth["viewer"])
-    assert r.status_code == 200 and len(r.json()) == 1
+    assert r.status_code == 200 and len(r.json()["epochs"]) == 1
     assert c.post("/stroke-sets/x/dry-run", headers=auth["viewer"]).status_code == 403
     assert c.post("/rollback", headers=auth["operator"]).status_code == 403
 

@@ -7,8 +7,13 @@ the route's. Before any token is looked at, a client (by address) that made more
 than ``max_body_bytes`` gets 413. Tokens are never logged: the audit log names the
 token's id.
 
-Routes: ``GET /health``; viewer: ``GET /epochs``, ``GET /epochs/{id}``,
-``GET /measurements/{id}``, ``GET /stroke-sets/{sha}``; operator:
+Routes: ``GET /health``; viewer: ``GET /epochs`` (newest first, paged: ``limit``
+up to 1000, default 100, and the answer's ``next_cursor`` as ``cursor`` for the next
+page), ``GET /epochs/{id}``, ``GET /measurements/{id}``, ``GET /stroke-sets/{sha}``,
+``GET /metrics`` (Prometheus text, :mod:`dishsurf.service.metrics`),
+``GET /series/{kind}`` (``rms``, ``pointing`` or ``feed``: the rows of
+:func:`dishsurf.service.export.series`, oldest first, ``since``/``until`` ISO 8601,
+paged as ``/epochs``); operator:
 ``POST /stroke-sets`` (a :class:`~dishsurf.service.handoff.StrokeSet` as JSON),
 ``POST /stroke-sets/{sha}/dry-run``, ``.../apply`` (``{"elevation_deg"}``),
 ``.../verify``; engineer: ``POST /rollback`` (``{"to"}``), ``POST /alarms/clear``,
@@ -26,6 +31,8 @@ token (operator): ``GET /strokes/next`` (the pending ``dishsurf-strokes/1`` docu
 
 # No `from __future__ import annotations`: FastAPI reads the routes' annotations, which
 # name the role dependencies made inside create_app.
+import base64
+import binascii
 import collections
 import json
 import math
@@ -39,11 +46,16 @@ with warnings.catch_warnings():
     # fastapi 0.163 imports opentelemetry._logs, which opentelemetry-api 1.46 deprecates
     # on import: their matter, not a warning for whoever imports the API.
     warnings.simplefilter("ignore", DeprecationWarning)
-    from fastapi import Body, Depends, FastAPI, Header, HTTPException, Request
+    from fastapi import Body, Depends, FastAPI, Header, HTTPException, Query, Request
     from fastapi.responses import JSONResponse, Response
     from pydantic import BaseModel, ConfigDict, Field
 
+import sqlalchemy as sa
+
 from dishsurf.errors import InputError
+from dishsurf.service import archive as archive_tables
+from dishsurf.service import metrics
+from dishsurf.service.export import parse_utc, series
 from dishsurf.service.handoff import HandoffRefused, StrokeSet
 from dishsurf.service.strokes_document import ACK_FORMAT, MODES
 from dishsurf.service.tokens import Tokens
@@ -193,6 +205,29 @@ class _Mode(BaseModel):
     mode: str
 
 
+class _SeriesOut(BaseModel):
+    """A page of a time series: rows oldest first, each value's unit in its key."""
+
+    kind: str
+    rows: list[dict]
+    next_cursor: str | None
+
+
+class _EpochsOut(BaseModel):
+    """A page of epochs, newest first."""
+
+    epochs: list[dict]
+    next_cursor: str | None
+
+
+_METRICS = {
+    200: {
+        "description": "Prometheus text exposition, version 0.0.4",
+        "content": {"text/plain": {"schema": {"type": "string"}}},
+    }
+}
+
+
 _TEXT = {
     204: "nothing pending",
     304: "the pending document is the one named by If-None-Match",
@@ -219,6 +254,52 @@ _COMMON = {
     413: _error("body larger than max_body_bytes"),
     429: _error("more than rate_per_minute requests in a minute"),
 }
+
+
+def _cursor(key):
+    """An opaque cursor: the last row's sort key, base64 of its JSON."""
+    return base64.urlsafe_b64encode(json.dumps(key).encode()).decode()
+
+
+def _after(cursor):
+    """The sort key a cursor names; HTTP 422 for one this API did not give."""
+    try:
+        key = json.loads(base64.urlsafe_b64decode(cursor.encode()))
+        if isinstance(key, list) and len(key) == 2 and all(isinstance(k, str) for k in key):
+            return key
+    except (ValueError, binascii.Error, UnicodeError):
+        pass
+    raise HTTPException(422, "cursor is not one this API gave; expected a next_cursor")
+
+
+def _page(rows, key, limit, cursor):
+    """Rows after ``cursor`` in the order of ``key`` (two strings), at most ``limit``."""
+    if cursor is not None:
+        after = _after(cursor)
+        rows = [r for r in rows if list(key(r)) > after]
+    page = rows[:limit]
+    more = len(rows) > limit
+    return page, (_cursor(list(key(page[-1]))) if more else None)
+
+
+def _epoch_page(archive, state, limit, after):
+    """Epoch rows newest first (by time, then content id) after the key ``after``.
+
+    Keyset paging in the database: an epoch archived between two pages neither shifts
+    the next page nor is counted twice.
+    """
+    t, cid = archive_tables.epochs.c.time_utc, archive_tables.epochs.c.content_id
+    q = sa.select(archive_tables.epochs).order_by(t.desc(), cid.desc()).limit(limit + 1)
+    if state is not None:
+        q = q.where(archive_tables.epochs.c.state == state)
+    if after is not None:
+        q = q.where(sa.or_(t < after[0], sa.and_(t == after[0], cid < after[1])))
+    with archive.engine.connect() as conn:
+        rows = [dict(r) for r in conn.execute(q).mappings()]
+    more = len(rows) > limit
+    rows = rows[:limit]
+    nxt = _cursor([rows[-1]["time_utc"], rows[-1]["content_id"]]) if more else None
+    return rows, nxt
 
 
 def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None):
@@ -286,9 +367,43 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
     def health():
         return {"ok": True, "epochs": archive.counts()}
 
-    @app.get("/epochs", responses=_r(422))
-    def list_epochs(who: viewer, state: str | None = None):
-        return archive.epochs(state=state)
+    @app.get("/metrics", response_class=Response, responses=_METRICS)
+    def metrics_text(who: viewer):
+        return Response(metrics.exposition(archive), media_type=metrics.CONTENT_TYPE)
+
+    def _utc(text, name):
+        try:
+            return None if text is None else parse_utc(text, option=name)
+        except InputError as exc:
+            raise HTTPException(422, str(exc)) from None
+
+    @app.get("/series/{kind}", response_model=_SeriesOut, responses=_r(422))
+    def time_series(
+        kind: Literal["rms", "pointing", "feed"],
+        who: viewer,
+        since: Annotated[str | None, Query(description="ISO 8601, at or after")] = None,
+        until: Annotated[str | None, Query(description="ISO 8601, before")] = None,
+        limit: Annotated[int, Query(ge=1, le=1000, description="rows per page")] = 100,
+        cursor: Annotated[str | None, Query(description="a page's next_cursor")] = None,
+    ):
+        rows = series(archive, kind, since=_utc(since, "since"), until=_utc(until, "until"))
+        # Oldest first, the content id breaking ties, so that pages neither skip nor
+        # repeat; the key's times are UTC at fixed width, so text order is time order.
+        key = lambda r: (r["time_utc"].isoformat(timespec="microseconds"), r["epoch_id"])  # noqa: E731
+        page, nxt = _page(sorted(rows, key=key), key, limit, cursor)
+        for r in page:
+            r["time_utc"] = r["time_utc"].isoformat().replace("+00:00", "Z")
+        return {"kind": kind, "rows": page, "next_cursor": nxt}
+
+    @app.get("/epochs", response_model=_EpochsOut, responses=_r(422))
+    def list_epochs(
+        who: viewer,
+        state: str | None = None,
+        limit: Annotated[int, Query(ge=1, le=1000, description="epochs per page")] = 100,
+        cursor: Annotated[str | None, Query(description="a page's next_cursor")] = None,
+    ):
+        rows, nxt = _epoch_page(archive, state, limit, None if cursor is None else _after(cursor))
+        return {"epochs": rows, "next_cursor": nxt}
 
     @app.get("/epochs/{cid}", responses=_r(404, 422))
     def one_epoch(cid: str, who: viewer):

@@ -1,0 +1,123 @@
+"""The API's read routes: Prometheus metrics, time series and paged epochs."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import sqlalchemy as sa
+
+from dishsurf.service.api import create_app
+from dishsurf.service.archive import alarms, utc_now
+from dishsurf.service.ingest import Inbox
+from dishsurf.service.settings import Settings
+from dishsurf.service.tokens import Tokens, new_token
+from service.archive_ops_support import archive_epochs, drop_epochs
+from service.service_support import drop, fake_epoch
+
+ELEVATIONS = [20.0, 35.0, 50.0, 65.0, 80.0]
+
+
+@pytest.fixture
+def client(archive):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # starlette's import-time warning (test_service_api)
+        from fastapi.testclient import TestClient
+
+    a, log = archive
+    tid, token, digest = new_token()
+    app = create_app(
+        Settings.for_root(a.root, rate_per_minute=10**6),
+        a,
+        log,
+        tokens=Tokens({tid: ("viewer", digest)}),
+    )
+    return TestClient(app), {"Authorization": f"Bearer {token}"}, a, log
+
+
+def _samples(text):
+    """``{name{labels}: value}`` of the exposition's sample lines; every line checked."""
+    out = {}
+    for line in text.splitlines():
+        if line.startswith("# "):
+            assert line.split()[1] in ("HELP", "TYPE"), line
+            continue
+        name, value = line.rsplit(" ", 1)
+        out[name] = float(value)
+    return out
+
+
+def _pages(c, route, auth, limit, key):
+    """Every page of a paged route: the items and the number of pages."""
+    items, cursor, pages = [], None, 0
+    while pages < 20:
+        params = {"limit": limit} | ({"cursor": cursor} if cursor else {})
+        page = c.get(route, params=params, headers=auth).json()
+        items += page[key]
+        pages += 1
+        cursor = page["next_cursor"]
+        if cursor is None:
+            break
+    return items, pages
+
+
+def test_metrics_count_what_the_archive_holds(client, tmp_path):
+    c, auth, a, log = client
+    assert c.get("/metrics").status_code == 401
+    empty = _samples(c.get("/metrics", headers=auth).text)
+    assert math.isnan(empty["dishsurf_last_archived_age_seconds"])
+    archive_epochs(a, log, tmp_path, ELEVATIONS)  # a reference and 5 epochs, all archived
+    drop(fake_epoch(tmp_path / "late", "2026-02-01T00:00:00Z", seed=9), tmp_path / "inbox")
+    Inbox(a, log, tmp_path / "inbox").scan()  # one waiting for the worker
+    with a.engine.begin() as conn:
+        for kind in ("verify", "verify", "other"):
+            conn.execute(sa.insert(alarms).values(time_utc=utc_now(), kind=kind, message="m"))
+        conn.execute(sa.update(alarms).where(alarms.c.kind == "other").values(cleared_utc="x"))
+    r = c.get("/metrics", headers=auth)
+    assert r.status_code == 200
+    assert r.headers["content-type"].startswith("text/plain; version=0.0.4")
+    m = _samples(r.text)
+    assert m['dishsurf_epochs{state="archived"}'] == len(ELEVATIONS) + 1
+    assert m['dishsurf_epochs{state="received"}'] == m["dishsurf_queue_length"] == 1
+    assert m['dishsurf_epochs{state="rejected"}'] == 0
+    assert m["dishsurf_alarms_active"] == 2
+    assert m["dishsurf_audit_entries"] == len(log.entries(limit=10**6)) > 0
+    # Archived a moment ago by the test's own clock: within a minute.
+    assert 0.0 <= m["dishsurf_last_archived_age_seconds"] < 60.0
+
+
+def test_series_pages_cover_the_window_once_with_units_in_keys(client, tmp_path):
+    c, auth, a, log = client
+    ids = archive_epochs(a, log, tmp_path, ELEVATIONS)
+    rows, pages = _pages(c, "/series/rms", auth, 2, "rows")
+    assert pages == 3
+    assert [r["epoch_id"] for r in rows] == ids[1:]  # oldest first; the reference unmeasured
+    # The stub's truth: 0.01 mm of RMS per degree of elevation.
+    np.testing.assert_allclose(
+        [r["rms_normal_targets_mm"] for r in rows], np.multiply(ELEVATIONS, 0.01), atol=1e-12
+    )
+    assert rows[0]["time_utc"] == "2026-01-01T00:01:00Z"
+    window = {"since": "2026-01-01T00:02:00Z", "until": "2026-01-01T00:04:00Z"}
+    p = c.get("/series/pointing", params=window, headers=auth).json()["rows"]
+    np.testing.assert_allclose([r["pointing_el_arcsec"] for r in p], [-70.0, -100.0], atol=1e-12)
+    f = c.get("/series/feed", headers=auth).json()["rows"]
+    np.testing.assert_allclose(
+        [r["feed_correction_z_mm"] for r in f], np.multiply(ELEVATIONS, 0.1), atol=1e-12
+    )
+    for bad in ({"since": "yesterday"}, {"cursor": "not-ours"}, {"limit": 0}):
+        assert c.get("/series/rms", params=bad, headers=auth).status_code == 422, bad
+    assert c.get("/series/wind", headers=auth).status_code == 422
+
+
+def test_epoch_pages_cover_every_epoch_once_newest_first(client, tmp_path):
+    c, auth, a, log = client
+    inbox = Inbox(a, log, tmp_path / "inbox")
+    ids = drop_epochs(inbox, tmp_path / "made", [30.0] * 7)
+    inbox.scan()
+    seen, pages = _pages(c, "/epochs", auth, 3, "epochs")
+    assert pages == 3  # 8 epochs: 3 + 3 + 2
+    assert [e["content_id"] for e in seen] == ids[::-1]  # newest first, each once
+    assert c.get("/epochs", params={"limit": 1001}, headers=auth).status_code == 422
+    assert c.get("/epochs", params={"cursor": "%%%"}, headers=auth).status_code == 422
+    r = c.get("/epochs", params={"state": "rejected"}, headers=auth).json()
+    assert r == {"epochs": [], "next_cursor": None}
