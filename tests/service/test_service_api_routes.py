@@ -1,18 +1,21 @@
-"""The API's read routes: Prometheus metrics, time series and paged epochs."""
+"""The API's read routes: Prometheus metrics, time series, paged epochs, health."""
 
+import json
 import math
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 import sqlalchemy as sa
 
+from dishsurf.actuators.corrections import CSV_COLUMNS
 from dishsurf.service.api import create_app
 from dishsurf.service.archive import alarms, utc_now
-from dishsurf.service.ingest import Inbox
+from dishsurf.service.ingest import Inbox, Worker
 from dishsurf.service.settings import Settings
 from dishsurf.service.tokens import Tokens, new_token
-from service.archive_ops_support import archive_epochs, drop_epochs
+from service.archive_ops_support import archive_epochs, drop_epochs, stub_measure
 from service.service_support import drop, fake_epoch
 
 ELEVATIONS = [20.0, 35.0, 50.0, 65.0, 80.0]
@@ -121,3 +124,47 @@ def test_epoch_pages_cover_every_epoch_once_newest_first(client, tmp_path):
     assert c.get("/epochs", params={"cursor": "%%%"}, headers=auth).status_code == 422
     r = c.get("/epochs", params={"state": "rejected"}, headers=auth).json()
     assert r == {"epochs": [], "next_cursor": None}
+
+
+def _with_actuators(reference_dir, epoch_dir, out):
+    """The stub's products and an actuator table: deviation 0.01 mm per degree times
+    the actuator's number, sigma 0.005 mm, stroke minus the deviation; A2 unknown."""
+    notes = stub_measure(reference_dir, epoch_dir, out)
+    el = json.loads((Path(epoch_dir) / "epoch.json").read_text())["elevation_deg"]
+    lines = [f"# elevation_deg={el}", "# source=stub", ",".join(CSV_COLUMNS)]
+    for i in range(3):
+        dev = "nan" if i == 2 else repr(0.01 * el * (i + 1))
+        stroke = "nan" if i == 2 else repr(-0.01 * el * (i + 1))
+        lines.append(f"A{i},1,{120.0 * i},5.0,{dev},0.005,{stroke},0.0,{'' if i < 2 else 'nodata'}")
+    (out / "actuators.csv").write_text("\n".join(lines) + "\n")
+    return notes
+
+
+def test_health_is_the_latest_measurements(client, tmp_path):
+    c, auth, a, log = client
+    assert c.get("/cameras/health", headers=auth).status_code == 404
+    assert c.get("/actuators/health", headers=auth).status_code == 404
+    inbox = Inbox(a, log, tmp_path / "inbox")
+    worker = Worker(a, log, measure=_with_actuators)
+
+    def measure_all():
+        inbox.scan()
+        while worker.process_one() is not None:
+            pass
+
+    ids = drop_epochs(inbox, tmp_path / "made", [80.0, 20.0], start_minute=3)
+    measure_all()
+    # Measured last but acquired first (00:01): the latest is still 00:04's, at 20 deg.
+    drop_epochs(inbox, tmp_path / "made2", [40.0], start_minute=1, reference=False)
+    measure_all()
+    cams = c.get("/cameras/health", headers=auth).json()
+    assert cams["epoch_id"] == ids[2] and cams["time_utc"] == "2026-01-01T00:04:00Z"
+    # 20 deg: camera C2 works (it fails only above 60 deg).
+    assert [(k["camera"], k["ok"]) for k in cams["cameras"]] == [("C1", True), ("C2", True)]
+    acts = c.get("/actuators/health", headers=auth).json()
+    assert acts["epoch_id"] == ids[2]
+    got = {r["id"]: r for r in acts["actuators"]}
+    np.testing.assert_allclose([got["A0"]["deviation_mm"], got["A1"]["deviation_mm"]], [0.2, 0.4])
+    np.testing.assert_allclose(got["A1"]["stroke_mm"], -0.4)
+    assert got["A0"]["sigma_mm"] == 0.005
+    assert got["A2"]["deviation_mm"] is None and got["A2"]["flags"] == "nodata"

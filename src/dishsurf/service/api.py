@@ -13,7 +13,8 @@ page), ``GET /epochs/{id}``, ``GET /measurements/{id}``, ``GET /stroke-sets/{sha
 ``GET /metrics`` (Prometheus text, :mod:`dishsurf.service.metrics`),
 ``GET /series/{kind}`` (``rms``, ``pointing`` or ``feed``: the rows of
 :func:`dishsurf.service.export.series`, oldest first, ``since``/``until`` ISO 8601,
-paged as ``/epochs``); operator:
+paged as ``/epochs``), ``GET /cameras/health`` and ``GET /actuators/health`` (the
+latest measurement's, :mod:`dishsurf.service.health`); operator:
 ``POST /stroke-sets`` (a :class:`~dishsurf.service.handoff.StrokeSet` as JSON),
 ``POST /stroke-sets/{sha}/dry-run``, ``.../apply`` (``{"elevation_deg"}``),
 ``.../verify``; engineer: ``POST /rollback`` (``{"to"}``), ``POST /alarms/clear``,
@@ -54,6 +55,7 @@ import sqlalchemy as sa
 
 from dishsurf.errors import InputError
 from dishsurf.service import archive as archive_tables
+from dishsurf.service import health as latest
 from dishsurf.service import metrics
 from dishsurf.service.export import parse_utc, series
 from dishsurf.service.handoff import HandoffRefused, StrokeSet
@@ -218,6 +220,37 @@ class _EpochsOut(BaseModel):
 
     epochs: list[dict]
     next_cursor: str | None
+
+
+class _CameraOut(BaseModel):
+    camera: str
+    ok: bool
+    reason: str | None
+
+
+class _CamerasOut(BaseModel):
+    """The cameras as the latest measurement saw them."""
+
+    epoch_id: str
+    time_utc: str
+    cameras: list[_CameraOut]
+
+
+class _ActuatorOut(BaseModel):
+    id: str
+    deviation_mm: float | None
+    sigma_mm: float | None
+    stroke_mm: float | None
+    position_mm: float | None
+    flags: str
+
+
+class _ActuatorsOut(BaseModel):
+    """The actuators as the latest measurement saw them (lengths mm, None: unknown)."""
+
+    epoch_id: str
+    time_utc: str
+    actuators: list[_ActuatorOut]
 
 
 _METRICS = {
@@ -394,6 +427,20 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
         for r in page:
             r["time_utc"] = r["time_utc"].isoformat().replace("+00:00", "Z")
         return {"kind": kind, "rows": page, "next_cursor": nxt}
+
+    @app.get("/cameras/health", response_model=_CamerasOut, responses=_r(404))
+    def cameras_health(who: viewer):
+        got = latest.camera_status(archive)
+        if got is None:
+            raise HTTPException(404, "no measurement archived yet")
+        return got
+
+    @app.get("/actuators/health", response_model=_ActuatorsOut, responses=_r(404))
+    def actuators_health(who: viewer):
+        got = latest.actuator_health(archive)
+        if got is None:
+            raise HTTPException(404, "no measurement with an actuator table archived yet")
+        return got
 
     @app.get("/epochs", response_model=_EpochsOut, responses=_r(422))
     def list_epochs(
