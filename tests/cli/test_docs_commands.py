@@ -254,6 +254,7 @@ FASTER = [
 # Commands not run here at all: (regex on the shown text, why).
 NOT_RUN = [
     (r"^(\.venv/bin/)?dishsurf demo\s*(#|$)", "two qtt epochs and a measurement: ~40 s"),
+    (r"^dishsurf serve\b", "a service runs until stopped; test_service_serve.py starts one"),
     (r"--motion-prior fit", "fitting the motion prior takes ~15 s even on generic-small"),
     (r"--zernike-order cv", "cross-validating the order takes ~10 s even on generic-small"),
     (
