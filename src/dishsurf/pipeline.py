@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dishsurf.actuators.correction import beam_correction, correct_surface
+from dishsurf.actuators.correction import beam_correction, correct_surface, paraboloid_terms
 from dishsurf.actuators.panels import actuator_axes, actuator_normals, influence_matrix
 from dishsurf.errors import DishsurfWarning, InputError
 from dishsurf.geometry.paraboloid import normals, sag
@@ -89,7 +89,8 @@ class EpochMeasurement:
     actuator_xyz_m : (A, 3) ndarray
     deviation_m, sigma_m : (A,) ndarray
         Normal deviation at each actuator relative to the best-fit paraboloid (the
-        reference map included), and its 1-sigma.
+        reference map included), and its 1-sigma: ``hypot(sigma_change_m,
+        sigma_reference_map_m)``, the cameras' change alone when the map gives no sigma.
     strokes : StrokeTable
     removed : dict
         The best-fit paraboloid's terms, m and rad (and the focal change when free).
@@ -121,6 +122,12 @@ class EpochMeasurement:
     structure_prior : dict or None
         The structure file's shape errors the solve added beyond its modes
         (:meth:`~dishsurf.surface.structure_prior.StructurePrior.summary`); None: none.
+    sigma_change_m : (A,) ndarray or None
+        The 1-sigma of the change the cameras measured, at each actuator after the
+        best fit (None: ``sigma_m``).
+    sigma_reference_map_m : (A,) ndarray or None
+        The reference map's 1-sigma at each actuator after the same best fit; None
+        when no map or a map without sigma was given (then not in ``sigma_m``).
     """
 
     targets: object
@@ -146,6 +153,25 @@ class EpochMeasurement:
     notes: tuple = ()
     beam: object = None
     structure_prior: dict | None = None
+    sigma_change_m: np.ndarray | None = None
+    sigma_reference_map_m: np.ndarray | None = None
+
+    def sigma_parts(self):
+        """What ``sigma_m`` holds: its parts' RMS over the actuators, mm (JSON-ready)."""
+        change = self.sigma_m if self.sigma_change_m is None else self.sigma_change_m
+        ref = self.sigma_reference_map_m
+
+        def rms_mm(x):
+            x = np.asarray(x, float)
+            x = x[np.isfinite(x)]
+            return float(np.sqrt(np.mean(x**2))) * 1e3 if x.size else float("nan")
+
+        return {
+            "included": ["change"] + ([] if ref is None else ["reference_map"]),
+            "sigma_change_rms_mm": rms_mm(change),
+            "sigma_reference_map_rms_mm": None if ref is None else rms_mm(ref),
+            "sigma_rms_mm": rms_mm(self.sigma_m),
+        }
 
     def summary(self):
         """The JSON object of ``dishsurf measure --json`` (units in the key names)."""
@@ -173,6 +199,7 @@ class EpochMeasurement:
             ),
             "structure": self.structure,
             "structure_prior": self.structure_prior,
+            "actuator_sigma": self.sigma_parts(),
             "notes": list(self.notes),
             "timings_s": self.timings_s,
         }
@@ -530,6 +557,7 @@ def measure_epoch(
     motion_prior="default",
     free_focal=False,
     reference_map=None,
+    reference_map_sigma_m=None,
     actuators_now_m=None,
     samples_per_side=2,
     drift=True,
@@ -582,6 +610,13 @@ def measure_epoch(
     reference_map : (A,) array_like, m, optional
         Normal deviation at every actuator at the reference epoch (absolute state);
         default zero.
+    reference_map_sigma_m : (A,) array_like, m, optional
+        The map's 1-sigma per actuator (>= 0), taken as independent between actuators
+        (what map files state; correlations are not carried). Propagated through the
+        same best fit as the deviations and added in quadrature to the change's sigma
+        (``sigma_m``, the strokes' sigma and predicted residual) and to the removed
+        terms' covariance (the pointing and feed sigmas). Without it (a map without
+        sigma) the sigmas are the change's alone, and the measurement's notes say so.
     actuators_now_m : (A,) array_like, m, optional
         Actuator positions now, relative to those at the reference epoch (default
         zero): their known motion is taken out of the image offsets before the
@@ -716,7 +751,20 @@ def measure_epoch(
     # The sigma of what is left after the best-fit paraboloid (fitted over the
     # actuators here, over the panel samples for the deviations: nearly the same).
     # Correlated, so the stage takes it as it is rather than from the samples.
-    sig_act = sol.normal_sigma(act_xyz, remove=sub) * inflate
+    sig_change = sol.normal_sigma(act_xyz, remove=sub) * inflate
+    map_sigma = _map_sigma(reference_map, reference_map_sigma_m, n_act)
+
+    def terms_cov(q):
+        # The best fit's terms are linear combinations of the solved surface at the
+        # samples: their covariance from the solve, inflated as the actuators' are.
+        return sol.functional_covariance(s_xyz, q) * inflate**2
+
+    sig_map = None
+    if map_sigma is not None:
+        sig_map, map_cov = _map_after_fit(tel, s_xyz, g, map_sigma, free_focal=free_focal)
+        terms_cov = _summed(terms_cov, map_cov)  # the map's terms: its own error
+    # The map's error is not the cameras': independent of it, added in quadrature.
+    sig_act = sig_change if sig_map is None else np.hypot(sig_change, sig_map)
     # Where the cameras see little (a failed camera's region, the rims), the strokes
     # are as uncertain as their surface: flagged rather than applied silently.
     corr = correct_surface(
@@ -728,9 +776,7 @@ def measure_epoch(
         actuator_deviation_m=sol.normal(act_xyz) + ref_map + now * an,
         actuator_sigma_m=sig_act,
         uncovered=_uncovered(tel, act_xyz, readings),
-        # The best fit's terms are linear combinations of the solved surface at the
-        # samples: their covariance from the solve, inflated as the actuators' are.
-        deviation_covariance=lambda q: sol.functional_covariance(s_xyz, q) * inflate**2,
+        deviation_covariance=terms_cov,
     )
     removed = corr.removed
     tt = tel.target_table
@@ -762,9 +808,76 @@ def measure_epoch(
         sample_xy_m=samples,
         sample_deviation_m=corr.deviation_m,
         structure=_structure_record(built, model),
-        notes=_notes(tel, built, asked_prior) + ((shape_note,) if shape_note else ()),
+        notes=_notes(tel, built, asked_prior)
+        + ((shape_note,) if shape_note else ())
+        + _map_note(reference_map, map_sigma),
         beam=corr.beam,
         structure_prior=_shape_record(shape_prior, observing),
+        sigma_change_m=sig_change,
+        sigma_reference_map_m=sig_map,
+    )
+
+
+def _map_sigma(reference_map, sigma, n_act):
+    """The reference map's sigma per actuator, checked (None: not given)."""
+    if sigma is None:
+        return None
+    if reference_map is None:
+        raise InputError("reference_map_sigma_m was given without a reference_map")
+    s = np.asarray(sigma, float)
+    if s.shape != (n_act,):
+        raise InputError(f"reference map sigma must give {n_act} actuator values, got {s.shape}")
+    if not np.all(np.isfinite(s) & (s >= 0)):
+        raise InputError("reference map sigma must be finite and >= 0 at every actuator")
+    return s
+
+
+def _map_after_fit(tel, s_xyz, g, sigma, *, free_focal):
+    """The map's sigma at the actuators after the best fit, and its terms' covariance.
+
+    The map enters the deviations at the actuators as ``m`` and at the samples as
+    ``g @ m``; the stroke stage removes an unweighted least-squares paraboloid fitted
+    over the samples (:func:`~dishsurf.actuators.correction.correct_surface`), so the
+    map's part after it is ``(I - P B) m`` with ``P`` the terms at the actuators and
+    ``B = pinv(T) g`` (``T`` the terms at the samples). With ``cov(m) = diag(s**2)``
+    its variance is ``s_i**2 (1 - 2 (P B)_ii) + P_i B diag(s**2) B^T P_i^T``: a share
+    ~ p / A below ``s**2`` (6 terms over qtt's 2048 actuators: ~0.3 %).
+
+    Returns
+    -------
+    sigma_after_m : (A,) ndarray, m
+    covariance : callable
+        ``q (R, N) -> (R, R)``: the covariance of ``q @ (g @ m)``.
+    """
+    f = tel.focal_length_m
+    act_xyz = tel.layout.actuators.xyz(f)
+    t_s = paraboloid_terms(s_xyz, f, free_focal=free_focal).T  # (N, p)
+    t_a = paraboloid_terms(act_xyz, f, free_focal=free_focal).T  # (A, p)
+    b = np.asarray(g.T @ np.linalg.pinv(t_s).T).T  # (p, A)
+    var = sigma**2
+    c = (b * var) @ b.T
+    after = var * (1.0 - 2.0 * np.einsum("ik,ki->i", t_a, b))
+    after += np.einsum("ik,kl,il->i", t_a, c, t_a)
+
+    def covariance(q):
+        qg = np.asarray(g.T @ np.asarray(q, float).T).T  # (R, A)
+        return (qg * var) @ qg.T
+
+    return np.sqrt(np.clip(after, 0.0, None)), covariance
+
+
+def _summed(*covariances):
+    """``q -> sum of c(q)``: the covariance of independent parts."""
+    return lambda q: sum(c(q) for c in covariances)
+
+
+def _map_note(reference_map, map_sigma):
+    """The note for a reference map without sigma (its uncertainty is not in ours)."""
+    if reference_map is None or map_sigma is not None:
+        return ()
+    return (
+        "the reference map gives no sigma: the actuators' sigma_mm is the cameras' change "
+        "alone, the map's own uncertainty is not included",
     )
 
 

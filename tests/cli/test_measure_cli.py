@@ -7,6 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from dishsurf.actuators.corrections import CSV_COLUMNS
+from dishsurf.io.products import SIGMA_PART_COLUMNS
 from dishsurf.cli.main import app
 
 
@@ -66,7 +67,7 @@ def test_measure_writes_the_tables_and_the_figure(epochs, tmp_path):
     comments = [line for line in lines if line.startswith("#")]
     assert [c.split("=")[0] for c in comments] == ["# elevation_deg", "# time_utc", "# source"]
     table = lines[len(comments) :]
-    assert tuple(table[0].split(",")) == CSV_COLUMNS
+    assert tuple(table[0].split(",")) == CSV_COLUMNS + SIGMA_PART_COLUMNS
     # generic-small: boundaries of 16, 16, 32, 32, 32 corners
     assert len(table) == 1 + 128
     fit = json.loads((out / "fit.json").read_text())

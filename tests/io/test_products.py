@@ -13,6 +13,7 @@ from dishsurf.io.products import (
     MEASUREMENT_FORMAT,
     OPTION_KEYS,
     PROVENANCE_KEYS,
+    SIGMA_PART_COLUMNS,
     TARGET_COLUMNS,
     read_measurement,
     solve_again,
@@ -104,7 +105,7 @@ def test_stroke_table_reads_back_as_a_reference_map(measured):
     assert np.isfinite(values).all()
     assert float(meta["elevation_deg"]) == 50.0 and meta["time_utc"] and meta["source"]
     lines = (out / "actuators.csv").read_text().splitlines()
-    assert tuple(lines[3].split(",")) == CSV_COLUMNS
+    assert tuple(lines[3].split(",")) == CSV_COLUMNS + SIGMA_PART_COLUMNS
 
 
 def test_a_changed_input_is_refused_when_solving_again(measured, tmp_path):

@@ -194,7 +194,7 @@ def _cell(value):
     return repr(v) if np.isfinite(v) else "nan"
 
 
-def stroke_csv_text(table, *, header=None):
+def stroke_csv_text(table, *, header=None, extra=None):
     """A stroke table as CSV text, one row per actuator.
 
     Parameters
@@ -205,14 +205,20 @@ def stroke_csv_text(table, *, header=None):
         ``# key=value`` lines before the column names (None values are left out),
         e.g. ``elevation_deg``, ``time_utc`` and ``source``: with them the file reads
         back as a reference map (:func:`dishsurf.io.actuator_maps.read_actuator_values`).
+    extra : dict, optional
+        ``{column name: (A,) values}``: columns after ``flags`` (readers find columns
+        by name).
 
     Returns
     -------
     str
         Columns ``id, ring, azimuth_deg, radius_m, deviation_mm, sigma_mm,
-        stroke_mm, position_mm, flags``; every number at full precision, ``nan`` for
-        an unknown sigma.
+        stroke_mm, position_mm, flags`` (then ``extra``); every number at full
+        precision, ``nan`` for an unknown sigma.
     """
+    extra = {
+        k: np.broadcast_to(np.asarray(v, float), (len(table),)) for k, v in (extra or {}).items()
+    }
     buf = io.StringIO()
     for key, value in (header or {}).items():
         if value is not None:
@@ -220,8 +226,8 @@ def stroke_csv_text(table, *, header=None):
                 raise InputError(f"header {key!r}: a key without '=' and a one-line value")
             buf.write(f"# {key}={value}\n")
     out = csv.writer(buf, lineterminator="\n")
-    out.writerow(CSV_COLUMNS)
-    for row in table.rows():
+    out.writerow(CSV_COLUMNS + tuple(extra))
+    for i, row in enumerate(table.rows()):
         out.writerow(
             [
                 row["id"],
@@ -233,12 +239,13 @@ def stroke_csv_text(table, *, header=None):
                 _cell(row["stroke_mm"]),
                 _cell(row["position_mm"]),
                 row["flags"],
+                *(_cell(v[i]) for v in extra.values()),
             ]
         )
     return buf.getvalue()
 
 
-def write_stroke_csv(path, table, *, header=None):
+def write_stroke_csv(path, table, *, header=None, extra=None):
     """Write :func:`stroke_csv_text` to ``path`` (a plain write: for a file that must
     appear whole, write the text through :func:`dishsurf.io.atomic.write_text`).
 
@@ -248,7 +255,7 @@ def write_stroke_csv(path, table, *, header=None):
         File to write.
     table : StrokeTable
         From :func:`stroke_table`.
-    header : dict, optional
+    header, extra : dict, optional
         As in :func:`stroke_csv_text`.
 
     Returns
@@ -256,5 +263,5 @@ def write_stroke_csv(path, table, *, header=None):
     pathlib.Path
     """
     path = Path(path)
-    path.write_text(stroke_csv_text(table, header=header), encoding="utf-8")
+    path.write_text(stroke_csv_text(table, header=header, extra=extra), encoding="utf-8")
     return path

@@ -249,8 +249,8 @@ def measure_command(
     reference_map: Annotated[
         Path | None,
         typer.Option(
-            help="Absolute deviations at the reference epoch (CSV, mm; default: a perfect "
-            "surface then)."
+            help="Absolute deviations at the reference epoch (CSV, mm, with an optional "
+            "sigma_mm column added to the sigmas; default: a perfect surface then)."
         ),
     ] = None,
     actuators_now: Annotated[
@@ -378,6 +378,7 @@ def _measure(
                 pose_uncertainty_deg=pose_uncertainty_deg,
                 centre_uncertainty_m=centre_uncertainty_m,
                 reference_map=given.reference_map_m,
+                reference_map_sigma_m=given.reference_map_sigma_m,
                 actuators_now_m=given.actuators_now_m,
             )
         provenance = measurement_provenance(

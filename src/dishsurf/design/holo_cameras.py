@@ -27,8 +27,10 @@ and reports, at the actuators both paths cover:
 * (b) the check without a truth: ``dh = B - A`` of the maps against the cameras'
   change ``dc``, both less one least-squares fit of the paraboloid's terms and the
   inversion's term shapes at those actuators, ``(dh - dc) / sqrt(sA^2 + sB^2 + sc^2)``;
-* (c) the hand-off: the cameras' epoch B with the map of A as reference against the
-  map of B, the same way, with and without map A's sigma in the denominator.
+* (c) the hand-off: the cameras' epoch B with the map of A (and its sigma) as
+  reference against the map of B, the same way, over the hand-off's own sigma (the
+  change's and map A's, :attr:`~dishsurf.pipeline.EpochMeasurement.sigma_m`) with B's,
+  and over the change's sigma alone with B's (map A's sigma left out).
 """
 
 from __future__ import annotations
@@ -160,16 +162,20 @@ def _common_fit(tel, res, idx):
 
 
 def _through_csv(tel, corr):
-    """Map A's deviation at the actuators as ``dishsurf measure --reference-map`` reads it."""
+    """Map A's deviation and sigma at the actuators (m) as ``dishsurf measure
+    --reference-map`` reads them."""
     from dishsurf.actuators.corrections import actuator_ids, stroke_csv_text
     from dishsurf.io.actuator_maps import read_actuator_values
+    from dishsurf.io.reference_map import read_map_sigma
 
+    ids = actuator_ids(tel.layout)
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "holo-a.csv"
         header = {"source": "simulated holography of state A", "telescope": tel.name}
         path.write_text(stroke_csv_text(corr.strokes, header=header))
-        values, _ = read_actuator_values(path, actuator_ids(tel.layout), column="deviation_mm")
-    return np.asarray(values, float)  # m
+        values, _ = read_actuator_values(path, ids, column="deviation_mm")
+        sigma = read_map_sigma(path, ids)
+    return np.asarray(values, float), sigma
 
 
 def _change(tel, setup, rng, seed):
@@ -249,8 +255,10 @@ def draw_holo_cameras(tel, setup, *, seed):
     targets = simulate_targets(
         tel, change.displacement, rng=rng, drift=random_drift(tel, rng), exposures=setup.exposures
     )
-    ref_map = _through_csv(tel, corr_a)
-    handed = measure_epoch(tel, None, None, targets=targets, reference_map=ref_map)
+    ref_map, ref_sigma = _through_csv(tel, corr_a)
+    handed = measure_epoch(
+        tel, None, None, targets=targets, reference_map=ref_map, reference_map_sigma_m=ref_sigma
+    )
     if setup.separate_camera_solve:
         cam = measure_epoch(tel, None, None, targets=targets)
         cam_dev = cam.deviation_m
@@ -262,7 +270,7 @@ def draw_holo_cameras(tel, setup, *, seed):
     both = ~(corr_a.uncovered | corr_b.uncovered)
     idx = np.flatnonzero(both)
     proj = _common_fit(tel, res_b, idx)
-    sc = cam.sigma_m[idx]
+    sc = cam.sigma_change_m[idx]  # the change's alone (cam may be the hand-off)
     sa, sb = sig_a[idx], sig_b[idx]
     # (a) each path against its truth.
     truth_b = _map_truth(tel, sim_b, res_b, state_b)
@@ -284,12 +292,12 @@ def draw_holo_cameras(tel, setup, *, seed):
         "a_holo_b_error_rms_mm": _rms(err_h) * 1e3,
         "a_holo_b_z_rms": _rms(err_h / sb),
         "a_camera_error_rms_mm": _rms(err_c) * 1e3,
-        "a_camera_z_rms": _rms(err_c / cam.sigma_m),
+        "a_camera_z_rms": _rms(err_c / cam.sigma_change_m),
         "b_difference_rms_mm": _rms(d_b) * 1e3,
         "b_z_rms": _rms(d_b / np.sqrt(sa**2 + sb**2 + sc**2)),
         "c_difference_rms_mm": _rms(d_c) * 1e3,
-        "c_z_rms": _rms(d_c / np.sqrt(sa**2 + sb**2 + sc**2)),
-        "c_z_rms_without_map_a_sigma": _rms(d_c / np.sqrt(sb**2 + sc**2)),
+        "c_z_rms": _rms(d_c / np.hypot(handed.sigma_m[idx], sb)),
+        "c_z_rms_without_map_a_sigma": _rms(d_c / np.hypot(handed.sigma_change_m[idx], sb)),
         "holography_s": t1 - t0,
         "cameras_s": t2 - t1,
     }

@@ -26,6 +26,9 @@ class MeasurementInputs:
     reference, epoch : dishsurf.io.epoch.Epoch
     reference_map_m : (A,) ndarray or None
         Normal deviation at each actuator at the reference epoch, m.
+    reference_map_sigma_m : (A,) ndarray or None
+        Its 1-sigma, m, from the map's ``sigma_mm`` column (None: no column, or one of
+        ``nan`` only).
     actuators_now_m : (A,) ndarray or None
         Actuator positions now relative to the reference epoch, m.
     reference_map_path, actuators_now_path : Path or None
@@ -39,6 +42,7 @@ class MeasurementInputs:
     epoch: object
     reference_map_m: object = None
     actuators_now_m: object = None
+    reference_map_sigma_m: object = None
     reference_map_path: Path | None = None
     actuators_now_path: Path | None = None
     notes: tuple = ()
@@ -86,8 +90,8 @@ def read_measurement_inputs(
     telescope : str or Path, optional
         Preset or description file; default: the one the epoch names.
     reference_map : str or Path, optional
-        CSV of ``deviation_mm`` per actuator at the reference epoch (a stroke table
-        of an earlier measurement reads as one).
+        CSV of ``deviation_mm`` per actuator at the reference epoch, optionally with
+        its ``sigma_mm`` (a stroke table of an earlier measurement reads as one).
     actuators_now : str or Path, optional
         CSV of ``position_mm`` per actuator, relative to the reference epoch; checked
         against the actuators' travel.
@@ -109,6 +113,7 @@ def read_measurement_inputs(
     from dishsurf.actuators.corrections import actuator_ids
     from dishsurf.io.actuator_maps import read_actuator_values
     from dishsurf.io.epoch import read_epoch, read_epoch_meta
+    from dishsurf.io.reference_map import read_map_sigma
     from dishsurf.photogrammetry.epoch import check_pair
     from dishsurf.telescope import load_telescope
 
@@ -119,12 +124,13 @@ def read_measurement_inputs(
         epoch = read_epoch(epoch_dir, telescope=tel, accept_geometry=accept_geometry)
         check_pair(tel, reference, epoch)
         ids = actuator_ids(tel.layout)
-        ref_map = now = None
+        ref_map = ref_sigma = now = None
         notes = []
         if reference_map is not None:
             ref_map, meta = read_actuator_values(
                 reference_map, ids, column="deviation_mm", accept_units=accept_units
             )
+            ref_sigma = read_map_sigma(reference_map, ids, accept_units=accept_units)
             notes.append(_elevation_note(meta, reference))
             notes.append(_epoch_note(meta, reference))
         if actuators_now is not None:
@@ -147,6 +153,7 @@ def read_measurement_inputs(
         reference=reference,
         epoch=epoch,
         reference_map_m=ref_map,
+        reference_map_sigma_m=ref_sigma,
         actuators_now_m=now,
         reference_map_path=None if reference_map is None else Path(reference_map),
         actuators_now_path=None if actuators_now is None else Path(actuators_now),

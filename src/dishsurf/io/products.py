@@ -9,9 +9,10 @@
     precision (shortest round-trip repr), so that the surface can be solved again
     from the products without the frames (:func:`solve_again`).
 ``actuators.csv``
-    The stroke table (:data:`dishsurf.actuators.corrections.CSV_COLUMNS`) after
-    ``# elevation_deg=``, ``# time_utc=`` and ``# source=`` lines: it reads back as a
-    ``--reference-map``.
+    The stroke table (:data:`dishsurf.actuators.corrections.CSV_COLUMNS`, then
+    :data:`SIGMA_PART_COLUMNS`: the parts of ``sigma_mm``, the cameras' change and the
+    reference map's, ``nan`` for a part not included) after ``# elevation_deg=``,
+    ``# time_utc=`` and ``# source=`` lines: it reads back as a ``--reference-map``.
 ``fit.json``
     The best-fit paraboloid of the solved surface (a fixed-focal fit at the design
     focal length, as for any measured points).
@@ -52,6 +53,7 @@ __all__ = [
     "MEASUREMENT_FORMAT",
     "OPTION_KEYS",
     "PROVENANCE_KEYS",
+    "SIGMA_PART_COLUMNS",
     "SUMMARY_JSON",
     "TARGETS_CSV",
     "TARGET_COLUMNS",
@@ -85,6 +87,8 @@ TARGET_COLUMNS = (
     "perp_px",
     "flags",
 )
+# The parts of actuators.csv's sigma_mm (a stroke's, like it): sigma_mm is their hypot.
+SIGMA_PART_COLUMNS = ("sigma_change_mm", "sigma_reference_map_mm")
 CAMERA_KEYS = (
     "id",
     "ok",
@@ -420,7 +424,7 @@ def write_measurement(out, tel, m, *, provenance, draw_figure=None, progress=Non
             "time_utc": provenance["epoch"]["time_utc"],
             "source": f"dishsurf measure, epoch {provenance['epoch']['content_id']}",
         }
-        write_stroke_csv(w.path(ACTUATORS_CSV), m.strokes, header=header)
+        write_stroke_csv(w.path(ACTUATORS_CSV), m.strokes, header=header, extra=_sigma_parts(m))
         w.write_text(FIT_JSON, json_text(fit_summary(_solved_surface_fit(tel, m))) + "\n")
         if draw_figure is not None:
             report("figure")
@@ -433,6 +437,18 @@ def write_measurement(out, tel, m, *, provenance, draw_figure=None, progress=Non
         }
         w.write_text(SUMMARY_JSON, json_text(doc) + "\n")
     return Path(out)
+
+
+def _sigma_parts(m):
+    """:data:`SIGMA_PART_COLUMNS` of a measurement's stroke table (mm, ``nan``: not in it)."""
+    # The table's sigma is the stroke's (the deviation's over a . n): its parts alike.
+    to_stroke_mm = m.strokes.sigma_mm / m.sigma_m
+    change = m.sigma_m if m.sigma_change_m is None else m.sigma_change_m
+    ref = m.sigma_reference_map_m
+    return {
+        "sigma_change_mm": change * to_stroke_mm,
+        "sigma_reference_map_mm": np.nan if ref is None else ref * to_stroke_mm,
+    }
 
 
 @dataclass(frozen=True)
@@ -536,6 +552,7 @@ def solve_again(products, tel):
     from dishsurf.actuators.corrections import actuator_ids
     from dishsurf.io.actuator_maps import read_actuator_values
     from dishsurf.io.epoch import geometry_digest
+    from dishsurf.io.reference_map import read_map_sigma
     from dishsurf.pipeline import measure_epoch
     from dishsurf.surface.random_motion import MotionPrior
 
@@ -548,10 +565,11 @@ def solve_again(products, tel):
     prior = opts.pop("motion_prior")
     opts["prior_mm"] = tuple(opts["prior_mm"])
     ids = actuator_ids(tel.layout)
-    ref_map = now = None
+    ref_map = ref_sigma = now = None
     path = _input_again(prov["reference_map"], "reference map")
     if path is not None:
         ref_map, _ = read_actuator_values(path, ids, column="deviation_mm")
+        ref_sigma = read_map_sigma(path, ids)
     path = _input_again(prov["actuators_now"], "actuator positions")
     if path is not None:
         now, _ = read_actuator_values(path, ids, column="position_mm")
@@ -563,6 +581,7 @@ def solve_again(products, tel):
         structure=_structure_again(prov.get("structure_model")),
         motion_prior=None if prior is None else MotionPrior(**prior),
         reference_map=ref_map,
+        reference_map_sigma_m=ref_sigma,
         actuators_now_m=now,
         **opts,
     )

@@ -47,19 +47,27 @@ def lineage_path(map_path):
     return p.with_name(p.stem + ".renewal.json")
 
 
-def _header(path):
-    """The first non-comment line's fields (empty when none or unreadable)."""
+def _table(path):
+    """The non-comment lines' fields, the header first (empty when none or unreadable)."""
     try:
         with open(path, encoding="utf-8-sig", errors="replace", newline="") as fh:
-            for line in fh:
-                if line.strip() and not line.lstrip().startswith("#"):
-                    return [f.strip() for f in next(csv.reader([line]))]
+            lines = [x for x in fh if x.strip() and not x.lstrip().startswith("#")]
+        return [[f.strip() for f in row] for row in csv.reader(lines)]
     except (OSError, csv.Error):
         return []
-    return []
 
 
-def read_map_sigma(path, ids):
+def _sigma_column(path):
+    """Whether the map has a sigma column with a value (a stroke table's may be all nan)."""
+    rows = _table(path)
+    cols = [i for i, h in enumerate(rows[0] if rows else []) if h.rpartition("_")[0] == "sigma"]
+    if not cols:
+        return False
+    # An unknown sigma: what a stroke table of a solve without sigmas writes.
+    return not all(len(r) > cols[0] and r[cols[0]].lower() == "nan" for r in rows[1:])
+
+
+def read_map_sigma(path, ids, *, accept_units=False):
     """The ``sigma_mm`` (or ``_um``, ``_m``) column of a reference map, m; None without one.
 
     Parameters
@@ -68,19 +76,22 @@ def read_map_sigma(path, ids):
         The map (read in full by :func:`~dishsurf.io.actuator_maps.read_actuator_values`).
     ids : sequence of str
         Every actuator id of the telescope, in order.
+    accept_units : bool, optional
+        As :func:`~dishsurf.io.actuator_maps.read_actuator_values` takes it.
 
     Returns
     -------
     (A,) ndarray or None
+        None also for a column of ``nan`` only (a stroke table without sigmas).
 
     Raises
     ------
     InputError
         A sigma that is not a finite number >= 0, or anything the reader refuses.
     """
-    if not any(h.rpartition("_")[0] == "sigma" for h in _header(path)):
+    if not _sigma_column(path):
         return None
-    sigma, _ = read_actuator_values(path, ids, column="sigma_mm")
+    sigma, _ = read_actuator_values(path, ids, column="sigma_mm", accept_units=accept_units)
     if np.any(sigma < 0):
         k = int(np.argmin(sigma))
         raise InputError(
