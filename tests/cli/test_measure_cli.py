@@ -7,8 +7,8 @@ import pytest
 from typer.testing import CliRunner
 
 from dishsurf.actuators.corrections import CSV_COLUMNS
-from dishsurf.io.products import SIGMA_PART_COLUMNS
 from dishsurf.cli.main import app
+from dishsurf.io.products import SIGMA_PART_COLUMNS
 
 
 def run(*args):
