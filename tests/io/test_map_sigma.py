@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from cli.epochs_support import cli, ok
+from dishsurf.cli.measure import _sigma_line
 from dishsurf.actuators.correction import correct_surface
 from dishsurf.actuators.corrections import actuator_ids
 from dishsurf.actuators.panels import influence_matrix
@@ -77,6 +78,7 @@ def test_the_sigma_is_the_hypot_of_the_change_and_the_map(with_sigma, targets):
     assert np.sqrt(np.mean(ref**2)) == pytest.approx(MAP_SIGMA_MM, rel=0.05)
     assert parts["sigma_rms_mm"] == pytest.approx(np.sqrt(np.mean(total**2)), rel=1e-9)
     assert parts["sigma_reference_map_rms_mm"] == pytest.approx(np.sqrt(np.mean(ref**2)))
+    assert "reference map 0.03" in _sigma_line(parts)  # the human summary says it too
 
 
 def test_the_map_sigma_after_the_fit_is_the_spread_of_noisy_maps(targets):
@@ -151,6 +153,7 @@ def test_a_map_without_sigma_gets_a_note(epochs, tmp_path):
     assert any(note in n for n in doc["notes"])
     assert doc["actuator_sigma"]["included"] == ["change"]
     assert doc["actuator_sigma"]["sigma_reference_map_rms_mm"] is None
+    assert "change since the reference epoch alone" in _sigma_line(doc["actuator_sigma"])
     lines = [x for x in (out / "actuators.csv").read_text().splitlines() if x[0] != "#"]
     at = lines[0].split(",").index("sigma_reference_map_mm")
     assert all(row.split(",")[at] == "nan" for row in lines[1:])

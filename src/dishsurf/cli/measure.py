@@ -462,6 +462,7 @@ def _print_summary(c, summary, m, out, plotted):
         f"strokes: RMS {np.sqrt(np.mean(s**2)):.4f} mm, {s.min():+.3f} to {s.max():+.3f} mm; "
         f"{sum(bool(f) for f in m.strokes.flags)} actuators flagged"
     )
+    c.print(_sigma_line(summary["actuator_sigma"]))
     eff = summary["efficiency_after"]
     c.print(
         "predicted after correction: half-path RMS "
@@ -475,6 +476,17 @@ def _print_summary(c, summary, m, out, plotted):
     c.print(
         f"wrote {out}/targets.csv, fit.json, actuators.csv, summary.json"
         + ("" if not plotted else ", measure.png")
+    )
+
+
+def _sigma_line(parts):
+    """What the actuators' sigma holds: the change's, and the reference map's if given."""
+    head = f"actuator sigma: {parts['sigma_rms_mm']:.4f} mm RMS"
+    if parts["sigma_reference_map_rms_mm"] is None:
+        return head + " (the change since the reference epoch alone)"
+    return (
+        f"{head} (change {parts['sigma_change_rms_mm']:.4f} mm, reference map "
+        f"{parts['sigma_reference_map_rms_mm']:.4f} mm, in quadrature)"
     )
 
 
