@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from cli.epochs_support import cli, ok
-from dishsurf.cli.measure import _sigma_line
 from dishsurf.actuators.correction import correct_surface
 from dishsurf.actuators.corrections import actuator_ids
 from dishsurf.actuators.panels import influence_matrix
+from dishsurf.cli.measure import _sigma_line
 from dishsurf.errors import InputError
 from dishsurf.io.actuator_maps import read_actuator_values
 from dishsurf.io.products import read_measurement, solve_again
