@@ -94,8 +94,12 @@ def test_holography_and_cameras_on_one_dish():
     print(d)
     assert d["change_rms_mm"] > 0.05 and d["map_a_rms_mm"] > 0.05  # real signals
     # (a) each path against its truth.
-    assert 0.6 < d["a_holo_b_z_rms"] < 1.5
+    # Bands of a factor 4/3 either way: a sigma wrong by 1.5x fails them (measured
+    # 1.15 for holography, 0.83 for (b) and (c)).
+    assert 0.75 < d["a_holo_b_z_rms"] < 1.33
     assert d["a_camera_error_rms_mm"] < 0.04  # the goal is 0.03 over many draws
-    # (b) the truth-free check and (c) the hand-off through the stroke CSV.
-    assert 0.5 < d["b_z_rms"] < 1.5
-    assert 0.5 < d["c_z_rms"] < 1.5
+    # (b) the truth-free check and (c) the hand-off through the stroke CSV, whose
+    # sigma holds map A's (without it the ratio is larger: 1.02 measured).
+    assert 0.75 < d["b_z_rms"] < 1.33
+    assert 0.75 < d["c_z_rms"] < 1.33
+    assert d["c_z_rms"] < d["c_z_rms_without_map_a_sigma"]
