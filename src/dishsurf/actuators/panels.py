@@ -579,21 +579,116 @@ def _stroke_variance(lu_matrix, mu_reg, h_sigma):
     """Diagonal of the covariance of the refined estimate, ``P H_sigma P``.
 
     The estimate is ``s = P G^T W d`` with ``P = sum_i (M^-1 mu R)^i M^-1`` (one
-    term per pass), ``M = H + mu R``; ``P`` is symmetric. Dense, A x A.
+    term per pass), ``M = H + mu R``; ``P`` is symmetric. ``P`` is built column by
+    column as the solve builds ``s``: ``P_0 = M^-1``, ``P_k = M^-1 (I + mu R
+    P_{k-1})``, each ``M^-1`` a block-tridiagonal Cholesky solve
+    (:class:`_BlockTridiagonal`) on all ``A`` columns at once, ~``6 w A^2`` flops
+    for levels of ``w`` actuators instead of the ``2 A^3`` of a dense product (qtt:
+    w ~ 50, A = 2048). Dense ``P`` (A x A) is kept: the variance needs all of it.
     """
-    m = lu_matrix.toarray()
-    # LAPACK Cholesky inverse: twice as fast as SuperLU with an identity right side.
-    factor, info = lapack.dpotrf(m, lower=False, clean=True)
+    solver = _BlockTridiagonal(lu_matrix)
+    order = solver.order
+    mu_reg_p = mu_reg.tocsr()[order][:, order]
+    eye = np.eye(len(order))
+    p = solver.solve(eye)
+    for _ in range(_REFINEMENTS):
+        p = solver.solve(eye + mu_reg_p @ p)
+    hp = h_sigma.tocsr()[order][:, order] @ p  # = H_sigma P, P symmetric
+    var = np.empty(len(order))
+    var[order] = np.einsum("ij,ij->j", hp, p)
+    return np.maximum(var, 0.0)
+
+
+def _bfs_levels(pattern):
+    """Actuators in breadth-first levels of the coupling graph, and level starts.
+
+    Entries of the matrix join only equal or neighbouring levels, so in this order
+    it is block tridiagonal. Each connected part starts from the far end of a first
+    search (a pseudo-peripheral node), which makes many narrow levels.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    pattern = sp.csr_matrix(pattern)
+    pattern = sp.csr_matrix((np.ones(pattern.nnz), pattern.indices, pattern.indptr), pattern.shape)
+    n = pattern.shape[0]
+    _, part = connected_components(pattern, directed=False)
+    order, starts = [], []
+    for c in range(part.max() + 1):
+        nodes = np.flatnonzero(part == c)
+        far = _bfs_depth(pattern, nodes[0])[nodes]
+        depth = _bfs_depth(pattern, nodes[np.argmax(far)])[nodes]
+        by_depth = np.argsort(depth, kind="stable")
+        widths = np.bincount(depth)
+        starts.append(sum(map(len, order)) + np.concatenate([[0], np.cumsum(widths)[:-1]]))
+        order.append(nodes[by_depth])
+    return np.concatenate(order), np.concatenate(starts + [[n]])
+
+
+def _bfs_depth(pattern, root):
+    """Breadth-first depth of every node from ``root`` (-1 where unreachable)."""
+    from scipy.sparse.csgraph import shortest_path
+
+    d = shortest_path(pattern, directed=False, unweighted=True, indices=root)
+    return np.where(np.isfinite(d), d, -1).astype(int)
+
+
+class _BlockTridiagonal:
+    """Inverse of a sparse symmetric matrix applied to many columns, in level blocks.
+
+    In the breadth-first level order (:func:`_bfs_levels`) the matrix is block
+    tridiagonal and so is its block Cholesky factor ``L``. With the inverses of the
+    diagonal blocks kept, each level of the forward and of the back substitution is
+    one matrix product over two neighbouring (contiguous) row blocks of the right
+    side: level-3 BLAS on all columns at once, where a sparse solver works a column
+    at a time (SuperLU: ~10 s for 2048 columns of qtt, this ~0.2 s).
+    """
+
+    def __init__(self, matrix):
+        self.order, starts = _bfs_levels(matrix)
+        mp = matrix.tocsr()[self.order][:, self.order]
+        self._starts = starts
+        self._forward, self._back = [], []
+        inv_prev = None
+        sub_t = []  # L_{k,k-1}^T per level (None for the first)
+        for k in range(len(starts) - 1):
+            rows = slice(starts[k], starts[k + 1])
+            d = mp[rows, rows].toarray()
+            sub = None
+            if k:
+                # L_{k,k-1} = C_k L_{k-1,k-1}^-T; the level's Schur complement follows.
+                sub = mp[rows, slice(starts[k - 1], starts[k])].toarray() @ inv_prev.T
+                d -= sub @ sub.T
+            inv = _inverse_cholesky(d)
+            # Forward: y_k = L_kk^-1 (b_k - L_{k,k-1} y_{k-1}) = [-L_kk^-1 L_{k,k-1}, L_kk^-1]
+            # times the rows of levels k-1 and k.
+            self._forward.append(inv if sub is None else np.hstack([-inv @ sub, inv]))
+            sub_t.append(None if sub is None else sub.T)
+            inv_prev = inv
+            self._back.append(inv.T)
+        # Back: x_k = L_kk^-T (y_k - L_{k+1,k}^T x_{k+1}), over the rows of levels k, k+1.
+        for k in range(len(starts) - 2):
+            self._back[k] = np.hstack([self._back[k], -self._back[k] @ sub_t[k + 1]])
+
+    def solve(self, rhs):
+        """``matrix^-1 @ rhs`` for a dense ``rhs`` (A, K) in level order."""
+        x = np.array(rhs, dtype=float, order="C")
+        s = self._starts
+        n_levels = len(s) - 1
+        for k in range(n_levels):
+            x[s[k] : s[k + 1]] = self._forward[k] @ x[s[max(k - 1, 0)] : s[k + 1]]
+        for k in range(n_levels - 1, -1, -1):
+            x[s[k] : s[k + 1]] = self._back[k] @ x[s[k] : s[min(k + 2, n_levels)]]
+        return x
+
+
+def _inverse_cholesky(block):
+    """``L^-1`` of the lower Cholesky factor ``L`` of a dense symmetric block."""
+    factor, info = lapack.dpotrf(block, lower=True, clean=True)
     if info == 0:
-        m_inv, info = lapack.dpotri(factor, lower=False)
+        inv, info = lapack.dtrtri(factor, lower=True)
     if info != 0:
         raise FitError("the stroke normal equations are not positive definite")
-    m_inv = np.triu(m_inv) + np.triu(m_inv, 1).T  # potri fills the upper triangle only
-    p = m_inv
-    for _ in range(_REFINEMENTS):
-        p = m_inv + m_inv @ (mu_reg @ p)
-    ph = (h_sigma @ p).T  # = P H_sigma, both symmetric
-    return np.maximum(np.einsum("ij,ij->i", ph, p), 0.0)
+    return inv
 
 
 def _bounded(g, w, d, diff, mu, s_free, lo, hi):
