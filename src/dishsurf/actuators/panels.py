@@ -589,10 +589,11 @@ def _stroke_variance(lu_matrix, mu_reg, h_sigma):
     solver = _BlockTridiagonal(lu_matrix)
     order = solver.order
     mu_reg_p = mu_reg.tocsr()[order][:, order]
-    eye = np.eye(len(order))
-    p = solver.solve(eye)
+    p = solver.solve(np.eye(len(order)), symmetric=True, identity=True)
     for _ in range(_REFINEMENTS):
-        p = solver.solve(eye + mu_reg_p @ p)
+        rhs = mu_reg_p @ p
+        rhs[np.diag_indices_from(rhs)] += 1.0
+        p = solver.solve(rhs, symmetric=True)
     hp = h_sigma.tocsr()[order][:, order] @ p  # = H_sigma P, P symmetric
     var = np.empty(len(order))
     var[order] = np.einsum("ij,ij->j", hp, p)
@@ -636,59 +637,67 @@ class _BlockTridiagonal:
     """Inverse of a sparse symmetric matrix applied to many columns, in level blocks.
 
     In the breadth-first level order (:func:`_bfs_levels`) the matrix is block
-    tridiagonal and so is its block Cholesky factor ``L``. With the inverses of the
-    diagonal blocks kept, each level of the forward and of the back substitution is
-    one matrix product over two neighbouring (contiguous) row blocks of the right
-    side: level-3 BLAS on all columns at once, where a sparse solver works a column
-    at a time (SuperLU: ~10 s for 2048 columns of qtt, this ~0.2 s).
+    tridiagonal, with sparse couplings ``C_k`` of level ``k`` to level ``k - 1``. Its
+    block ``L D L^T`` factorisation has ``L_{k,k-1} = C_k D_{k-1}^-1`` and the Schur
+    complements ``D_k = M_kk - C_k D_{k-1}^-1 C_k^T`` (dense, kept as their inverses).
+    A solve is then one dense product with ``D_k^-1`` per level each way, on all
+    columns at once (level-3 BLAS), and a sparse product with ``C_k``: ~``4 w^2``
+    flops per entry of the right side for levels of ``w`` actuators, where a sparse
+    solver works a column at a time (SuperLU: ~10 s for the 2048 columns of qtt).
     """
 
     def __init__(self, matrix):
-        self.order, starts = _bfs_levels(matrix)
+        self.order, self._starts = _bfs_levels(matrix)
         mp = matrix.tocsr()[self.order][:, self.order]
-        self._starts = starts
-        self._forward, self._back = [], []
-        inv_prev = None
-        sub_t = []  # L_{k,k-1}^T per level (None for the first)
-        for k in range(len(starts) - 1):
-            rows = slice(starts[k], starts[k + 1])
-            d = mp[rows, rows].toarray()
-            sub = None
+        s = self._starts
+        # D_k^-1; C_k (sparse, the rows of level k) and its transpose.
+        self._inv, self._coupling, self._coupling_t = [], [None], [None]
+        for k in range(len(s) - 1):
+            d = mp[s[k] : s[k + 1], s[k] : s[k + 1]].toarray()
             if k:
-                # L_{k,k-1} = C_k L_{k-1,k-1}^-T; the level's Schur complement follows.
-                sub = mp[rows, slice(starts[k - 1], starts[k])].toarray() @ inv_prev.T
-                d -= sub @ sub.T
-            inv = _inverse_cholesky(d)
-            # Forward: y_k = L_kk^-1 (b_k - L_{k,k-1} y_{k-1}) = [-L_kk^-1 L_{k,k-1}, L_kk^-1]
-            # times the rows of levels k-1 and k.
-            self._forward.append(inv if sub is None else np.hstack([-inv @ sub, inv]))
-            sub_t.append(None if sub is None else sub.T)
-            inv_prev = inv
-            self._back.append(inv.T)
-        # Back: x_k = L_kk^-T (y_k - L_{k+1,k}^T x_{k+1}), over the rows of levels k, k+1.
-        for k in range(len(starts) - 2):
-            self._back[k] = np.hstack([self._back[k], -self._back[k] @ sub_t[k + 1]])
+                c = mp[s[k] : s[k + 1], s[k - 1] : s[k]].tocsr()
+                self._coupling.append(c)
+                self._coupling_t.append(c.T.tocsr())
+                d -= c @ (c @ self._inv[-1]).T  # C D^-1 C^T, D^-1 symmetric
+            self._inv.append(_inverse_spd(d))
 
-    def solve(self, rhs):
-        """``matrix^-1 @ rhs`` for a dense ``rhs`` (A, K) in level order."""
-        x = np.array(rhs, dtype=float, order="C")
+    def solve(self, rhs, *, symmetric=False, identity=False):
+        """``matrix^-1 @ rhs`` for a dense ``rhs`` (A, A or K) in level order, in place.
+
+        ``symmetric``: the result is known to be symmetric, so the back substitution
+        stops, for the columns of level ``j``, at level ``j`` (a quarter of the work)
+        and the rest is mirrored. ``identity``: ``rhs`` is the identity, so the forward
+        substitution skips its zero upper block triangle (half of it).
+        """
+        x = rhs
         s = self._starts
         n_levels = len(s) - 1
-        for k in range(n_levels):
-            x[s[k] : s[k + 1]] = self._forward[k] @ x[s[max(k - 1, 0)] : s[k + 1]]
-        for k in range(n_levels - 1, -1, -1):
-            x[s[k] : s[k + 1]] = self._back[k] @ x[s[k] : s[min(k + 2, n_levels)]]
+        n_cols = x.shape[1]
+        for k in range(n_levels):  # L z = b, then u = D^-1 z
+            rows = slice(s[k], s[k + 1])
+            cols = slice(0, s[k + 1] if identity else n_cols)
+            if k:
+                x[rows, cols] -= self._coupling[k] @ x[s[k - 1] : s[k], cols]
+            x[rows, cols] = self._inv[k] @ x[rows, cols]
+        for k in range(n_levels - 2, -1, -1):  # L^T x = u
+            rows = slice(s[k], s[k + 1])
+            cols = slice(0, s[k + 1] if symmetric else n_cols)
+            below = self._coupling_t[k + 1] @ x[s[k + 1] : s[k + 2], cols]
+            x[rows, cols] -= self._inv[k] @ below
+        if symmetric:  # the block upper triangle from the lower one
+            for k in range(n_levels - 1):
+                x[s[k] : s[k + 1], s[k + 1] :] = x[s[k + 1] :, s[k] : s[k + 1]].T
         return x
 
 
-def _inverse_cholesky(block):
-    """``L^-1`` of the lower Cholesky factor ``L`` of a dense symmetric block."""
+def _inverse_spd(block):
+    """Inverse of a dense symmetric positive definite block (Cholesky)."""
     factor, info = lapack.dpotrf(block, lower=True, clean=True)
     if info == 0:
-        inv, info = lapack.dtrtri(factor, lower=True)
+        inv, info = lapack.dpotri(factor, lower=True)
     if info != 0:
         raise FitError("the stroke normal equations are not positive definite")
-    return inv
+    return np.tril(inv) + np.tril(inv, -1).T  # potri fills the lower triangle only
 
 
 def _bounded(g, w, d, diff, mu, s_free, lo, hi):
