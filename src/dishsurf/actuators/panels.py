@@ -506,8 +506,9 @@ def solve_strokes(
         with ``sigma_m``, else 1.
     sigma_m : (N,) array_like, optional
         Standard deviation of each deviation, m (> 0). Propagated to the strokes
-        (with any weights) through the linear estimator, exactly: a dense A x A
-        computation, ~1.6 s for 2048 actuators on two cores (~50 ms without).
+        (with any weights) through the linear estimator, exactly: six block-tridiagonal
+        solves with A right sides each (a dense A x A matrix), ~0.5-1 s for qtt's 2048
+        actuators on one core (``benchmarks/bench_strokes.py``; ~50 ms without).
     regularisation : float
         ``lambda`` above (> 0).
     limits_m : tuple of (float or (A,) array_like), optional
@@ -579,12 +580,12 @@ def _stroke_variance(lu_matrix, mu_reg, h_sigma):
     """Diagonal of the covariance of the refined estimate, ``P H_sigma P``.
 
     The estimate is ``s = P G^T W d`` with ``P = sum_i (M^-1 mu R)^i M^-1`` (one
-    term per pass), ``M = H + mu R``; ``P`` is symmetric. ``P`` is built column by
-    column as the solve builds ``s``: ``P_0 = M^-1``, ``P_k = M^-1 (I + mu R
-    P_{k-1})``, each ``M^-1`` a block-tridiagonal Cholesky solve
-    (:class:`_BlockTridiagonal`) on all ``A`` columns at once, ~``6 w A^2`` flops
-    for levels of ``w`` actuators instead of the ``2 A^3`` of a dense product (qtt:
-    w ~ 50, A = 2048). Dense ``P`` (A x A) is kept: the variance needs all of it.
+    term per pass), ``M = H + mu R``; ``P`` is symmetric. It is built as the solve
+    builds ``s``: ``P_0 = M^-1``, ``P_k = M^-1 (I + mu R P_{k-1})``, each ``M^-1`` a
+    block-tridiagonal solve (:class:`_BlockTridiagonal`) on all ``A`` columns at
+    once, ~``3 w A^2`` flops for levels of ``w`` actuators (qtt: w ~ 50, A = 2048)
+    where dense products take ``2 A^3`` each (~10x the time). ``P`` itself is dense
+    (A x A): the variance of one stroke needs a whole row of it.
     """
     solver = _BlockTridiagonal(lu_matrix)
     order = solver.order
