@@ -156,3 +156,7 @@ def test_block_tridiagonal_solve_of_disconnected_parts():
     x = np.empty_like(rhs)
     x[solver.order] = solver.solve(rhs[solver.order])
     np.testing.assert_allclose(x, np.linalg.solve(m.toarray(), rhs), rtol=1e-10, atol=1e-12)
+    # The inverse itself, with the shortcuts of a symmetric result and an identity.
+    inv = solver.solve(np.eye(m.shape[0]), symmetric=True, identity=True)
+    dense = np.linalg.inv(m.toarray())[np.ix_(solver.order, solver.order)]
+    np.testing.assert_allclose(inv, dense, rtol=1e-10, atol=1e-12)
