@@ -10,7 +10,7 @@ and on an import cycle. README.md "Layout" shows the same order.
 Why this order:
 
 * ``errors``, ``validate``, ``cache`` (a content-addressed JSON cache that imports
-  nothing of dishsurf), ``threads`` and this table are used everywhere;
+  nothing of dishsurf), ``threads``, ``blas_threads`` and this table are used everywhere;
 * ``geometry``: the design paraboloid, frames, the panel layout;
 * ``camera`` and ``structure`` (3-D displacement fields, Zernike terms, load laws)
   stand on the geometry alone;
@@ -50,6 +50,7 @@ LAYERS = (
         "dishsurf.validate",
         "dishsurf.cache",
         "dishsurf.threads",
+        "dishsurf.blas_threads",
         "dishsurf.layers",
         "dishsurf.data",
     ),

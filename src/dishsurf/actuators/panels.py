@@ -52,6 +52,7 @@ from scipy.linalg import lapack
 from scipy.optimize import lsq_linear
 from scipy.sparse.linalg import splu
 
+from dishsurf.blas_threads import one_blas_thread
 from dishsurf.errors import FitError, InputError
 from dishsurf.geometry.paraboloid import normals
 
@@ -583,18 +584,21 @@ def _stroke_variance(lu_matrix, mu_reg, h_sigma):
     term per pass), ``M = H + mu R``; ``P`` is symmetric. It is built as the solve
     builds ``s``: ``P_0 = M^-1``, ``P_k = M^-1 (I + mu R P_{k-1})``, each ``M^-1`` a
     block-tridiagonal solve (:class:`_BlockTridiagonal`) on all ``A`` columns at
-    once, ~``3 w A^2`` flops for levels of ``w`` actuators (qtt: w ~ 50, A = 2048)
-    where dense products take ``2 A^3`` each (~10x the time). ``P`` itself is dense
+    once, ~``3 w A^2`` flops a pass for levels of ``w`` actuators (qtt: w ~ 53,
+    A = 2048), where a dense product takes ``2 A^3`` (26x that). ``P`` itself is dense
     (A x A): the variance of one stroke needs a whole row of it.
     """
-    solver = _BlockTridiagonal(lu_matrix)
-    order = solver.order
-    mu_reg_p = mu_reg.tocsr()[order][:, order]
-    p = solver.solve(np.eye(len(order)), symmetric=True, identity=True)
-    for _ in range(_REFINEMENTS):
-        rhs = mu_reg_p @ p
-        rhs[np.diag_indices_from(rhs)] += 1.0
-        p = solver.solve(rhs, symmetric=True)
+    # Hundreds of small products: a second BLAS thread on a busy core makes them
+    # ~10x slower (dishsurf.blas_threads), so one whatever the caller's setting.
+    with one_blas_thread():
+        solver = _BlockTridiagonal(lu_matrix)
+        order = solver.order
+        mu_reg_p = mu_reg.tocsr()[order][:, order]
+        p = solver.solve(np.eye(len(order)), symmetric=True, identity=True)
+        for _ in range(_REFINEMENTS):
+            rhs = mu_reg_p @ p
+            rhs[np.diag_indices_from(rhs)] += 1.0
+            p = solver.solve(rhs, symmetric=True)
     hp = h_sigma.tocsr()[order][:, order] @ p  # = H_sigma P, P symmetric
     var = np.empty(len(order))
     var[order] = np.einsum("ij,ij->j", hp, p)
