@@ -125,6 +125,8 @@ class _AckIn(BaseModel):
 class _Health(BaseModel):
     ok: bool
     epochs: dict[str, int]
+    status: Literal["ok", "degraded"] = "ok"
+    alarms: list[dict] = []
 
 
 class _Proposed(BaseModel):
@@ -284,7 +286,21 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
 
     @app.get("/health", response_model=_Health)
     def health():
-        return {"ok": True, "epochs": archive.counts()}
+        # A full disk or a database away (the inbox loop's alarms): degraded, with why.
+        import sqlalchemy as sa
+
+        from dishsurf.service.ingest import service_alarms
+
+        alarms = service_alarms(archive).active()
+        try:
+            counts = archive.counts()
+        except sa.exc.OperationalError as exc:
+            counts = {}
+            if not any(a["kind"] == "database-unreachable" for a in alarms):
+                why = f"OperationalError: {str(exc).splitlines()[0]}"
+                alarms.append({"kind": "database-unreachable", "message": why})
+        status = "degraded" if alarms else "ok"
+        return {"ok": not alarms, "status": status, "epochs": counts, "alarms": alarms}
 
     @app.get("/epochs", responses=_r(422))
     def list_epochs(who: viewer, state: str | None = None):

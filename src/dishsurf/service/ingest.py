@@ -24,17 +24,27 @@ Killed anywhere, nothing is half done: the rows of one step commit together or n
 at all, and on its start the worker puts ``processing`` epochs back to ``received``
 (rejecting one that was taken ``max_attempts`` times: it kills the worker) and
 removes staging folders and product folders no row names.
+
+A full disk or an unreachable database (:func:`fault_kind`) is a condition of the
+host, not of the epoch: the step at hand is undone (its staging folder removed, the
+epoch left in the inbox or put back to ``received`` without counting the attempt),
+:func:`run_loop` raises one in-memory alarm per condition (:class:`ServiceAlarms`,
+shown by ``/health``) and retries with a doubling pause; the first pass that goes
+through clears the alarms and audits each (``service-alarm-cleared``).
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
+import logging
 import os
 import shutil
 import threading
 import time
 import warnings
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,9 +54,132 @@ from dishsurf.errors import DishsurfError, InputError
 from dishsurf.io.epoch import EPOCH_JSON, read_epoch_meta
 from dishsurf.service.archive import camera_health, epochs, measurements, timings, utc_now
 
-__all__ = ["Inbox", "Measurer", "Taken", "Worker", "run_loop", "verify_epoch_folder"]
+__all__ = [
+    "Inbox",
+    "Measurer",
+    "ServiceAlarms",
+    "Taken",
+    "Worker",
+    "backoff_s",
+    "fault_kind",
+    "run_loop",
+    "service_alarms",
+    "verify_epoch_folder",
+]
 
 _SUMMARY = "summary.json"
+_log = logging.getLogger("dishsurf.service")
+
+#: errno values of a store that cannot take more bytes (full disk, quota).
+_DISK_FULL = {errno.ENOSPC, errno.EDQUOT}
+
+
+def fault_kind(exc):
+    """The host condition an exception reports, or None for any other failure.
+
+    Parameters
+    ----------
+    exc : BaseException
+        The exception a step raised.
+
+    Returns
+    -------
+    str or None
+        ``"disk-full"`` (``OSError`` ENOSPC or EDQUOT), ``"database-unreachable"``
+        (``sqlalchemy.exc.OperationalError``: a server gone, a file that cannot be
+        opened or written, SQLite's "database or disk is full"), else None.
+    """
+    if isinstance(exc, OSError) and exc.errno in _DISK_FULL:
+        return "disk-full"
+    if isinstance(exc, sa.exc.OperationalError):
+        return "database-unreachable"
+    return None
+
+
+class ServiceAlarms:
+    """The host conditions the loop is waiting out, in memory (one per kind).
+
+    In memory rather than in the ``alarms`` table: the database may be the condition
+    (it cannot record its own absence), and an ``alarms`` row would halt the hand-off's
+    automatic apply, which a full inbox disk has no bearing on. Each is audited when
+    it clears, the database being reachable then.
+    """
+
+    def __init__(self):
+        self._active = {}
+        self._lock = threading.Lock()
+
+    def raise_alarm(self, kind, message):
+        """Record one more failure of ``kind``; the first one raises the alarm.
+
+        Returns
+        -------
+        bool
+            True when the alarm was raised now (not active before).
+        """
+        with self._lock:
+            alarm = self._active.get(kind)
+            if alarm is None:
+                self._active[kind] = {
+                    "kind": kind,
+                    "message": message,
+                    "since_utc": utc_now(),
+                    "failures": 1,
+                }
+                return True
+            alarm.update(message=message, failures=alarm["failures"] + 1)
+            return False
+
+    def active(self):
+        """The active alarms (copies), oldest first."""
+        with self._lock:
+            return [dict(a) for a in self._active.values()]
+
+    def clear(self, archive, log):
+        """Audit and clear every active alarm (the condition is gone).
+
+        Returns
+        -------
+        int
+            Alarms cleared.
+        """
+        alarms = self.active()
+        if not alarms:
+            return 0
+        with archive.engine.begin() as conn:
+            for a in alarms:
+                detail = {**a, "cleared_utc": utc_now()}
+                log.append(
+                    conn,
+                    actor="ingest",
+                    action="service-alarm-cleared",
+                    subject=a["kind"],
+                    detail=detail,
+                )
+        with self._lock:
+            for a in alarms:
+                self._active.pop(a["kind"], None)
+        return len(alarms)
+
+
+_ALARMS = weakref.WeakKeyDictionary()
+_ALARMS_LOCK = threading.Lock()
+
+
+def service_alarms(archive):
+    """The :class:`ServiceAlarms` of an archive (one per Archive object, in this process)."""
+    with _ALARMS_LOCK:
+        if archive not in _ALARMS:
+            _ALARMS[archive] = ServiceAlarms()
+        return _ALARMS[archive]
+
+
+def backoff_s(failures, poll_interval_s, most_s):
+    """The pause after ``failures`` passes in a row failed on a host condition, s.
+
+    ``poll_interval_s`` doubled per failure after the first, at most ``most_s``.
+    """
+    return min(most_s, poll_interval_s * 2.0 ** min(failures - 1, 30))
 
 
 def _sha256(path):
@@ -252,13 +385,18 @@ class Inbox:
         # Named by process and thread: two watchers may copy the same epoch at once.
         stage = self.archive.staging_folder(f"epoch-{cid}-{os.getpid()}-{threading.get_ident()}")
         shutil.rmtree(stage, ignore_errors=True)
-        stage.mkdir(parents=True)
-        for name in [*meta["files"], EPOCH_JSON]:
-            target = stage / name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(folder / name, target)
-            _fsync(target)
-        _fsync(stage)
+        try:
+            stage.mkdir(parents=True)
+            for name in [*meta["files"], EPOCH_JSON]:
+                target = stage / name
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(folder / name, target)
+                _fsync(target)
+            _fsync(stage)
+        except OSError:
+            # A full disk: no half copy kept; the inbox folder is untouched, taken again.
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
         try:
             os.replace(stage, dest)
         except OSError:
@@ -377,6 +515,8 @@ class Worker:
         self.measure = measure or Measurer(cache_folder=archive.root / "cache")
         self.max_attempts = max_attempts
         self.raw_cap_bytes = raw_cap_bytes
+        # The epoch a host condition left ``processing`` (put back on the next call).
+        self._held = None
 
     def retain(self):
         """Delete the oldest epochs' frames above the cap (none without one).
@@ -467,6 +607,22 @@ class Worker:
                 .limit(1)
             ).scalar()
 
+    def release(self):
+        """Put back to ``received`` the epoch a host condition left ``processing``.
+
+        The attempt is not counted: a full disk or a database away is no fault of the
+        epoch, and counting it would reject the epoch after ``max_attempts`` retries.
+        """
+        if self._held is None:
+            return
+        with self.archive.engine.begin() as conn:
+            conn.execute(
+                sa.update(epochs)
+                .where(epochs.c.content_id == self._held, epochs.c.state == "processing")
+                .values(state="received", attempts=epochs.c.attempts - 1, updated_utc=utc_now())
+            )
+        self._held = None
+
     def process_one(self):
         """Claim and process one epoch.
 
@@ -474,10 +630,33 @@ class Worker:
         -------
         str or None
             Its content id; None when none was waiting.
+
+        Raises
+        ------
+        OSError, sqlalchemy.exc.OperationalError
+            A host condition (:func:`fault_kind`): the epoch is put back to
+            ``received`` (now, or by the next call if the database is away).
         """
+        self.release()
         row = self.claim()
         if row is None:
             return None
+        self._held = row["content_id"]
+        try:
+            self._process(row)
+        except Exception as exc:
+            if fault_kind(exc) is not None:
+                try:
+                    self.release()
+                except Exception as again:
+                    if fault_kind(again) is None:
+                        raise
+            raise
+        self._held = None
+        return row["content_id"]
+
+    def _process(self, row):
+        """Measure and archive (or reject) one claimed epoch; returns its content id."""
         cid = row["content_id"]
         if row["is_reference"]:
             with self.archive.engine.begin() as conn:
@@ -506,9 +685,15 @@ class Worker:
             return cid
         except Exception as exc:  # a bug: back in the queue, rejected after max_attempts
             shutil.rmtree(stage, ignore_errors=True)
+            if fault_kind(exc) is not None:
+                raise  # the host's condition, not the epoch's: retried, not counted
             self._failed(row, exc)
             return cid
-        self._archive(cid, ref, stage, notes, time.perf_counter() - t0)
+        try:
+            self._archive(cid, ref, stage, notes, time.perf_counter() - t0)
+        finally:
+            # Moved to its address or not, no staging folder outlives the step.
+            shutil.rmtree(stage, ignore_errors=True)
         return cid
 
     def _failed(self, row, exc):
@@ -570,8 +755,17 @@ class Worker:
                 )
 
 
-def run_loop(inbox, worker, stop, *, poll_interval_s=1.0):
-    """Watch and work until ``stop`` is set.
+def _one_pass(inbox, worker, stop):
+    inbox.scan()
+    while not stop.is_set() and worker.process_one() is not None:
+        # New drops are taken between epochs, so the queue's order stays by time.
+        inbox.scan()
+    # Once the queue is empty: the frames of epochs just measured count too.
+    worker.retain()
+
+
+def run_loop(inbox, worker, stop, *, poll_interval_s=1.0, max_backoff_s=60.0):
+    """Watch and work until ``stop`` is set; wait out a full disk or a database away.
 
     Parameters
     ----------
@@ -583,25 +777,40 @@ def run_loop(inbox, worker, stop, *, poll_interval_s=1.0):
         Set to end the loop (after the epoch at hand).
     poll_interval_s : float
         Pause between passes when nothing was waiting, s.
+    max_backoff_s : float
+        Longest pause between passes failing on a host condition, s (the pause starts
+        at ``poll_interval_s`` and doubles per failed pass, :func:`backoff_s`).
     """
-    worker.recover()
+    alarms = service_alarms(worker.archive)
+    recovered, failures = False, 0
     while not stop.is_set():
-        inbox.scan()
-        while not stop.is_set() and worker.process_one() is not None:
-            # New drops are taken between epochs, so the queue's order stays by time.
-            inbox.scan()
-        # Once the queue is empty: the frames of epochs just measured count too.
-        worker.retain()
+        try:
+            if not recovered:
+                worker.recover()
+                recovered = True
+            _one_pass(inbox, worker, stop)
+            alarms.clear(worker.archive, worker.log)
+        except Exception as exc:
+            kind = fault_kind(exc)
+            if kind is None:
+                raise
+            message = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            if alarms.raise_alarm(kind, message):
+                _log.error("service alarm %s: %s (retrying)", kind, message)
+            failures += 1
+            stop.wait(backoff_s(failures, poll_interval_s, max_backoff_s))
+            continue
+        failures = 0
         stop.wait(poll_interval_s)
 
 
-def start_background(inbox, worker, *, poll_interval_s=1.0):
+def start_background(inbox, worker, *, poll_interval_s=1.0, max_backoff_s=60.0):
     """Run :func:`run_loop` in a daemon thread; returns ``(thread, stop)``."""
     stop = threading.Event()
     t = threading.Thread(
         target=run_loop,
         args=(inbox, worker, stop),
-        kwargs={"poll_interval_s": poll_interval_s},
+        kwargs={"poll_interval_s": poll_interval_s, "max_backoff_s": max_backoff_s},
         name="dishsurf-ingest",
         daemon=True,
     )
