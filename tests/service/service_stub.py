@@ -1,7 +1,8 @@
 """A service process whose worker writes stub products slowly: to be killed by the tests.
 
-Usage: python service_stub.py ROOT SEED. Prints "ready" once it watches the inbox
-(ROOT/inbox) and runs until killed.
+Usage: python service_stub.py ROOT SEED [DATABASE_URL [ANCHOR_FILE]]. Prints "ready"
+once it watches the inbox (ROOT/inbox) and runs until killed. With an anchor file the
+audit chain's head is anchored there each poll, as ``dishsurf serve`` does.
 """
 
 import hashlib
@@ -15,7 +16,7 @@ from dishsurf.io.atomic import FolderWriter
 from dishsurf.io.epoch import read_epoch_meta
 from dishsurf.io.strict_json import json_text
 from dishsurf.service.archive import Archive
-from dishsurf.service.audit import AuditLog
+from dishsurf.service.audit import AuditLog, start_anchoring
 from dishsurf.service.ingest import Inbox, Worker, run_loop
 
 KEY = b"0123456789abcdef0123456789abcdef"
@@ -45,10 +46,13 @@ def stub_measure(rng):
     return measure
 
 
-def main(root, seed):
+def main(root, seed, url=None, anchor_file=None):
     rng = np.random.default_rng(seed)
-    archive = Archive(root)
-    log = AuditLog(archive.engine, KEY)
+    archive = Archive(root, url or None)
+    log = AuditLog(archive.engine, KEY, anchor_file=anchor_file)
+    if anchor_file:
+        log.anchor()
+        start_anchoring(log, interval_s=0.1, stop=threading.Event())
     inbox = Inbox(archive, log, f"{root}/inbox", settle_s=1000.0)
     worker = Worker(archive, log, measure=stub_measure(rng))
     print("ready", flush=True)
@@ -56,4 +60,4 @@ def main(root, seed):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], int(sys.argv[2]))
+    main(sys.argv[1], int(sys.argv[2]), *sys.argv[3:5])

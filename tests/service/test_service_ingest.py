@@ -323,10 +323,16 @@ def test_two_ingests_of_other_epochs_at_once_chain_the_audit(
     assert log.verify().ok
 
 
-def _stub_run(root, seed):
+def _stub_run(root, seed, url=None):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE.parents[1] / "src"), str(HERE)])}
     p = subprocess.Popen(
-        [sys.executable, str(HERE / "service_stub.py"), str(root), str(seed)],
+        [
+            sys.executable,
+            str(HERE / "service_stub.py"),
+            str(root),
+            str(seed),
+            *([url] if url else []),
+        ],
         stdout=subprocess.PIPE,
         env=env,
     )
@@ -334,7 +340,10 @@ def _stub_run(root, seed):
     return p
 
 
-def test_kills_at_random_moments_end_with_every_epoch_archived_once(tmp_path):
+@on_both
+def test_kills_at_random_moments_end_with_every_epoch_archived_once(
+    tmp_path, backend, database_url
+):
     rng = np.random.default_rng(7)
     root = tmp_path / "root"
     (root / "inbox").mkdir(parents=True)
@@ -346,7 +355,7 @@ def test_kills_at_random_moments_end_with_every_epoch_archived_once(tmp_path):
     pending = list(sources)
     kills = 0
     for run in range(5):
-        p = _stub_run(root, seed=run)
+        p = _stub_run(root, seed=run, url=database_url)
         # A few drops while it runs (some during a kill's aftermath), the rest next time.
         for _ in range(3):
             if pending:
@@ -360,7 +369,7 @@ def test_kills_at_random_moments_end_with_every_epoch_archived_once(tmp_path):
             continue
         for src in pending:
             drop(src, root / "inbox")
-        a = Archive(root, migrate=False)
+        a = Archive(root, database_url, migrate=False)
         t0 = time.monotonic()
         while time.monotonic() - t0 < 30 and a.counts()["archived"] < 13:
             time.sleep(0.1)
@@ -371,7 +380,8 @@ def test_kills_at_random_moments_end_with_every_epoch_archived_once(tmp_path):
     counts = a.counts()
     assert counts == {"received": 0, "processing": 0, "archived": 13, "rejected": 0}, counts
     with a.engine.connect() as conn:
-        assert conn.exec_driver_sql("PRAGMA integrity_check").scalar() == "ok"
+        if backend == "sqlite":
+            assert conn.exec_driver_sql("PRAGMA integrity_check").scalar() == "ok"
         rows = conn.execute(sa.select(measurements)).mappings().all()
         n_epochs = conn.execute(sa.select(sa.func.count()).select_from(epochs)).scalar()
         requeued = conn.execute(
