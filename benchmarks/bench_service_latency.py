@@ -275,7 +275,7 @@ def run(args):
             _poll(server, pending, done)
             time.sleep(0.2)
         reference = done.pop(ref_cid)
-        n = int(round(args.minutes * 60 / args.period_s))
+        n = round(args.minutes * 60 / args.period_s)
         make_s, rss_warm = [], None
         staged = None
         t_start = time.monotonic()
