@@ -46,6 +46,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+import sqlalchemy as sa
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 sys.path.insert(0, str(SRC))
@@ -244,6 +245,25 @@ def _poll(server, pending, done):
             }
 
 
+def service_seconds(root, database_url):
+    """The worker's seconds per measured epoch (stage ``service_measure_s``), by time."""
+    from dishsurf.service.archive import Archive, epochs, measurements, timings
+
+    a = Archive(root, database_url, migrate=False)
+    try:
+        with a.engine.connect() as conn:
+            q = (
+                sa.select(timings.c.seconds)
+                .join(measurements, measurements.c.id == timings.c.measurement_id)
+                .join(epochs, epochs.c.content_id == measurements.c.epoch_id)
+                .where(timings.c.stage == "service_measure_s", epochs.c.is_reference.is_(False))
+                .order_by(epochs.c.time_utc)
+            )
+            return [float(v) for v in conn.execute(q).scalars()]
+    finally:
+        a.close()
+
+
 def _percentile(values, q):
     return float(np.percentile(values, q)) if values else None
 
@@ -307,6 +327,7 @@ def run(args):
         health = server.get("/health")
     finally:
         server.stop()
+    measure_s = service_seconds(run_dir / "root", args.database_url)
     lat = sorted(d["latency_s"] for d in done.values() if d["state"] == "archived")
     out = {
         "telescope": args.telescope,
@@ -323,6 +344,8 @@ def run(args):
         "latency_max_s": lat[-1] if lat else None,
         "latencies_s": [round(v, 3) for v in lat],
         "reference_latency_s": reference["latency_s"],
+        "service_measure_s_median": statistics.median(measure_s) if measure_s else None,
+        "service_measure_s": [round(v, 2) for v in measure_s],
         "rss_warm_bytes": rss_warm,
         "rss_end_bytes": rss_end,
         "rss_growth": rss_end / rss_warm - 1.0 if rss_warm else None,
