@@ -238,9 +238,11 @@ def _poll(server, pending, done):
     for cid in list(pending):
         row = server.get(f"/epochs/{cid}")
         if row is not None and row["state"] in ("archived", "rejected"):
+            t_drop = pending.pop(cid)
             done[cid] = {
                 "state": row["state"],
-                "latency_s": _utc_seconds(row["updated_utc"]) - pending.pop(cid),
+                "latency_s": _utc_seconds(row["updated_utc"]) - t_drop,
+                "taken_s": _utc_seconds(row["received_utc"]) - t_drop,
                 "reason": row["reason"],
             }
 
@@ -278,45 +280,52 @@ def run(args):
     render_s = time.perf_counter() - t0
     run_dir = Path(tempfile.mkdtemp(prefix="run-", dir=work))
     maker = EpochMaker(tpl, args.noise_dn, seed=args.seed)
+    staging = run_dir / "root"  # beside the inbox, one file system: a drop is a rename
+    staging.mkdir()
+    ref_doc = json.loads((ref / EPOCH_JSON).read_text())
+    ref_cid, ref_time = ref_doc["content_id"], ref_doc["time_utc"]
+    n = round(args.minutes * 60 / args.period_s)
+    make_s, staged = [], {}
+
+    def make(k):
+        t = time.perf_counter()
+        staged[k] = (
+            staging / f".e{k:05d}",
+            maker.make(staging / f".e{k:05d}", _time_utc(ref_time, k)),
+        )
+        make_s.append(time.perf_counter() - t)
+
+    for k in range(n if args.premake else 0):
+        make(k)
     server = Server(
         run_dir,
         database_url=args.database_url,
         raw_cap_bytes=int(args.raw_cap_gb * 1e9),
         poll_interval_s=args.poll_interval_s,
     )
-    staging = server.inbox.parent  # the same file system: a rename, not a copy
     try:
         start_s = server.wait_up()
-        ref_doc = json.loads((ref / EPOCH_JSON).read_text())
-        ref_cid, ref_time = ref_doc["content_id"], ref_doc["time_utc"]
         shutil.copytree(ref, staging / ".ref")
         pending, done = {ref_cid: _drop(staging / ".ref", server.inbox)}, {}
         while pending:
             _poll(server, pending, done)
             time.sleep(0.2)
         reference = done.pop(ref_cid)
-        n = round(args.minutes * 60 / args.period_s)
-        make_s, rss_warm = [], None
-        staged = None
+        rss_warm, lateness = None, []
         t_start = time.monotonic()
         for k in range(n):
-            if staged is None:
-                t = time.perf_counter()
-                cid = maker.make(staging / f".e{k:05d}", _time_utc(ref_time, k))
-                make_s.append(time.perf_counter() - t)
-                staged = (staging / f".e{k:05d}", cid)
+            if k not in staged:
+                make(k)
             while time.monotonic() < t_start + k * args.period_s:
                 _poll(server, pending, done)
                 if rss_warm is None and done:
                     rss_warm = server.rss()
                 time.sleep(0.1)
-            pending[staged[1]] = _drop(staged[0], server.inbox)
-            staged = None
-            if k + 1 < n:  # made now, while the server measures: ready at the next drop
-                t = time.perf_counter()
-                cid = maker.make(staging / f".e{k + 1:05d}", _time_utc(ref_time, k + 1))
-                make_s.append(time.perf_counter() - t)
-                staged = (staging / f".e{k + 1:05d}", cid)
+            lateness.append(time.monotonic() - (t_start + k * args.period_s))
+            folder, cid = staged.pop(k)
+            pending[cid] = _drop(folder, server.inbox)
+            if k + 1 < n and k + 1 not in staged:
+                make(k + 1)  # now, while the server measures: ready at the next drop
         t_end = time.monotonic()
         while pending and time.monotonic() - t_end < args.drain_s:
             _poll(server, pending, done)
@@ -343,6 +352,9 @@ def run(args):
         "latency_p95_s": _percentile(lat, 95),
         "latency_max_s": lat[-1] if lat else None,
         "latencies_s": [round(v, 3) for v in lat],
+        "taken_from_inbox_s_median": statistics.median(d["taken_s"] for d in done.values())
+        if done
+        else None,
         "reference_latency_s": reference["latency_s"],
         "service_measure_s_median": statistics.median(measure_s) if measure_s else None,
         "service_measure_s": [round(v, 2) for v in measure_s],
@@ -352,6 +364,8 @@ def run(args):
         "server_start_s": start_s,
         "render_templates_s": render_s,
         "make_epoch_median_s": statistics.median(make_s) if make_s else None,
+        "epochs_made_ahead": bool(args.premake),
+        "drop_late_s_max": max(lateness, default=None),
         "health": health,
         "speed_probe_s": {"start": probe_start, "end": speed_probe()},
         "load_average_end": os.getloadavg(),
@@ -376,6 +390,11 @@ def parse(argv=None):
     )
     p.add_argument(
         "--drain-s", type=float, default=300.0, help="wait after the last drop, s (default 300)"
+    )
+    p.add_argument(
+        "--premake",
+        action="store_true",
+        help="make every epoch before the feed starts (disk: epochs x epoch size)",
     )
     p.add_argument("--workdir", default=None, help="work folder (default: a new temp folder)")
     p.add_argument("--templates", default=None, help="folder of ref/ and template/ to reuse")
