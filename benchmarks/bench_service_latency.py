@@ -1,9 +1,12 @@
 """Benchmark: ingest-to-archived latency of a running ``dishsurf serve``, and its RSS.
 
 Starts ``dishsurf serve`` as a subprocess (temporary settings file; SQLite unless
-``--database-url``), drops the reference epoch, waits for it, then drops one epoch
-every ``--period-s`` for ``--minutes``, as a camera system would: each made ahead in a
-hidden folder beside the inbox and renamed into it (one step; the manifest is there).
+``--database-url``, or ``--postgresql``: a throwaway cluster this script starts and
+removes, ``tests/service/pg_cluster.py``), drops the reference epoch, waits for it,
+then drops one epoch every ``--period-s`` for ``--minutes``, as a camera system would:
+each made in a hidden folder beside the inbox (while the previous one is measured, or
+all before the feed with ``--premake``) and renamed into it (one step; the manifest is
+there).
 Epochs are made cheaply: one reference and one template epoch are simulated once, and
 each dropped epoch is the template with its own pixel noise (a slice of one noise block
 at a random offset added to every frame, ``--noise-dn`` DN peak) and its own time, its
@@ -380,6 +383,11 @@ def parse(argv=None):
     p.add_argument("--period-s", type=float, default=10.0, help="one epoch per, s (default 10)")
     p.add_argument("--telescope", choices=("qtt", "generic-small"), default="qtt")
     p.add_argument("--database-url", default=None, help="default: SQLite in the root")
+    p.add_argument(
+        "--postgresql",
+        action="store_true",
+        help="start a throwaway PostgreSQL cluster (pgserver wheel) and use it",
+    )
     p.add_argument("--noise-dn", type=int, default=3, help="pixel noise peak, DN (default 3)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument(
@@ -402,9 +410,22 @@ def parse(argv=None):
     return p.parse_args(argv)
 
 
+def run_on_a_cluster(args):
+    """:func:`run` on a throwaway PostgreSQL cluster (``tests/service/pg_cluster.py``)."""
+    sys.path.insert(0, str(SRC.parent / "tests"))
+    from service.pg_cluster import PgCluster
+
+    cluster = PgCluster()
+    try:
+        args.database_url = cluster.new_database()[1]
+        return run(args)
+    finally:
+        cluster.stop()
+
+
 if __name__ == "__main__":
     args = parse()
-    result = run(args)
+    result = run_on_a_cluster(args) if args.postgresql else run(args)
     text = json.dumps(result, indent=1)
     print(text)
     if args.out:
