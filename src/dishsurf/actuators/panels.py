@@ -52,6 +52,7 @@ from scipy.linalg import lapack
 from scipy.optimize import lsq_linear
 from scipy.sparse.linalg import splu
 
+from dishsurf.blas_threads import one_blas_thread
 from dishsurf.errors import FitError, InputError
 from dishsurf.geometry.paraboloid import normals
 
@@ -506,8 +507,9 @@ def solve_strokes(
         with ``sigma_m``, else 1.
     sigma_m : (N,) array_like, optional
         Standard deviation of each deviation, m (> 0). Propagated to the strokes
-        (with any weights) through the linear estimator, exactly: a dense A x A
-        computation, ~1.6 s for 2048 actuators on two cores (~50 ms without).
+        (with any weights) through the linear estimator, exactly: six block-tridiagonal
+        solves with A right sides each (a dense A x A matrix), ~0.5-1 s for qtt's 2048
+        actuators on one core (``benchmarks/bench_strokes.py``; ~50 ms without).
     regularisation : float
         ``lambda`` above (> 0).
     limits_m : tuple of (float or (A,) array_like), optional
@@ -579,21 +581,128 @@ def _stroke_variance(lu_matrix, mu_reg, h_sigma):
     """Diagonal of the covariance of the refined estimate, ``P H_sigma P``.
 
     The estimate is ``s = P G^T W d`` with ``P = sum_i (M^-1 mu R)^i M^-1`` (one
-    term per pass), ``M = H + mu R``; ``P`` is symmetric. Dense, A x A.
+    term per pass), ``M = H + mu R``; ``P`` is symmetric. It is built as the solve
+    builds ``s``: ``P_0 = M^-1``, ``P_k = M^-1 (I + mu R P_{k-1})``, each ``M^-1`` a
+    block-tridiagonal solve (:class:`_BlockTridiagonal`) on all ``A`` columns at
+    once, ~``3 w A^2`` flops a pass for levels of ``w`` actuators (qtt: w ~ 53,
+    A = 2048), where a dense product takes ``2 A^3`` (26x that). ``P`` itself is dense
+    (A x A): the variance of one stroke needs a whole row of it.
     """
-    m = lu_matrix.toarray()
-    # LAPACK Cholesky inverse: twice as fast as SuperLU with an identity right side.
-    factor, info = lapack.dpotrf(m, lower=False, clean=True)
+    # Hundreds of small products: a second BLAS thread on a busy core makes them
+    # ~10x slower (dishsurf.blas_threads), so one whatever the caller's setting.
+    with one_blas_thread():
+        solver = _BlockTridiagonal(lu_matrix)
+        order = solver.order
+        mu_reg_p = mu_reg.tocsr()[order][:, order]
+        p = solver.solve(np.eye(len(order)), symmetric=True, identity=True)
+        for _ in range(_REFINEMENTS):
+            rhs = mu_reg_p @ p
+            rhs[np.diag_indices_from(rhs)] += 1.0
+            p = solver.solve(rhs, symmetric=True)
+    hp = h_sigma.tocsr()[order][:, order] @ p  # = H_sigma P, P symmetric
+    var = np.empty(len(order))
+    var[order] = np.einsum("ij,ij->j", hp, p)
+    return np.maximum(var, 0.0)
+
+
+def _bfs_levels(pattern):
+    """Actuators in breadth-first levels of the coupling graph, and level starts.
+
+    Entries of the matrix join only equal or neighbouring levels, so in this order
+    it is block tridiagonal. Each connected part starts from the far end of a first
+    search (a pseudo-peripheral node), which makes many narrow levels.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    pattern = sp.csr_matrix(pattern)
+    pattern = sp.csr_matrix((np.ones(pattern.nnz), pattern.indices, pattern.indptr), pattern.shape)
+    n = pattern.shape[0]
+    _, part = connected_components(pattern, directed=False)
+    order, starts = [], []
+    for c in range(part.max() + 1):
+        nodes = np.flatnonzero(part == c)
+        far = _bfs_depth(pattern, nodes[0])[nodes]
+        depth = _bfs_depth(pattern, nodes[np.argmax(far)])[nodes]
+        by_depth = np.argsort(depth, kind="stable")
+        widths = np.bincount(depth)
+        starts.append(sum(map(len, order)) + np.concatenate([[0], np.cumsum(widths)[:-1]]))
+        order.append(nodes[by_depth])
+    return np.concatenate(order), np.concatenate(starts + [[n]])
+
+
+def _bfs_depth(pattern, root):
+    """Breadth-first depth of every node from ``root`` (-1 where unreachable)."""
+    from scipy.sparse.csgraph import shortest_path
+
+    d = shortest_path(pattern, directed=False, unweighted=True, indices=root)
+    return np.where(np.isfinite(d), d, -1).astype(int)
+
+
+class _BlockTridiagonal:
+    """Inverse of a sparse symmetric matrix applied to many columns, in level blocks.
+
+    In the breadth-first level order (:func:`_bfs_levels`) the matrix is block
+    tridiagonal, with sparse couplings ``C_k`` of level ``k`` to level ``k - 1``. Its
+    block ``L D L^T`` factorisation has ``L_{k,k-1} = C_k D_{k-1}^-1`` and the Schur
+    complements ``D_k = M_kk - C_k D_{k-1}^-1 C_k^T`` (dense, kept as their inverses).
+    A solve is then one dense product with ``D_k^-1`` per level each way, on all
+    columns at once (level-3 BLAS), and a sparse product with ``C_k``: ~``4 w^2``
+    flops per entry of the right side for levels of ``w`` actuators, where a sparse
+    solver works a column at a time (SuperLU: ~10 s for the 2048 columns of qtt).
+    """
+
+    def __init__(self, matrix):
+        self.order, self._starts = _bfs_levels(matrix)
+        mp = matrix.tocsr()[self.order][:, self.order]
+        s = self._starts
+        # D_k^-1; C_k (sparse, the rows of level k) and its transpose.
+        self._inv, self._coupling, self._coupling_t = [], [None], [None]
+        for k in range(len(s) - 1):
+            d = mp[s[k] : s[k + 1], s[k] : s[k + 1]].toarray()
+            if k:
+                c = mp[s[k] : s[k + 1], s[k - 1] : s[k]].tocsr()
+                self._coupling.append(c)
+                self._coupling_t.append(c.T.tocsr())
+                d -= c @ (c @ self._inv[-1]).T  # C D^-1 C^T, D^-1 symmetric
+            self._inv.append(_inverse_spd(d))
+
+    def solve(self, rhs, *, symmetric=False, identity=False):
+        """``matrix^-1 @ rhs`` for a dense ``rhs`` (A, A or K) in level order, in place.
+
+        ``symmetric``: the result is known to be symmetric, so the back substitution
+        stops, for the columns of level ``j``, at level ``j`` (a quarter of the work)
+        and the rest is mirrored. ``identity``: ``rhs`` is the identity, so the forward
+        substitution skips its zero upper block triangle (half of it).
+        """
+        x = rhs
+        s = self._starts
+        n_levels = len(s) - 1
+        n_cols = x.shape[1]
+        for k in range(n_levels):  # L z = b, then u = D^-1 z
+            rows = slice(s[k], s[k + 1])
+            cols = slice(0, s[k + 1] if identity else n_cols)
+            if k:
+                x[rows, cols] -= self._coupling[k] @ x[s[k - 1] : s[k], cols]
+            x[rows, cols] = self._inv[k] @ x[rows, cols]
+        for k in range(n_levels - 2, -1, -1):  # L^T x = u
+            rows = slice(s[k], s[k + 1])
+            cols = slice(0, s[k + 1] if symmetric else n_cols)
+            below = self._coupling_t[k + 1] @ x[s[k + 1] : s[k + 2], cols]
+            x[rows, cols] -= self._inv[k] @ below
+        if symmetric:  # the block upper triangle from the lower one
+            for k in range(n_levels - 1):
+                x[s[k] : s[k + 1], s[k + 1] :] = x[s[k + 1] :, s[k] : s[k + 1]].T
+        return x
+
+
+def _inverse_spd(block):
+    """Inverse of a dense symmetric positive definite block (Cholesky)."""
+    factor, info = lapack.dpotrf(block, lower=True, clean=True)
     if info == 0:
-        m_inv, info = lapack.dpotri(factor, lower=False)
+        inv, info = lapack.dpotri(factor, lower=True)
     if info != 0:
         raise FitError("the stroke normal equations are not positive definite")
-    m_inv = np.triu(m_inv) + np.triu(m_inv, 1).T  # potri fills the upper triangle only
-    p = m_inv
-    for _ in range(_REFINEMENTS):
-        p = m_inv + m_inv @ (mu_reg @ p)
-    ph = (h_sigma @ p).T  # = P H_sigma, both symmetric
-    return np.maximum(np.einsum("ij,ij->i", ph, p), 0.0)
+    return np.tril(inv) + np.tril(inv, -1).T  # potri fills the lower triangle only
 
 
 def _bounded(g, w, d, diff, mu, s_free, lo, hi):

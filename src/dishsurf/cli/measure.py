@@ -249,8 +249,8 @@ def measure_command(
     reference_map: Annotated[
         Path | None,
         typer.Option(
-            help="Absolute deviations at the reference epoch (CSV, mm; default: a perfect "
-            "surface then)."
+            help="Absolute deviations at the reference epoch (CSV, mm, with an optional "
+            "sigma_mm column added to the sigmas; default: a perfect surface then)."
         ),
     ] = None,
     actuators_now: Annotated[
@@ -378,6 +378,7 @@ def _measure(
                 pose_uncertainty_deg=pose_uncertainty_deg,
                 centre_uncertainty_m=centre_uncertainty_m,
                 reference_map=given.reference_map_m,
+                reference_map_sigma_m=given.reference_map_sigma_m,
                 actuators_now_m=given.actuators_now_m,
             )
         provenance = measurement_provenance(
@@ -461,6 +462,7 @@ def _print_summary(c, summary, m, out, plotted):
         f"strokes: RMS {np.sqrt(np.mean(s**2)):.4f} mm, {s.min():+.3f} to {s.max():+.3f} mm; "
         f"{sum(bool(f) for f in m.strokes.flags)} actuators flagged"
     )
+    c.print(_sigma_line(summary["actuator_sigma"]))
     eff = summary["efficiency_after"]
     c.print(
         "predicted after correction: half-path RMS "
@@ -474,6 +476,17 @@ def _print_summary(c, summary, m, out, plotted):
     c.print(
         f"wrote {out}/targets.csv, fit.json, actuators.csv, summary.json"
         + ("" if not plotted else ", measure.png")
+    )
+
+
+def _sigma_line(parts):
+    """What the actuators' sigma holds: the change's, and the reference map's if given."""
+    head = f"actuator sigma: {parts['sigma_rms_mm']:.4f} mm RMS"
+    if parts["sigma_reference_map_rms_mm"] is None:
+        return head + " (the change since the reference epoch alone)"
+    return (
+        f"{head} (change {parts['sigma_change_rms_mm']:.4f} mm, reference map "
+        f"{parts['sigma_reference_map_rms_mm']:.4f} mm, in quadrature)"
     )
 
 
