@@ -58,6 +58,7 @@ from dishsurf.surface.metrics import rms, ruze_efficiency
 __all__ = [
     "TERMS",
     "HoloResult",
+    "feed_phase",
     "invert",
     "near_field_path_m",
     "near_field_refocus_m",
@@ -205,6 +206,40 @@ def near_field_refocus_m(tel, distance_m):
     return 1.0 / (float(distance_m) * curvature)
 
 
+def feed_phase(tel, gx, gy, coefficients_rad):
+    """A feed's phase pattern ``c2 theta^2 + c4 theta^4`` over the aperture, rad.
+
+    ``theta = 2 atan(r / 2 F)`` is the angle off the feed's axis of the ray to the
+    aperture point at radius ``r`` (``F`` the effective focal length behind a
+    subreflector: the feed sees the equivalent paraboloid).
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        Its focal lengths.
+    gx, gy : ndarray, m
+        Aperture points.
+    coefficients_rad : (2,) float, rad
+        ``c2`` and ``c4``.
+
+    Returns
+    -------
+    ndarray of the points' shape, rad
+    """
+    try:
+        c2, c4 = (float(c) for c in coefficients_rad)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"feed_phase_rad = {coefficients_rad!r}: expected two numbers c2, c4 (rad)"
+        ) from None
+    if not (np.isfinite(c2) and np.isfinite(c4)):
+        raise InputError(f"feed_phase_rad = {coefficients_rad!r}: expected finite numbers")
+    sec = tel.optics.secondary
+    f = tel.focal_length_m if sec is None else sec.effective_focal_length_m
+    theta = 2.0 * np.arctan(np.hypot(gx, gy) / (2.0 * f))
+    return c2 * theta**2 + c4 * theta**4
+
+
 def near_field_path_m(tel, gx, gy, distance_m):
     """The known excess path of a source at ``distance_m`` with the feed refocused, m.
 
@@ -248,6 +283,7 @@ def invert(
     near_field_corrected=False,
     near_field_correct=False,
     lateral=None,
+    feed_phase_rad=None,
 ):
     """The surface map of a beam map.
 
@@ -270,6 +306,11 @@ def invert(
         refocused for it) before the term fit.
     lateral : bool, optional
         Fit the lateral feed terms; default for prime focus only.
+    feed_phase_rad : (2,) float, rad, optional
+        The feed's own phase pattern, measured on a range, removed before the term
+        fit: ``phi(theta) = c2 theta^2 + c4 theta^4`` (``theta = 2 atan(r / 2 F)``,
+        ``F`` effective behind a subreflector). Without it the pattern is read as
+        surface: its ``theta^2`` part mostly as focus, the rest as a ring pattern.
 
     Returns
     -------
@@ -307,6 +348,8 @@ def invert(
         field = field * np.exp(
             2j * np.pi / lam * near_field_path_m(tel, gx, gy, beam.source_distance_m)
         )
+    if feed_phase_rad is not None:
+        field = field * np.exp(1j * feed_phase(tel, gx, gy, feed_phase_rad))
     r = np.hypot(gx, gy)
     k = 2.0 * np.pi / lam
     margin = max(dx, y[1] - y[0]) if margin_m is None else float(margin_m)

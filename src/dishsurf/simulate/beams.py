@@ -131,6 +131,15 @@ def aperture_field(tel, gx, gy, *, wavelength_m, spherical=True, **path):
     return amp * np.exp(-1j * k * excess_path_m(tel, gx, gy, **path))
 
 
+def _feed_phase(tel, gx, gy, coefficients):
+    """The feed's phase ``c2 theta^2 + c4 theta^4`` at each aperture point, rad."""
+    c2, c4 = (float(c) for c in coefficients)
+    sec = tel.optics.secondary
+    f = tel.focal_length_m if sec is None else sec.effective_focal_length_m
+    theta = 2.0 * np.arctan(np.hypot(gx, gy) / (2.0 * f))
+    return c2 * theta**2 + c4 * theta**4
+
+
 def far_field(field, x, y, u, v, *, wavelength_m):
     """``V(u, v) = sum A(x, y) exp(+j k (u x + v y)) dx dy`` by direct summation.
 
@@ -234,6 +243,7 @@ def simulate_beam_map(
     spherical=True,
     jitter_cells=0.0,
     source_distance_m=None,
+    feed_phase_rad=None,
 ):
     """Simulate an ``n`` x ``n`` holography raster of a description.
 
@@ -270,6 +280,11 @@ def simulate_beam_map(
     source_distance_m : float, m, optional
         A source at this distance (a spherical wave, the feed refocused for it);
         default at infinity.
+    feed_phase_rad : (2,) float, rad, optional
+        The feed's own phase pattern ``phi(theta) = c2 theta^2 + c4 theta^4`` (rad;
+        ``theta`` the angle off the feed's axis, rad: ``2 atan(r / 2 F)``, with
+        ``F`` the effective focal length behind a subreflector); it enters the
+        aperture field as ``exp(-j phi)``, like a path ``phi / k``. Default none.
 
     Returns
     -------
@@ -304,6 +319,8 @@ def simulate_beam_map(
     field = aperture_field(tel, gx, gy, wavelength_m=lam, spherical=spherical, **path)
     if source_distance_m is not None:
         field = field * _spherical_wave(tel, gx, gy, lam, float(source_distance_m))
+    if feed_phase_rad is not None:
+        field = field * np.exp(-1j * _feed_phase(tel, gx, gy, feed_phase_rad))
     pu, pv = (float(v) for v in pointing_uv)
     if jitter_cells:
         su, sv = np.meshgrid(uv, uv)
