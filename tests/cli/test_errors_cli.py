@@ -451,9 +451,11 @@ def test_the_console_script_gives_one_line_and_the_exit_code(tmp_path):
 def test_a_real_ctrl_c_is_interrupted_and_130(tmp_path, delay_s):
     # What `python -m dishsurf demo` runs, after a line that says the interpreter is up
     # (under load its own start-up, before dishsurf is imported, takes a while; the
-    # imports then take >1 s, the demo's simulation of two qtt epochs tens of seconds).
+    # imports then take >1 s). Four exposures: the simulation of two qtt epochs then
+    # takes ~30 s; with one, the whole demo took ~8 s on a fast machine and ended
+    # before the signal at 8 s (exit 0, nothing on stderr).
     code = (
-        "import sys; print('ready', flush=True); sys.argv[1:] = ['demo', '--exposures', '1']; "
+        "import sys; print('ready', flush=True); sys.argv[1:] = ['demo', '--exposures', '4']; "
         "from dishsurf.cli.main import run; run()"
     )
     proc = subprocess.Popen(

@@ -44,8 +44,8 @@ def serve_command(
     worker = Worker(archive, log, max_attempts=s.max_attempts, raw_cap_bytes=s.raw_cap_bytes)
     # Without a controller (settings: controller = "none") the hand-off routes answer 503.
     handoff, outbox = connect(s, archive, log)
-    app = create_app(s, archive, log, handoff=handoff, outbox=outbox)
     thread, stop = start_background(inbox, worker, poll_interval_s=s.poll_interval_s)
+    app = create_app(s, archive, log, handoff=handoff, outbox=outbox, loop_alive=thread.is_alive)
     # The inbox and the worker append to the chain too: its head is anchored each poll.
     anchor_stop = threading.Event()
     anchoring = start_anchoring(log, interval_s=s.poll_interval_s, stop=anchor_stop)

@@ -337,7 +337,7 @@ def _epoch_page(archive, state, limit, after):
     return rows, nxt
 
 
-def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None):
+def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None, loop_alive=None):
     """The FastAPI app over an archive.
 
     Parameters
@@ -354,6 +354,9 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
         Default: read from ``settings.tokens_file``.
     outbox : dishsurf.service.adapters.DocumentOutbox, optional
         The controller's documents, pulled over REST; without one those routes answer 503.
+    loop_alive : callable, optional
+        ``loop_alive() -> bool``: whether the inbox and worker loop still runs;
+        ``/health`` reports ``worker-stopped`` when it does not.
 
     Returns
     -------
@@ -405,14 +408,18 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
 
         from dishsurf.service.ingest import service_alarms
 
-        alarms = service_alarms(archive).active()
+        # Kinds, times and counts only: the messages carry paths and hosts, which a
+        # caller without a token is not shown (they are in the log and the audit).
+        keep = ("kind", "since_utc", "failures")
+        alarms = [{k: a[k] for k in keep if k in a} for a in service_alarms(archive).active()]
         try:
             counts = archive.counts()
-        except sa.exc.OperationalError as exc:
+        except sa.exc.OperationalError:
             counts = {}
             if not any(a["kind"] == "database-unreachable" for a in alarms):
-                why = f"OperationalError: {str(exc).splitlines()[0]}"
-                alarms.append({"kind": "database-unreachable", "message": why})
+                alarms.append({"kind": "database-unreachable"})
+        if loop_alive is not None and not loop_alive():
+            alarms.append({"kind": "worker-stopped"})
         status = "degraded" if alarms else "ok"
         return {"ok": not alarms, "status": status, "epochs": counts, "alarms": alarms}
 

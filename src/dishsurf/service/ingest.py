@@ -91,9 +91,36 @@ def fault_kind(exc):
     """
     if isinstance(exc, OSError) and exc.errno in _DISK_FULL:
         return "disk-full"
-    if isinstance(exc, sa.exc.OperationalError):
+    if isinstance(exc, sa.exc.OperationalError) and _host_condition(exc):
         return "database-unreachable"
     return None
+
+
+# What a database error says when the host, not the code, is at fault. Anything else
+# an OperationalError carries ("no such table", a syntax error: a migration not run, a
+# bug) fails the epoch as any error does, rather than being waited out for ever.
+_HOST_CONDITIONS = (
+    "unable to open database",
+    "database is locked",
+    "disk is full",
+    "disk i/o error",
+    "could not connect",
+    "connection refused",
+    "connection timed out",
+    "server closed the connection",
+    "terminating connection",
+    "the database system is",
+    "no route to host",
+    "could not translate host name",
+)
+
+
+def _host_condition(exc):
+    """Whether a database error is the server or its disk being away, not a bug."""
+    if getattr(exc, "connection_invalidated", False):
+        return True
+    text = str(getattr(exc, "orig", None) or exc).lower()
+    return any(c in text for c in _HOST_CONDITIONS)
 
 
 class ServiceAlarms:
@@ -645,7 +672,11 @@ class Worker:
         try:
             self._process(row)
         except Exception as exc:
-            if fault_kind(exc) is not None:
+            if fault_kind(exc) is None:
+                # Not a host condition: the attempt counts (the next call must not
+                # put the epoch back as if it were one).
+                self._held = None
+            else:
                 try:
                     self.release()
                 except Exception as again:
@@ -756,7 +787,17 @@ class Worker:
 
 
 def _one_pass(inbox, worker, stop):
-    inbox.scan()
+    try:
+        inbox.scan()
+    except Exception as exc:
+        if fault_kind(exc) is None:
+            raise
+        # A drop that cannot be taken (a full disk) must not stop the epochs already
+        # taken, nor the retention that may free the space: then the fault again.
+        while not stop.is_set() and worker.process_one() is not None:
+            pass
+        worker.retain()
+        raise
     while not stop.is_set() and worker.process_one() is not None:
         # New drops are taken between epochs, so the queue's order stays by time.
         inbox.scan()

@@ -14,6 +14,10 @@ from datetime import UTC, datetime
 import sqlalchemy as sa
 
 from dishsurf.service.archive import EPOCH_STATES, alarms, audit, epochs
+from dishsurf.service.ingest import service_alarms
+
+#: The inbox loop's host conditions (:func:`dishsurf.service.ingest.fault_kind`).
+SERVICE_ALARM_KINDS = ("disk-full", "database-unreachable")
 
 __all__ = ["CONTENT_TYPE", "exposition", "gauges"]
 
@@ -44,6 +48,7 @@ def gauges(archive, *, now=None):
         NaN while none is archived.
     """
     now = now or datetime.now(UTC)
+    waiting = {a["kind"] for a in service_alarms(archive).active()}
     counts = archive.counts()
     with archive.engine.connect() as conn:
         last = conn.execute(
@@ -70,6 +75,11 @@ def gauges(archive, *, now=None):
             [({}, counts["received"])],
         ),
         ("dishsurf_alarms_active", "Alarms not cleared.", [({}, active)]),
+        (
+            "dishsurf_service_alarms",
+            "Host conditions the inbox loop is waiting out (1: active), by kind.",
+            [({"kind": k}, int(k in waiting)) for k in SERVICE_ALARM_KINDS],
+        ),
         ("dishsurf_audit_entries", "Entries of the audit chain.", [({}, chain)]),
     ]
 
