@@ -465,6 +465,10 @@ def test_a_real_ctrl_c_is_interrupted_and_130(tmp_path, delay_s):
         text=True,
         env=_env(),
         cwd=tmp_path,
+        # A suite started in the background of a shell without job control inherits
+        # SIGINT ignored, which the command line rightly keeps: the child gets the
+        # default, as from a terminal.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     assert proc.stdout.readline() == "ready\n"
     time.sleep(delay_s)
