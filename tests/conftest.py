@@ -1,5 +1,7 @@
 """Shared synthetic truth: dishes with known shape, pose and errors."""
 
+import os
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
@@ -40,6 +42,13 @@ def epochs(tmp_path_factory):
 
     return simulate_epochs(tmp_path_factory.mktemp("epochs"))
 
+
+# Every property test draws the same examples on every run (derandomised), so the
+# suite's verdict is a property of the code, not of the day's draw; set
+# HYPOTHESIS_PROFILE_DEFAULT=explore to search afresh (and keep what fails as an @example).
+settings.register_profile("fixed", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE_DEFAULT", "fixed"))
 
 # Hypothesis profiles for the readers' fuzz tests (tests/fuzz): "ci" in the suite,
 # "thorough" with HYPOTHESIS_PROFILE=thorough. Only tests that ask for one use it.
