@@ -35,7 +35,7 @@ def test_upgrade_from_empty_gives_the_schema_of_the_code(database_url, tmp_path)
     engine = _engine(database_url, tmp_path)
     assert A.current_revision(engine) is None
     A.upgrade(engine)
-    assert A.current_revision(engine) == "0002"
+    assert A.current_revision(engine) == "0003"
     with engine.connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn), A.metadata)
     assert diff == []
@@ -91,10 +91,12 @@ def test_upgrade_from_the_first_revision_keeps_the_data_and_downgrades(database_
 def test_natural_key_is_unique(archive):
     a, _ = archive
     with a.engine.begin() as conn:
-        conn.execute(sa.insert(A.epochs).values(**_epoch_row("a" * 64, "T")))
+        conn.execute(sa.insert(A.epochs).values(**_epoch_row("a" * 64, "2026-01-01T00:00:00Z")))
     try:
         with a.engine.begin() as conn:
-            conn.execute(sa.insert(A.epochs).values(**_epoch_row("b" * 64, "T")))
+            # The same instant written with another offset: the same key.
+            row = _epoch_row("b" * 64, "2026-01-01T01:00:00+01:00")
+            conn.execute(sa.insert(A.epochs).values(**row))
     except sa.exc.IntegrityError:
         pass
     else:
@@ -179,7 +181,7 @@ def test_the_settings_url_picks_the_database(database_url, backend, tmp_path):
     a = open_archive(load_settings(tmp_path / "s.toml"))
     try:
         assert a.engine.dialect.name == backend and a.engine.dialect.driver in A.DATABASES.values()
-        assert A.current_revision(a.engine) == "0002" and a.counts()["received"] == 0
+        assert A.current_revision(a.engine) == "0003" and a.counts()["received"] == 0
         assert (backend == "sqlite") == (tmp_path / "root" / "archive.sqlite").exists()
     finally:
         a.close()

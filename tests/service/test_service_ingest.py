@@ -135,7 +135,8 @@ def test_a_manifest_value_longer_than_its_column_is_refused(archive, tmp_path):
     (t,) = inbox.scan()
     assert t.outcome == "received"
     row = a.epoch(t.content_id)
-    assert (row["time_utc"], row["telescope"]) == (long_time[:-2] + "Z", "t" * 200)
+    # Stored as the canonical text of its instant (see test_service_instants.py).
+    assert (row["time_utc"], row["telescope"]) == ("2026-01-01T00:00:00.000000Z", "t" * 200)
 
 
 def _fake_measure(reference_dir, epoch_dir, out):

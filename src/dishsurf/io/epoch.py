@@ -57,6 +57,7 @@ __all__ = [
     "TRUTH_JSON",
     "WEATHER_FIELDS",
     "Epoch",
+    "canonical_time_utc",
     "content_id",
     "epoch_in_memory",
     "epoch_weather",
@@ -332,6 +333,49 @@ def write_epoch(
 
 def _now_utc():
     return datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+
+
+def canonical_time_utc(text, *, what="time_utc"):
+    """An ISO 8601 time with its offset as the one canonical UTC text of its instant.
+
+    ``YYYY-MM-DDTHH:MM:SS.ffffffZ``, always 27 characters: two texts of one instant
+    (``2026-01-01T02:00:00+02:00`` and ``2026-01-01T00:00:00Z``) give the same text,
+    and text order is time order, so a database compares and sorts them as text.
+
+    Parameters
+    ----------
+    text : str
+        An ISO 8601 date and time with ``Z`` or a ``+HH:MM`` offset.
+    what : str
+        The name used in the message.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    InputError
+        Not an ISO 8601 time, or one without an offset (local time of an unknown zone).
+
+    Examples
+    --------
+    >>> canonical_time_utc("2026-01-01T02:00:00+02:00")
+    '2026-01-01T00:00:00.000000Z'
+    """
+    expected = "expected ISO 8601 with its offset such as 2026-01-01T00:00:00Z"
+    try:
+        t = datetime.fromisoformat(text)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} {text!r} is not a time; {expected}") from None
+    if t.utcoffset() is None:
+        raise InputError(f"{what} {text!r} has no offset (Z or +HH:MM); {expected}")
+    try:
+        t = t.astimezone(UTC)
+    except OverflowError:
+        raise InputError(f"{what} {text!r} is out of range in UTC; {expected}") from None
+    # isoformat pads the year to four digits, strftime's %Y does not everywhere.
+    return t.replace(tzinfo=None).isoformat(timespec="microseconds") + "Z"
 
 
 @dataclass(frozen=True)

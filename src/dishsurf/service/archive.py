@@ -18,7 +18,7 @@ path only. An epoch's frames are kept as ``ROOT/epochs/<content id>``.
 
 SQLite runs in WAL mode with ``synchronous=FULL`` (a committed row survives a power
 cut) and foreign keys on. PostgreSQL (driver psycopg 3) runs the same schema and the
-same statements: times are ISO 8601 text in UTC (no zone conversion by either), JSON
+same statements: times are canonical UTC text (:class:`UtcInstant`; no zone conversion), JSON
 is text, booleans are the dialect's, products are files (no large binaries). Where the
 two lock differently (SQLite the whole database at a transaction's first write,
 PostgreSQL rows), the code does not rely on either: the audit chain takes its own lock
@@ -38,11 +38,13 @@ from pathlib import Path
 import sqlalchemy as sa
 
 from dishsurf.errors import InputError
+from dishsurf.io.epoch import canonical_time_utc
 
 __all__ = [
     "DATABASES",
     "EPOCH_STATES",
     "Archive",
+    "UtcInstant",
     "database_url",
     "metadata",
     "open_archive",
@@ -65,12 +67,34 @@ STROKE_STATES = (
 
 metadata = sa.MetaData()
 
+
+class UtcInstant(sa.types.TypeDecorator):
+    """A time stored as its canonical UTC text (:func:`~dishsurf.io.epoch.canonical_time_utc`).
+
+    Every value bound to the column, written or compared, is converted first: one
+    instant has one text whatever offset it came with, and text order is time order
+    (on SQLite and PostgreSQL alike). A time without an offset is refused.
+    """
+
+    impl = sa.String(40)
+    cache_ok = True
+
+    def process_bind_param(self, value, dialect):
+        """The canonical text of ``value`` (None stays None)."""
+        return None if value is None else canonical_time_utc(value)
+
+    def process_result_value(self, value, dialect):
+        """The stored text as it is."""
+        return value
+
+
 epochs = sa.Table(
     "epochs",
     metadata,
     sa.Column("content_id", sa.String(64), primary_key=True),
     sa.Column("telescope", sa.String(200), nullable=False),
-    sa.Column("time_utc", sa.String(40), nullable=False),
+    # Revision 0003: the canonical UTC text of the acquisition time (see UtcInstant).
+    sa.Column("time_utc", UtcInstant, nullable=False),
     sa.Column("elevation_deg", sa.Float),
     sa.Column("temperature_c", sa.Float),
     sa.Column("is_reference", sa.Boolean, nullable=False),
@@ -160,7 +184,10 @@ audit = sa.Table(
 
 
 def utc_now():
-    """Now, UTC, ISO 8601 with microseconds and a ``Z``: sorts as text."""
+    """Now, UTC, ISO 8601 with microseconds and a ``Z``: sorts as text.
+
+    The same canonical form as :class:`UtcInstant`'s.
+    """
     return datetime.now(UTC).isoformat(timespec="microseconds").replace("+00:00", "Z")
 
 
@@ -258,16 +285,35 @@ def upgrade(engine, revision="head"):
     """
     from alembic import command
 
-    with engine.begin() as conn:
-        command.upgrade(_alembic_config(conn), revision)
+    _migrate(engine, command.upgrade, revision)
+
+
+def _migrate(engine, step, revision):
+    """Run an alembic command on a connection without a transaction of its own.
+
+    On SQLite alembic then commits each revision on its own, so that a revision can
+    turn foreign keys off (SQLite takes that only outside a transaction) for a table
+    copy (:mod:`dishsurf.service.migrations.sqlite_foreign_keys`); the connection's
+    setting is put back after. PostgreSQL runs the revisions in one transaction.
+    """
+    with engine.connect() as conn:
+        sqlite = conn.dialect.name == "sqlite"
+        fk = conn.exec_driver_sql("PRAGMA foreign_keys").scalar() if sqlite else None
+        conn.commit()
+        try:
+            step(_alembic_config(conn), revision)
+            conn.commit()
+        finally:
+            if sqlite:  # also after a failed revision: the pooled connection is reused
+                conn.rollback()
+                conn.exec_driver_sql(f"PRAGMA foreign_keys={'ON' if fk else 'OFF'}")
 
 
 def downgrade(engine, revision):
     """Migrate the database down to ``revision`` ("base" drops every table)."""
     from alembic import command
 
-    with engine.begin() as conn:
-        command.downgrade(_alembic_config(conn), revision)
+    _migrate(engine, command.downgrade, revision)
 
 
 def current_revision(engine):

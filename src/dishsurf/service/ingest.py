@@ -51,7 +51,7 @@ from pathlib import Path
 import sqlalchemy as sa
 
 from dishsurf.errors import DishsurfError, InputError
-from dishsurf.io.epoch import EPOCH_JSON, read_epoch_meta
+from dishsurf.io.epoch import EPOCH_JSON, canonical_time_utc, read_epoch_meta
 from dishsurf.service.archive import camera_health, epochs, measurements, timings, utc_now
 
 __all__ = [
@@ -255,6 +255,8 @@ def verify_epoch_folder(folder):
             raise InputError(
                 f"{folder}: epoch.json {key} is {got}; expected a string of at most {most}"
             )
+    # An instant: stored as its canonical UTC text (archive.UtcInstant), none without offset.
+    canonical_time_utc(meta["time_utc"], what=f"{folder}: epoch.json time_utc")
     for name, rec in files.items():
         path = folder / name
         if Path(name).is_absolute() or ".." in Path(name).parts or not path.is_file():

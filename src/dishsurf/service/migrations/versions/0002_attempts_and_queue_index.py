@@ -10,6 +10,8 @@ Revises: 0001
 import sqlalchemy as sa
 from alembic import op
 
+from dishsurf.service.migrations.sqlite_foreign_keys import foreign_keys_off
+
 revision = "0002"
 down_revision = "0001"
 branch_labels = None
@@ -23,6 +25,7 @@ def upgrade():
 
 
 def downgrade():
-    with op.batch_alter_table("epochs") as batch:
+    # The batch copy drops the epochs table, which measurements refer to.
+    with foreign_keys_off(), op.batch_alter_table("epochs") as batch:
         batch.drop_index("ix_epochs_state_time")
         batch.drop_column("attempts")
