@@ -126,3 +126,27 @@ def test_retention_deletes_the_oldest_instant_first(archive):
         (folder / "C1.tif").write_bytes(b"\0" * 1000)
     done = enforce_retention(a, log, cap_bytes=2000)
     assert done.deleted == ("a" * 64,) and done.raw_bytes == 2000
+
+
+def test_a_cursor_naming_no_time_is_refused_not_a_server_error(archive):
+    import base64
+    import json
+    import warnings
+
+    from dishsurf.service.api import create_app
+    from dishsurf.service.settings import Settings
+    from dishsurf.service.tokens import Tokens, new_token
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # starlette's import-time warning (test_service_api)
+        from fastapi.testclient import TestClient
+
+    a, log = archive
+    tid, token, digest = new_token()
+    app = create_app(Settings.for_root(a.root), a, log, tokens=Tokens({tid: ("viewer", digest)}))
+    c, auth = TestClient(app), {"Authorization": f"Bearer {token}"}
+    forged = base64.urlsafe_b64encode(json.dumps(["not a time", "a" * 64]).encode()).decode()
+    r = c.get("/epochs", params={"cursor": forged}, headers=auth)
+    assert r.status_code == 422 and "cursor is not one this API gave" in r.json()["detail"]
+    other = base64.urlsafe_b64encode(json.dumps(["2026-01-01T00:00:00Z", "a"]).encode()).decode()
+    assert c.get("/epochs", params={"cursor": other}, headers=auth).status_code == 200

@@ -9,7 +9,7 @@ from service.schema_fuzz import fuzz, share_2xx
 
 def test_every_route_answers_as_its_schema_says_and_never_5xx(tmp_path):
     stats = fuzz(tmp_path, max_examples=8, seed=1)
-    assert len(stats) == 22
+    assert len(stats) == 23
     failures = {route: s["failures"] for route, s in stats.items() if s["failures"]}
     assert failures == {}
     assert all(code < 500 for s in stats.values() for code in s["codes"])

@@ -17,8 +17,9 @@ paged as ``/epochs``), ``GET /cameras/health`` and ``GET /actuators/health`` (th
 latest measurement's, :mod:`dishsurf.service.health`); operator:
 ``POST /stroke-sets`` (a :class:`~dishsurf.service.handoff.StrokeSet` as JSON),
 ``POST /stroke-sets/{sha}/dry-run``, ``.../apply`` (``{"elevation_deg"}``),
-``.../verify``; engineer: ``POST /rollback`` (``{"to"}``), ``POST /alarms/clear``,
-``GET /audit/verify``.
+``.../verify``; engineer: ``POST /measurements/{id}/stroke-set`` (the set of that
+measurement's actuator table, :mod:`dishsurf.service.proposal`, proposed),
+``POST /rollback`` (``{"to"}``), ``POST /alarms/clear``, ``GET /audit/verify``.
 
 The control lock (:class:`~dishsurf.service.handoff.ControlLock`): ``GET /control``
 (viewer: the controller's mode and the lock's holder), ``POST /control/lock`` and
@@ -54,11 +55,13 @@ with warnings.catch_warnings():
 import sqlalchemy as sa
 
 from dishsurf.errors import InputError
+from dishsurf.io.epoch import canonical_time_utc
 from dishsurf.service import archive as archive_tables
 from dishsurf.service import health as latest
 from dishsurf.service import metrics
 from dishsurf.service.export import parse_utc, series
 from dishsurf.service.handoff import HandoffRefused, StrokeSet
+from dishsurf.service.proposal import stroke_set_from_measurement
 from dishsurf.service.strokes_document import ACK_FORMAT, MODES
 from dishsurf.service.tokens import Tokens
 
@@ -328,6 +331,12 @@ def _epoch_page(archive, state, limit, after):
     if state is not None:
         q = q.where(archive_tables.epochs.c.state == state)
     if after is not None:
+        try:  # the column takes times only (archive.UtcInstant): a forged cursor is a 422
+            canonical_time_utc(after[0])
+        except InputError:
+            raise HTTPException(
+                422, "cursor is not one this API gave; expected a next_cursor"
+            ) from None
         q = q.where(sa.or_(t < after[0], sa.and_(t == after[0], cid < after[1])))
     with archive.engine.connect() as conn:
         rows = [dict(r) for r in conn.execute(q).mappings()]
@@ -504,6 +513,31 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
             return {"sha256": h.propose(ss, actor=who)}
         except InputError as exc:
             # The schema holds; the controller's actuators differ: a conflict.
+            raise HTTPException(409, str(exc)) from None
+
+    @app.post(
+        "/measurements/{cid}/stroke-set",
+        response_model=_Proposed,
+        responses=_r(404, 409, 422, 503),
+    )
+    def propose_from_measurement(cid: str, who: engineer):
+        # The set of an archived measurement's actuator table (dishsurf.service.proposal),
+        # proposed as POST /stroke-sets proposes a posted one; dry run and apply as usual.
+        h = need_handoff()
+        m = archive.measurement(cid)
+        if m is None:
+            raise HTTPException(404, "no measurement of that epoch")
+        try:
+            ss = stroke_set_from_measurement(
+                archive.root / m["product_folder"],
+                archive.epoch(cid),
+                ids=h.controller.ids,
+                limits=h.limits,
+                expiry_s=settings.handoff.expiry_s,
+            )
+            return {"sha256": h.propose(ss, actor=who)}
+        except InputError as exc:
+            # The measurement is there; its products do not make a set for this controller.
             raise HTTPException(409, str(exc)) from None
 
     @app.post("/stroke-sets/{sha}/dry-run", response_model=_DryRunOut, responses=_r(409, 422, 503))

@@ -1,0 +1,144 @@
+"""A stroke set proposed from an archived measurement's actuator table, through the API,
+then dry-run, applied and verified on the simulated controller."""
+
+import json
+import math
+import warnings
+from datetime import datetime
+
+import numpy as np
+import pytest
+import sqlalchemy as sa
+
+from dishsurf.actuators.corrections import CSV_COLUMNS
+from dishsurf.service.api import create_app
+from dishsurf.service.archive import stroke_sets
+from dishsurf.service.handoff import CheckLimits, Handoff
+from dishsurf.service.ingest import Inbox, Worker
+from dishsurf.service.settings import HandoffSettings, Settings
+from dishsurf.service.sim_controller import SimulatedController
+from dishsurf.service.tokens import Tokens, new_token
+from service.service_support import drop, fake_epoch, retime
+
+IDS = ["A0", "A1", "A2", "A3"]
+LIMITS = CheckLimits(-15e-3, 15e-3, 2e-3, 3e-3)
+# The truth the table is written from (mm): A2 clipped at 1.5 mm (a stroke of 1.8
+# asked), A3 not determined by the solve.
+STROKE_MM = {"A0": 0.25, "A1": -0.5, "A2": 1.8, "A3": float("nan")}
+POSITION_MM = {"A0": 0.25, "A1": -0.5, "A2": 1.5, "A3": float("nan")}
+FLAGS = {"A0": "", "A1": "", "A2": "clipped", "A3": "undetermined"}
+
+
+def _measure(table_ids=IDS, actuators_now=None):
+    def measure(reference_dir, epoch_dir, out):
+        out.mkdir(parents=True)
+        summary = {
+            "cameras": [{"id": "C1", "ok": True}],
+            "timings_s": {"solve_s": 0.01},
+            "residual_half_path_rms_mm": 0.031,
+            "provenance": {"actuators_now": actuators_now},
+        }
+        (out / "summary.json").write_text(json.dumps(summary))
+        lines = ["# source=test", ",".join(CSV_COLUMNS)]
+        for i in table_ids:
+            cells = [i, 1, 0.0, 5.0, 0.0, 0.005, STROKE_MM[i], POSITION_MM[i], FLAGS[i]]
+            lines.append(",".join(map(str, cells)))
+        (out / "actuators.csv").write_text("\n".join(lines) + "\n")
+        return []
+
+    return measure
+
+
+@pytest.fixture
+def service(archive, tmp_path):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # starlette's import-time warning (test_service_api)
+        from fastapi.testclient import TestClient
+
+    a, log = archive
+    ctl = SimulatedController(IDS)
+    h = Handoff(a, log, ctl, limits=LIMITS, neighbours=[[0, 1], [1, 2], [2, 3]])
+    made = {role: new_token() for role in ("operator", "engineer")}
+    tokens = Tokens({tid: (role, digest) for role, (tid, _, digest) in made.items()})
+    settings = Settings.for_root(
+        a.root, rate_per_minute=10**6, handoff=HandoffSettings(expiry_s=1234.0)
+    )
+    app = create_app(settings, a, log, handoff=h, tokens=tokens)
+    auth = {role: {"Authorization": f"Bearer {tok}"} for role, (_, tok, _) in made.items()}
+    return TestClient(app), auth, ctl, a, log
+
+
+def _archive_one(a, log, tmp_path, measure, name="e"):
+    """A reference and one epoch at 40 deg, 7.5 C, measured by ``measure``; its id."""
+    inbox = Inbox(a, log, tmp_path / "inbox")
+    if a.epochs() == []:
+        ref = fake_epoch(tmp_path / "ref", "2026-01-01T00:00:00Z", reference=True)
+        drop(ref, inbox.inbox)
+    n = len(a.epochs())
+    e = fake_epoch(tmp_path / name, "x", seed=n + 1)
+    cid = retime(e, f"2026-01-01T0{n + 1}:00:00Z", elevation_deg=40.0, temperature_c=7.5)
+    drop(e, inbox.inbox)
+    inbox.scan()
+    worker = Worker(a, log, measure=measure)
+    while worker.process_one() is not None:
+        pass
+    assert a.epoch(cid)["state"] == "archived", a.epoch(cid)["reason"]
+    return cid
+
+
+def test_a_set_from_a_measurement_is_proposed_dry_run_applied_and_verified(service, tmp_path):
+    c, auth, ctl, a, log = service
+    cid = _archive_one(a, log, tmp_path, _measure())
+    route = f"/measurements/{cid}/stroke-set"
+    assert c.post(route, headers=auth["operator"]).status_code == 403  # engineer's
+    r = c.post(route, headers=auth["engineer"])
+    assert r.status_code == 200, r.text
+    sha = r.json()["sha256"]
+    ss = c.get(f"/stroke-sets/{sha}", headers=auth["operator"]).json()
+    doc = json.loads(ss["content_json"])
+    assert doc["epoch_id"] == cid and ss["state"] == "proposed"
+    assert doc["elevation_rad"] == pytest.approx(math.radians(40.0), abs=1e-15)
+    assert doc["temperature_c"] == 7.5
+    assert doc["ids"] == IDS
+    # Commanded: the table's positions (A2 clipped as it says); A3 left where it is.
+    np.testing.assert_allclose(doc["positions_m"], [0.25e-3, -0.5e-3, 1.5e-3, 0.0], atol=1e-15)
+    np.testing.assert_allclose(doc["strokes_m"], [0.25e-3, -0.5e-3, 1.5e-3, 0.0], atol=1e-15)
+    assert doc["enabled"] == [True, True, True, False]
+    assert doc["limits"] == {
+        "travel_min_m": -15e-3,
+        "travel_max_m": 15e-3,
+        "max_step_m": 2e-3,
+        "max_neighbour_difference_m": 3e-3,
+        "stale_tolerance_m": 2e-5,
+    }
+    assert doc["predicted_residual_m"] == pytest.approx(31e-6, rel=1e-12)
+    life = datetime.fromisoformat(doc["expires_utc"]) - datetime.fromisoformat(doc["created_utc"])
+    assert life.total_seconds() == 1234.0  # the settings' expiry
+    # Then the hand-off as for a posted set.
+    assert c.post(f"/stroke-sets/{sha}/dry-run", headers=auth["operator"]).json()["passed"]
+    body = {"elevation_deg": 40.5}
+    r = c.post(f"/stroke-sets/{sha}/apply", json=body, headers=auth["operator"])
+    assert r.json() == {"applied": True}
+    assert c.post(f"/stroke-sets/{sha}/verify", headers=auth["operator"]).json()["verified"]
+    np.testing.assert_allclose(ctl.indicated_m()[:3], [0.25e-3, -0.5e-3, 1.5e-3], atol=1e-12)
+    # A second set from the same measurement, after the surface moved: proposed from
+    # mid-range, so its dry run finds it stale rather than moving the surface again.
+    sha2 = c.post(route, headers=auth["engineer"]).json()["sha256"]
+    dry = c.post(f"/stroke-sets/{sha2}/dry-run", headers=auth["operator"]).json()
+    assert not dry["passed"] and {v["kind"] for v in dry["violations"]} == {"stale"}
+
+
+def test_a_measurement_that_makes_no_set_for_the_controller_is_refused(service, tmp_path):
+    c, auth, _, a, log = service
+    assert (
+        c.post(f"/measurements/{'0' * 64}/stroke-set", headers=auth["engineer"]).status_code == 404
+    )
+    short = _archive_one(a, log, tmp_path, _measure(table_ids=IDS[:3]), name="e1")
+    r = c.post(f"/measurements/{short}/stroke-set", headers=auth["engineer"])
+    assert r.status_code == 409 and "has no A3" in r.json()["detail"]
+    named = {"path": "/data/now.csv", "sha256": "0" * 64}
+    other = _archive_one(a, log, tmp_path, _measure(actuators_now=named), name="e2")
+    r = c.post(f"/measurements/{other}/stroke-set", headers=auth["engineer"])
+    assert r.status_code == 409 and "/data/now.csv" in r.json()["detail"]
+    with a.engine.connect() as conn:  # nothing proposed
+        assert conn.execute(sa.select(sa.func.count()).select_from(stroke_sets)).scalar() == 0
