@@ -185,6 +185,7 @@ class _ChainOut(BaseModel):
     first_bad_seq: int | None
     reason: str
     anchored_seq: int | None
+    anchor_no: int | None
 
 
 class _Control(BaseModel):

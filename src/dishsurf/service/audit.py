@@ -17,6 +17,19 @@ moves forward only from a chain that still holds its anchored entry, so that a c
 followed by new entries stays detected. Entries newer than the last anchor are not
 covered: the service anchors after each hand-off step and every poll interval.
 
+An older anchor file put back (a **replay**: a copy of the file from before a cut-off,
+whose HMAC holds) would make the chain cut back to it verify. Each anchor therefore
+carries its number (``anchor_no``, one more at every write) and the chain's length, and
+each anchor written is also appended to the **anchor journal** (``NAME.journal`` beside
+the anchor file unless given; each line under the same HMAC). :meth:`AuditLog.verify`
+reports an anchor file older than the journal's newest line, or differing from it,
+and :meth:`AuditLog.anchor` does not move forward from one (the evidence stays). The
+anchor file is written before its journal line: a kill between the two leaves the file
+one anchor ahead of the journal, which is no replay. What is not detected: the anchor
+file and the journal put back together (keep the journal where whoever can replace the
+anchor file can only append, e.g. ``chattr +a``, or on another host), and anything
+forged by whoever holds the key.
+
 Examples
 --------
 >>> import tempfile
@@ -36,8 +49,9 @@ import fcntl
 import hashlib
 import hmac
 import json
+import os
 import threading
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import sqlalchemy as sa
@@ -46,9 +60,21 @@ from dishsurf.errors import InputError
 from dishsurf.io.atomic import write_bytes
 from dishsurf.service.archive import audit, utc_now
 
-__all__ = ["ANCHOR_FORMAT", "GENESIS", "AuditLog", "ChainCheck", "entry_mac", "start_anchoring"]
+__all__ = [
+    "ANCHOR_FORMAT",
+    "GENESIS",
+    "Anchor",
+    "AuditLog",
+    "ChainCheck",
+    "entry_mac",
+    "start_anchoring",
+]
 
-ANCHOR_FORMAT = "dishsurf-audit-anchor/1"
+ANCHOR_FORMAT = "dishsurf-audit-anchor/2"
+# Read still (anchor number 0, the length its sequence number): files written before.
+_OLD_ANCHOR_FORMAT = "dishsurf-audit-anchor/1"
+# The journal's newest line is looked for in its last bytes only (lines are ~350 bytes).
+_JOURNAL_TAIL_BYTES = 1 << 16
 
 GENESIS = "0" * 64
 
@@ -105,6 +131,53 @@ def _file_lock(path):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+def _append_line(path, data):
+    """Append one line to ``path`` and fsync it (and the folder, for a new file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    new = not path.exists()
+    with open(path, "ab+") as fh:
+        # A line torn by a kill while appending: ended first, so that it stays a line
+        # of its own (unread) instead of spoiling the one written now.
+        if fh.seek(0, 2) > 0:
+            fh.seek(-1, 2)
+            if fh.read(1) != b"\n":
+                data = b"\n" + data
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    if new:
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+@dataclass(frozen=True)
+class Anchor:
+    """One anchor, as in the anchor file or a journal line.
+
+    Attributes
+    ----------
+    anchor_no : int
+        Its number: one more than the anchor written before it (0: a /1 file).
+    seq : int
+        The entry anchored (the chain's head then).
+    mac : str
+        That entry's MAC.
+    length : int
+        The chain's number of entries then.
+    time_utc : str or None
+        When it was written (None: a /1 file).
+    """
+
+    anchor_no: int
+    seq: int
+    mac: str
+    length: int
+    time_utc: str | None = None
+
+
 @dataclass(frozen=True)
 class ChainCheck:
     """What :meth:`AuditLog.verify` found.
@@ -118,6 +191,8 @@ class ChainCheck:
     reason : str
     anchored_seq : int or None
         The entry the anchor names (None: no anchor file).
+    anchor_no : int or None
+        The anchor file's number (None: no anchor file).
     """
 
     ok: bool
@@ -125,6 +200,7 @@ class ChainCheck:
     first_bad_seq: int | None = None
     reason: str = ""
     anchored_seq: int | None = None
+    anchor_no: int | None = None
 
 
 class AuditLog:
@@ -137,12 +213,17 @@ class AuditLog:
         The HMAC key (:meth:`dishsurf.service.settings.Settings.audit_key`).
     anchor_file : str or Path, optional
         Where the chain's head is anchored (None: not anchored).
+    journal_file : str or Path, optional
+        The anchor journal; default ``NAME.journal`` beside ``anchor_file``.
     """
 
-    def __init__(self, engine, key, *, anchor_file=None):
+    def __init__(self, engine, key, *, anchor_file=None, journal_file=None):
         self.engine = engine
         self._key = bytes(key)
         self.anchor_file = None if anchor_file is None else Path(anchor_file)
+        if journal_file is None and self.anchor_file is not None:
+            journal_file = self.anchor_file.with_name(self.anchor_file.name + ".journal")
+        self.journal_file = None if journal_file is None else Path(journal_file)
         self._anchor_mutex = threading.Lock()
 
     def append(self, conn, *, actor, action, subject, detail=None):
@@ -187,10 +268,52 @@ class AuditLog:
 
     # The anchor ----------------------------------------------------------------------
 
-    def _anchor_mac(self, seq, mac):
-        return hmac.new(
-            self._key, f"{ANCHOR_FORMAT}\n{seq}\n{mac}".encode(), hashlib.sha256
-        ).hexdigest()
+    def _anchor_mac(self, fmt, fields):
+        text = "\n".join(str(v) for v in (fmt, *fields))
+        return hmac.new(self._key, text.encode(), hashlib.sha256).hexdigest()
+
+    def _parse_anchor(self, doc, where):
+        """An :class:`Anchor` from its JSON object, its HMAC checked."""
+        try:
+            fmt, tag = doc["format"], str(doc["hmac"])
+            if fmt == _OLD_ANCHOR_FORMAT:
+                got = Anchor(0, int(doc["seq"]), str(doc["mac"]), int(doc["seq"]))
+                fields = (got.seq, got.mac)
+            elif fmt == ANCHOR_FORMAT:
+                got = Anchor(
+                    int(doc["anchor_no"]),
+                    int(doc["seq"]),
+                    str(doc["mac"]),
+                    int(doc["length"]),
+                    str(doc["time_utc"]),
+                )
+                fields = (got.anchor_no, got.seq, got.mac, got.length, got.time_utc)
+            else:
+                raise ValueError(f"format {fmt!r}")
+        except (ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"{where}: unreadable ({exc})") from None
+        if not hmac.compare_digest(tag, self._anchor_mac(fmt, fields)):
+            raise InputError(f"{where}: its HMAC does not hold (altered?)")
+        return got
+
+    def read_anchor_file(self):
+        """The anchor file's :class:`Anchor`, or None when there is no anchor file.
+
+        Raises
+        ------
+        InputError
+            An anchor file that does not read or whose HMAC does not hold.
+        """
+        if self.anchor_file is None or not self.anchor_file.exists():
+            return None
+        where = f"audit anchor {self.anchor_file}"
+        try:
+            doc = json.loads(self.anchor_file.read_bytes())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{where}: unreadable ({exc})") from None
+        if not isinstance(doc, dict):
+            raise InputError(f"{where}: unreadable (not a JSON object)")
+        return self._parse_anchor(doc, where)
 
     def read_anchor(self):
         """The anchored ``(seq, mac)``, or None when there is no anchor file.
@@ -200,17 +323,58 @@ class AuditLog:
         InputError
             An anchor file that does not read or whose HMAC does not hold.
         """
-        if self.anchor_file is None or not self.anchor_file.exists():
+        got = self.read_anchor_file()
+        return None if got is None else (got.seq, got.mac)
+
+    def newest_journaled(self):
+        """The journal's newest :class:`Anchor`, or None (no journal, or empty).
+
+        A last line without its newline (a kill while appending) is left out.
+
+        Raises
+        ------
+        InputError
+            A newest line that does not read or whose HMAC does not hold.
+        """
+        path = self.journal_file
+        if path is None or not path.exists():
             return None
         try:
-            doc = json.loads(self.anchor_file.read_bytes())
-            seq, mac, tag = int(doc["seq"]), str(doc["mac"]), str(doc["hmac"])
-            ok = doc["format"] == ANCHOR_FORMAT
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(f"audit anchor {self.anchor_file}: unreadable ({exc})") from None
-        if not ok or not hmac.compare_digest(tag, self._anchor_mac(seq, mac)):
-            raise InputError(f"audit anchor {self.anchor_file}: its HMAC does not hold (altered?)")
-        return seq, mac
+            with open(path, "rb") as fh:
+                size = fh.seek(0, 2)
+                fh.seek(max(0, size - _JOURNAL_TAIL_BYTES))
+                tail = fh.read()
+        except OSError as exc:
+            raise InputError(f"audit anchor journal {path}: unreadable ({exc})") from None
+        lines = tail.split(b"\n")[:-1]  # the part after the last newline is torn
+        if size > _JOURNAL_TAIL_BYTES:
+            lines = lines[1:]  # the first may be cut by the seek
+        if not lines:
+            return None
+        where = f"audit anchor journal {path}, last line"
+        try:
+            doc = json.loads(lines[-1])
+        except ValueError as exc:
+            raise InputError(f"{where}: unreadable ({exc})") from None
+        if not isinstance(doc, dict):
+            raise InputError(f"{where}: unreadable (not a JSON object)")
+        return self._parse_anchor(doc, where)
+
+    @staticmethod
+    def _replayed(in_file, journaled):
+        """Why the anchor file is not the journal's newest anchor, or "" when it is."""
+        if journaled is None:
+            return ""
+        if in_file is None or in_file.anchor_no < journaled.anchor_no:
+            have = "no anchor file" if in_file is None else f"anchor {in_file.anchor_no}"
+            return (
+                f"the anchor file is {have} but the journal records anchor "
+                f"{journaled.anchor_no} (entry {journaled.seq}): an older anchor file put "
+                "back (replayed)"
+            )
+        if in_file.anchor_no == journaled.anchor_no and in_file != journaled:
+            return f"anchor {in_file.anchor_no} differs between the anchor file and the journal"
+        return ""
 
     def _head(self, conn):
         return conn.execute(
@@ -220,8 +384,9 @@ class AuditLog:
     def anchor(self):
         """Anchor the newest committed entry; the anchored ``seq`` (None: not anchored).
 
-        The anchor does not move when its entry is no longer in the chain with its MAC
-        (:meth:`verify` then reports it) or when the chain is empty.
+        The anchor does not move when its entry is no longer in the chain with its MAC,
+        when the anchor file is older than the journal's newest anchor (:meth:`verify`
+        then reports either), or when the chain is empty.
         """
         if self.anchor_file is None:
             return None
@@ -230,25 +395,28 @@ class AuditLog:
         with self._anchor_mutex, _file_lock(self.anchor_file), self.engine.connect() as conn:
             head = self._head(conn)
             try:
-                old = self.read_anchor()
+                old, journaled = self.read_anchor_file(), self.newest_journaled()
             except InputError:  # an unreadable anchor is evidence: leave it for verify
                 return None
+            if self._replayed(old, journaled):
+                return None if old is None else old.seq
             if old is not None:
-                row = conn.execute(sa.select(audit.c.mac).where(audit.c.seq == old[0])).first()
-                if row is None or row.mac != old[1]:
-                    return old[0]
-                if head.seq <= old[0]:
-                    return old[0]
+                row = conn.execute(sa.select(audit.c.mac).where(audit.c.seq == old.seq)).first()
+                if row is None or row.mac != old.mac:
+                    return old.seq
+                if head.seq <= old.seq:
+                    return old.seq
             if head is None:
                 return None
-            return self._write_anchor(head)
+            return self._write_anchor(conn, head, old, journaled)
 
     def reanchor(self):
         """Anchor the newest committed entry whatever the anchor named before.
 
         For a chain put in place as a whole (a restore): the old anchor may name an
         entry past the restored chain's end, and :meth:`anchor` would then never move
-        again. Only for a chain already checked with :meth:`verify_chain_only`.
+        again. Only for a chain already checked with :meth:`verify_chain_only`. The
+        anchor's number still grows past both the file's and the journal's.
 
         Returns
         -------
@@ -259,17 +427,31 @@ class AuditLog:
             return None
         with self._anchor_mutex, _file_lock(self.anchor_file), self.engine.connect() as conn:
             head = self._head(conn)
-            return None if head is None else self._write_anchor(head)
+            if head is None:
+                return None
+            old = journaled = None
+            with contextlib.suppress(InputError):  # replaced whatever they hold
+                old = self.read_anchor_file()
+            with contextlib.suppress(InputError):
+                journaled = self.newest_journaled()
+            return self._write_anchor(conn, head, old, journaled)
 
-    def _write_anchor(self, head):
+    def _write_anchor(self, conn, head, old, journaled):
+        """Write the anchor file, then append the same anchor to the journal."""
+        number = 1 + max((a.anchor_no for a in (old, journaled) if a is not None), default=0)
+        length = conn.execute(sa.select(sa.func.count()).select_from(audit)).scalar()
+        new = Anchor(number, head.seq, head.mac, int(length), utc_now())
+        fields = (new.anchor_no, new.seq, new.mac, new.length, new.time_utc)
         doc = {
             "format": ANCHOR_FORMAT,
-            "seq": head.seq,
-            "mac": head.mac,
-            "time_utc": utc_now(),
-            "hmac": self._anchor_mac(head.seq, head.mac),
+            **asdict(new),
+            "hmac": self._anchor_mac(ANCHOR_FORMAT, fields),
         }
-        write_bytes(self.anchor_file, (json.dumps(doc) + "\n").encode())
+        line = json.dumps(doc, separators=(",", ":")) + "\n"
+        write_bytes(self.anchor_file, line.encode())
+        # After the file: a kill in between leaves the journal one anchor behind it,
+        # which verify takes for what it is (no replay), never ahead of it.
+        _append_line(self.journal_file, line.encode())
         return head.seq
 
     def verify(self):
@@ -280,9 +462,13 @@ class AuditLog:
         ChainCheck
         """
         try:
-            anchored = self.read_anchor()
+            anchored, journaled = self.read_anchor_file(), self.newest_journaled()
         except InputError as exc:
             return ChainCheck(False, 0, None, str(exc))
+        why = self._replayed(anchored, journaled)
+        if why:
+            a_seq, a_no = (None, None) if anchored is None else (anchored.seq, anchored.anchor_no)
+            return ChainCheck(False, 0, None, why, a_seq, a_no)
         return self._check(anchored)
 
     def verify_chain_only(self):
@@ -290,27 +476,32 @@ class AuditLog:
         return self._check(None)
 
     def _check(self, anchored):
-        """The chain's links and MACs, and the entry ``anchored`` ``(seq, mac)`` if given."""
-        a_seq = None if anchored is None else anchored[0]
+        """The chain's links and MACs, and the :class:`Anchor` ``anchored`` if given."""
+        a_seq = None if anchored is None else anchored.seq
+        a_no = None if anchored is None else anchored.anchor_no
         prev, n, expected_seq = GENESIS, 0, 1
         with self.engine.connect() as conn:
             for row in conn.execute(sa.select(audit).order_by(audit.c.seq)).mappings():
                 n += 1
                 if row["seq"] != expected_seq:
-                    return ChainCheck(False, n, row["seq"], f"expected entry {expected_seq}", a_seq)
+                    return ChainCheck(
+                        False, n, row["seq"], f"expected entry {expected_seq}", a_seq, a_no
+                    )
                 if row["prev_mac"] != prev:
                     why = "link to the previous entry broken"
-                    return ChainCheck(False, n, row["seq"], why, a_seq)
+                    return ChainCheck(False, n, row["seq"], why, a_seq, a_no)
                 if not hmac.compare_digest(row["mac"], entry_mac(self._key, prev, row)):
-                    return ChainCheck(False, n, row["seq"], "MAC does not match the entry", a_seq)
-                if row["seq"] == a_seq and row["mac"] != anchored[1]:
+                    return ChainCheck(
+                        False, n, row["seq"], "MAC does not match the entry", a_seq, a_no
+                    )
+                if row["seq"] == a_seq and row["mac"] != anchored.mac:
                     why = "the anchored entry's MAC differs (entries replaced)"
-                    return ChainCheck(False, n, row["seq"], why, a_seq)
+                    return ChainCheck(False, n, row["seq"], why, a_seq, a_no)
                 prev, expected_seq = row["mac"], expected_seq + 1
-        if a_seq is not None and n < a_seq:
+        if a_seq is not None and n < max(a_seq, anchored.length):
             why = f"the chain ends at entry {n}, the anchor names entry {a_seq}: entries cut off"
-            return ChainCheck(False, n, n + 1, why, a_seq)
-        return ChainCheck(True, n, anchored_seq=a_seq)
+            return ChainCheck(False, n, n + 1, why, a_seq, a_no)
+        return ChainCheck(True, n, anchored_seq=a_seq, anchor_no=a_no)
 
 
 def start_anchoring(log, *, interval_s, stop):
