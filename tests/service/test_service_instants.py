@@ -150,3 +150,18 @@ def test_a_cursor_naming_no_time_is_refused_not_a_server_error(archive):
     assert r.status_code == 422 and "cursor is not one this API gave" in r.json()["detail"]
     other = base64.urlsafe_b64encode(json.dumps(["2026-01-01T00:00:00Z", "a"]).encode()).decode()
     assert c.get("/epochs", params={"cursor": other}, headers=auth).status_code == 200
+
+
+def test_an_aware_datetime_is_stored_as_its_instant_and_a_naive_one_refused(archive):
+    from datetime import UTC, datetime, timedelta, timezone
+
+    a, _ = archive
+    t = datetime(2026, 1, 1, 2, 0, tzinfo=timezone(timedelta(hours=2)))
+    with a.engine.begin() as conn:
+        conn.execute(sa.insert(epochs).values(**_row("a" * 64, t, reference=False)))
+    assert a.epoch("a" * 64)["time_utc"] == "2026-01-01T00:00:00.000000Z"
+    q = sa.select(epochs.c.content_id).where(epochs.c.time_utc == datetime(2026, 1, 1, tzinfo=UTC))
+    with a.engine.connect() as conn:
+        assert conn.execute(q).scalar() == "a" * 64
+        with pytest.raises(sa.exc.StatementError, match="has no offset"):
+            conn.execute(sa.select(epochs).where(epochs.c.time_utc == datetime(2026, 1, 1)))

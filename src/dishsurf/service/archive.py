@@ -80,7 +80,9 @@ class UtcInstant(sa.types.TypeDecorator):
     cache_ok = True
 
     def process_bind_param(self, value, dialect):
-        """The canonical text of ``value`` (None stays None)."""
+        """The canonical text of ``value``, a text or an aware datetime (None stays None)."""
+        if isinstance(value, datetime):
+            value = value.isoformat()  # an aware one keeps its offset, a naive one is refused
         return None if value is None else canonical_time_utc(value)
 
     def process_result_value(self, value, dialect):
