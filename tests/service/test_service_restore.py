@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from dishsurf.cli.main import app
 from dishsurf.errors import InputError
-from dishsurf.service.archive import Archive, downgrade, epochs
+from dishsurf.service.archive import Archive, downgrade, epochs, make_engine
 from dishsurf.service.audit import AuditLog
 from dishsurf.service.backup import BACKUP_JSON, backup, restore
 from service.archive_ops_support import archive_epochs
@@ -17,9 +17,8 @@ from service.service_support import BACKENDS, KEY
 
 def _set_revision(bk, revision):
     """Bring the backup's database to ``revision`` (0001: by its migration) and say so."""
-    # A plain engine: the archive's turns foreign keys on, and 0002's downgrade
-    # (a batch copy of the epochs table) cannot drop a table that rows refer to then.
-    engine = sa.create_engine(f"sqlite:///{bk / 'archive.sqlite'}")
+    # The archive's engine (foreign keys on): 0002's downgrade turns them off for its copy.
+    engine = make_engine(f"sqlite:///{bk / 'archive.sqlite'}")
     try:
         if revision == "0001":
             downgrade(engine, "0001")

@@ -73,7 +73,7 @@ __all__ = [
 ANCHOR_FORMAT = "dishsurf-audit-anchor/2"
 # Read still (anchor number 0, the length its sequence number): files written before.
 _OLD_ANCHOR_FORMAT = "dishsurf-audit-anchor/1"
-# The journal's newest line is looked for in its last bytes only (lines are ~350 bytes).
+# The journal's newest line is looked for in its last bytes only (lines are ~260 bytes).
 _JOURNAL_TAIL_BYTES = 1 << 16
 
 GENESIS = "0" * 64
@@ -462,7 +462,10 @@ class AuditLog:
         ChainCheck
         """
         try:
-            anchored, journaled = self.read_anchor_file(), self.newest_journaled()
+            # The journal first: a writer writes the file, then the journal line, so an
+            # anchor written meanwhile can only make the file newer, never older.
+            journaled = self.newest_journaled()
+            anchored = self.read_anchor_file()
         except InputError as exc:
             return ChainCheck(False, 0, None, str(exc))
         why = self._replayed(anchored, journaled)
