@@ -29,7 +29,7 @@ POSITION_MM = {"A0": 0.25, "A1": -0.5, "A2": 1.5, "A3": float("nan")}
 FLAGS = {"A0": "", "A1": "", "A2": "clipped", "A3": "undetermined"}
 
 
-def _measure(table_ids=IDS, actuators_now=None):
+def _measure(table_ids=IDS, actuators_now=None, positions_mm=POSITION_MM):
     def measure(reference_dir, epoch_dir, out):
         out.mkdir(parents=True)
         summary = {
@@ -41,7 +41,7 @@ def _measure(table_ids=IDS, actuators_now=None):
         (out / "summary.json").write_text(json.dumps(summary))
         lines = ["# source=test", ",".join(CSV_COLUMNS)]
         for i in table_ids:
-            cells = [i, 1, 0.0, 5.0, 0.0, 0.005, STROKE_MM[i], POSITION_MM[i], FLAGS[i]]
+            cells = [i, 1, 0.0, 5.0, 0.0, 0.005, STROKE_MM[i], positions_mm[i], FLAGS[i]]
             lines.append(",".join(map(str, cells)))
         (out / "actuators.csv").write_text("\n".join(lines) + "\n")
         return []
@@ -140,5 +140,14 @@ def test_a_measurement_that_makes_no_set_for_the_controller_is_refused(service, 
     other = _archive_one(a, log, tmp_path, _measure(actuators_now=named), name="e2")
     r = c.post(f"/measurements/{other}/stroke-set", headers=auth["engineer"])
     assert r.status_code == 409 and "/data/now.csv" in r.json()["detail"]
+    # Solved from A0 at 0.1 mm (not named in the provenance): its position is not its stroke.
+    moved = _archive_one(
+        a, log, tmp_path, _measure(positions_mm=POSITION_MM | {"A0": 0.35}), name="e3"
+    )
+    r = c.post(f"/measurements/{moved}/stroke-set", headers=auth["engineer"])
+    assert (
+        r.status_code == 409
+        and "actuator A0: position differs from its stroke" in r.json()["detail"]
+    )
     with a.engine.connect() as conn:  # nothing proposed
         assert conn.execute(sa.select(sa.func.count()).select_from(stroke_sets)).scalar() == 0

@@ -102,14 +102,20 @@ def stroke_set_from_measurement(folder, epoch, *, ids, limits, expiry_s, now=Non
     Raises
     ------
     InputError
-        No actuator table, one without an actuator of the controller, an epoch
-        without elevation, or a measurement solved from named actuator positions.
+        No summary or actuator table that reads, a table without an actuator of the
+        controller or with a position that differs from its stroke without being
+        clipped, an epoch without elevation, or a measurement solved from named
+        actuator positions.
     """
-    summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
-    named = (summary.get("provenance") or {}).get("actuators_now")
+    try:
+        summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+        named = (summary.get("provenance") or {}).get("actuators_now")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as exc:
+        raise InputError(f"{folder}: summary.json does not read ({exc})") from None
     if named is not None:
+        where = named.get("path") if isinstance(named, dict) else named
         raise InputError(
-            f"the measurement was solved from the actuator positions in {named.get('path')}; "
+            f"the measurement was solved from the actuator positions in {where}; "
             "expected one solved from mid-range: post its set to /stroke-sets instead"
         )
     table = read_actuator_table(folder / ACTUATORS_CSV)
@@ -124,9 +130,10 @@ def stroke_set_from_measurement(folder, epoch, *, ids, limits, expiry_s, now=Non
         raise InputError(f"epoch {epoch['content_id'][:12]} has no elevation; expected degrees")
     position = np.array([table[i][1] for i in ids])
     stroke = np.array([table[i][0] for i in ids])
+    on = np.array([math.isfinite(table[i][1]) and "undetermined" not in table[i][2] for i in ids])
     # From mid-range, a position not clipped is its stroke; else the table was solved
     # from positions its provenance does not name, and the set's "from" would be wrong.
-    kept = np.array(["clipped" not in table[i][2] for i in ids]) & np.isfinite(position)
+    kept = on & np.array(["clipped" not in table[i][2] for i in ids])
     off = kept & ~(np.abs(position - stroke) <= 1e-9)
     if off.any():
         bad = ids[int(np.flatnonzero(off)[0])]
@@ -134,7 +141,6 @@ def stroke_set_from_measurement(folder, epoch, *, ids, limits, expiry_s, now=Non
             f"actuator {bad}: position differs from its stroke, not clipped; expected a "
             "table solved from mid-range (zero) positions"
         )
-    on = np.array([math.isfinite(table[i][1]) and "undetermined" not in table[i][2] for i in ids])
     from_m = np.zeros(len(ids))
     residual_mm = summary.get("residual_half_path_rms_mm")
     return StrokeSet.make(
