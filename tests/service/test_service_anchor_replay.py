@@ -41,6 +41,7 @@ def test_an_older_anchor_put_back_after_a_cut_off_is_detected(archive, tmp_path)
     assert AuditLog(a.engine, KEY, anchor_file=path, journal_file=tmp_path / "none").verify().ok
     check = log.verify()
     assert not check.ok and check.anchor_no == 3 and check.anchored_seq == 3
+    assert check.n_entries == 3  # the chain itself checked, and sound
     assert "journal records anchor 7 (entry 7)" in check.reason and "replayed" in check.reason
     # Anchoring does not move past the evidence, entries appended or not.
     _append(a, log, 2)

@@ -45,6 +45,7 @@ True
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import hashlib
 import hmac
@@ -468,11 +469,12 @@ class AuditLog:
             anchored = self.read_anchor_file()
         except InputError as exc:
             return ChainCheck(False, 0, None, str(exc))
+        check = self._check(anchored)
         why = self._replayed(anchored, journaled)
-        if why:
-            a_seq, a_no = (None, None) if anchored is None else (anchored.seq, anchored.anchor_no)
-            return ChainCheck(False, 0, None, why, a_seq, a_no)
-        return self._check(anchored)
+        if why:  # the chain's own findings kept, the replay first
+            reason = why if check.ok else f"{why}; {check.reason}"
+            return dataclasses.replace(check, ok=False, reason=reason)
+        return check
 
     def verify_chain_only(self):
         """Check every link and MAC of the chain, the anchor left out (:class:`ChainCheck`)."""
