@@ -160,3 +160,17 @@ def test_a_revision_cannot_turn_foreign_keys_off_inside_a_written_transaction(tm
         command.downgrade(A._alembic_config(conn), "0001")
     assert A.current_revision(engine) == "0003"
     engine.dispose()
+
+
+def test_0003_stops_on_a_text_that_is_no_time(tmp_path):
+    engine = _engine(None, tmp_path)
+    A.upgrade(engine, "0002")
+    with engine.begin() as conn:
+        conn.execute(
+            _epochs.insert(), [_row("a" * 64, "2026-01-01T00:00:00Z"), _row("b" * 64, "T")]
+        )
+    with pytest.raises(InputError, match=f"epoch {'b' * 64}: time_utc 'T' is not a time"):
+        A.upgrade(engine)
+    assert A.current_revision(engine) == "0002"
+    assert sorted(_times(engine)) == [("a" * 64, "2026-01-01T00:00:00Z"), ("b" * 64, "T")]
+    engine.dispose()
