@@ -74,13 +74,15 @@ EPOCH_JSON = "epoch.json"
 TRUTH_JSON = "truth.json"
 
 # Optional weather of the epoch (numbers; absent in files written before them):
-# temperature gradients along the local vertical and away from the dish axis, the
-# turbulence jitter of one exposure's centroid and the exposure cadence
-# (dishsurf.simulate.atmosphere).
+# temperature gradients along the local vertical and away from the dish axis as the
+# sensors read them and the sensors' 1-sigma per component (the measurement corrects
+# refraction by them: dishsurf.photogrammetry.refraction), the turbulence jitter of
+# one exposure's centroid and the exposure cadence (dishsurf.simulate.atmosphere).
 WEATHER_FIELDS = (
     "temperature_c",
     "vertical_gradient_k_per_m",
     "radial_gradient_k_per_m",
+    "gradient_sigma_k_per_m",
     "turbulence_px",
     "exposure_interval_s",
 )

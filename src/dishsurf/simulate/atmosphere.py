@@ -2,24 +2,13 @@
 
 Refraction
 ----------
-Air's refractive index falls as it warms: ``dn/dT = -(n - 1) / T``, with ``n - 1 =
-2.78e-4`` for visible light at 15 C and 1013 hPa (Edlen), so :data:`DN_DT_PER_K` =
--9.6e-7 /K. A ray bends toward the denser (colder) air with curvature vector
-``k = grad(n)_perp / n ~ dn/dT * grad(T)_perp`` (the part across the ray). A ray from
-the camera (``s = 0``) that reaches a target at ``s = L`` leaves the camera along
-``c - (1/L) int_0^L (L - s) k(s) ds`` (``c`` the chord's direction), so the camera
-sees the target displaced across the chord by::
-
-    delta = - int_0^L (L - s) k_perp(s) ds          (m, at the target's range)
-
-which for a uniform gradient ``G`` across the line is ``|dn/dT| G L^2 / 2``: 0.11 mm
-for 48 m at 0.1 K/m, 0.8 um for a 4 m line to a drift reference (:func:`bend_m`).
-The field here is ``grad T = g_v (1 + h / H) up + g_r r_hat``: a vertical gradient
-``g_v`` (``up`` the dish-frame unit vector of the local vertical, ``h = x . up``)
-whose change with height (``H``, the truth's, which no correction knows) is
-optional, and a radial one ``g_r`` from the dish axis (``r_hat`` in the aperture
-plane). The integral is taken by 8-point Gauss-Legendre. Only the change since the
-reference epoch reaches the offsets; the drift fit, on 3-4 m lines, absorbs almost none.
+The model and its correction live with the measurement, which corrects by it
+(:mod:`dishsurf.photogrammetry.refraction`, re-exported here): a ray bends toward
+the colder air, and the camera sees a target displaced across its chord by
+``delta = - int_0^L (L - s) k_perp(s) ds`` (``|dn/dT| G L^2 / 2`` across a uniform
+gradient ``G``: 0.11 mm for 48 m at 0.1 K/m) in the field ``grad T = g_v (1 + h / H)
+up + g_r r_hat`` (:class:`Weather`). Only the change since the reference epoch
+reaches the offsets; the drift fit, on 3-4 m lines, absorbs almost none.
 
 Turbulence
 ----------
@@ -41,11 +30,18 @@ means, exactly unbiased in expectation for this model.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from dishsurf.errors import InputError
+from dishsurf.photogrammetry.refraction import (
+    DN_DT_PER_K,
+    Weather,
+    apparent_shift_m,
+    bend_m,
+    local_up,
+    refraction_correction,
+)
 from dishsurf.photogrammetry.turbulence import ar1_variance_factor, estimate_turbulence
 
 __all__ = [
@@ -57,84 +53,11 @@ __all__ = [
     "bend_m",
     "estimate_turbulence",
     "jitter_series",
+    "local_up",
+    "refraction_correction",
     "sight_line_jitter_px",
     "weather_from_meta",
 ]
-
-# dn/dT = -(n - 1)/T at 15 C, 1013 hPa, visible light (n - 1 = 2.78e-4, Edlen), 1/K.
-DN_DT_PER_K = -2.78e-4 / 288.15
-
-_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(8)
-
-
-@dataclass(frozen=True)
-class Weather:
-    """The air of one epoch along the sight lines.
-
-    Parameters
-    ----------
-    vertical_gradient_k_per_m : float, K/m
-        ``dT/dh`` along the local vertical.
-    radial_gradient_k_per_m : float, K/m
-        ``dT/dr`` away from the dish axis, in the aperture plane.
-    up : (3,) tuple, dish frame
-        Unit vector of the local vertical (default the dish axis: at zenith).
-    vertical_scale_height_m : float, m
-        ``H`` of ``g_v (1 + h / H)``: how the vertical gradient changes with height
-        (inf: uniform). A truth's term; corrections assume it uniform.
-    turbulence_px : float, px
-        Jitter of one exposure's centroid, 1-sigma per image axis (0: none).
-    exposure_interval_s : float, s
-        Exposure cadence ``dt``.
-    correlation_time_s : float, s
-        ``tau`` of the jitter's AR(1) time correlation.
-    correlation_angle_rad : float, rad
-        ``theta_c`` of the jitter's correlation between a camera's sight lines.
-    """
-
-    vertical_gradient_k_per_m: float = 0.0
-    radial_gradient_k_per_m: float = 0.0
-    up: tuple = (0.0, 0.0, 1.0)
-    vertical_scale_height_m: float = math.inf
-    turbulence_px: float = 0.0
-    exposure_interval_s: float = 0.5
-    correlation_time_s: float = 1.0
-    correlation_angle_rad: float = math.radians(3.0)
-
-    def __post_init__(self):
-        up = np.asarray(self.up, dtype=float)
-        if up.shape != (3,) or not np.isclose(np.linalg.norm(up), 1.0, atol=1e-6):
-            raise InputError(f"up must be a unit 3-vector, got {self.up!r}")
-        for name in ("vertical_gradient_k_per_m", "radial_gradient_k_per_m"):
-            if not math.isfinite(getattr(self, name)):
-                raise InputError(f"{name} must be finite, got {getattr(self, name)!r}")
-        for name in (
-            "turbulence_px",
-            "exposure_interval_s",
-            "correlation_time_s",
-            "correlation_angle_rad",
-            "vertical_scale_height_m",
-        ):
-            v = getattr(self, name)
-            if not (v >= 0 if name == "turbulence_px" else v > 0) or math.isnan(v):
-                raise InputError(f"{name} must be a number > 0 (turbulence_px >= 0), got {v!r}")
-
-    @property
-    def rho(self):
-        """AR(1) coefficient between consecutive exposures, ``exp(-dt / tau)``."""
-        return math.exp(-self.exposure_interval_s / self.correlation_time_s)
-
-    def gradient(self, xyz_m):
-        """``grad T`` at points, K/m, (N, 3)."""
-        p = np.asarray(xyz_m, dtype=float)
-        up = np.asarray(self.up, dtype=float)
-        g_v = self.vertical_gradient_k_per_m * (1.0 + (p @ up) / self.vertical_scale_height_m)
-        r = np.hypot(p[..., 0], p[..., 1])
-        r_hat = np.zeros_like(p)
-        on = r > 1e-9
-        r_hat[on, 0] = p[on, 0] / r[on]
-        r_hat[on, 1] = p[on, 1] / r[on]
-        return g_v[..., None] * up + self.radial_gradient_k_per_m * r_hat
 
 
 @dataclass(frozen=True)
@@ -157,56 +80,12 @@ class Air:
         floor.
     """
 
-    now: Weather = Weather()
-    reference: Weather = Weather()
+    now: Weather = field(default_factory=Weather)
+    reference: Weather = field(default_factory=Weather)
     recorded_now: Weather | None = None
     recorded_reference: Weather | None = None
     gradient_sigma_k_per_m: float = 0.0
     gradient_relative_sigma: float = 0.0
-
-
-def bend_m(gradient_k_per_m, length_m):
-    """Closed-form apparent displacement of a target across a uniform gradient, m.
-
-    ``|dn/dT| G L^2 / 2``.
-
-    Examples
-    --------
-    >>> round(bend_m(0.1, 48.0) * 1e3, 3)
-    0.111
-    """
-    return abs(DN_DT_PER_K) * float(gradient_k_per_m) * float(length_m) ** 2 / 2.0
-
-
-def apparent_shift_m(weather, origin_m, xyz_m):
-    """Where refraction makes a camera at ``origin_m`` see targets, minus where they are.
-
-    Parameters
-    ----------
-    weather : Weather
-        The gradients.
-    origin_m : (3,) array_like, m
-        The camera's centre.
-    xyz_m : (N, 3) ndarray, m
-        Targets.
-
-    Returns
-    -------
-    (N, 3) ndarray, m
-        ``delta = -int_0^L (L - s) dn/dT grad(T)_perp ds``, across each sight line.
-    """
-    o = np.asarray(origin_m, dtype=float)
-    p = np.asarray(xyz_m, dtype=float).reshape(-1, 3)
-    chord = p - o
-    length = np.linalg.norm(chord, axis=1)
-    c = chord / length[:, None]
-    out = np.zeros_like(p)
-    for t, w in zip(0.5 * (_NODES + 1.0), 0.5 * _WEIGHTS, strict=True):
-        k = DN_DT_PER_K * weather.gradient(o + t * chord)
-        k_perp = k - np.einsum("ij,ij->i", k, c)[:, None] * c
-        # ds = L dt and (L - s) = L (1 - t).
-        out -= (w * (1.0 - t) * length**2)[:, None] * k_perp
-    return out
 
 
 def _correlation_root(directions, angle_rad):
@@ -295,7 +174,9 @@ def weather_from_meta(meta, **settings):
     meta : dict
         ``epoch.json`` as read; its optional weather fields
         (:data:`dishsurf.io.epoch.WEATHER_FIELDS`): files without them read as
-        still, isothermal air.
+        still, isothermal air. The local vertical is not among them: the
+        measurement takes it from ``elevation_deg``
+        (:func:`~dishsurf.photogrammetry.refraction.recorded_weather`).
     **settings
         Other :class:`Weather` fields (``up``, the correlations) the file does not hold.
 
@@ -307,4 +188,5 @@ def weather_from_meta(meta, **settings):
 
     kw = epoch_weather(meta)
     kw.pop("temperature_c", None)
+    kw.pop("gradient_sigma_k_per_m", None)  # the sensors' error, not the air's
     return Weather(**kw, **settings)

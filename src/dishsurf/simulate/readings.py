@@ -35,6 +35,7 @@ from dishsurf.camera.drift import CameraDrift
 from dishsurf.errors import InputError
 from dishsurf.photogrammetry.centroid import TargetFlag
 from dishsurf.photogrammetry.epoch import EpochTargets, camera_readings, cross_check
+from dishsurf.photogrammetry.refraction import refraction_correction, refraction_px
 from dishsurf.simulate.atmosphere import Air, ar1_variance_factor, estimate_turbulence
 from dishsurf.simulate.frames import retro_return
 
@@ -113,14 +114,6 @@ def _epoch_offsets(tel, cam, moved_cam, xyz, moved, facing, diameter_m, sigma, r
     return du, sig, flags
 
 
-def _refraction_px(cam, weather, xyz):
-    """Image shift refraction gives points seen by ``cam`` in ``weather``, px (K, 2)."""
-    from dishsurf.simulate.atmosphere import apparent_shift_m
-
-    shift = apparent_shift_m(weather, cam.pose.centre_m, xyz)
-    return cam.project(xyz + shift) - cam.project(xyz)
-
-
 def _air_extra(air, cam, moved_cam, xyz, moved, n, white_px, rng):
     """What the air adds to one camera's offsets (targets and references stacked).
 
@@ -129,32 +122,30 @@ def _air_extra(air, cam, moved_cam, xyz, moved, n, white_px, rng):
     recorded gradients' error (K, 2) px, and each epoch's per-exposure centroid
     scatter (n, 2K) px for :func:`~dishsurf.simulate.atmosphere.estimate_turbulence`.
     """
-    from dishsurf.simulate.atmosphere import Weather, sight_line_jitter_px
+    from dishsurf.simulate.atmosphere import sight_line_jitter_px
 
     rec_now = air.recorded_now or air.now
     rec_ref = air.recorded_reference or air.reference
-    extra = _refraction_px(moved_cam, air.now, moved) - _refraction_px(cam, air.reference, xyz)
-    # The correction from the recorded gradients (before the drift fit: references
-    # bend by microns, targets by tenths of a millimetre at 0.1 K/m).
-    predicted = _refraction_px(cam, rec_now, xyz) - _refraction_px(cam, rec_ref, xyz)
+    extra = refraction_px(moved_cam, air.now, moved) - refraction_px(cam, air.reference, xyz)
+    # The measurement's correction from the recorded gradients (before the drift fit:
+    # references bend by microns, targets by tenths of a millimetre at 0.1 K/m).
+    predicted, floor = refraction_correction(
+        cam,
+        xyz,
+        rec_now,
+        rec_ref,
+        sigma_now_k_per_m=air.gradient_sigma_k_per_m,
+        sigma_reference_k_per_m=air.gradient_sigma_k_per_m,
+        relative_sigma=air.gradient_relative_sigma,
+    )
     extra -= predicted
-    # Away from the sensors the gradient is known to a fraction of itself.
-    floor2 = (air.gradient_relative_sigma * predicted) ** 2
-    g = air.gradient_sigma_k_per_m
-    if g > 0:
-        for w in (
-            Weather(vertical_gradient_k_per_m=g, up=rec_now.up),
-            Weather(radial_gradient_k_per_m=g),
-        ):
-            # Two epochs' recorded gradients, independent errors.
-            floor2 += 2.0 * _refraction_px(cam, w, xyz) ** 2
     scatter = []
     for sign, weather in ((-1.0, air.reference), (1.0, air.now)):
         series = sight_line_jitter_px(rng, cam.pose.centre_m, xyz, n, weather)
         extra += sign * series.mean(axis=0)
         white = rng.normal(0.0, white_px, series.shape)
         scatter.append((series + white).reshape(n, -1))
-    return extra, np.sqrt(floor2), scatter
+    return extra, floor, scatter
 
 
 def _turbulence(air, scatter):
