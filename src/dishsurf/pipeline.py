@@ -200,6 +200,9 @@ class EpochMeasurement:
             "structure": self.structure,
             "structure_prior": self.structure_prior,
             "actuator_sigma": self.sigma_parts(),
+            # What the readings took of the air: the turbulence estimated, the
+            # refraction correction applied (EpochTargets.weather); None: nothing.
+            "air": dict(getattr(self.targets, "weather", None) or {}) or None,
             "notes": list(self.notes),
             "timings_s": self.timings_s,
         }
@@ -865,6 +868,7 @@ def measure_epoch(
         sample_deviation_m=corr.deviation_m,
         structure=_structure_record(built, model),
         notes=_notes(tel, built, asked_prior)
+        + _air_note(targets)
         + ((shape_note,) if shape_note else ())
         + _map_note(reference_map, map_sigma),
         beam=corr.beam,
@@ -1017,6 +1021,30 @@ def _notes(tel, built, motion_prior):
         if note:
             out.append(note)
     return tuple(out)
+
+
+def _air_note(targets):
+    """The note of a refraction correction from recorded gradients (none without)."""
+    w = getattr(targets, "weather", None) or {}
+    if "vertical_gradient_k_per_m_now" not in w:
+        return ()
+
+    def pair(name):
+        return f"{w[name + '_now']:g} / {w[name + '_reference']:g}"
+
+    text = (
+        "refraction corrected from the recorded temperature gradients (now / reference: "
+        f"vertical {pair('vertical_gradient_k_per_m')} K/m, radial "
+        f"{pair('radial_gradient_k_per_m')} K/m)"
+    )
+    if "refraction_offset_rms_px" in w:
+        text += (
+            f": offsets moved by {w['refraction_offset_rms_px']:.3g} px RMS "
+            f"({w['refraction_offset_max_px']:.3g} max), the sensors' error "
+            f"({pair('gradient_sigma_k_per_m')} K/m) adds {w['refraction_sigma_rms_px']:.3g} "
+            "px RMS to their sigmas"
+        )
+    return (text,)
 
 
 def _uncovered(tel, act_xyz, readings):

@@ -44,6 +44,7 @@ from dishsurf.photogrammetry.find import (
 )
 from dishsurf.photogrammetry.frames import MeanFrames
 from dishsurf.photogrammetry.integrity import compare_to_reference
+from dishsurf.photogrammetry.refraction import Weather, recorded_weather, refraction_correction
 from dishsurf.photogrammetry.turbulence import exposure_series, pooled_turbulence
 
 __all__ = [
@@ -177,10 +178,15 @@ class EpochTargets:
     camera_times_s : dict
         Seconds per camera.
     weather : dict
-        What the epoch pair measured of the air (empty when nothing): with
-        turbulence, ``turbulence_offset_px`` (1-sigma per axis of an offset's jitter
-        part, both epochs' means) and ``correlation_angle_rad`` (its correlation
-        between a camera's sight lines, :mod:`dishsurf.simulate.atmosphere`).
+        What the epoch pair measured or recorded of the air (empty when nothing):
+        with turbulence, ``turbulence_offset_px`` (1-sigma per axis of an offset's
+        jitter part, both epochs' means) and ``correlation_angle_rad`` (its
+        correlation between a camera's sight lines, :mod:`dishsurf.simulate.atmosphere`);
+        with recorded gradients, the refraction correction applied: each epoch's
+        ``vertical_gradient_k_per_m_now`` (``_reference``), ``radial_...``,
+        ``gradient_sigma_k_per_m_...`` and, over the targets' offsets,
+        ``refraction_offset_rms_px``, ``refraction_offset_max_px`` (the correction)
+        and ``refraction_sigma_rms_px`` (the floor added to the sigmas).
     """
 
     rows: tuple
@@ -363,6 +369,51 @@ def _turbulence(tel, reference, epoch, drift, angle_rad, options):
     return pooled_turbulence(*series, angle_rad)
 
 
+def _recorded_air(tel, reference, epoch):
+    """Both epochs' recorded gradients: ``(now, reference, sigma_now, sigma_reference)``.
+
+    None when neither records any; one without reads as still, isothermal air.
+    """
+    raises = tel.frame.x_axis_raises_elevation
+    got = [
+        recorded_weather(getattr(e, "meta", None) or {}, x_axis_raises_elevation=raises)
+        for e in (epoch, reference)
+    ]
+    if all(g is None for g in got):
+        return None
+    (now, s_now), (ref, s_ref) = (g or (Weather(), 0.0) for g in got)
+    return now, ref, s_now, s_ref
+
+
+def _refraction(tel, mc, drift, air):
+    """A camera's refraction correction, ``(offset_px, sigma_px)`` of its targets, then
+    the references it fits its drift to (:func:`_camera_setup`'s points)."""
+    refs = tel.references_seen(mc) if drift else np.zeros(0, dtype=int)
+    xyz = np.vstack([tel.target_table.xyz_m[mc.targets], tel.reference_table.xyz_m[refs]])
+    now, ref, s_now, s_ref = air
+    return refraction_correction(
+        mc.camera, xyz, now, ref, sigma_now_k_per_m=s_now, sigma_reference_k_per_m=s_ref
+    )
+
+
+def _refraction_record(air, corrections):
+    """What the pair recorded of its gradients and what the correction did, for
+    ``EpochTargets.weather`` (the targets' offsets; px RMS over the image axes)."""
+    now, ref, s_now, s_ref = air
+    record = {}
+    for name, w, s in (("now", now, s_now), ("reference", ref, s_ref)):
+        record[f"vertical_gradient_k_per_m_{name}"] = w.vertical_gradient_k_per_m
+        record[f"radial_gradient_k_per_m_{name}"] = w.radial_gradient_k_per_m
+        record[f"gradient_sigma_k_per_m_{name}"] = s
+    shift = np.vstack([c[0] for c in corrections] or [np.zeros((0, 2))])
+    floor = np.vstack([c[1] for c in corrections] or [np.zeros((0, 2))])
+    if len(shift):
+        record["refraction_offset_rms_px"] = float(np.sqrt(np.mean(shift**2)))
+        record["refraction_offset_max_px"] = float(np.abs(shift).max())
+        record["refraction_sigma_rms_px"] = float(np.sqrt(np.mean(floor**2)))
+    return record
+
+
 def _noise(opts, n):
     """Centroid options for the mean of n exposures (see MeanFrames)."""
     if n == 1:
@@ -391,10 +442,14 @@ def _measure_camera(
     fit_translation=True,
     reference_readings=None,
     turbulence_px2=0.0,
+    refraction=None,
 ):
     """One camera's rows from its frames: the centroids, then :func:`camera_readings`.
 
-    ``turbulence_px2``: the offsets' jitter variance, added to their sigmas.
+    ``turbulence_px2``: the offsets' jitter variance, added to their sigmas;
+    ``refraction``: ``(offset_px, sigma_px)`` of the camera's points (targets, then
+    references) from :func:`_refraction`, subtracted from the offsets and added to
+    their sigmas before the drift fit.
     """
     xyz, n_t, sizes, window, opts = _camera_setup(tel, mc, drift, options)
     cam = mc.camera
@@ -454,6 +509,9 @@ def _measure_camera(
     )
     if turbulence_px2:
         sig = np.sqrt(sig**2 + turbulence_px2)
+    if refraction is not None:
+        du = du - refraction[0]
+        sig = np.sqrt(sig**2 + refraction[1] ** 2)
     flags = np.asarray(ref.flags, dtype=int) | np.asarray(ep.flags, dtype=int) | found_flags
     # A glint or a shadow changes the image's flux or shape, not only its centre.
     flags |= compare_to_reference(ref, ep).flags
@@ -685,6 +743,7 @@ def target_displacements(
     fit_translation=True,
     reference_readings=None,
     turbulence_angle_rad=None,
+    refraction=True,
     **options,
 ):
     """Normal displacement of every target between a reference epoch and an epoch.
@@ -731,6 +790,17 @@ def target_displacements(
         it to the offsets' sigmas and record it in ``EpochTargets.weather`` with
         this correlation angle between a camera's sight lines. Default None: no
         estimate (the exposures are not read one by one).
+    refraction : bool
+        Correct each offset by the change of the refraction the epochs' recorded
+        temperature gradients predict (``epoch.json`` ``vertical_gradient_k_per_m``,
+        ``radial_gradient_k_per_m``; the local vertical from ``elevation_deg``), now
+        minus reference, before the drift fit, and add the bend of the gradient
+        sensors' error (``gradient_sigma_k_per_m``) to the offsets' sigmas
+        (:func:`~dishsurf.photogrammetry.refraction.refraction_correction`, the
+        simulated readings' own). An epoch without gradients reads as still,
+        isothermal air; a pair without any is not corrected and records nothing.
+        What was applied is recorded in ``EpochTargets.weather``. False: no
+        correction.
     **options
         Passed to the centroiding (``threshold_sigma``, ``min_snr``, ...).
 
@@ -760,6 +830,8 @@ def target_displacements(
     weather, jitter2 = {}, 0.0
     if turbulence_angle_rad is not None:
         weather, jitter2 = _turbulence(tel, reference, epoch, drift, turbulence_angle_rad, options)
+    air = _recorded_air(tel, reference, epoch) if refraction else None
+    corrections = []
     total = len(tel.cameras_mounted)
     for n, mc in enumerate(tel.cameras_mounted, 1):
         tc = time.perf_counter()
@@ -769,6 +841,10 @@ def target_displacements(
             if progress is not None:
                 progress(n, total)
             continue
+        bend = None if air is None else _refraction(tel, mc, drift, air)
+        if bend is not None:
+            n_t = len(mc.targets)
+            corrections.append((bend[0][:n_t], bend[1][:n_t]))
         r, c, off = _measure_camera(
             tel,
             mc,
@@ -785,6 +861,7 @@ def target_displacements(
             fit_translation=fit_translation,
             reference_readings=reference_readings,
             turbulence_px2=jitter2,
+            refraction=bend,
         )
         per_camera[mc.id] = time.perf_counter() - tc
         rows.extend(r)
@@ -796,6 +873,8 @@ def target_displacements(
     rows, three_d = cross_check(tel, rows, offsets)
     t2 = time.perf_counter()
     timings = {**stages, "measure_s": t1 - t0, "cross_check_s": t2 - t1}
+    if air is not None:
+        weather = {**weather, **_refraction_record(air, corrections)}
     return EpochTargets(tuple(rows), tuple(cams), three_d, timings, per_camera, weather)
 
 

@@ -294,8 +294,8 @@ def refraction_correction(
     >>> cam = Camera(intr, pose_from_aim([0, 0, 0], [0, 0, 30], up=(0, -1, 0)))
     >>> w = Weather(vertical_gradient_k_per_m=0.1, up=(0.0, -1.0, 0.0))
     >>> du, floor = refraction_correction(cam, [[0.0, 0.0, 30.0]], w, Weather())
-    >>> round(float(du[0, 1]), 3), float(floor.max())  # px: the bend is up, -v
-    (-0.434, 0.0)
+    >>> round(float(du[0, 1]), 4), float(floor.max())  # px: 43 um at 30 m, up (-v)
+    (-0.0145, 0.0)
     """
     xyz = np.asarray(xyz_m, dtype=float).reshape(-1, 3)
     predicted = refraction_px(camera, now, xyz) - refraction_px(camera, reference, xyz)

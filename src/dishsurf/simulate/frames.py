@@ -115,6 +115,7 @@ __all__ = [
     "expose",
     "plan_from_epoch",
     "plan_readout",
+    "recorded_weather_fields",
     "render_camera",
     "render_epoch",
     "render_targets",
@@ -1093,11 +1094,16 @@ class EpochRender:
         Every (camera, target) pair, cameras in telescope order.
     plan : dict
         Camera id -> :class:`CameraPlan`: pass it to the later epochs of a sequence.
+    weather : dict
+        The ``epoch.json`` weather fields (:data:`dishsurf.io.epoch.WEATHER_FIELDS`)
+        of the air the epoch was drawn in, as its sensors recorded it
+        (:func:`recorded_weather_fields`); empty without ``air``.
     """
 
     frames: dict
     images: tuple
     plan: dict
+    weather: dict = field(default_factory=dict)
 
 
 def _camera_targets(tel, mc):
@@ -1378,7 +1384,47 @@ def render_epoch(
                     incidence_deg=math.degrees(im.incidence_rad),
                 )
             )
-    return EpochRender(frames, tuple(truths), plans)
+    return EpochRender(frames, tuple(truths), plans, recorded_weather_fields(air))
+
+
+def recorded_weather_fields(air):
+    """The ``epoch.json`` weather fields of an epoch drawn in ``air``, as recorded.
+
+    The gradients the sensors read (an :class:`~dishsurf.simulate.atmosphere.Air`'s
+    ``recorded_now``, with their error, else the truth) and their 1-sigma per
+    component (``gradient_sigma_k_per_m``; 0 for a bare ``Weather``): what the
+    measurement corrects refraction by
+    (:func:`~dishsurf.photogrammetry.refraction.recorded_weather`, which takes the
+    local vertical from the epoch's ``elevation_deg``: draw a vertical gradient along
+    :func:`~dishsurf.photogrammetry.refraction.local_up` of it). The turbulence is
+    not recorded: the measurement estimates it from the exposures.
+
+    Parameters
+    ----------
+    air : Weather or Air or None
+        As :func:`render_epoch` takes it.
+
+    Returns
+    -------
+    dict
+        Empty for None.
+
+    Examples
+    --------
+    >>> recorded_weather_fields(Weather(vertical_gradient_k_per_m=0.1))["vertical_gradient_k_per_m"]
+    0.1
+    """
+    weather = _weather_of(air)
+    if weather is None:
+        return {}
+    recorded, sigma = weather, 0.0
+    if isinstance(air, Air):
+        recorded, sigma = air.recorded_now or air.now, air.gradient_sigma_k_per_m
+    return {
+        "vertical_gradient_k_per_m": float(recorded.vertical_gradient_k_per_m),
+        "radial_gradient_k_per_m": float(recorded.radial_gradient_k_per_m),
+        "gradient_sigma_k_per_m": float(sigma),
+    }
 
 
 def _weather_of(air):
