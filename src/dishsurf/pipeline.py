@@ -1030,7 +1030,7 @@ def _air_note(targets):
         return ()
 
     def pair(name):
-        return f"{w[name + '_now']:g} / {w[name + '_reference']:g}"
+        return f"{w[name + '_now']:.3g} / {w[name + '_reference']:.3g}"
 
     text = (
         "refraction corrected from the recorded temperature gradients (now / reference: "

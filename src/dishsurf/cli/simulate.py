@@ -266,6 +266,31 @@ def epoch(
             help="Air temperature to record in epoch.json, deg C (default: not recorded).",
         ),
     ] = None,
+    vertical_gradient_k_per_m: Annotated[
+        float,
+        typer.Option(
+            callback=in_range(unit="K/m", low=-50.0, high=50.0),
+            help="Temperature gradient along the local vertical that refracts the sight "
+            "lines of this epoch, K/m (default 0: none).",
+        ),
+    ] = 0.0,
+    radial_gradient_k_per_m: Annotated[
+        float,
+        typer.Option(
+            callback=in_range(unit="K/m", low=-50.0, high=50.0),
+            help="Temperature gradient away from the dish axis that refracts the sight "
+            "lines of this epoch, K/m (default 0: none).",
+        ),
+    ] = 0.0,
+    gradient_error_k_per_m: Annotated[
+        float,
+        typer.Option(
+            callback=in_range(unit="K/m", low=0.0, high=50.0),
+            help="1-sigma error of the gradient sensors per component, K/m (default 0): "
+            "epoch.json records each gradient plus a N(0, this) draw of --seed, and this "
+            "sigma; the true gradients go to truth.json.",
+        ),
+    ] = 0.0,
     force: Annotated[
         bool,
         typer.Option("--force", help="Replace a non-empty --out folder whole (never an input)."),
@@ -289,7 +314,8 @@ def epoch(
     from dishsurf.simulate import frames as sim
     from dishsurf.simulate.deformation import SumField, parse_deformation
 
-    deform_ss, drift_ss, noise_ss = np.random.SeedSequence(seed).spawn(3)
+    # A fourth stream for the sensors' error leaves the first three as they were.
+    deform_ss, drift_ss, noise_ss, air_ss = np.random.SeedSequence(seed).spawn(4)
     field = parse_deformation(
         specs,
         focal_length_m=tel.focal_length_m,
@@ -340,6 +366,13 @@ def epoch(
     if need > _MAX_FRAME_BYTES:
         raise InputError(f"full frames of this epoch would take {need / 2**30:.0f} GiB: use --roi")
 
+    air = _air(
+        tel,
+        elevation_deg,
+        (vertical_gradient_k_per_m, radial_gradient_k_per_m),
+        gradient_error_k_per_m,
+        np.random.default_rng(air_ss),
+    )
     render = sim.render_epoch(
         tel,
         displacement_m=field.displacement(tel.target_table.xyz_m),
@@ -347,6 +380,7 @@ def epoch(
         plan=plan,
         roi=roi,
         exposures=exposures,
+        air=air,
         rng=np.random.default_rng(noise_ss),
     )
     n_exp = {
@@ -373,6 +407,8 @@ def epoch(
         "peak_dn": sim.DEFAULT_PEAK_DN,
         "background_dn": sim.DEFAULT_BACKGROUND_DN,
         "psf_sigma_px": sim.DEFAULT_PSF_SIGMA_PX,
+        # The gradients as the sensors read them (what the measurement corrects by).
+        **render.weather,
     }
     if meta["exposures"] is None:
         raise InputError("cameras with different exposure counts: give --exposures")
@@ -385,6 +421,12 @@ def epoch(
         reference=reference,
         gravity=meta["gravity"],
     )
+    if air is not None:
+        truth["air"] = {
+            "vertical_gradient_k_per_m": air.now.vertical_gradient_k_per_m,
+            "radial_gradient_k_per_m": air.now.radial_gradient_k_per_m,
+            "up": list(air.now.up),
+        }
     camera_meta = {
         cam: {"exposure_scale_dn_m2": p.exposure_scale_dn_m2} for cam, p in render.plan.items()
     }
@@ -403,6 +445,29 @@ def epoch(
         f"wrote {out}: {len(render.frames)} cameras ({n_roi} as ROIs), {meta['exposures']} "
         f"exposures each, {seen} of {len(render.images)} target images on the sensors"
     )
+
+
+def _air(tel, elevation_deg, gradients_k_per_m, error_k_per_m, rng):
+    """The air an epoch is drawn in and as its sensors record it, or None (still air).
+
+    The vertical gradient lies along the local vertical at ``elevation_deg``
+    (:func:`~dishsurf.photogrammetry.refraction.local_up`), where the measurement
+    takes it; the recorded gradients are the true ones plus ``N(0, error_k_per_m)``.
+    """
+    from dishsurf.simulate.atmosphere import Air, Weather, local_up
+
+    if not any(gradients_k_per_m) and not error_k_per_m:
+        return None
+    up = local_up(elevation_deg, x_axis_raises_elevation=tel.frame.x_axis_raises_elevation)
+    vertical, radial = (float(g) for g in gradients_k_per_m)
+    e = rng.normal(0.0, error_k_per_m, 2) if error_k_per_m else np.zeros(2)
+    true = Weather(vertical_gradient_k_per_m=vertical, radial_gradient_k_per_m=radial, up=up)
+    recorded = Weather(
+        vertical_gradient_k_per_m=vertical + float(e[0]),
+        radial_gradient_k_per_m=radial + float(e[1]),
+        up=up,
+    )
+    return Air(now=true, recorded_now=recorded, gradient_sigma_k_per_m=float(error_k_per_m))
 
 
 class StationKind(StrEnum):
