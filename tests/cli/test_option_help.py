@@ -27,6 +27,7 @@ UNITS = (
     "km",
     "deg",
     "deg C",
+    "K/m",
     "rad",
     "arcsec",
     "gon",

@@ -66,6 +66,8 @@ def _summary(result):
             }
             for k, s in result.three_d.items()
         },
+        # The refraction correction applied from the recorded gradients (None: none).
+        "air": dict(result.weather) or None,
         "timings_s": result.timings_s,
     }
 
@@ -178,6 +180,13 @@ def _print(result, timings):
         )
     for c in failed:
         console.print(f"camera {c.id} failed: {c.reason}")
+    w = result.weather
+    if "refraction_offset_rms_px" in w:
+        console.print(
+            "refraction corrected from the recorded temperature gradients: offsets moved by "
+            f"{w['refraction_offset_rms_px']:.3g} px RMS, "
+            f"{w['refraction_sigma_rms_px']:.3g} px RMS added to their sigmas"
+        )
     for c in result.cameras:
         if c.unmatched:
             lost = ", ".join(f"{i} ({why.lower()})" for i, why in c.unmatched)
