@@ -27,7 +27,7 @@ mm over 10 m), camera drift and a rigid shift of the dish relative to the hub.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -321,8 +321,11 @@ def draw_scenario(
         (:func:`~dishsurf.simulate.frames.render_epoch` ``air``) and, with turbulence,
         measured with the jitter estimated from the exposures' scatter
         (``target_displacements(turbulence_angle_rad=...)``, the recorded correlation
-        angle); the rendered path applies no refraction correction from the recorded
-        gradients (the simulated one does).
+        angle); both epochs record their gradients as recorded
+        (:func:`~dishsurf.simulate.frames.recorded_weather_fields`) and the measurement
+        corrects by them, as the simulated path does (the measurement takes the local
+        vertical from each epoch's elevation:
+        :func:`~dishsurf.photogrammetry.refraction.local_up`).
 
     Returns
     -------
@@ -392,9 +395,13 @@ def draw_scenario(
                 tel, truth, the_air, exposures=exposures, rng=rng, drift=drift
             )
         reference = epoch_in_memory(
-            tel.name, ref.frames, meta={"elevation_deg": tel.frame.rigging_elevation_deg}
+            tel.name,
+            ref.frames,
+            meta={"elevation_deg": tel.frame.rigging_elevation_deg, **ref.weather},
         )
-        epoch = epoch_in_memory(tel.name, ep.frames, meta={"elevation_deg": scenario.elevation_deg})
+        epoch = epoch_in_memory(
+            tel.name, ep.frames, meta={"elevation_deg": scenario.elevation_deg, **ep.weather}
+        )
         turbulent = the_air is not None and (
             the_air.now.turbulence_px > 0 or the_air.reference.turbulence_px > 0
         )
@@ -445,7 +452,9 @@ def _render_pair_in(tel, field, air, *, exposures, rng, drift):
     """:func:`~dishsurf.simulate.scenarios.render_pair` with each epoch in its air."""
     from dishsurf.simulate.frames import render_epoch
 
-    ref = render_epoch(tel, exposures=exposures, rng=rng, air=air.reference)
+    # The reference drawn in its air and recorded as its sensors read it.
+    at_reference = replace(air, now=air.reference, recorded_now=air.recorded_reference)
+    ref = render_epoch(tel, exposures=exposures, rng=rng, air=at_reference)
     ep = render_epoch(
         tel,
         displacement_m=field.displacement(tel.target_table.xyz_m),
