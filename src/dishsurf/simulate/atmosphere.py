@@ -8,7 +8,9 @@ the colder air, and the camera sees a target displaced across its chord by
 ``delta = - int_0^L (L - s) k_perp(s) ds`` (``|dn/dT| G L^2 / 2`` across a uniform
 gradient ``G``: 0.11 mm for 48 m at 0.1 K/m) in the field ``grad T = g_v (1 + h / H)
 up + g_r r_hat`` (:class:`Weather`). Only the change since the reference epoch
-reaches the offsets; the drift fit, on 3-4 m lines, absorbs almost none.
+reaches the offsets; left uncorrected, the drift fit, on 3-4 m lines, takes out as a
+turn the share ``L_ref / L`` of the targets' angle its references see (~10 % on
+qtt-stereo).
 
 Turbulence
 ----------
