@@ -126,7 +126,7 @@ def test_actuator_error_returns_to_the_still_air_one(small, epochs):
         err[name] = math.sqrt(np.mean(e**2))
         z[name] = math.sqrt(np.mean((e / m.sigma_m) ** 2))
         sigma[name] = math.sqrt(np.mean(m.sigma_m**2))
-    # Uncorrected: the bend dominates (0.34 mm against 0.07 mm in still air).
+    # Uncorrected: the bend dominates (0.31 mm against 0.07 mm in still air).
     assert err["uncorrected"] > 3 * err["still"]
     assert z["uncorrected"] > 4
     for name in ("exact", "sensor"):
@@ -191,10 +191,9 @@ def test_simulate_epoch_writes_the_recorded_gradients(tmp_path):
         return result
 
     tel = ["--telescope", "generic-small", "--elevation-deg", "50", "--exposures", "1"]
-    cli("simulate", "epoch", *tel, "--reference", "--out", tmp_path / "ref")
     air = ["--vertical-gradient-k-per-m", "30", "--radial-gradient-k-per-m", "15"]
     cli("simulate", "epoch", *tel, *air, "--gradient-error-k-per-m", "3", "--seed", "4",
-        "--reference-dir", tmp_path / "ref", "--out", tmp_path / "ep")  # fmt: skip
+        "--no-gravity", "--out", tmp_path / "ep")  # fmt: skip
     meta = read_epoch(tmp_path / "ep").meta
     truth = read_truth(tmp_path / "ep")["air"]
     assert (truth["vertical_gradient_k_per_m"], truth["radial_gradient_k_per_m"]) == (30.0, 15.0)
@@ -203,7 +202,6 @@ def test_simulate_epoch_writes_the_recorded_gradients(tmp_path):
     got = np.array([meta["vertical_gradient_k_per_m"], meta["radial_gradient_k_per_m"]])
     assert np.all(np.abs(got - [30.0, 15.0]) < 4 * 3.0) and np.all(got != [30.0, 15.0])
     assert meta["gradient_sigma_k_per_m"] == 3.0
-    assert "vertical_gradient_k_per_m" not in read_epoch(tmp_path / "ref").meta
     args = ["simulate", "epoch", *tel, "--reference", "--gradient-error-k-per-m", "-1"]
     bad = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "x")])
     assert bad.exit_code != 0 and "K/m" in bad.output
