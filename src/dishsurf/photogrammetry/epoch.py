@@ -6,7 +6,9 @@ the blobs to them (:mod:`dishsurf.photogrammetry.find`: common shift, pose fit,
 tight unique match), then measure them (this gives each blob its target id; a
 target without a unique blob is flagged ``unmatched``); measure the epoch in
 windows around the reference positions (only those windows are read); fit the
-camera's drift to its reference targets and remove it; turn each offset into a
+camera's drift to its reference targets and remove it (first, where the epochs
+record temperature gradients, take out of every offset the change of the refraction
+they predict: :mod:`dishsurf.photogrammetry.refraction`); turn each offset into a
 normal displacement (:mod:`dishsurf.photogrammetry.displacement`) whose sigma holds
 the drift fit's propagated error. The part after the centroids,
 :func:`camera_readings`, is shared with the simulated readings of
