@@ -39,7 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dishsurf.camera.model import Camera, Pose
-from dishsurf.design.accuracy import SCENARIOS
+from dishsurf.design.accuracy import SCENARIOS, scenario_truth_of
 from dishsurf.io.epoch import epoch_in_memory
 from dishsurf.io.survey import write_survey
 from dishsurf.io.telescope_toml import calibrated_dict, write_telescope
@@ -49,7 +49,7 @@ from dishsurf.pipeline import measure_epoch, truth_best_fit
 from dishsurf.simulate.frames import render_epoch
 from dishsurf.simulate.scenarios import random_drift
 from dishsurf.simulate.survey import simulate_survey, telescope_points
-from dishsurf.simulate.truth import scenario_truth, true_structure
+from dishsurf.simulate.truth import true_structure
 from dishsurf.telescope import load_telescope
 from dishsurf.telescope_calibration import CameraCalibration
 
@@ -120,20 +120,7 @@ def one_draw(tel, scenario, seed, exposures):
     rng = np.random.default_rng(seed)
     built = as_built(tel, rng)
     structure = true_structure(tel, seed=1000 + seed, shape_error=0.3)
-    truth = scenario_truth(
-        tel,
-        elevation_deg=scenario.elevation_deg,
-        rng=rng,
-        structure=structure,
-        gradient_k_per_m=scenario.gradient_k_per_m,
-        front_to_back_k=scenario.front_to_back_k,
-        wind_m_s=scenario.wind_m_s,
-        wind_azimuth_deg=scenario.wind_azimuth_deg,
-        inplane_rms_m=0.05e-3 if scenario.inplane_rms_m is None else scenario.inplane_rms_m,
-        setting_rms_m=scenario.setting_rms_m,
-        random_normal_rms_m=scenario.random_normal_rms_m,
-        random_normal_length_m=scenario.random_normal_length_m,
-    )
+    truth = scenario_truth_of(tel, scenario, rng, structure)
     drift = random_drift(tel, rng)
     ref = render_epoch(tel, exposures=exposures, as_built=built, rng=rng)
     ep = render_epoch(

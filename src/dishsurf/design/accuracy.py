@@ -42,6 +42,7 @@ __all__ = [
     "ScenarioSummary",
     "draw_scenario",
     "run_scenario",
+    "scenario_truth_of",
     "summarise",
 ]
 
@@ -256,6 +257,66 @@ def _reading_errors(tel, targets, truth, used):
     return np.array(z), np.array(err)
 
 
+def scenario_truth_of(tel, scenario, rng, structure, *, inplane_rms_m=0.05e-3):
+    """The truth of a scenario: its loads on ``structure`` and its unknown motions.
+
+    Every study that draws a :class:`Scenario` draws its truth here, so that the same
+    seed gives the same truth in each (the random stream is ``rng``'s, in the order of
+    :func:`dishsurf.simulate.truth.scenario_truth`).
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description (its geometry and rigging elevation).
+    scenario : Scenario
+        The loads and the unknown motions since the reference epoch.
+    rng : numpy.random.Generator
+        The draw's random stream (advanced).
+    structure : dishsurf.simulate.truth.TrueStructure
+        The true structure (:func:`dishsurf.simulate.truth.true_structure`).
+    inplane_rms_m : float, m
+        Unknown smooth in-surface motion where the scenario names none.
+
+    Returns
+    -------
+    dishsurf.structure.fields.SumField
+        The deformation since the reference epoch
+        (:func:`~dishsurf.simulate.truth.scenario_truth`).
+
+    Examples
+    --------
+    The same seed draws the same truth:
+
+    >>> from dishsurf.simulate.truth import true_structure
+    >>> from dishsurf.telescope import load_telescope
+    >>> tel = load_telescope("generic-small")
+    >>> s = true_structure(tel, shape_error=0.0)
+    >>> calm = Scenario("at the rigging elevation", tel.frame.rigging_elevation_deg)
+    >>> a, b = (scenario_truth_of(tel, calm, np.random.default_rng(7), s) for _ in range(2))
+    >>> xyz = tel.target_table.xyz_m
+    >>> bool(np.array_equal(a.displacement(xyz), b.displacement(xyz)))
+    True
+    """
+    from dishsurf.simulate.truth import scenario_truth
+
+    if not isinstance(scenario, Scenario):
+        raise InputError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    return scenario_truth(
+        tel,
+        elevation_deg=scenario.elevation_deg,
+        rng=rng,
+        structure=structure,
+        gradient_k_per_m=scenario.gradient_k_per_m,
+        front_to_back_k=scenario.front_to_back_k,
+        wind_m_s=scenario.wind_m_s,
+        wind_azimuth_deg=scenario.wind_azimuth_deg,
+        inplane_rms_m=inplane_rms_m if scenario.inplane_rms_m is None else scenario.inplane_rms_m,
+        setting_rms_m=scenario.setting_rms_m,
+        random_normal_rms_m=scenario.random_normal_rms_m,
+        random_normal_length_m=scenario.random_normal_length_m,
+    )
+
+
 def draw_scenario(
     tel,
     scenario,
@@ -335,7 +396,7 @@ def draw_scenario(
     from dishsurf.simulate.atmosphere import Air
     from dishsurf.simulate.readings import simulate_targets
     from dishsurf.simulate.scenarios import random_drift, random_mount_shift, render_pair
-    from dishsurf.simulate.truth import outside_basis, scenario_truth, true_structure
+    from dishsurf.simulate.truth import outside_basis, true_structure
 
     if not isinstance(scenario, Scenario):
         raise InputError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -351,20 +412,7 @@ def draw_scenario(
         shape_error_length_m=shape_error_length_m,
         shapes="model" if model_shapes else "true",
     )
-    truth = scenario_truth(
-        tel,
-        elevation_deg=scenario.elevation_deg,
-        rng=rng,
-        structure=structure,
-        gradient_k_per_m=scenario.gradient_k_per_m,
-        front_to_back_k=scenario.front_to_back_k,
-        wind_m_s=scenario.wind_m_s,
-        wind_azimuth_deg=scenario.wind_azimuth_deg,
-        inplane_rms_m=inplane_rms_m if scenario.inplane_rms_m is None else scenario.inplane_rms_m,
-        setting_rms_m=scenario.setting_rms_m,
-        random_normal_rms_m=scenario.random_normal_rms_m,
-        random_normal_length_m=scenario.random_normal_length_m,
-    )
+    truth = scenario_truth_of(tel, scenario, rng, structure, inplane_rms_m=inplane_rms_m)
     drift = random_drift(tel, rng)
     # Drawn only when asked, so that draws without a shift keep their random streams.
     shifts = random_mount_shift(tel, rng, mount_shift_m) if mount_shift_m else {}
