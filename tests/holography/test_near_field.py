@@ -5,11 +5,12 @@ Dirichlet kernel, not by the inversion's own correction."""
 
 import numpy as np
 import pytest
+from aperture_kernel import smoothed_field
 
 from dishsurf.errors import InputError
 from dishsurf.holography import invert
 from dishsurf.holography.inversion import without_terms
-from dishsurf.simulate.beams import aperture_field, simulate_beam_map
+from dishsurf.simulate.beams import simulate_beam_map
 from dishsurf.telescope import load_telescope
 
 C = 299_792_458.0
@@ -38,20 +39,17 @@ def maps():
 
 
 def _smoothed(tel, beam, extra_path):
-    """The fine aperture field (times ``exp(-j k extra_path(r))``) convolved with the
-    map window's periodic kernel on the inversion's grid."""
-    lam = C / FREQ
-    n, du = beam.u.size, beam.u[1] - beam.u[0]
-    step = lam / (n * du) / 4  # the simulator's own fine grid
-    m = int(np.ceil(tel.optics.diameter_m / 2 / step))
-    xf = (np.arange(-m, m) + 0.5) * step
-    gx, gy = np.meshgrid(xf, xf)
-    fine = aperture_field(tel, gx, gy, wavelength_m=lam, normal_m=_bump, defocus_m=1e-3)
-    fine = fine * np.exp(-2j * np.pi / lam * extra_path(np.hypot(gx, gy)))
-    xa = (np.arange(n) - n // 2) * lam / (n * du)
-    half = np.pi / lam * du * (xa[:, None] - xf[None, :])
-    kernel = np.exp(1j * half) * np.sin(n * half) / np.sin(half)  # half never 0 here
-    return kernel @ fine @ kernel.T
+    """The fine aperture field (times ``exp(-j k extra_path(r))``) seen through the map
+    window on the inversion's grid."""
+    k = 2 * np.pi * FREQ / C
+    return smoothed_field(
+        tel,
+        beam,
+        frequency_hz=FREQ,
+        normal_m=_bump,
+        defocus_m=1e-3,
+        phase_rad=lambda gx, gy: k * extra_path(np.hypot(gx, gy)),
+    )
 
 
 def _rms(a):
