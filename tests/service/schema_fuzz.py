@@ -12,7 +12,6 @@ headers and body as the schema documents.
 
 import collections
 import json
-import math
 import time
 import warnings
 from pathlib import Path
@@ -26,15 +25,10 @@ from dishsurf.service.adapters import DocumentOutbox, report_status, take_next
 from dishsurf.service.api import create_app
 from dishsurf.service.archive import Archive
 from dishsurf.service.audit import AuditLog
-from dishsurf.service.handoff import CheckLimits, Handoff, StrokeSet
-from dishsurf.service.ingest import Inbox
 from dishsurf.service.settings import Settings
 from dishsurf.service.strokes_document import ack_bytes
-from dishsurf.service.tokens import Tokens, new_token
-from service.service_support import KEY, drop, fake_epoch
-
-IDS = [f"A{i}" for i in range(4)]
-LIMITS = CheckLimits(-15e-3, 15e-3, 2e-3, 3e-3)
+from service.api_setup import IDS, handoff_to, ingest_one_epoch, stroke_set, tokens_for
+from service.service_support import KEY
 
 
 def _checks():
@@ -62,26 +56,15 @@ def _service(folder):
     log = AuditLog(a.engine, KEY, anchor_file=folder / "audit.anchor")
     box = DocumentOutbox(folder / "outbox", IDS)
     report_status(box.folder, IDS, np.zeros(len(IDS)), mode="remote")  # positions known
-    h = Handoff(a, log, box, limits=LIMITS, neighbours=[[0, 1], [1, 2], [2, 3]])
-    drop(fake_epoch(folder / "e", "2026-01-01T00:00:00Z"), folder / "root/inbox")
-    Inbox(a, log, folder / "root/inbox").scan()
-    ss = StrokeSet.make(
-        epoch_id="e" * 64,
-        elevation_rad=math.radians(40.0),
-        from_positions_m=np.zeros(4),
-        strokes_m=[1e-4, 2e-4, 3e-4, 4e-4],
-        ids=IDS,
-        limits=LIMITS,
-        predicted_residual_m=30e-6,
-        expiry_s=3600.0,
-    )
+    h = handoff_to(a, log, box)
+    ingest_one_epoch(a, log, folder, folder / "root/inbox")
+    ss = stroke_set(expiry_s=3600.0)
     sha = h.propose(ss, actor="setup")
     assert h.dry_run(sha, actor="setup").passed
     box.command(ss.positions_m, stroke_set=ss)
     _, doc = take_next(box.folder)
-    tid, token, digest = new_token()
     settings = Settings.for_root(a.root, rate_per_minute=10**9)
-    tokens = Tokens({tid: ("engineer", digest)})
+    tokens, auth = tokens_for("engineer")
     app = create_app(settings, a, log, handoff=h, tokens=tokens, outbox=box)
     cid = a.epochs()[0]["content_id"]
     known = {"cid": cid, "sha": sha, "doc": doc.sha256}
@@ -90,7 +73,7 @@ def _service(folder):
         ("POST", "/stroke-sets/{sha}/apply"): {"elevation_deg": 40.0},
         ("POST", "/strokes/{sha}/ack"): json.loads(ack_bytes(doc.sha256, IDS, doc.positions_m)),
     }
-    return app, a, {"Authorization": f"Bearer {token}"}, known, bodies
+    return app, a, auth["engineer"], known, bodies
 
 
 def _strategy(op, known, bodies):

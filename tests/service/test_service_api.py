@@ -1,20 +1,14 @@
 """The HTTP API: tokens and roles, body size, rate limit, and the hand-off through it."""
 
-import math
 import warnings
 
 import numpy as np
 import pytest
 
 from dishsurf.service.api import create_app
-from dishsurf.service.handoff import CheckLimits, Handoff, StrokeSet
-from dishsurf.service.ingest import Inbox
 from dishsurf.service.settings import Settings
 from dishsurf.service.sim_controller import SimulatedController
-from dishsurf.service.tokens import Tokens, new_token
-from service.service_support import drop, fake_epoch
-
-LIMITS = CheckLimits(-15e-3, 15e-3, 2e-3, 3e-3)
+from service.api_setup import IDS, handoff_to, ingest_one_epoch, stroke_set, tokens_for
 
 
 @pytest.fixture
@@ -27,18 +21,13 @@ def client(archive, tmp_path):
         from fastapi.testclient import TestClient
 
     a, log = archive
-    ids = [f"A{i}" for i in range(4)]
-    ctl = SimulatedController(ids)
-    h = Handoff(a, log, ctl, limits=LIMITS, neighbours=[[0, 1], [1, 2], [2, 3]])
-    made = {role: new_token() for role in ("viewer", "operator", "engineer")}
-    tokens = Tokens({tid: (role, digest) for role, (tid, _, digest) in made.items()})
+    ctl = SimulatedController(IDS)
+    h = handoff_to(a, log, ctl)
+    tokens, auth = tokens_for("viewer", "operator", "engineer")
     settings = Settings.for_root(a.root, max_body_bytes=4096, rate_per_minute=50)
     app = create_app(settings, a, log, handoff=h, tokens=tokens)
-    Inbox(a, log, tmp_path / "inbox")
-    drop(fake_epoch(tmp_path / "e", "2026-01-01T00:00:00Z"), tmp_path / "inbox")
-    Inbox(a, log, tmp_path / "inbox").scan()
-    auth = {role: {"Authorization": f"Bearer {tok}"} for role, (_, tok, _) in made.items()}
-    return TestClient(app), auth, ctl, ids
+    ingest_one_epoch(a, log, tmp_path, tmp_path / "inbox")
+    return TestClient(app), auth, ctl, IDS
 
 
 def test_a_token_is_needed_and_roles_are_kept(client):
@@ -55,16 +44,8 @@ def test_a_token_is_needed_and_roles_are_kept(client):
 
 
 def test_the_hand_off_through_the_api(client):
-    c, auth, ctl, ids = client
-    ss = StrokeSet.make(
-        epoch_id="e" * 64,
-        elevation_rad=math.radians(40.0),
-        from_positions_m=np.zeros(4),
-        strokes_m=[1e-4, 2e-4, 3e-4, 4e-4],
-        ids=ids,
-        limits=LIMITS,
-        predicted_residual_m=30e-6,
-    )
+    c, auth, ctl, _ = client
+    ss = stroke_set()
     doc = {**ss.__dict__}
     sha = c.post("/stroke-sets", json=doc, headers=auth["operator"]).json()["sha256"]
     assert sha == ss.sha256
