@@ -12,6 +12,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from dishsurf.cli.checks import EPOCH_TELESCOPE
 from dishsurf.cli.errors import friendly
 
 __all__ = ["calibrate_command"]
@@ -39,10 +40,7 @@ def calibrate_command(
         Path, typer.Argument(help="The survey CSV: id,x,y,z,sigma and a '# unit:' line.")
     ],
     out: Annotated[Path, typer.Option("--out", help="The calibrated description to write (TOML).")],
-    telescope: Annotated[
-        str | None,
-        typer.Option("--telescope", "-t", help="Preset or file; default: the epoch's."),
-    ] = None,
+    telescope: EPOCH_TELESCOPE = None,
     calibration_id: Annotated[
         str | None,
         typer.Option("--id", help="The calibration's id (default: telescope name and date)."),

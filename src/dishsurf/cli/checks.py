@@ -1,4 +1,5 @@
-"""Checks of option values at the door, in the option's own name and units.
+"""Checks of option values at the door, in the option's own name and units, and the
+options several commands share (one text, one default, one check each).
 
 The library checks its arguments too, but in its own names and SI units
 (``noise_m ... got -0.001``); a value typed as ``--noise-mm -1`` is refused here as
@@ -13,7 +14,13 @@ from typing import Annotated
 
 import typer
 
-__all__ = ["CENTRE_UNCERTAINTY_MM", "ELEVATION_DEG", "POSE_UNCERTAINTY_DEG", "in_range"]
+__all__ = [
+    "CENTRE_UNCERTAINTY_MM",
+    "ELEVATION_DEG",
+    "EPOCH_TELESCOPE",
+    "POSE_UNCERTAINTY_DEG",
+    "in_range",
+]
 
 #: The reference epoch's search reach, shared by ``dishsurf targets`` and ``measure``.
 POSE_UNCERTAINTY_DEG = Annotated[
@@ -32,6 +39,12 @@ CENTRE_UNCERTAINTY_MM = Annotated[
         min=0.0,
         help="Largest camera centre error the search covers, mm (default 10).",
     ),
+]
+
+#: The telescope of a command that reads epochs: the one they name unless given.
+EPOCH_TELESCOPE = Annotated[
+    str | None,
+    typer.Option("--telescope", "-t", help="Preset or file; default: the epoch's."),
 ]
 
 

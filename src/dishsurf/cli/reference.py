@@ -9,7 +9,12 @@ from typing import Annotated
 
 import typer
 
-from dishsurf.cli.checks import CENTRE_UNCERTAINTY_MM, POSE_UNCERTAINTY_DEG, in_range
+from dishsurf.cli.checks import (
+    CENTRE_UNCERTAINTY_MM,
+    EPOCH_TELESCOPE,
+    POSE_UNCERTAINTY_DEG,
+    in_range,
+)
 from dishsurf.cli.errors import friendly
 from dishsurf.cli.measure import _zernike_order
 from dishsurf.errors import InputError
@@ -38,10 +43,7 @@ def renew_command(
         Path,
         typer.Option(help="The new reference map to write (CSV; its lineage beside it)."),
     ],
-    telescope: Annotated[
-        str | None,
-        typer.Option("--telescope", "-t", help="Preset or file; default: the epoch's."),
-    ] = None,
+    telescope: EPOCH_TELESCOPE = None,
     reference_map: Annotated[
         Path | None,
         typer.Option(

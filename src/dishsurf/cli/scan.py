@@ -15,6 +15,11 @@ from dishsurf.errors import InputError
 
 __all__ = ["app", "difference_document"]
 
+#: ``--json`` of both commands.
+_AS_JSON = Annotated[
+    bool, typer.Option("--json", help="Print one JSON object instead of the summary.")
+]
+
 app = typer.Typer(
     help="Laser-scanner clouds: stations registered into one frame, a scan against a "
     "reference scan."
@@ -124,9 +129,7 @@ def diff_command(
     seed: Annotated[
         int, typer.Option(min=0, help="Seed of the robust fits' draws, dimensionless (default 0).")
     ] = 0,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object instead of the summary.")
-    ] = False,
+    as_json: _AS_JSON = False,
     plot: Annotated[
         Path | None,
         typer.Option(help="Draw the difference and residual maps to this PNG (default: none)."),
@@ -266,9 +269,7 @@ def register_command(
             "of its focal length's sigma (default: off).",
         ),
     ] = False,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object instead of the summary.")
-    ] = False,
+    as_json: _AS_JSON = False,
 ):
     """Register scanner stations into the first one's frame by common targets."""
     from dishsurf.io.atomic import atomic_path, check_output_file

@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from dishsurf.cli.checks import CENTRE_UNCERTAINTY_MM, POSE_UNCERTAINTY_DEG
+from dishsurf.cli.checks import CENTRE_UNCERTAINTY_MM, EPOCH_TELESCOPE, POSE_UNCERTAINTY_DEG
 from dishsurf.cli.errors import friendly, look_if
 
 __all__ = ["targets_command"]
@@ -74,9 +74,7 @@ def _summary(result):
 def targets_command(
     reference_dir: Annotated[Path, typer.Argument(help="The reference epoch's folder.")],
     epoch_dir: Annotated[Path, typer.Argument(help="The epoch's folder.")],
-    telescope: Annotated[
-        str | None, typer.Option("--telescope", "-t", help="Preset or file; default: the epoch's.")
-    ] = None,
+    telescope: EPOCH_TELESCOPE = None,
     method: Annotated[
         str, typer.Option(help="exact (least squares, true normal) or paper.")
     ] = "exact",
