@@ -173,6 +173,44 @@ def test_a_later_epoch_through_both_chains_agrees_within_sigma(world):
     assert np.sqrt(np.mean(d**2)) < 0.3e-3  # m; the later truth is 0.3 mm RMS
 
 
+def test_the_old_maps_sigma_goes_through_the_ties_best_fit(world):
+    """The old map known to 2 mm at one side's rim actuators, exactly elsewhere: the
+    best fit takes up part of such an error there (a tilt and focus from one side) and
+    spreads it to the actuators around. The truth is the carried map's own spread:
+    the renewal is linear in the old map, so each rim actuator's error moved by its
+    sigma, carried, gives one column of it (the same readings each time)."""
+    tel = world["tel"]
+    x = tel.layout.actuators.xyz(tel.focal_length_m)[:, 0]
+    rim = np.flatnonzero(x > 0.8 * tel.optics.diameter_m / 2)
+    sigma = np.zeros(len(x))
+    sigma[rim] = 2e-3  # m: seven actuators
+    targets = simulate_targets(tel, world["tie"].displacement, rng=5)
+
+    def carried(old_map, old_sigma=None):
+        return renew_reference(
+            tel, targets, old_map_m=old_map, old_sigma_m=old_sigma, zernike_order=ORDER
+        )
+
+    base = carried(world["old_map"]).deviation_m
+    columns = []
+    for j in rim:
+        moved = world["old_map"].copy()
+        moved[j] += sigma[j]
+        columns.append(carried(moved).deviation_m - base)
+    truth = np.sqrt(np.sum(np.square(columns), axis=0))  # the old map's part, m
+    r = carried(world["old_map"], sigma)
+    np.testing.assert_allclose(r.old_sigma_m, truth, rtol=1e-6, atol=1e-12)  # m
+    np.testing.assert_allclose(r.sigma_m, np.hypot(truth, r.tie_sigma_m), rtol=1e-6)
+    # The sigma as given, the old way: 4.5 % high at the rim, and blind to what the fit
+    # spread to the actuators it states as exact (up to 0.2 mm; the tie's is 0.14 mm
+    # RMS), where the carried sigma is up to 1.46 times it (measured).
+    given = np.hypot(sigma, r.tie_sigma_m)
+    assert np.all(given[rim] > 1.03 * r.sigma_m[rim])
+    spread = np.setdiff1d(np.arange(len(x)), rim)
+    assert np.max(truth[spread]) > 0.15e-3  # m
+    assert np.max(r.sigma_m[spread] / given[spread]) > 1.3
+
+
 def test_given_ids_are_left_out_and_named_given(world):
     tel = world["tel"]
     t = tel.target_table.ids[0]

@@ -7,11 +7,15 @@ in time and elevation to the old one OLD: the *tie*. The state at NEW is the sta
 OLD plus the change from OLD to NEW that the unchanged targets and cameras measure:
 
 ``map_NEW = best_fit_removed(map_OLD + change(OLD -> NEW))``,
-``sigma_NEW = sqrt(sigma_OLD^2 + sigma_tie^2)``
+``sigma_NEW = sqrt(best_fit_removed(sigma_OLD)^2 + sigma_tie^2)``
 
 per actuator, where the change is the image-space solve of
 :func:`dishsurf.pipeline.measure_epoch` over the tie's readings (so the same best-fit
-paraboloid is removed that every later measurement removes). What changed between the
+paraboloid is removed that every later measurement removes), and the old map's sigma
+goes through that best fit as ``measure --reference-map`` takes it
+(``reference_map_sigma_m``): the part of the old map's error that the paraboloid
+takes up is not in the carried map, and the fit spreads some of it to the actuators
+around it. What changed between the
 two epochs for another reason must not be read as surface change, and is left out of
 the tie (:func:`screen_tie`):
 
@@ -354,7 +358,9 @@ class Renewal:
     tie_sigma_m : (A,) ndarray
         The tie's share (the solve's, inflated by its misfit).
     old_sigma_m : (A,) ndarray
-        The old map's share (zero without a stated one).
+        The old map's share, after the same best fit as the deviations
+        (:func:`~dishsurf.pipeline.measure_epoch` ``reference_map_sigma_m``; zero
+        without a stated one).
     screen : TieScreen
     measurement : EpochMeasurement
         The tie measured (new reference against the old, the old map added).
@@ -408,8 +414,9 @@ def renew_reference(
         The new reference's readings against the old one
         (:func:`~dishsurf.photogrammetry.epoch.target_displacements`).
     old_map_m, old_sigma_m : (A,) array_like, m, optional
-        The absolute state at the old reference and its 1-sigma per actuator
-        (default: a perfect surface, known exactly).
+        The absolute state at the old reference and its 1-sigma per actuator, taken
+        as independent between actuators (default: a perfect surface, known exactly;
+        a sigma without a map: a perfect surface known to that sigma).
     replaced, serviced : iterable of str
         Target and camera ids known to have changed (:func:`screen_tie` finds others).
     **measure_options
@@ -427,26 +434,39 @@ def renew_reference(
         ``structure_prior`` asked for.
     """
     n_act = len(tel.layout.actuators)
-    old_sigma = np.zeros(n_act) if old_sigma_m is None else np.asarray(old_sigma_m, float)
-    if old_sigma.shape != (n_act,) or not np.all(old_sigma >= 0):
-        raise InputError(
-            f"the old map's sigma must give {n_act} values >= 0, got shape {old_sigma.shape}"
-        )
+    if old_sigma_m is not None:
+        old_sigma = np.asarray(old_sigma_m, float)
+        if old_sigma.shape != (n_act,) or not np.all(old_sigma >= 0):
+            raise InputError(
+                f"the old map's sigma must give {n_act} values >= 0, got shape {old_sigma.shape}"
+            )
+        if old_map_m is None:
+            old_map_m = np.zeros(n_act)
     if measure_options.get("structure_prior"):
         raise InputError(
             "structure_prior needs the epochs' observing conditions, which a renewal from "
             "readings does not have: expected structure_prior=False"
         )
     screen = screen_tie(tel, targets, replaced=replaced, serviced=serviced)
+    # The old map's sigma through the solve's own path, so that the same best fit is
+    # removed from it as from the map (its share after the fit is sigma_reference_map_m).
     m = measure_epoch(
-        tel, None, None, targets=screen.targets, reference_map=old_map_m, **measure_options
+        tel,
+        None,
+        None,
+        targets=screen.targets,
+        reference_map=old_map_m,
+        reference_map_sigma_m=old_sigma_m,
+        **measure_options,
     )
-    tie = np.asarray(m.sigma_m, dtype=float)
+    sigma = np.asarray(m.sigma_m, dtype=float)
+    tie = sigma if m.sigma_change_m is None else np.asarray(m.sigma_change_m, dtype=float)
+    old = m.sigma_reference_map_m
     return Renewal(
         np.asarray(m.deviation_m, dtype=float),
-        np.hypot(old_sigma, tie),
+        sigma,
         tie,
-        old_sigma,
+        np.zeros(n_act) if old is None else np.asarray(old, dtype=float),
         screen,
         m,
     )
