@@ -7,6 +7,8 @@ Two parts; prints JSON, the numbers are in docs/oof.md.
     .venv/bin/python scripts/study_oof_noise.py outside               # truth beyond order 5
     .venv/bin/python scripts/study_oof_noise.py defocus --seeds 3     # which d_z work
     .venv/bin/python scripts/study_oof_noise.py grid                  # the aperture grid
+    .venv/bin/python scripts/study_oof_noise.py noise --save a.npz    # keep the draws
+    .venv/bin/python scripts/study_oof_noise.py variants a.npz b.npz  # grid sigma rules
 
 *noise*: a truth of Zernike orders 2-4, beams by direct summation on a 0.25 m grid
 (not the fit's 48 x 48 grid), the SRT preset with a Gaussian illumination, white noise
@@ -19,6 +21,12 @@ sigma, the error taken against the noise-free fit (the model's own bias removed)
 and against the truth (there with ``sigma_total``, the grid's part in it, and
 without the grid's part). The surface error per order (path, illumination weighted, piston and tilt
 removed) against lambda / 50.
+
+*variants*: on the draws ``noise --save`` kept (per seed the coefficients, the noise
+and systematic sigmas and the grid's one-difference sigmas ``|K(48) - K(72)| /
+sqrt(2)``, before their pooling over the radial order), the ratio to the truth with
+``sigma_total`` built from each rule in ``GRID_VARIANTS`` for the grid's part: so the
+rules are compared on the same draws from one run.
 
 *defocus*: a truth of orders 2-6, d_z of ``--dz-multiples`` x 27 mm, SNR factors
 ``--snr-factors``, fitted at orders 1-6 (no resampling): per case the median over the
@@ -46,6 +54,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
 
+from dishsurf.holography import oof as _oof  # noqa: E402
 from dishsurf.holography.beammap import C_M_PER_S  # noqa: E402
 from dishsurf.holography.oof import OofMaps, _Model, fit_oof, zernike_terms  # noqa: E402
 from dishsurf.simulate.beams import aperture_field, far_field  # noqa: E402
@@ -138,13 +147,63 @@ def pooled(terms, e, s):
     return {"per_term": per, "pooled": round(float(np.sqrt(np.mean(q))), 3)}
 
 
-def noise_study(seeds, factor, resample, n_side):
+def _order_ms(terms, sigma):
+    """Per coefficient, the mean square of ``sigma`` (..., J) over its radial order."""
+    n = np.array([t[0] for t in terms])
+    out = np.empty_like(sigma)
+    for order in np.unique(n):
+        out[..., n == order] = np.mean(sigma[..., n == order] ** 2, axis=-1, keepdims=True)
+    return out
+
+
+# The grid's sigma from the one-difference sigmas ``own`` and their order's mean square.
+GRID_VARIANTS = {
+    "own": lambda own, ms: own,
+    "max_own_order_rms": lambda own, ms: np.maximum(own, np.sqrt(ms)),
+    "order_rms": lambda own, ms: np.sqrt(ms),
+    "shrinkage": lambda own, ms: np.sqrt(0.5 * (own**2 + ms)),
+}
+
+
+def variants_study(paths):
+    """The ratio to the truth with ``sigma_total`` built from each grid variant, on
+    the draws saved by ``noise --save``."""
+    out = {}
+    for path in paths:
+        d = np.load(path)
+        terms = [tuple(t) for t in d["terms"].tolist()]
+        own = d["sigma_grid_one_difference_rad"]
+        ms = _order_ms(terms, own)
+        err = d["coeffs_rad"] - d["truth_rad"]
+        rows = {}
+        for name, rule in GRID_VARIANTS.items():
+            grid = rule(own, ms)
+            total = np.sqrt(d["sigma_resampled_rad"] ** 2 + d["sigma_systematic_rad"] ** 2
+                            + grid**2)  # fmt: skip
+            r = pooled(terms, err, total)
+            per = list(r["per_term"].values())
+            rows[name] = {"pooled": r["pooled"], "per_term_range": [min(per), max(per)],
+                          "median_grid_sigma_rad": round(float(np.median(grid)), 5)}  # fmt: skip
+        out[str(path)] = {"snr_factor": float(d["snr_factor"]), "seeds": len(err),
+                          "variants": rows}  # fmt: skip
+    return out
+
+
+def noise_study(seeds, factor, resample, n_side, save=None):
     tel = gaussian_srt()
     clean = simulate(tel, TRUTH_4, n_side=n_side)
     terms = zernike_terms(4)
     k_true = np.array([TRUTH_4.get(t, 0.0) for t in terms])
     ref = fit_oof(tel, clean, order=4)[-1].coeffs_rad
     k, s_res, s_sys, s_for, s_noise, surf, s_tot, s_dis = [], [], [], [], [], [], [], []
+    one = []  # the grid's one-difference sigmas, before the order's pooling
+    floor = _oof.order_rms
+
+    def record(terms_, sigma):
+        one.append(np.asarray(sigma, dtype=float))
+        return floor(terms_, sigma)
+
+    _oof.order_rms = record  # the fit's pooling, its input kept (order 4: the last)
     t0 = time.perf_counter()
     for seed in range(seeds):
         rng = np.random.default_rng(1000 + seed)
@@ -161,9 +220,16 @@ def noise_study(seeds, factor, resample, n_side):
         surf.append([path_error_m(tel, f, TRUTH_4) for f in fits])
         print(json.dumps({"seed": seed, "seconds": round(time.perf_counter() - t0),
                           "error_rad": (last.coeffs_rad - k_true).tolist(),
-                          "sigma_total_rad": last.sigma_total_rad.tolist()}),
+                          "sigma_total_rad": last.sigma_total_rad.tolist(),
+                          "sigma_grid_one_difference_rad": one[-1].tolist()}),
               file=sys.stderr, flush=True)  # fmt: skip
+    _oof.order_rms = floor
     k, s_res, s_sys, s_for = map(np.array, (k, s_res, s_sys, s_for))
+    if save:
+        np.savez(save, terms=np.array(terms), truth_rad=k_true, noise_free_rad=ref,
+                 coeffs_rad=k, sigma_resampled_rad=s_res, sigma_systematic_rad=s_sys,
+                 sigma_grid_one_difference_rad=np.array(one[-seeds:]),
+                 sigma_discretisation_rad=np.array(s_dis), snr_factor=factor)  # fmt: skip
     surf = np.array(surf)
     s_tot, s_dis = np.array(s_tot), np.array(s_dis)
     s_two = np.hypot(s_res, s_sys)  # without the grid's part: the earlier sigma_total
@@ -287,7 +353,9 @@ def outside_study(n_side, order=5):
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("part", choices=["noise", "outside", "defocus", "grid"])
+    p.add_argument("part", choices=["noise", "outside", "defocus", "grid", "variants"])
+    p.add_argument("files", nargs="*", help="variants: the .npz files of noise --save")
+    p.add_argument("--save", help="noise: the per-seed errors and sigmas to this .npz")
     p.add_argument("--grids", default="32,48,64,96", help="aperture grids, comma separated")
     p.add_argument("--snr-factor", type=float, default=1.0)
     p.add_argument("--seeds", type=int, default=20)
@@ -298,7 +366,9 @@ def main():
     p.add_argument("--snr-factors", default="1,0.25")
     a = p.parse_args()
     if a.part == "noise":
-        out = noise_study(a.seeds, a.snr_factor, a.resample, a.n_side)
+        out = noise_study(a.seeds, a.snr_factor, a.resample, a.n_side, a.save)
+    elif a.part == "variants":
+        out = variants_study(a.files)
     elif a.part == "defocus":
 
         def floats(t):

@@ -449,28 +449,26 @@ def test_discretisation_sigma_holds_the_grid_bias_against_the_truth(simulated_fi
 
 
 def test_a_difference_near_zero_gets_its_orders_rms():
-    """One grid difference per coefficient: one that happens to be ~0 is raised to the
-    RMS of its radial order's; larger ones, and other orders, keep their own."""
-    from dishsurf.holography.oof import order_floor, zernike_terms
+    """One grid difference per coefficient: each coefficient, the one that happens to be
+    ~0 among them, gets the RMS of its radial order's; other orders keep theirs."""
+    from dishsurf.holography.oof import order_rms, zernike_terms
 
     terms = zernike_terms(3)  # 2, 3 and 4 terms of orders 1, 2, 3
     sigma = np.array([0.004, 0.003, 1e-9, 0.006, 0.008, 0.001, 0.002, 0.002, 0.001])  # rad
-    out = order_floor(terms, sigma)
-    rms2 = np.sqrt(np.mean(sigma[2:5] ** 2))  # 0.00577 rad
-    assert out[2] == pytest.approx(rms2, rel=1e-12)
-    np.testing.assert_array_equal(out[3:5], sigma[3:5])  # above their order's RMS
-    np.testing.assert_allclose(out[:2], [0.004, np.sqrt(0.5 * (0.004**2 + 0.003**2))])
-    rms3 = np.sqrt(np.mean(sigma[5:] ** 2))  # 0.00158 rad: 0.002 keeps its own
-    np.testing.assert_allclose(out[5:], [rms3, 0.002, 0.002, rms3])
+    out = order_rms(terms, sigma)
+    np.testing.assert_allclose(out[:2], np.sqrt(0.5 * (0.004**2 + 0.003**2)), rtol=1e-12)
+    np.testing.assert_allclose(out[2:5], np.sqrt((0.006**2 + 0.008**2) / 3), rtol=1e-12)
+    np.testing.assert_allclose(out[5:], np.sqrt(0.00001 / 4), rtol=1e-12)  # 0.00158 rad
     with pytest.raises(InputError, match="9 sigmas for 2 terms"):
-        order_floor(terms[:2], sigma)
+        order_rms(terms[:2], sigma)
 
 
-def test_the_order_floor_keeps_few_sigmas_far_below_the_truth():
+def test_the_order_rms_keeps_few_sigmas_far_below_the_truth():
     """Grid errors of a known spread per order (the truth), two grids each: one
-    difference per coefficient leaves a quarter under 0.32 of the spread; with the
-    order's RMS as the floor far fewer, and the floor does not inflate the median."""
-    from dishsurf.holography.oof import order_floor, zernike_terms
+    difference per coefficient leaves a quarter under 0.32 of the spread; the order's
+    RMS far fewer, and its mean square is the spread's (max(own, order's RMS) would
+    be 1.43 times it)."""
+    from dishsurf.holography.oof import order_rms, zernike_terms
 
     rng = np.random.default_rng(3)
     terms = zernike_terms(6)  # 27 terms, orders 1-6
@@ -478,12 +476,13 @@ def test_the_order_floor_keeps_few_sigmas_far_below_the_truth():
     draws = 4000
     errors = rng.normal(size=(2, draws, len(terms))) * spread  # the two grids' errors
     single = np.abs(errors[0] - errors[1]) / np.sqrt(2)
-    floored = np.array([order_floor(terms, d) for d in single])
+    pooled = np.array([order_rms(terms, d) for d in single])
     low_single = np.mean(single < 0.32 * spread)
-    low_floored = np.mean(floored < 0.32 * spread)
+    low_pooled = np.mean(pooled < 0.32 * spread)
     assert 0.22 < low_single < 0.28  # P(|N(0, 1)| < 0.32) = 0.251
-    assert low_floored < 0.03  # order 1's two terms: P(chi2_2 / 2 < 0.10) = 0.097
-    assert np.median(floored / spread) < 1.2  # about the spread, not far beyond it
+    assert low_pooled < 0.025  # 0.017; order 1's two terms: P(chi2_2 / 2 < 0.10) = 0.097
+    assert np.mean((pooled / spread) ** 2) == pytest.approx(1.0, abs=0.05)  # not inflated
+    assert 0.85 < np.median(pooled / spread) < 1.0  # 0.93: chi2_k / k's median below 1
 
 
 def test_check_grid_refuses_the_fit_grid(simulated_fit):

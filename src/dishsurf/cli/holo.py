@@ -551,7 +551,7 @@ def oof_command(
             "within D / lambda resampled in 10 x 10 pixel blocks, less the noise's "
             "covariance",
             "sigma_discretisation": "the aperture grid: |K - K'| / sqrt(2), K' the refit "
-            "on a 72 x 72 grid",
+            "on a 72 x 72 grid; each coefficient gets the RMS of that over its radial order",
             "sigma_total": "the three in quadrature; the strokes' sigma",
             "coefficients_pyoof": "pyoof's K(n, l), waves: phi = 2 pi sum K U_nl, U Born & "
             "Wolf unnormalised (R(1) = 1); K_pyoof = K N_nm / (2 pi), N = sqrt(n+1) (m = 0) "

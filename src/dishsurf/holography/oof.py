@@ -55,7 +55,7 @@ __all__ = [
     "leave_one_map_out",
     "noise_part",
     "noise_sigma",
-    "order_floor",
+    "order_rms",
     "peer_surface_rms",
     "predict_map",
     "to_pyoof_coefficients",
@@ -237,7 +237,7 @@ class OofFit:
     the fit's aperture grid (NaN off the reflecting aperture). With resampling:
     ``sigma_resampled_rad`` the noise's part, ``sigma_systematic_rad`` the smooth
     misfit's (:func:`_resampled`), ``sigma_discretisation_rad`` the aperture grid's
-    (:func:`_discretisation_sigma`, floored per radial order), ``noise_sigma`` each
+    (:func:`_discretisation_sigma`, pooled per radial order), ``noise_sigma`` each
     map's white-noise sigma (min-max normalised units) and ``sigma_normal_m`` the
     normal map's sigma of all three in quadrature (the covariances added; the grid's
     taken as uncorrelated).
@@ -515,22 +515,23 @@ def _discretisation_sigma(check, data, res, taper_fixed, nz):
     0.0030 rad RMS at 32, 48, 64, 72 cells), so no Richardson extrapolation. Two
     grids' errors are then of like size and unrelated, and their difference has
     ``sqrt(2)`` times either's spread: ``|K(n) - K(n')| / sqrt(2)`` per coefficient,
-    floored by its radial order's RMS (:func:`order_floor`).
+    pooled as the RMS over its radial order (:func:`order_rms`).
     """
     other, _, _ = _solve(check, data, res.x, taper_fixed, max_nfev=50)
-    return order_floor(check.terms, np.abs(other.x[:nz] - res.x[:nz]) / math.sqrt(2.0))
+    return order_rms(check.terms, np.abs(other.x[:nz] - res.x[:nz]) / math.sqrt(2.0))
 
 
-def order_floor(terms, sigma_rad):
-    """Each coefficient's sigma, at least the RMS of its radial order's sigmas.
+def order_rms(terms, sigma_rad):
+    """Each coefficient's sigma: the RMS of its radial order's sigmas.
 
     A sigma from one difference (``|K - K'| / sqrt(2)``) has one degree of freedom: a
     quarter of such sigmas fall below 0.32 of the spread they estimate, and one whose
     difference happens to be near 0 claims the coefficient is exact. The grid's error
     is of like size over the terms of one radial order ``n`` (the staircase of the rim
-    and the blockage speaks to every azimuthal ``m`` of a radius alike), so their RMS,
-    ``n + 1`` degrees of freedom, is the floor of each; a coefficient whose own
-    difference is larger keeps it.
+    and the blockage speaks to every azimuthal ``m`` of a radius alike), so each gets
+    their RMS, ``n + 1`` degrees of freedom. Not the larger of it and its own: that
+    mean square is 1.4 times the spread's, and the stated totals covered the truth
+    by a third more than they should (docs/oof.md).
 
     Parameters
     ----------
@@ -542,21 +543,21 @@ def order_floor(terms, sigma_rad):
     Returns
     -------
     (J,) ndarray, rad
-        ``max(sigma_j, RMS of sigma over the terms of n_j)``.
+        The RMS of ``sigma`` over the terms of ``n_j``, for each ``j``.
 
     Examples
     --------
-    >>> order_floor([(1, -1), (1, 1), (2, 0)], [0.0, 0.02, 0.005]).round(4)
-    array([0.0141, 0.02  , 0.005 ])
+    >>> order_rms([(1, -1), (1, 1), (2, 0)], [0.0, 0.02, 0.005]).round(4)
+    array([0.0141, 0.0141, 0.005 ])
     """
     sigma = np.asarray(sigma_rad, dtype=float)
     n = np.array([t[0] for t in terms])
     if sigma.shape != n.shape:
         raise InputError(f"{sigma.size} sigmas for {n.size} terms; expected one a term")
-    out = sigma.copy()
+    out = np.empty_like(sigma)
     for order in np.unique(n):
         at = n == order
-        out[at] = np.maximum(sigma[at], np.sqrt(np.mean(sigma[at] ** 2)))
+        out[at] = np.sqrt(np.mean(sigma[at] ** 2))
     return out
 
 
