@@ -530,8 +530,9 @@ def order_rms(terms, sigma_rad):
     is of like size over the terms of one radial order ``n`` (the staircase of the rim
     and the blockage speaks to every azimuthal ``m`` of a radius alike), so each gets
     their RMS, ``n + 1`` degrees of freedom. Not the larger of it and its own: that
-    mean square is 1.4 times the spread's, and the stated totals covered the truth
-    by a third more than they should (docs/oof.md).
+    one's mean square is 1.43 times the spread's, and on simulated maps the totals
+    were over-cautious (pooled error / sigma 0.64, against 0.85 with the RMS alone;
+    docs/oof.md).
 
     Parameters
     ----------
