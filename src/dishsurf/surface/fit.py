@@ -41,12 +41,14 @@ raises :class:`~dishsurf.errors.FitError` rather than return numbers.
 from __future__ import annotations
 
 import warnings
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
 from scipy.optimize import least_squares
 
+from dishsurf.blas_threads import one_blas_thread
 from dishsurf.errors import DishsurfWarning, FitError, InputError
 from dishsurf.geometry.frames import DishPose, axis_angles, pose_matrix, pose_matrix_derivatives
 from dishsurf.geometry.paraboloid import normal_distance
@@ -990,6 +992,23 @@ def _validated_weights(weights, n):
     return w
 
 
+# Clouds from which a fit runs with one OpenBLAS thread (:func:`_blas_threads_for`).
+_ONE_BLAS_THREAD_POINTS = 5_000
+
+
+def _blas_threads_for(n):
+    """One OpenBLAS thread for a fit of ``n`` points when it is large.
+
+    The fit's BLAS calls are products of (N, 6) Jacobians and columns, a few flops a
+    point each: a second thread gains nothing on them, and on a loaded two-core machine
+    its spinning made the robust fit of 56,000 points twice and of 10^6 points three
+    times as slow (0.55 s against 0.27 s, 5.6 s against 1.6 s at load 7). Below
+    :data:`_ONE_BLAS_THREAD_POINTS` the fit takes milliseconds and setting the count
+    (about 0.7 ms) would be a noticeable part of it.
+    """
+    return one_blas_thread() if n >= _ONE_BLAS_THREAD_POINTS else nullcontext()
+
+
 def _check_shape(points, n_params):
     n = len(points)
     if n <= n_params:
@@ -1117,52 +1136,59 @@ def fit_paraboloid(
         raise InputError(f"rejection_sigma must be > 0, got {rejection_sigma}")
     pts = _validated_points(points)
     w = _validated_weights(weights, len(pts))
-    n_params = _N_PARAMS[method]
-    keep = w > 0
-    _check_shape(pts[keep], n_params)
-    centre, scale = _solver_frame(pts[keep], method)
-    local = (pts - centre) / scale
-    if start is not None:
-        a0, b0, t0, f0 = start
-        start = (a0, b0, (np.asarray(t0, dtype=float) - centre) / scale, f0 / scale)
-    options = {
-        "focal_length": None if focal_length is None else focal_length / scale,
-        "residual": residual,
-        "start": start,
-        "max_iterations": max_iterations,
-        "loss": "linear",
-    }
-    if robust:
-        keep, options["start"] = _consensus(method, local, keep, n_params, options["start"], seed)
-        solution, keep, rounds, distances = _robust_solve(
-            method, local, w, keep, n_params, rejection_sigma, options
+    # A large cloud's products of N x 6 Jacobians: a second OpenBLAS thread, spinning
+    # on a shared two-core machine, takes the core the elementwise arithmetic needs.
+    with _blas_threads_for(len(pts)):
+        n_params = _N_PARAMS[method]
+        keep = w > 0
+        _check_shape(pts[keep], n_params)
+        centre, scale = _solver_frame(pts[keep], method)
+        local = (pts - centre) / scale
+        if start is not None:
+            a0, b0, t0, f0 = start
+            start = (a0, b0, (np.asarray(t0, dtype=float) - centre) / scale, f0 / scale)
+        options = {
+            "focal_length": None if focal_length is None else focal_length / scale,
+            "residual": residual,
+            "start": start,
+            "max_iterations": max_iterations,
+            "loss": "linear",
+        }
+        if robust:
+            keep, options["start"] = _consensus(
+                method, local, keep, n_params, options["start"], seed
+            )
+            solution, keep, rounds, distances = _robust_solve(
+                method, local, w, keep, n_params, rejection_sigma, options
+            )
+        else:
+            solution, rounds = _SOLVERS[method](local[keep], w[keep], **options), 1
+            distances = None
+        if not solution.converged and strict:
+            if method == "linear":
+                raise FitError(f"the linear fit is not valid here: {solution.message}")
+            raise FitError(
+                f"the {method} fit did not converge within {max_iterations} evaluations "
+                f"({solution.message}); the result is not usable"
+            )
+        if not solution.converged:
+            warnings.warn(
+                f"the {method} fit did not converge: {solution.message}",
+                DishsurfWarning,
+                stacklevel=2,
+            )
+        solution = _to_user_frame(method, solution, centre, scale)
+        problem = _undetermined(method, solution, int(np.count_nonzero(keep)) - n_params)
+        if problem is not None and strict:
+            raise FitError(f"{problem}; the result is not usable")
+        if problem is not None:
+            warnings.warn(problem, DishsurfWarning, stacklevel=2)
+        if distances is not None:
+            # The last round's distances, in the solvers' frame: to the user's.
+            distances = (distances[0] * scale, distances[1])
+        return _result(
+            method, solution, pts, w, keep, rounds, determined=problem is None, distances=distances
         )
-    else:
-        solution, rounds = _SOLVERS[method](local[keep], w[keep], **options), 1
-        distances = None
-    if not solution.converged and strict:
-        if method == "linear":
-            raise FitError(f"the linear fit is not valid here: {solution.message}")
-        raise FitError(
-            f"the {method} fit did not converge within {max_iterations} evaluations "
-            f"({solution.message}); the result is not usable"
-        )
-    if not solution.converged:
-        warnings.warn(
-            f"the {method} fit did not converge: {solution.message}", DishsurfWarning, stacklevel=2
-        )
-    solution = _to_user_frame(method, solution, centre, scale)
-    problem = _undetermined(method, solution, int(np.count_nonzero(keep)) - n_params)
-    if problem is not None and strict:
-        raise FitError(f"{problem}; the result is not usable")
-    if problem is not None:
-        warnings.warn(problem, DishsurfWarning, stacklevel=2)
-    if distances is not None:
-        # The last round's distances, in the solvers' frame: to the user's.
-        distances = (distances[0] * scale, distances[1])
-    return _result(
-        method, solution, pts, w, keep, rounds, determined=problem is None, distances=distances
-    )
 
 
 def _consensus(method, local, keep, n_params, start, seed):
