@@ -121,32 +121,54 @@ def _along_axis(points, axis):
 
 
 def _hypothesis(points):
-    """The best paraboloid along the quadric's axis candidates, or None."""
-    best = None
+    """The best paraboloid along the quadric's axis candidates, or None.
+
+    Along an axis and along its opposite the fit is one fit with the curvature's sign
+    flipped (``x^2 + y^2`` and the plane of ``x, y`` stay), so the three axes are
+    fitted together, and only the best of them again on the side where it curves like
+    a dish (:func:`_along_axis`, which gives the pose and focal length).
+    """
     try:
         axes = _quadric_axes(points)
     except np.linalg.LinAlgError:  # a degenerate subset
         return None
-    for axis in axes:
-        for sign in (1.0, -1.0):
-            h = _along_axis(points, sign * axis)
-            if h is not None and (best is None or h[4] < best[4]):
-                best = h
-    return None if best is None else best[:4]
+    rots = np.stack([rotation(*axis_angles(axis)) for axis in axes])
+    x, y, z = np.moveaxis(points @ rots, -1, 0)  # (3, N) each: the points in each frame
+    design = np.stack([x * x + y * y, x, y, np.ones_like(x)], axis=-1)
+    coef = _least_squares(design, z)
+    misfit = np.mean((np.einsum("ank,ak->an", design, coef) - z) ** 2, axis=1)
+    for k in np.argsort(misfit, kind="stable"):
+        c = coef[k, 0]
+        h = _along_axis(points, np.sign(c) * axes[k]) if np.isfinite(misfit[k]) and c else None
+        if h is not None:
+            return h[:4]
+    return None
 
 
-def _distances(h, points):
-    return column_distances(columns(points), *h)[0]
+def _least_squares(design, z):
+    """Least-squares solutions (K, M) of a stack of problems (K, N, M) and (K, N), by SVD.
+
+    Singular values under ``eps max(N, M)`` of the largest are dropped, as
+    ``np.linalg.lstsq`` does: a degenerate subset gives the minimum-norm solution.
+    """
+    u, s, vt = np.linalg.svd(design, full_matrices=False)
+    kept = s > np.finfo(float).eps * max(design.shape[1:]) * s[:, :1]
+    inv = np.divide(1.0, s, out=np.zeros_like(s), where=kept)
+    return np.einsum("akj,ak->aj", vt, inv * np.einsum("ank,an->ak", u, z))
+
+
+def _distances(h, cols):
+    return column_distances(cols, *h)[0]
 
 
 def _msac_cost(d, t):
     return float(np.minimum(d * d, t * t).sum())
 
 
-def _polish(h, points, t):
+def _polish(h, points, cols, t):
     """Refit the hypothesis on its own inliers (local optimisation of LO-RANSAC)."""
     for _ in range(2):
-        inside = np.abs(_distances(h, points)) < t
+        inside = np.abs(_distances(h, cols)) < t
         if np.count_nonzero(inside) < 2 * SAMPLE_SIZE:
             break
         refit = _hypothesis(points[inside])
@@ -193,18 +215,19 @@ def consensus_start(points, *, seed=0, threshold=None):
     size = float(np.median(np.linalg.norm(points - np.median(points, axis=0), axis=1)))
     t = THRESHOLD_OF_SIZE * size if threshold is None else float(threshold)
     score = points if n <= _SCORE_POINTS else points[rng.choice(n, _SCORE_POINTS, replace=False)]
+    score_cols = columns(score)  # once: every hypothesis is scored on them
     best, best_cost, best_fraction, needed, k = None, np.inf, 0.0, _MAX_SAMPLES, 0
     while k < max(_MIN_SAMPLES, min(needed, _MAX_SAMPLES)):
         k += 1
         h = _hypothesis(score[rng.choice(len(score), SAMPLE_SIZE, replace=False)])
         if h is None:
             continue
-        d = _distances(h, score)
+        d = _distances(h, score_cols)
         cost = _msac_cost(d, t)
         if not cost < best_cost:
             continue
-        h = _polish(h, score, t)
-        d = _distances(h, score)
+        h = _polish(h, score, score_cols, t)
+        d = _distances(h, score_cols)
         best, best_cost = h, min(cost, _msac_cost(d, t))
         best_fraction = float(np.mean(np.abs(d) < t))
         p_good = best_fraction**SAMPLE_SIZE

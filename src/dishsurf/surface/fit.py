@@ -558,21 +558,36 @@ def _solve_rigid(
         status, message = 1, "Gauss-Newton steps from the previous solution converged"
     else:
         sol = _least_squares(evaluate, p0, loss, f_scale, max_iterations)
-        p, nfev, status, message, r_last = sol.x, sol.nfev, sol.status, sol.message, None
-    a, b, t, f = unpack(p)
+        p, nfev, status, message = sol.x, sol.nfev, sol.status, sol.message
+        r_last = j_last = None
+    return _rigid_solution(
+        p, unpack(p), nfev, status > 0, message, (r_last, j_last), cols, sw, len(points), residual
+    )
+
+
+def _rigid_solution(p, pose, nfev, converged, message, last, cols, sw, n_points, residual):
+    """The _Solution of the rigid (or fixed-focal) parameters ``p``.
+
+    ``pose`` is (alpha, beta, vertex, F) of ``p``; ``last`` the weighted residuals and
+    Jacobian of the last evaluation, a hundredth of a sigma from ``p`` (or None: they
+    are evaluated at ``p``); ``n_points`` the points with weight.
+    """
+    fixed = p.size == 5
+    a, b, t, f = pose
     a, b, flipped = _normalised_angles(a, b)
     if not f > 0:
         raise FitError(f"the fit ended with a focal length of {f:.6g} m, which is not a dish")
-    if r_last is not None and not flipped:
+    if last[0] is not None and not flipped:
         # Uncertainties from the last evaluation, a hundredth of a sigma away (a turn
         # of an angle by 2 pi leaves the Jacobian as it is; a flip of the axis not).
-        r_w, j_w = r_last, j_last
+        r_w, j_w = last
     else:
         # Uncertainties always from the orthogonal distances, whatever was minimised.
         dn, j = distances_and_jacobian(cols, a, b, t, f)
         r_w, j_w = sw * dn, sw[:, None] * (j[:, :5] if fixed else j)
+    p = p.copy()
     p[:2] = a, b
-    cov, cond, null = _covariance(j_w, r_w, len(points) - p.size)
+    cov, cond, null = _covariance(j_w, r_w, n_points - p.size)
     geometry = np.r_[a, b, t, f]
     geometry_cov = np.zeros((6, 6))
     geometry_cov[: p.size, : p.size] = cov
@@ -585,7 +600,7 @@ def _solve_rigid(
         geometry=geometry,
         geometry_covariance=geometry_cov,
         iterations=int(nfev),
-        converged=bool(status > 0),
+        converged=bool(converged),
         condition_number=cond,
         null_direction=null,
         message=str(message),
@@ -1252,6 +1267,11 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
     solution, sub_keep, sub_rounds, _ = _rejection_rounds(
         method, pts[sub], w[sub], keep[sub], solution, fitted_on, n_params, k, floor, options
     )
+    if options["residual"] == "orthogonal":
+        whole = _whole_cloud_rounds(pts, w, sub, sub_keep, solution, n_params, k, floor)
+        if whole is not None:
+            solution, keep, rounds, distances = whole
+            return solution, keep, sub_rounds + rounds, distances
     # The whole cloud's first rejection at the subsample's solution and scale.
     distances = solution.surface.distances(pts)
     r = np.sqrt(w) * distances[0]
@@ -1260,6 +1280,90 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
         method, pts, w, keep, solution, None, n_params, k, floor, options, distances
     )
     return solution, keep, sub_rounds + rounds, distances
+
+
+def _whole_cloud_rounds(pts, w, sub, sub_keep, solution, n_params, k, floor):
+    """The whole cloud's last rejection rounds from the subsample's solution.
+
+    Every evaluation covers the whole cloud, the rejected points at zero weight, so
+    the rejection of the next round needs no evaluation of its own: the distances at
+    the answer are the last evaluation's plus its Jacobian times the last step (a
+    hundredth of a sigma: what is left is of the second order in it, far under a
+    nanometre). Each round's first Gauss-Newton step uses the previous round's last
+    Jacobian, evaluated a hundredth of a sigma away. A stable set thus costs two
+    evaluations of the whole cloud, and each round that changes it one or two more,
+    where the plain rounds took one more distance evaluation each and recomputed the
+    Jacobian at every start.
+
+    Returns (solution, retained set, rounds, (distances, half-path factors)) as
+    :func:`_rejection_rounds` (the solution's ``iterations``: the whole cloud's
+    evaluations), or None when a step did not lower the cost (the plain
+    rounds, with Levenberg-Marquardt behind them, take over).
+    """
+    cols, sw = columns(pts), np.sqrt(w)
+    s = solution.surface
+    fixed = solution.params.size == 5
+    focal = s.focal_length
+
+    def evaluate(p):
+        pose = (p[0], p[1], p[2:5], focal if fixed else p[5])
+        dn, factor, jac = distances_and_jacobian(cols, *pose, factors=True)
+        return dn, factor, jac[:, :5] if fixed else jac
+
+    p = np.r_[s.alpha, s.beta, s.vertex, [] if fixed else [focal]]
+    dn, factor, jac = evaluate(p)
+    nfev, fitted_on, last = 1, None, None
+    r = sw * dn
+    keep = _rejected(r, r[sub][sub_keep], w, k, floor)
+    for rounds in range(1, 21):
+        r = sw * dn
+        new_keep = _rejected(r, r[keep], w, k, floor)
+        if np.count_nonzero(new_keep) <= n_params:
+            raise FitError(
+                f"robust rejection left {np.count_nonzero(new_keep)} points, too few for "
+                f"{n_params} parameters and their uncertainties"
+            )
+        if fitted_on is not None and np.array_equal(new_keep, fitted_on):
+            pose = (p[0], p[1], p[2:5], focal if fixed else p[5])
+            message = "Gauss-Newton steps from the previous solution converged"
+            n_kept = np.count_nonzero(keep)
+            solution = _rigid_solution(
+                p, pose, nfev, True, message, last, cols, sw * keep, n_kept, "orthogonal"
+            )
+            return solution, keep, rounds, (dn, factor)
+        keep = fitted_on = new_keep
+        stepped = _whole_cloud_steps(evaluate, p, dn, factor, jac, sw * keep)
+        if stepped is None:
+            return None
+        p, dn, factor, jac, last, steps = stepped
+        nfev += steps
+    warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=4)
+    return None
+
+
+def _whole_cloud_steps(evaluate, p, dn, factor, jac, sw):
+    """Gauss-Newton steps of the weights ``sw`` (zero: rejected) from ``p``, whose
+    distances, factors and (possibly a step old) Jacobian are given; stops as
+    :func:`_gauss_newton`. Returns (parameters, their distances, factors, the last
+    Jacobian, (weighted residuals, weighted Jacobian) of the last evaluation,
+    evaluations), or None when a step did not lower the cost."""
+    r, j = sw * dn, sw[:, None] * jac
+    cost = float(r @ r)
+    for nfev in range(0, 10):
+        try:
+            step, decrease = _gauss_newton_step(r, j)
+        except np.linalg.LinAlgError:
+            return None
+        if not decrease > _TOLERANCE * cost:
+            # The distances at the answer to first order in the last step.
+            return p + step, dn + jac @ step, factor, jac, (r, j), nfev
+        dn_next, factor, jac = evaluate(p + step)
+        r, j = sw * dn_next, sw[:, None] * jac
+        cost_next = float(r @ r)
+        if not cost_next < cost:
+            return None
+        p, dn, cost = p + step, dn_next, cost_next
+    return None
 
 
 def _first_pass(method, pts, w, keep, floor, options, polish=False):

@@ -138,8 +138,11 @@ def _distance(r, z, f):
     return dn, c, rho, p
 
 
-def distances_and_jacobian(cols, alpha, beta, vertex, f):
+def distances_and_jacobian(cols, alpha, beta, vertex, f, *, factors=False):
     """Distances (N,) and their Jacobian (N, 6) with respect to (alpha, beta, T, F).
+
+    With ``factors`` also the half-path factors (N,) of :func:`distances`, between the
+    two: ``(dn, factor, jacobian)``.
 
     The foot point moves with the parameters, but to first order only the normal
     component of a motion counts (the envelope theorem): ``d dn / d X_d = n``, so a
@@ -164,4 +167,4 @@ def distances_and_jacobian(cols, alpha, beta, vertex, f):
     for m in range(3):
         jac[:, 2 + m] = -(rot[m, 0] * n[0] + rot[m, 1] * n[1] + rot[m, 2] * n[2])
     jac[:, 5] = c * rho * rho / (4.0 * f * f)
-    return dn, jac
+    return (dn, c, jac) if factors else (dn, jac)
