@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from dishsurf.errors import FitError
+from dishsurf.geometry.paraboloid import foot_point, normal_distance
 from dishsurf.simulate.scan import scan_cloud
 from dishsurf.surface.consensus import consensus_start
 from dishsurf.surface.fit import fit_paraboloid
@@ -104,3 +105,17 @@ def test_the_answer_is_the_least_squares_fit_of_a_stable_retained_set(scanned):
     centre = np.median(r[fit.inliers])
     scale = 1.4826 * np.median(np.abs(r[fit.inliers] - centre))
     assert np.array_equal(np.abs(r - centre) <= 4.0 * scale, fit.inliers)
+
+
+def test_the_residuals_are_the_exact_distances_from_the_answer(scanned):
+    # The whole cloud's last rejection takes the last evaluation's distances moved by
+    # its Jacobian times the last step: they must still be the orthogonal distances of
+    # every point, rejected ones included, from the paraboloid reported.
+    cloud, fit = scanned
+    dish = fit.to_dish_frame(cloud.points_m)
+    exact = normal_distance(dish, fit.focal_length_m)
+    assert np.max(np.abs(fit.residuals_m - exact)) < 1e-9  # m, on a 100 m dish
+    r = np.hypot(dish[:, 0], dish[:, 1])
+    foot = foot_point(np.column_stack([r, np.zeros_like(r), dish[:, 2]]), fit.focal_length_m)
+    cosine = 1.0 / np.sqrt(1.0 + (foot[:, 0] / (2.0 * fit.focal_length_m)) ** 2)
+    assert np.max(np.abs(fit.half_path_factors - cosine)) < 1e-8
