@@ -7,8 +7,8 @@ from hypothesis import strategies as st
 
 from conftest import dish_points
 from dishsurf.errors import FitError, InputError
-from dishsurf.geometry.frames import DishPose
-from dishsurf.surface.fit import fit_paraboloid
+from dishsurf.geometry.frames import DishPose, pose_matrix
+from dishsurf.surface.fit import _check_shape, fit_paraboloid
 
 
 def _truth(pose, f):
@@ -240,3 +240,29 @@ def test_a_fit_that_does_not_converge_is_never_a_result(paper_case):
     with pytest.warns(UserWarning, match="did not converge"):
         fit = fit_paraboloid(paper_case[0], max_iterations=2, strict=False)
     assert not fit.converged
+
+
+def test_a_tilted_plane_or_line_on_a_site_grid_is_refused_and_a_thin_slab_is_not():
+    # The degeneracy test measures the cloud's thickness along the eigenvectors of its
+    # scatter matrix: it must still resolve 1e-9 of the extent on a site grid, where the
+    # scatter's own smallest eigenvalue is rounding noise.
+    rng = np.random.default_rng(4)
+    rot = pose_matrix(0.4, -0.7)
+    u, v = rng.uniform(-50.0, 50.0, (2, 100_000))
+    site = np.array([4000.0, -3000.0, 1800.0])  # m
+
+    def placed(z):
+        return np.column_stack([u, v, z]) @ rot.T + site
+
+    with pytest.raises(InputError, match="plane"):
+        fit_paraboloid(placed(np.zeros_like(u)))
+    line = np.column_stack([u, 0.5 * u, -0.2 * u]) @ rot.T + site
+    with pytest.raises(InputError, match="line"):
+        fit_paraboloid(line)
+    # A slab 1e-6 m thick over 100 m (1e-8 of its extent) is thin, not degenerate: the
+    # shape check passes it, as the SVD of the centred cloud does.
+    slab = placed(rng.uniform(-1e-6, 1e-6, u.size))
+    centred = slab - slab.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    assert s[2] > 1e-9 * s[0]
+    _check_shape(slab, 6)

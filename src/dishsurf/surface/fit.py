@@ -1034,7 +1034,13 @@ def _check_shape(points, n_params):
             f"need at least {n_params + 1}"
         )
     centred = points - points.mean(axis=0)
-    s = np.linalg.svd(centred, compute_uv=False)
+    # The singular values of the centred cloud as the lengths of its projections on
+    # the eigenvectors of its 3 x 3 scatter matrix: N x 9 flops where the SVD of the
+    # N x 3 cloud took some twenty times as long, and as exact where it decides (the
+    # scatter's smallest eigenvalue is lost under 1e-16 of the largest, but a plane's
+    # thickness along an eigenvector good to that angle is measured to 1e-16 of it).
+    axes = np.linalg.eigh(centred.T @ centred)[1][:, ::-1]
+    s = np.linalg.norm(centred @ axes, axis=0)
     if s[0] == 0:
         raise InputError("all points coincide: there is no surface to fit")
     if s[1] <= 1e-9 * s[0]:
@@ -1156,8 +1162,9 @@ def fit_paraboloid(
     with _blas_threads_for(len(pts)):
         n_params = _N_PARAMS[method]
         keep = w > 0
-        _check_shape(pts[keep], n_params)
-        centre, scale = _solver_frame(pts[keep], method)
+        kept = pts if keep.all() else pts[keep]  # no copy of a cloud without zero weights
+        _check_shape(kept, n_params)
+        centre, scale = _solver_frame(kept, method)
         local = (pts - centre) / scale
         if start is not None:
             a0, b0, t0, f0 = start
@@ -1215,7 +1222,7 @@ def _consensus(method, local, keep, n_params, start, seed):
 
     if np.count_nonzero(keep) < 4 * SAMPLE_SIZE:
         return keep, start
-    cons = consensus_start(local[keep], seed=seed)
+    cons = consensus_start(local if keep.all() else local[keep], seed=seed)
     first = keep.copy()
     first[keep] = cons.inliers
     if np.count_nonzero(first) <= n_params:
