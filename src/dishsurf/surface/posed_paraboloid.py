@@ -49,12 +49,35 @@ def columns(points):
     return tuple(np.ascontiguousarray(pts[:, k]) for k in range(3))
 
 
-def _dish_columns(cols, alpha, beta, vertex):
-    """Dish-frame columns ``R^T (X - T)`` of the point columns."""
-    rot = rotation(alpha, beta)
-    shift = np.asarray(vertex, dtype=float) @ rot  # R^T T, so that X needs no copy
+# Points per block of an evaluation. Each of its ~100 elementwise passes on a million
+# points made a fresh 8 MB temporary, whose pages the kernel zeroes on first touch: that,
+# not the arithmetic, was most of the time (an evaluation of distances and Jacobian
+# 0.45 s, a multiplication into an existing array 0.6 ms). Blocks of 32,768 points keep
+# the temporaries in the cache and in memory the allocator reuses.
+_BLOCK = 32_768
+
+
+def _blocks(n):
+    """Slices of at most :data:`_BLOCK` points covering ``range(n)``."""
+    return [slice(i, min(i + _BLOCK, n)) for i in range(0, n, _BLOCK)]
+
+
+def _dish_columns(cols, rot, shift):
+    """Dish-frame columns ``R^T (X - T)`` of the point columns (``shift = R^T T``)."""
     x, y, z = cols
     return [x * rot[0, j] + y * rot[1, j] + z * rot[2, j] - shift[j] for j in range(3)]
+
+
+def _radius(x, y):
+    """``sqrt(x^2 + y^2)``: a fifth of ``np.hypot``'s time, whose guard against
+    overflow a dish (in metres or unit-scaled) does not need."""
+    return np.sqrt(x * x + y * y)
+
+
+def _frame(alpha, beta, vertex):
+    """The rotation and ``R^T T``, so that the points need no shifted copy."""
+    rot = rotation(alpha, beta)
+    return rot, np.asarray(vertex, dtype=float) @ rot
 
 
 def _foot_radius(r, z, f):
@@ -127,8 +150,13 @@ def distances(cols, alpha, beta, vertex, f):
     >>> dn.round(12).tolist(), factor.round(6).tolist()
     ([0.001, 0.0], [1.0, 0.707107])
     """
-    x, y, z = _dish_columns(cols, alpha, beta, vertex)
-    return _distance(np.hypot(x, y), z, f)[:2]
+    rot, shift = _frame(alpha, beta, vertex)
+    n = len(cols[0])
+    dn, factor = np.empty(n), np.empty(n)
+    for b in _blocks(n):
+        x, y, z = _dish_columns([col[b] for col in cols], rot, shift)
+        dn[b], factor[b] = _distance(_radius(x, y), z, f)[:2]
+    return dn, factor
 
 
 def _distance(r, z, f):
@@ -151,20 +179,31 @@ def distances_and_jacobian(cols, alpha, beta, vertex, f, *, factors=False):
     point's meridian plane, so ``n . A X_d = (c_u z - c) (A_02 x + A_12 y)``. The
     Jacobian is Fortran-ordered, as MINPACK wants it.
     """
-    xd = _dish_columns(cols, alpha, beta, vertex)
-    r = np.hypot(xd[0], xd[1])
+    rot, shift = _frame(alpha, beta, vertex)
+    # n . (dR^T R) X_d needs only the (0, 2) and (1, 2) entries of each A = dR^T R.
+    a = [d_rot.T @ rot for d_rot in rotation_derivatives(alpha, beta)]
+    n = len(cols[0])
+    dn, c = np.empty(n), np.empty(n)
+    jac = np.empty((6, n)).T
+    for b in _blocks(n):
+        dn[b], c[b], jac[b] = _block_jacobian([col[b] for col in cols], rot, shift, a, f)
+    return (dn, c, jac) if factors else (dn, jac)
+
+
+def _block_jacobian(cols, rot, shift, a, f):
+    """Distances, half-path factors and Jacobian (M, 6) of one block of points."""
+    xd = _dish_columns(cols, rot, shift)
+    r = _radius(xd[0], xd[1])
     dn, c, rho, p = _distance(r, xd[2], f)
     # rho / r tends to 8F^2 / p on the axis, where the meridian is undefined.
     ratio = np.divide(rho, r, out=8.0 * f * f / np.where(p > 0, p, np.inf), where=r > 0)
     cu = -c * ratio / (2.0 * f)
     n = (cu * xd[0], cu * xd[1], c)
-    rot = rotation(alpha, beta)
-    jac = np.empty((6, len(r))).T
+    jac = np.empty((len(r), 6))
     g = cu * xd[2] - c
-    for col, d_rot in zip((0, 1), rotation_derivatives(alpha, beta), strict=True):
-        a = d_rot.T @ rot
-        jac[:, col] = g * (a[0, 2] * xd[0] + a[1, 2] * xd[1])
+    for col in (0, 1):
+        jac[:, col] = g * (a[col][0, 2] * xd[0] + a[col][1, 2] * xd[1])
     for m in range(3):
         jac[:, 2 + m] = -(rot[m, 0] * n[0] + rot[m, 1] * n[1] + rot[m, 2] * n[2])
     jac[:, 5] = c * rho * rho / (4.0 * f * f)
-    return (dn, c, jac) if factors else (dn, jac)
+    return dn, c, jac
