@@ -52,7 +52,7 @@ from dishsurf.blas_threads import one_blas_thread
 from dishsurf.errors import DishsurfWarning, FitError, InputError
 from dishsurf.geometry.frames import DishPose, axis_angles, pose_matrix, pose_matrix_derivatives
 from dishsurf.geometry.paraboloid import normal_distance
-from dishsurf.surface.posed_paraboloid import columns, distances_and_jacobian
+from dishsurf.surface.posed_paraboloid import _blocks, columns, distances_and_jacobian
 from dishsurf.surface.posed_paraboloid import distances as column_distances
 
 __all__ = [
@@ -250,20 +250,25 @@ def _covariance(jac, residuals, n_dof):
     Directions the data do not constrain get an infinite or NaN variance, which
     :func:`fit_paraboloid` refuses as undetermined.
     """
-    norms = np.linalg.norm(jac, axis=0)
+    return _covariance_of_gram(jac.T @ jac, float(residuals @ residuals), n_dof, lambda: jac)
+
+
+def _covariance_of_gram(gram, rss, n_dof, jacobian):
+    """:func:`_covariance` from the weighted Gram matrix ``J^T J`` (6, 6) and residual
+    sum of squares; ``jacobian()`` gives the weighted Jacobian for the SVD."""
+    norms = np.sqrt(np.diag(gram))
     norms[norms == 0] = 1.0
-    scaled = jac / norms
     # The singular values from the 6 x 6 Gram matrix: on a million points a fraction
     # of the SVD's cost, and as exact while the condition number stays below 1e5
     # (the Gram matrix squares it; double precision then keeps 1e-6 of the smallest
     # singular value). Beyond, where it decides whether a fit is determined, the SVD.
-    lam, vecs = np.linalg.eigh(scaled.T @ scaled)
+    lam, vecs = np.linalg.eigh(gram / np.outer(norms, norms))
     if lam[0] > 1e-10 * lam[-1]:
         s, vt = np.sqrt(lam[::-1]), vecs[:, ::-1].T
     else:
-        _, s, vt = np.linalg.svd(scaled, full_matrices=False)
+        _, s, vt = np.linalg.svd(jacobian() / norms, full_matrices=False)
     cond = float(s[0] / s[-1]) if s[-1] > 0 else np.inf
-    variance = float(residuals @ residuals) / n_dof if n_dof > 0 else np.nan
+    variance = rss / n_dof if n_dof > 0 else np.nan
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv_s2 = np.where(s > s[0] * 1e-15, 1.0 / (s * s), np.inf)
         cov = (vt.T * inv_s2) @ vt / np.outer(norms, norms) * variance
@@ -450,7 +455,11 @@ def _gauss_newton(evaluate, p0, max_iterations):
 
 def _gauss_newton_step(r, j):
     """The Gauss-Newton step (column-scaled normal equations) and its predicted decrease."""
-    gram, grad = j.T @ j, j.T @ r
+    return _normal_step(j.T @ j, j.T @ r)
+
+
+def _normal_step(gram, grad):
+    """:func:`_gauss_newton_step` from ``J^T J`` and ``J^T r``."""
     d = np.sqrt(np.diag(gram))
     d[d == 0] = 1.0
     step = -np.linalg.solve(gram / np.outer(d, d), grad / d) / d
@@ -560,34 +569,36 @@ def _solve_rigid(
         sol = _least_squares(evaluate, p0, loss, f_scale, max_iterations)
         p, nfev, status, message = sol.x, sol.nfev, sol.status, sol.message
         r_last = j_last = None
+    last = None if r_last is None else (lambda n_dof: _covariance(j_last, r_last, n_dof))
     return _rigid_solution(
-        p, unpack(p), nfev, status > 0, message, (r_last, j_last), cols, sw, len(points), residual
+        p, unpack(p), nfev, status > 0, message, last, cols, sw, len(points), residual
     )
 
 
 def _rigid_solution(p, pose, nfev, converged, message, last, cols, sw, n_points, residual):
     """The _Solution of the rigid (or fixed-focal) parameters ``p``.
 
-    ``pose`` is (alpha, beta, vertex, F) of ``p``; ``last`` the weighted residuals and
-    Jacobian of the last evaluation, a hundredth of a sigma from ``p`` (or None: they
-    are evaluated at ``p``); ``n_points`` the points with weight.
+    ``pose`` is (alpha, beta, vertex, F) of ``p``; ``last(n_dof)`` the covariance,
+    condition number and null direction (:func:`_covariance`) of the last evaluation,
+    a hundredth of a sigma from ``p`` (or None: they are evaluated at ``p``);
+    ``n_points`` the points with weight.
     """
     fixed = p.size == 5
     a, b, t, f = pose
     a, b, flipped = _normalised_angles(a, b)
     if not f > 0:
         raise FitError(f"the fit ended with a focal length of {f:.6g} m, which is not a dish")
-    if last[0] is not None and not flipped:
+    if last is not None and not flipped:
         # Uncertainties from the last evaluation, a hundredth of a sigma away (a turn
         # of an angle by 2 pi leaves the Jacobian as it is; a flip of the axis not).
-        r_w, j_w = last
+        cov, cond, null = last(n_points - p.size)
     else:
         # Uncertainties always from the orthogonal distances, whatever was minimised.
         dn, j = distances_and_jacobian(cols, a, b, t, f)
         r_w, j_w = sw * dn, sw[:, None] * (j[:, :5] if fixed else j)
+        cov, cond, null = _covariance(j_w, r_w, n_points - p.size)
     p = p.copy()
     p[:2] = a, b
-    cov, cond, null = _covariance(j_w, r_w, n_points - p.size)
     geometry = np.r_[a, b, t, f]
     geometry_cov = np.zeros((6, 6))
     geometry_cov[: p.size, : p.size] = cov
@@ -1352,25 +1363,40 @@ def _whole_cloud_steps(evaluate, p, dn, factor, jac, sw):
     """Gauss-Newton steps of the weights ``sw`` (zero: rejected) from ``p``, whose
     distances, factors and (possibly a step old) Jacobian are given; stops as
     :func:`_gauss_newton`. Returns (parameters, their distances, factors, the last
-    Jacobian, (weighted residuals, weighted Jacobian) of the last evaluation,
-    evaluations), or None when a step did not lower the cost."""
-    r, j = sw * dn, sw[:, None] * jac
-    cost = float(r @ r)
+    Jacobian, the covariance of the last evaluation as ``last`` of
+    :func:`_rigid_solution`, evaluations), or None when a step did not lower the cost."""
+    gram, grad, cost = _normal_equations(jac, dn, sw)
     for nfev in range(0, 10):
         try:
-            step, decrease = _gauss_newton_step(r, j)
+            step, decrease = _normal_step(gram, grad)
         except np.linalg.LinAlgError:
             return None
         if not decrease > _TOLERANCE * cost:
+
+            def last(n_dof, gram=gram, cost=cost, jac=jac):
+                return _covariance_of_gram(gram, cost, n_dof, lambda: sw[:, None] * jac)
+
             # The distances at the answer to first order in the last step.
-            return p + step, dn + jac @ step, factor, jac, (r, j), nfev
+            return p + step, dn + jac @ step, factor, jac, last, nfev
         dn_next, factor, jac = evaluate(p + step)
-        r, j = sw * dn_next, sw[:, None] * jac
-        cost_next = float(r @ r)
+        gram, grad, cost_next = _normal_equations(jac, dn_next, sw)
         if not cost_next < cost:
             return None
         p, dn, cost = p + step, dn_next, cost_next
     return None
+
+
+def _normal_equations(jac, dn, sw):
+    """``J^T W J``, ``J^T W r`` and ``r^T W r`` of the weights ``sw^2``, block by block
+    (no weighted copy of a million-point Jacobian, 48 MB)."""
+    k = jac.shape[1]
+    gram, grad, cost = np.zeros((k, k)), np.zeros(k), 0.0
+    for b in _blocks(len(dn)):
+        j, r = jac[b] * sw[b, None], dn[b] * sw[b]
+        gram += j.T @ j
+        grad += j.T @ r
+        cost += float(r @ r)
+    return gram, grad, cost
 
 
 def _first_pass(method, pts, w, keep, floor, options, polish=False):

@@ -186,12 +186,13 @@ def distances_and_jacobian(cols, alpha, beta, vertex, f, *, factors=False):
     dn, c = np.empty(n), np.empty(n)
     jac = np.empty((6, n)).T
     for b in _blocks(n):
-        dn[b], c[b], jac[b] = _block_jacobian([col[b] for col in cols], rot, shift, a, f)
+        dn[b], c[b] = _block_jacobian([col[b] for col in cols], rot, shift, a, f, jac[b])
     return (dn, c, jac) if factors else (dn, jac)
 
 
-def _block_jacobian(cols, rot, shift, a, f):
-    """Distances, half-path factors and Jacobian (M, 6) of one block of points."""
+def _block_jacobian(cols, rot, shift, a, f, jac):
+    """Distances and half-path factors of one block of points; its Jacobian into
+    ``jac`` (M, 6), whose columns are contiguous."""
     xd = _dish_columns(cols, rot, shift)
     r = _radius(xd[0], xd[1])
     dn, c, rho, p = _distance(r, xd[2], f)
@@ -199,11 +200,12 @@ def _block_jacobian(cols, rot, shift, a, f):
     ratio = np.divide(rho, r, out=8.0 * f * f / np.where(p > 0, p, np.inf), where=r > 0)
     cu = -c * ratio / (2.0 * f)
     n = (cu * xd[0], cu * xd[1], c)
-    jac = np.empty((len(r), 6))
     g = cu * xd[2] - c
     for col in (0, 1):
-        jac[:, col] = g * (a[col][0, 2] * xd[0] + a[col][1, 2] * xd[1])
+        np.multiply(g, a[col][0, 2] * xd[0] + a[col][1, 2] * xd[1], out=jac[:, col])
     for m in range(3):
-        jac[:, 2 + m] = -(rot[m, 0] * n[0] + rot[m, 1] * n[1] + rot[m, 2] * n[2])
-    jac[:, 5] = c * rho * rho / (4.0 * f * f)
-    return dn, c, jac
+        out = np.multiply(n[0], -rot[m, 0], out=jac[:, 2 + m])
+        out -= rot[m, 1] * n[1]
+        out -= rot[m, 2] * n[2]
+    np.multiply(c / (4.0 * f * f), rho * rho, out=jac[:, 5])
+    return dn, c
