@@ -161,6 +161,17 @@ def _distances(h, cols):
     return column_distances(cols, *h)[0]
 
 
+def _size(points):
+    """The median distance of the points from their median (the robust size).
+
+    Column by column and the norms by ``einsum``: on a million points a fifth of the
+    time of the median and norm along the axes of the (N, 3) array, the same numbers.
+    """
+    median = np.array([np.median(points[:, j]) for j in range(3)])
+    off = points - median
+    return float(np.median(np.sqrt(np.einsum("ij,ij->i", off, off))))
+
+
 def _msac_cost(d, t):
     return float(np.minimum(d * d, t * t).sum())
 
@@ -212,7 +223,7 @@ def consensus_start(points, *, seed=0, threshold=None):
     """
     rng = np.random.default_rng(seed)
     n = len(points)
-    size = float(np.median(np.linalg.norm(points - np.median(points, axis=0), axis=1)))
+    size = _size(points)
     t = THRESHOLD_OF_SIZE * size if threshold is None else float(threshold)
     score = points if n <= _SCORE_POINTS else points[rng.choice(n, _SCORE_POINTS, replace=False)]
     score_cols = columns(score)  # once: every hypothesis is scored on them

@@ -1271,7 +1271,8 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
     the whole cloud then needs only the last one or two rounds, each started from
     the previous solution (one or two solver steps).
     """
-    floor = 1e-12 * float(np.ptp(pts, axis=0).max())
+    # Column by column: a reduction along axis 0 of an (N, 3) array is ten times slower.
+    floor = 1e-12 * max(float(np.ptp(pts[:, j])) for j in range(3))
     rigid = method in ("rigid", "fixed-focal")
     if not (rigid and np.count_nonzero(keep) > 2 * _REJECTION_SUBSAMPLE):
         solution, fitted_on = _first_pass(method, pts, w, keep, floor, options)
