@@ -124,16 +124,20 @@ def _hypothesis(points):
     """The best paraboloid along the quadric's axis candidates, or None.
 
     Along an axis and along its opposite the fit is one fit with the curvature's sign
-    flipped (``x^2 + y^2`` and the plane of ``x, y`` stay), so the three axes are
-    fitted together, and only the best of them again on the side where it curves like
-    a dish (:func:`_along_axis`, which gives the pose and focal length).
+    flipped (``x^2 + y^2`` and the plane of ``x, y`` stay), and any orthonormal ``x, y``
+    across the axis give the same fit: for each eigenvector the other two. So the three
+    axes are fitted together in the eigenvectors' frame, and only the best of them again
+    on the side where it curves like a dish (:func:`_along_axis`, which gives the pose
+    and focal length).
     """
     try:
         axes = _quadric_axes(points)
     except np.linalg.LinAlgError:  # a degenerate subset
         return None
-    rots = np.stack([rotation(*axis_angles(axis)) for axis in axes])
-    x, y, z = np.moveaxis(points @ rots, -1, 0)  # (3, N) each: the points in each frame
+    q = (points @ axes.T).T  # (3, N): the points along each eigenvector
+    across = ((1, 2), (2, 0), (0, 1))
+    x, y = (np.stack([q[pair[m]] for pair in across]) for m in (0, 1))
+    z = q
     design = np.stack([x * x + y * y, x, y, np.ones_like(x)], axis=-1)
     coef = _least_squares(design, z)
     misfit = np.mean((np.einsum("ank,ak->an", design, coef) - z) ** 2, axis=1)
