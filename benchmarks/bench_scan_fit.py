@@ -6,7 +6,8 @@ of 10^6 points <= 3 s. The probe (``timing.probe_seconds``) says how fast the ma
 ran today, so figures from different days can be compared: the goals scale with it
 (``goal_at_probe_s`` = goal x probe / 0.2 s, the probe the mean of the one before and
 the one after the runs), and ``meets_goal`` compares the median with that. Medians of
-repeated runs.
+repeated runs; ``cpu_median_s`` is the median processor time of a fit (all threads),
+which a busy machine inflates much less than the wall time.
 
     .venv/bin/python benchmarks/bench_scan_fit.py [--quick]
 """
@@ -15,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
+import time
 
 from dishsurf.simulate.scan import scan_cloud
 from dishsurf.surface.consensus import consensus_start
@@ -23,6 +26,16 @@ from timing import median_time, probe_seconds
 
 # The probe of the machine the goals were set on, s.
 REFERENCE_PROBE_S = 0.2
+
+
+def cpu_median(func, repeats):
+    """Median processor time (all threads of the process) of ``repeats`` calls, s."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        func()
+        times.append(time.process_time() - t0)
+    return statistics.median(times)
 
 
 def main():
@@ -35,11 +48,13 @@ def main():
         pts = cloud.points_m
         fit = fit_paraboloid(pts, robust=True)  # warm-up and a check that it is right
         median, best = median_time(lambda pts=pts: fit_paraboloid(pts, robust=True), repeats)
+        cpu = cpu_median(lambda pts=pts: fit_paraboloid(pts, robust=True), repeats)
         centred = (pts - pts.mean(axis=0)) / 50.0
         cons_median, _ = median_time(lambda c=centred: consensus_start(c), repeats)
         out[f"robust_rigid_fit_{len(pts)}_points"] = {
             "median_s": median,
             "min_s": best,
+            "cpu_median_s": cpu,
             "consensus_median_s": cons_median,
             "repeats": repeats,
             "goal_s": goal,
