@@ -83,3 +83,23 @@ def test_a_dish_under_most_of_a_box_of_returns_is_a_minority():
     pts = np.vstack([dish, rng.uniform([-5, -5, 0], [5, 5, 3], (1500, 3))])
     j = judge_paraboloid(fit_paraboloid(pts, robust=True), pts)
     assert j.inlier_fraction < 0.5 and "of the points lie on" in j.reason
+
+
+def test_the_structure_is_the_applied_astigmatism_and_the_rest_the_noise():
+    # 80,000 points (the normal equations gather three blocks) of a 20 m dish displaced
+    # along its normal by 0.5 mm of astigmatism, which no paraboloid of revolution
+    # absorbs, and 0.1 mm of noise: the smooth part must be the astigmatism's RMS and
+    # the rest the noise's.
+    rng = np.random.default_rng(11)
+    n, f, aperture = 80_000, 30.0, 10.0  # m
+    rho = aperture * np.sqrt(rng.uniform(0, 1, n))
+    phi = rng.uniform(0, 2 * np.pi, n)
+    x, y = rho * np.cos(phi), rho * np.sin(phi)
+    normal = np.column_stack([-x / (2 * f), -y / (2 * f), np.ones(n)])
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    astigmatism = 0.5e-3 * (rho / aperture) ** 2 * np.cos(2 * phi)  # m
+    noise = rng.normal(0.0, 0.1e-3, n)
+    pts = np.column_stack([x, y, rho**2 / (4 * f)]) + (astigmatism + noise)[:, None] * normal
+    judged = judge_paraboloid(fit_paraboloid(pts), pts)
+    assert judged.structure_rms_m == pytest.approx(np.sqrt(np.mean(astigmatism**2)), rel=0.02)
+    assert judged.rest_rms_m == pytest.approx(np.sqrt(np.mean(noise**2)), rel=0.02)

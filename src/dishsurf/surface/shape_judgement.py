@@ -31,9 +31,12 @@ chose the axis. Three questions, each with a stated threshold, decide:
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
+
+from dishsurf.blas_threads import one_blas_thread
 
 __all__ = [
     "INLIER_FRACTION_LIMIT",
@@ -87,21 +90,47 @@ class ShapeJudgement:
         return self.reason is None
 
 
-def _structure(fit, points):
-    """RMS of the degree-4 polynomial part of the residual over the aperture, and the rest."""
-    keep = fit.inliers
-    dish = fit.to_dish_frame(points[keep])[:, :2]
-    centre = dish.mean(axis=0)
-    radius = float(np.max(np.linalg.norm(dish - centre, axis=1))) or 1.0
-    u, v = ((dish - centre) / radius).T
-    terms = [
-        u**i * v**j for i in range(_STRUCTURE_DEGREE + 1) for j in range(_STRUCTURE_DEGREE + 1 - i)
-    ]
-    design = np.column_stack(terms)
-    r = fit.residuals_m[keep]
-    coef, *_ = np.linalg.lstsq(design, r, rcond=None)
-    smooth = design @ coef
-    return float(np.sqrt(np.mean(smooth**2))), float(np.sqrt(np.mean((r - smooth) ** 2)))
+# Points per block of the residual structure's normal equations.
+_BLOCK = 32_768
+# Clouds judged with one OpenBLAS thread (as dishsurf.surface.fit's).
+_ONE_BLAS_THREAD_POINTS = 5_000
+
+
+def _structure(fit, dish):
+    """RMS of the degree-4 polynomial part of the residual over the aperture, and the rest.
+
+    ``dish`` holds the retained points in the fitted dish frame. The least-squares fit
+    of the 15 terms goes by its normal equations, accumulated block by block, and both
+    RMS from them (``|D c|^2 = c^T G c``; the rest by the expanded square, whose terms
+    are all of the rest's size or larger): on a million points a tenth of the time of
+    the SVD of the (N, 15) design, which also took 120 MB. On the unit disk the terms'
+    Gram matrix has a condition number of some 1e4, so the normal equations lose four of
+    the sixteen digits, far more than an RMS needs.
+    """
+    xy = dish[:, :2]
+    centre = xy.mean(axis=0)
+    off = xy - centre
+    radius = float(np.sqrt(np.max(np.einsum("ij,ij->i", off, off)))) or 1.0
+    r = fit.residuals_m[fit.inliers]
+    n_terms = (_STRUCTURE_DEGREE + 1) * (_STRUCTURE_DEGREE + 2) // 2
+    gram, rhs, rr = np.zeros((n_terms, n_terms)), np.zeros(n_terms), 0.0
+    for start in range(0, len(r), _BLOCK):
+        block = slice(start, start + _BLOCK)
+        u, v = (off[block] / radius).T
+        design = np.column_stack(
+            [
+                u**i * v**j
+                for i in range(_STRUCTURE_DEGREE + 1)
+                for j in range(_STRUCTURE_DEGREE + 1 - i)
+            ]
+        )
+        gram += design.T @ design
+        rhs += design.T @ r[block]
+        rr += float(r[block] @ r[block])
+    coef = np.linalg.lstsq(gram, rhs, rcond=None)[0]
+    smooth2 = float(coef @ gram @ coef)
+    rest2 = max(rr - 2.0 * float(coef @ rhs) + smooth2, 0.0)
+    return float(np.sqrt(smooth2 / len(r))), float(np.sqrt(rest2 / len(r)))
 
 
 def judge_paraboloid(fit, points):
@@ -135,13 +164,21 @@ def judge_paraboloid(fit, points):
     >>> judge_paraboloid(fit, box).reason.split(":")[0]
     'not a paraboloid'
     """
+    # Products of tall arrays, a few flops a point: one OpenBLAS thread, as the fit.
+    with one_blas_thread() if len(points) >= _ONE_BLAS_THREAD_POINTS else nullcontext():
+        return _judged(fit, points)
+
+
+def _judged(fit, points):
     keep = fit.inliers
     fraction = float(np.mean(keep))
-    extent = float(np.max(np.ptp(points[keep], axis=0)))
+    kept = points[keep]
+    # Column by column: a reduction along axis 0 of an (N, 3) array is ten times slower.
+    extent = max(float(np.ptp(kept[:, j])) for j in range(3))
     rms_of_extent = fit.rms_normal_m / extent
-    dish = fit.to_dish_frame(points[keep])
+    dish = fit.to_dish_frame(kept)
     radius = float(np.max(np.hypot(dish[:, 0], dish[:, 1]))) / fit.focal_length_m
-    smooth, rest = _structure(fit, points)
+    smooth, rest = _structure(fit, dish)
     reason = None
     if fraction < INLIER_FRACTION_LIMIT:
         reason = (
