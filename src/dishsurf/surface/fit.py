@@ -1316,8 +1316,9 @@ def _whole_cloud_rounds(pts, w, sub, sub_keep, solution, n_params, k, floor):
 
     Returns (solution, retained set, rounds, (distances, half-path factors)) as
     :func:`_rejection_rounds` (the solution's ``iterations``: the whole cloud's
-    evaluations), or None when a step did not lower the cost (the plain
-    rounds, with Levenberg-Marquardt behind them, take over).
+    evaluations; a set that did not settle in 20 rounds warns and keeps the last fit),
+    or None when a step did not lower the cost (the plain rounds, with
+    Levenberg-Marquardt behind them, take over).
     """
     cols, sw = columns(pts), np.sqrt(w)
     s = solution.surface
@@ -1334,7 +1335,9 @@ def _whole_cloud_rounds(pts, w, sub, sub_keep, solution, n_params, k, floor):
     nfev, fitted_on, last = 1, None, None
     r = sw * dn
     keep = _rejected(r, r[sub][sub_keep], w, k, floor)
-    for rounds in range(1, 21):
+    rounds = 0
+    for _ in range(20):
+        rounds += 1
         r = sw * dn
         new_keep = _rejected(r, r[keep], w, k, floor)
         if np.count_nonzero(new_keep) <= n_params:
@@ -1343,21 +1346,22 @@ def _whole_cloud_rounds(pts, w, sub, sub_keep, solution, n_params, k, floor):
                 f"{n_params} parameters and their uncertainties"
             )
         if fitted_on is not None and np.array_equal(new_keep, fitted_on):
-            pose = (p[0], p[1], p[2:5], focal if fixed else p[5])
-            message = "Gauss-Newton steps from the previous solution converged"
-            n_kept = np.count_nonzero(keep)
-            solution = _rigid_solution(
-                p, pose, nfev, True, message, last, cols, sw * keep, n_kept, "orthogonal"
-            )
-            return solution, keep, rounds, (dn, factor)
+            break
         keep = fitted_on = new_keep
         stepped = _whole_cloud_steps(evaluate, p, dn, factor, jac, sw * keep)
         if stepped is None:
             return None
         p, dn, factor, jac, last, steps = stepped
         nfev += steps
-    warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=4)
-    return None
+    else:
+        warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=4)
+    pose = (p[0], p[1], p[2:5], focal if fixed else p[5])
+    message = "Gauss-Newton steps from the previous solution converged"
+    n_kept = np.count_nonzero(keep)
+    solution = _rigid_solution(
+        p, pose, nfev, True, message, last, cols, sw * keep, n_kept, "orthogonal"
+    )
+    return solution, keep, rounds, (dn, factor)
 
 
 def _whole_cloud_steps(evaluate, p, dn, factor, jac, sw):
