@@ -41,16 +41,18 @@ raises :class:`~dishsurf.errors.FitError` rather than return numbers.
 from __future__ import annotations
 
 import warnings
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
 from scipy.optimize import least_squares
 
+from dishsurf.blas_threads import one_blas_thread
 from dishsurf.errors import DishsurfWarning, FitError, InputError
 from dishsurf.geometry.frames import DishPose, axis_angles, pose_matrix, pose_matrix_derivatives
 from dishsurf.geometry.paraboloid import normal_distance
-from dishsurf.surface.posed_paraboloid import columns, distances_and_jacobian
+from dishsurf.surface.posed_paraboloid import _blocks, columns, distances_and_jacobian
 from dishsurf.surface.posed_paraboloid import distances as column_distances
 
 __all__ = [
@@ -248,20 +250,25 @@ def _covariance(jac, residuals, n_dof):
     Directions the data do not constrain get an infinite or NaN variance, which
     :func:`fit_paraboloid` refuses as undetermined.
     """
-    norms = np.linalg.norm(jac, axis=0)
+    return _covariance_of_gram(jac.T @ jac, float(residuals @ residuals), n_dof, lambda: jac)
+
+
+def _covariance_of_gram(gram, rss, n_dof, jacobian):
+    """:func:`_covariance` from the weighted Gram matrix ``J^T J`` (6, 6) and residual
+    sum of squares; ``jacobian()`` gives the weighted Jacobian for the SVD."""
+    norms = np.sqrt(np.diag(gram))
     norms[norms == 0] = 1.0
-    scaled = jac / norms
     # The singular values from the 6 x 6 Gram matrix: on a million points a fraction
     # of the SVD's cost, and as exact while the condition number stays below 1e5
     # (the Gram matrix squares it; double precision then keeps 1e-6 of the smallest
     # singular value). Beyond, where it decides whether a fit is determined, the SVD.
-    lam, vecs = np.linalg.eigh(scaled.T @ scaled)
+    lam, vecs = np.linalg.eigh(gram / np.outer(norms, norms))
     if lam[0] > 1e-10 * lam[-1]:
         s, vt = np.sqrt(lam[::-1]), vecs[:, ::-1].T
     else:
-        _, s, vt = np.linalg.svd(scaled, full_matrices=False)
+        _, s, vt = np.linalg.svd(jacobian() / norms, full_matrices=False)
     cond = float(s[0] / s[-1]) if s[-1] > 0 else np.inf
-    variance = float(residuals @ residuals) / n_dof if n_dof > 0 else np.nan
+    variance = rss / n_dof if n_dof > 0 else np.nan
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv_s2 = np.where(s > s[0] * 1e-15, 1.0 / (s * s), np.inf)
         cov = (vt.T * inv_s2) @ vt / np.outer(norms, norms) * variance
@@ -448,7 +455,11 @@ def _gauss_newton(evaluate, p0, max_iterations):
 
 def _gauss_newton_step(r, j):
     """The Gauss-Newton step (column-scaled normal equations) and its predicted decrease."""
-    gram, grad = j.T @ j, j.T @ r
+    return _normal_step(j.T @ j, j.T @ r)
+
+
+def _normal_step(gram, grad):
+    """:func:`_gauss_newton_step` from ``J^T J`` and ``J^T r``."""
     d = np.sqrt(np.diag(gram))
     d[d == 0] = 1.0
     step = -np.linalg.solve(gram / np.outer(d, d), grad / d) / d
@@ -556,21 +567,38 @@ def _solve_rigid(
         status, message = 1, "Gauss-Newton steps from the previous solution converged"
     else:
         sol = _least_squares(evaluate, p0, loss, f_scale, max_iterations)
-        p, nfev, status, message, r_last = sol.x, sol.nfev, sol.status, sol.message, None
-    a, b, t, f = unpack(p)
+        p, nfev, status, message = sol.x, sol.nfev, sol.status, sol.message
+        r_last = j_last = None
+    last = None if r_last is None else (lambda n_dof: _covariance(j_last, r_last, n_dof))
+    return _rigid_solution(
+        p, unpack(p), nfev, status > 0, message, last, cols, sw, len(points), residual
+    )
+
+
+def _rigid_solution(p, pose, nfev, converged, message, last, cols, sw, n_points, residual):
+    """The _Solution of the rigid (or fixed-focal) parameters ``p``.
+
+    ``pose`` is (alpha, beta, vertex, F) of ``p``; ``last(n_dof)`` the covariance,
+    condition number and null direction (:func:`_covariance`) of the last evaluation,
+    a hundredth of a sigma from ``p`` (or None: they are evaluated at ``p``);
+    ``n_points`` the points with weight.
+    """
+    fixed = p.size == 5
+    a, b, t, f = pose
     a, b, flipped = _normalised_angles(a, b)
     if not f > 0:
         raise FitError(f"the fit ended with a focal length of {f:.6g} m, which is not a dish")
-    if r_last is not None and not flipped:
+    if last is not None and not flipped:
         # Uncertainties from the last evaluation, a hundredth of a sigma away (a turn
         # of an angle by 2 pi leaves the Jacobian as it is; a flip of the axis not).
-        r_w, j_w = r_last, j_last
+        cov, cond, null = last(n_points - p.size)
     else:
         # Uncertainties always from the orthogonal distances, whatever was minimised.
         dn, j = distances_and_jacobian(cols, a, b, t, f)
         r_w, j_w = sw * dn, sw[:, None] * (j[:, :5] if fixed else j)
+        cov, cond, null = _covariance(j_w, r_w, n_points - p.size)
+    p = p.copy()
     p[:2] = a, b
-    cov, cond, null = _covariance(j_w, r_w, len(points) - p.size)
     geometry = np.r_[a, b, t, f]
     geometry_cov = np.zeros((6, 6))
     geometry_cov[: p.size, : p.size] = cov
@@ -583,7 +611,7 @@ def _solve_rigid(
         geometry=geometry,
         geometry_covariance=geometry_cov,
         iterations=int(nfev),
-        converged=bool(status > 0),
+        converged=bool(converged),
         condition_number=cond,
         null_direction=null,
         message=str(message),
@@ -990,6 +1018,23 @@ def _validated_weights(weights, n):
     return w
 
 
+# Clouds from which a fit runs with one OpenBLAS thread (:func:`_blas_threads_for`).
+_ONE_BLAS_THREAD_POINTS = 5_000
+
+
+def _blas_threads_for(n):
+    """One OpenBLAS thread for a fit of ``n`` points when it is large.
+
+    The fit's BLAS calls are products of (N, 6) Jacobians and columns, a few flops a
+    point each: a second thread gains nothing on them, and on a loaded two-core machine
+    its spinning made the robust fit of 56,000 points twice and of 10^6 points three
+    times as slow (0.55 s against 0.27 s, 5.6 s against 1.6 s at load 7). Below
+    :data:`_ONE_BLAS_THREAD_POINTS` the fit takes milliseconds and setting the count
+    (about 0.7 ms) would be a noticeable part of it.
+    """
+    return one_blas_thread() if n >= _ONE_BLAS_THREAD_POINTS else nullcontext()
+
+
 def _check_shape(points, n_params):
     n = len(points)
     if n <= n_params:
@@ -1000,7 +1045,13 @@ def _check_shape(points, n_params):
             f"need at least {n_params + 1}"
         )
     centred = points - points.mean(axis=0)
-    s = np.linalg.svd(centred, compute_uv=False)
+    # The singular values of the centred cloud as the lengths of its projections on
+    # the eigenvectors of its 3 x 3 scatter matrix: N x 9 flops where the SVD of the
+    # N x 3 cloud took some twenty times as long, and as exact where it decides (the
+    # scatter's smallest eigenvalue is lost under 1e-16 of the largest, but a plane's
+    # thickness along an eigenvector good to that angle is measured to 1e-16 of it).
+    axes = np.linalg.eigh(centred.T @ centred)[1][:, ::-1]
+    s = np.linalg.norm(centred @ axes, axis=0)
     if s[0] == 0:
         raise InputError("all points coincide: there is no surface to fit")
     if s[1] <= 1e-9 * s[0]:
@@ -1117,52 +1168,60 @@ def fit_paraboloid(
         raise InputError(f"rejection_sigma must be > 0, got {rejection_sigma}")
     pts = _validated_points(points)
     w = _validated_weights(weights, len(pts))
-    n_params = _N_PARAMS[method]
-    keep = w > 0
-    _check_shape(pts[keep], n_params)
-    centre, scale = _solver_frame(pts[keep], method)
-    local = (pts - centre) / scale
-    if start is not None:
-        a0, b0, t0, f0 = start
-        start = (a0, b0, (np.asarray(t0, dtype=float) - centre) / scale, f0 / scale)
-    options = {
-        "focal_length": None if focal_length is None else focal_length / scale,
-        "residual": residual,
-        "start": start,
-        "max_iterations": max_iterations,
-        "loss": "linear",
-    }
-    if robust:
-        keep, options["start"] = _consensus(method, local, keep, n_params, options["start"], seed)
-        solution, keep, rounds, distances = _robust_solve(
-            method, local, w, keep, n_params, rejection_sigma, options
+    # A large cloud's products of N x 6 Jacobians: a second OpenBLAS thread, spinning
+    # on a shared two-core machine, takes the core the elementwise arithmetic needs.
+    with _blas_threads_for(len(pts)):
+        n_params = _N_PARAMS[method]
+        keep = w > 0
+        kept = pts if keep.all() else pts[keep]  # no copy of a cloud without zero weights
+        _check_shape(kept, n_params)
+        centre, scale = _solver_frame(kept, method)
+        local = (pts - centre) / scale
+        if start is not None:
+            a0, b0, t0, f0 = start
+            start = (a0, b0, (np.asarray(t0, dtype=float) - centre) / scale, f0 / scale)
+        options = {
+            "focal_length": None if focal_length is None else focal_length / scale,
+            "residual": residual,
+            "start": start,
+            "max_iterations": max_iterations,
+            "loss": "linear",
+        }
+        if robust:
+            keep, options["start"] = _consensus(
+                method, local, keep, n_params, options["start"], seed
+            )
+            solution, keep, rounds, distances = _robust_solve(
+                method, local, w, keep, n_params, rejection_sigma, options
+            )
+        else:
+            solution, rounds = _SOLVERS[method](local[keep], w[keep], **options), 1
+            distances = None
+        if not solution.converged and strict:
+            if method == "linear":
+                raise FitError(f"the linear fit is not valid here: {solution.message}")
+            raise FitError(
+                f"the {method} fit did not converge within {max_iterations} evaluations "
+                f"({solution.message}); the result is not usable"
+            )
+        if not solution.converged:
+            warnings.warn(
+                f"the {method} fit did not converge: {solution.message}",
+                DishsurfWarning,
+                stacklevel=2,
+            )
+        solution = _to_user_frame(method, solution, centre, scale)
+        problem = _undetermined(method, solution, int(np.count_nonzero(keep)) - n_params)
+        if problem is not None and strict:
+            raise FitError(f"{problem}; the result is not usable")
+        if problem is not None:
+            warnings.warn(problem, DishsurfWarning, stacklevel=2)
+        if distances is not None:
+            # The last round's distances, in the solvers' frame: to the user's.
+            distances = (distances[0] * scale, distances[1])
+        return _result(
+            method, solution, pts, w, keep, rounds, determined=problem is None, distances=distances
         )
-    else:
-        solution, rounds = _SOLVERS[method](local[keep], w[keep], **options), 1
-        distances = None
-    if not solution.converged and strict:
-        if method == "linear":
-            raise FitError(f"the linear fit is not valid here: {solution.message}")
-        raise FitError(
-            f"the {method} fit did not converge within {max_iterations} evaluations "
-            f"({solution.message}); the result is not usable"
-        )
-    if not solution.converged:
-        warnings.warn(
-            f"the {method} fit did not converge: {solution.message}", DishsurfWarning, stacklevel=2
-        )
-    solution = _to_user_frame(method, solution, centre, scale)
-    problem = _undetermined(method, solution, int(np.count_nonzero(keep)) - n_params)
-    if problem is not None and strict:
-        raise FitError(f"{problem}; the result is not usable")
-    if problem is not None:
-        warnings.warn(problem, DishsurfWarning, stacklevel=2)
-    if distances is not None:
-        # The last round's distances, in the solvers' frame: to the user's.
-        distances = (distances[0] * scale, distances[1])
-    return _result(
-        method, solution, pts, w, keep, rounds, determined=problem is None, distances=distances
-    )
 
 
 def _consensus(method, local, keep, n_params, start, seed):
@@ -1174,7 +1233,7 @@ def _consensus(method, local, keep, n_params, start, seed):
 
     if np.count_nonzero(keep) < 4 * SAMPLE_SIZE:
         return keep, start
-    cons = consensus_start(local[keep], seed=seed)
+    cons = consensus_start(local if keep.all() else local[keep], seed=seed)
     first = keep.copy()
     first[keep] = cons.inliers
     if np.count_nonzero(first) <= n_params:
@@ -1212,7 +1271,8 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
     the whole cloud then needs only the last one or two rounds, each started from
     the previous solution (one or two solver steps).
     """
-    floor = 1e-12 * float(np.ptp(pts, axis=0).max())
+    # Column by column: a reduction along axis 0 of an (N, 3) array is ten times slower.
+    floor = 1e-12 * max(float(np.ptp(pts[:, j])) for j in range(3))
     rigid = method in ("rigid", "fixed-focal")
     if not (rigid and np.count_nonzero(keep) > 2 * _REJECTION_SUBSAMPLE):
         solution, fitted_on = _first_pass(method, pts, w, keep, floor, options)
@@ -1226,6 +1286,11 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
     solution, sub_keep, sub_rounds, _ = _rejection_rounds(
         method, pts[sub], w[sub], keep[sub], solution, fitted_on, n_params, k, floor, options
     )
+    if options["residual"] == "orthogonal":
+        whole = _whole_cloud_rounds(pts, w, sub, sub_keep, solution, n_params, k, floor)
+        if whole is not None:
+            solution, keep, rounds, distances = whole
+            return solution, keep, sub_rounds + rounds, distances
     # The whole cloud's first rejection at the subsample's solution and scale.
     distances = solution.surface.distances(pts)
     r = np.sqrt(w) * distances[0]
@@ -1234,6 +1299,109 @@ def _robust_solve(method, pts, w, keep, n_params, k, options):
         method, pts, w, keep, solution, None, n_params, k, floor, options, distances
     )
     return solution, keep, sub_rounds + rounds, distances
+
+
+def _whole_cloud_rounds(pts, w, sub, sub_keep, solution, n_params, k, floor):
+    """The whole cloud's last rejection rounds from the subsample's solution.
+
+    Every evaluation covers the whole cloud, the rejected points at zero weight, so
+    the rejection of the next round needs no evaluation of its own: the distances at
+    the answer are the last evaluation's plus its Jacobian times the last step (a
+    hundredth of a sigma: what is left is of the second order in it, far under a
+    nanometre). Each round's first Gauss-Newton step uses the previous round's last
+    Jacobian, evaluated a hundredth of a sigma away. A stable set thus costs two
+    evaluations of the whole cloud, and each round that changes it one or two more,
+    where the plain rounds took one more distance evaluation each and recomputed the
+    Jacobian at every start.
+
+    Returns (solution, retained set, rounds, (distances, half-path factors)) as
+    :func:`_rejection_rounds` (the solution's ``iterations``: the whole cloud's
+    evaluations; a set that did not settle in 20 rounds warns and keeps the last fit),
+    or None when a step did not lower the cost (the plain rounds, with
+    Levenberg-Marquardt behind them, take over).
+    """
+    cols, sw = columns(pts), np.sqrt(w)
+    s = solution.surface
+    fixed = solution.params.size == 5
+    focal = s.focal_length
+
+    def evaluate(p):
+        pose = (p[0], p[1], p[2:5], focal if fixed else p[5])
+        dn, factor, jac = distances_and_jacobian(cols, *pose, factors=True)
+        return dn, factor, jac[:, :5] if fixed else jac
+
+    p = np.r_[s.alpha, s.beta, s.vertex, [] if fixed else [focal]]
+    dn, factor, jac = evaluate(p)
+    nfev, fitted_on, last = 1, None, None
+    r = sw * dn
+    keep = _rejected(r, r[sub][sub_keep], w, k, floor)
+    rounds = 0
+    for _ in range(20):
+        rounds += 1
+        r = sw * dn
+        new_keep = _rejected(r, r[keep], w, k, floor)
+        if np.count_nonzero(new_keep) <= n_params:
+            raise FitError(
+                f"robust rejection left {np.count_nonzero(new_keep)} points, too few for "
+                f"{n_params} parameters and their uncertainties"
+            )
+        if fitted_on is not None and np.array_equal(new_keep, fitted_on):
+            break
+        keep = fitted_on = new_keep
+        stepped = _whole_cloud_steps(evaluate, p, dn, factor, jac, sw * keep)
+        if stepped is None:
+            return None
+        p, dn, factor, jac, last, steps = stepped
+        nfev += steps
+    else:
+        warnings.warn("robust rejection did not settle in 20 rounds", DishsurfWarning, stacklevel=4)
+    pose = (p[0], p[1], p[2:5], focal if fixed else p[5])
+    message = "Gauss-Newton steps from the previous solution converged"
+    n_kept = np.count_nonzero(keep)
+    solution = _rigid_solution(
+        p, pose, nfev, True, message, last, cols, sw * keep, n_kept, "orthogonal"
+    )
+    return solution, keep, rounds, (dn, factor)
+
+
+def _whole_cloud_steps(evaluate, p, dn, factor, jac, sw):
+    """Gauss-Newton steps of the weights ``sw`` (zero: rejected) from ``p``, whose
+    distances, factors and (possibly a step old) Jacobian are given; stops as
+    :func:`_gauss_newton`. Returns (parameters, their distances, factors, the last
+    Jacobian, the covariance of the last evaluation as ``last`` of
+    :func:`_rigid_solution`, evaluations), or None when a step did not lower the cost."""
+    gram, grad, cost = _normal_equations(jac, dn, sw)
+    for nfev in range(0, 10):
+        try:
+            step, decrease = _normal_step(gram, grad)
+        except np.linalg.LinAlgError:
+            return None
+        if not decrease > _TOLERANCE * cost:
+
+            def last(n_dof, gram=gram, cost=cost, jac=jac):
+                return _covariance_of_gram(gram, cost, n_dof, lambda: sw[:, None] * jac)
+
+            # The distances at the answer to first order in the last step.
+            return p + step, dn + jac @ step, factor, jac, last, nfev
+        dn_next, factor, jac = evaluate(p + step)
+        gram, grad, cost_next = _normal_equations(jac, dn_next, sw)
+        if not cost_next < cost:
+            return None
+        p, dn, cost = p + step, dn_next, cost_next
+    return None
+
+
+def _normal_equations(jac, dn, sw):
+    """``J^T W J``, ``J^T W r`` and ``r^T W r`` of the weights ``sw^2``, block by block
+    (no weighted copy of a million-point Jacobian, 48 MB)."""
+    k = jac.shape[1]
+    gram, grad, cost = np.zeros((k, k)), np.zeros(k), 0.0
+    for b in _blocks(len(dn)):
+        j, r = jac[b] * sw[b, None], dn[b] * sw[b]
+        gram += j.T @ j
+        grad += j.T @ r
+        cost += float(r @ r)
+    return gram, grad, cost
 
 
 def _first_pass(method, pts, w, keep, floor, options, polish=False):
