@@ -8,7 +8,7 @@ and five A x A products) in its place:
 * qtt (2048 actuators) from a 512 x 512 holography map
   (:func:`dishsurf.holography.handoff.correct_from_map`; the map as in
   ``bench_holo.py``: 12 GHz, 0.1 mm RMS normal field, SNR 3000; not timed);
-* offaxis-100 (2161 actuators, table layout) from a 16000-point cloud in the dish
+* offaxis-100 (2209 actuators, table layout) from a 16000-point cloud in the dish
   frame with 30 um sigma (:func:`dishsurf.actuators.correction.correct_cloud`).
 
 The strokes without sigma are timed too, and both variances are compared (the

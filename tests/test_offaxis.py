@@ -75,9 +75,21 @@ table = "a.csv"
 def test_the_preset_has_the_public_panel_count_and_an_off_axis_circle(offaxis):
     lay = offaxis.layout
     assert offaxis.off_axis and np.array_equal(offaxis.aperture_centre_m, CENTRE_M)
-    assert len(lay.panels) == 2004 and len(lay.actuators) == 2161  # 2209 public: see notes
+    assert len(lay.panels) == 2004 and len(lay.actuators) == 2209
     hoops = {i.split("-")[0] for i in lay.panels.ids}
     assert len(hoops) == 44
+    # The tables are symmetric about the plane of symmetry (azimuth 0).
+    xy = np.round(lay.actuators.xyz(60.0)[:, :2], 6) + 0.0
+    assert {tuple(p) for p in xy} == {(x, -y + 0.0) for x, y in xy}
+    # Zone boundaries (radius: the finer grid's step, deg): where the grids nest the
+    # actuators on it are that step apart; where they do not, the two grids' corners
+    # fall half a step apart (each zone has its own actuators there).
+    for r, step_deg, nested in ((11.25, 6.8132, False), (20.25, 3.4066, True),
+                                (40.5, 1.7033, False), (81.0, 0.85165, True)):  # fmt: skip
+        act = lay.actuators
+        az = np.sort(np.unwrap(act.azimuth_rad[np.isclose(act.radius_m, r)]))
+        gap = np.degrees(np.diff(az)).min() / step_deg
+        assert gap == pytest.approx(1.0 if nested else 0.5, abs=1e-3), r
     # Every panel corner in the circle; the bilinear model on every (sector) panel.
     act_xy = lay.actuators.xyz(60.0)[:, :2]
     assert np.hypot(*(act_xy - CENTRE_M).T).max() <= RADIUS_M + 1e-6
@@ -193,10 +205,10 @@ def test_a_known_deformation_is_recovered_at_the_actuators(offaxis, deformed_clo
     diff = c.actuator_deviation_m - truth
     rest = diff - a @ np.linalg.lstsq(a, diff, rcond=None)[0]  # up to a paraboloid's terms
     ok = ~c.uncovered
-    # 107 um of the truth lies beyond the paraboloid at the actuators; the strokes
-    # recover it to 35 um RMS at the covered actuators (27.7 um measured: the noise
+    # 106 um of the truth lies beyond the paraboloid at the actuators; the strokes
+    # recover it to 35 um RMS at the covered actuators (28.8 um measured: the noise
     # over ~8 points a panel, and the bilinear panels' misfit to the bumps).
-    assert np.sqrt(np.mean(beyond**2)) == pytest.approx(107e-6, abs=2e-6)
+    assert np.sqrt(np.mean(beyond**2)) == pytest.approx(106e-6, abs=2e-6)
     assert np.sqrt(np.mean(rest[ok] ** 2)) < 35e-6
     assert np.percentile(np.abs(rest[ok]), 95) < 60e-6
 
@@ -209,11 +221,11 @@ def test_fit_strokes_on_the_preset_from_the_command_line(deformed_cloud, tmp_pat
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.stderr
     assert (
-        "2161 actuators" in result.stdout and "turned onto the off-axis aperture" in result.stdout
+        "2209 actuators" in result.stdout and "turned onto the off-axis aperture" in result.stdout
     )
     with open(out) as fh:
         rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
-    assert len(rows) == 2161 and rows[0]["id"].startswith("A")
+    assert len(rows) == 2209 and rows[0]["id"].startswith("A")
 
 
 def test_an_off_centre_zernike_field_keeps_its_centre_in_a_description():
