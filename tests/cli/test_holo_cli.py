@@ -136,3 +136,39 @@ def test_holo_oof_exits_3_when_the_fit_does_not_converge(monkeypatch):
     monkeypatch.setattr(oof, "fit_oof", stalled)
     code, _out, err = run("holo", "oof", *OOF_ARGS, "--order", "1", "--resample", "0")
     assert code == 3 and "did not converge at order 1" in err
+
+
+def test_an_off_axis_telescope_is_refused_in_one_line(tmp_path):
+    """Holography models an aperture about the parent's axis: offaxis-100 (54 m off it)
+    is refused by every holo command before any file is read or written."""
+    out = tmp_path / "beam.txt"
+    code, _, err = run("holo", "simulate", "-t", "offaxis-100", "--out", out)
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert "offaxis-100" in err and "centred at (54, 0) m" in err and "parent's axis" in err
+    assert not out.exists()
+    code, _, err = run("holo", "invert", tmp_path / "none.txt", "-t", "offaxis-100")
+    assert code == 2 and err.count("\n") == 1 and "centred at (54, 0) m" in err
+
+
+def test_invert_removes_the_feed_phase_given(tmp_path):
+    """A map simulated with a feed phase pattern (c2, c4) = (0.3, 0.6) rad: read as
+    surface without --feed-phase-rad (the truth has no such surface), removed with it."""
+    beam = tmp_path / "beam.txt"
+    code, _, err = run(
+        "holo", "simulate", "-t", "generic-small", "--map-size", 48, "--out", beam,
+        "--deformation", "normal:rms_mm=0.05,corr_m=2", "--feed-phase-rad", "0.3,0.6",
+    )  # fmt: skip
+    assert code == 0, err
+    diff = {}
+    for given in (None, "0.3,0.6"):
+        args = ["holo", "invert", beam, "-t", "generic-small", "--json"]
+        code, out, err = run(*args, *(["--feed-phase-rad", given] if given else []))
+        assert code == 0, err
+        diff[given] = json.loads(out)["truth_difference_rms_um"]
+    # Measured: 127 um RMS against the truth left in (the pattern beyond the focus
+    # term), 31 um removed (the map window's smoothing of it, steepest at the rim:
+    # tests/holography/test_feed_phase.py predicts it from the kernel).
+    assert diff[None] > 100.0 and diff["0.3,0.6"] < 0.35 * diff[None]
+    for bad in ("0.3", "0.3,x", "0.3,nan"):
+        code, _, err = run("holo", "invert", beam, "-t", "generic-small", "--feed-phase-rad", bad)
+        assert code == 2 and err.count("\n") == 1 and "--feed-phase-rad" in err and "C2,C4" in err

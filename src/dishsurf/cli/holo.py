@@ -25,6 +25,7 @@ import typer
 
 from dishsurf.cli.errors import friendly
 from dishsurf.errors import InputError
+from dishsurf.holography.aperture import require_on_axis
 from dishsurf.telescope import PRESETS, load_telescope
 
 __all__ = ["FORMAT", "TRUTH_SUFFIX", "app", "read_any_beam", "read_beam_npz"]
@@ -48,6 +49,32 @@ app = typer.Typer(
 TelescopeOpt = Annotated[
     str, typer.Option("--telescope", "-t", help=f"A preset ({', '.join(PRESETS)}) or a TOML file.")
 ]
+
+
+FeedPhaseOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--feed-phase-rad",
+        metavar="C2,C4",
+        help="The feed's own phase pattern c2 theta^2 + c4 theta^4 (theta the angle off "
+        "the feed's axis, rad), as two numbers C2,C4; rad (default: none, the feed's "
+        "phase flat).",
+    ),
+]
+
+
+def _feed_phase(text):
+    """``"C2,C4"`` as two finite floats (rad), or None."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        values = tuple(float(v) for v in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 2 or not all(math.isfinite(v) for v in values):
+        raise InputError(f"--feed-phase-rad {text!r}: expected two numbers C2,C4 in rad")
+    return values
 
 
 def _finite_positive(name, value):
@@ -119,6 +146,7 @@ def simulate(
             help="Distance of the source, m, the feed refocused for it (default: at infinity).",
         ),
     ] = None,
+    feed_phase_rad: FeedPhaseOpt = None,
 ):
     """Simulate a complex far-field raster of a description, its truth beside it."""
     from dishsurf.io.atomic import check_output_file, write_bytes
@@ -133,6 +161,7 @@ def simulate(
         _finite_positive("--source-distance-m", source_distance_m)
     if not (math.isfinite(jitter_cells) and 0 <= jitter_cells <= 1):
         raise InputError(f"--jitter-cells {jitter_cells!r}: expected 0 to 1 raster cells")
+    feed_phase = _feed_phase(feed_phase_rad)
     if jitter_cells and out.suffix.lower() == ".npz":
         raise InputError("--jitter-cells with an .npz --out: the interim .npz holds rasters only")
     if map_size % 2:
@@ -142,6 +171,7 @@ def simulate(
 
         time_utc = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     tel = load_telescope(telescope)
+    require_on_axis(tel)
     inputs = [telescope] if Path(telescope).is_file() else []
     truth_path = out.with_name(out.name + TRUTH_SUFFIX)
     check_output_file(out, inputs=inputs, option="--out")
@@ -165,6 +195,7 @@ def simulate(
         rng=rng,
         jitter_cells=jitter_cells,
         source_distance_m=source_distance_m,
+        feed_phase_rad=feed_phase,
     )
     try:
         record = BeamMapRecord(
@@ -342,6 +373,16 @@ def invert_command(
             "refocused for it) before the term fit; default off: a near source is refused.",
         ),
     ] = False,
+    feed_phase_rad: Annotated[
+        str | None,
+        typer.Option(
+            "--feed-phase-rad",
+            metavar="C2,C4",
+            help="The feed's own phase pattern c2 theta^2 + c4 theta^4 (theta the angle off "
+            "the feed's axis, rad), measured on a range, as two numbers C2,C4; rad; removed "
+            "before the term fit (default: none, the pattern is read as surface).",
+        ),
+    ] = None,
 ):
     """Invert a beam map into a normal surface-error map: RMS, Ruze, terms removed."""
     from dishsurf.holography import invert
@@ -349,10 +390,12 @@ def invert_command(
     from dishsurf.io.atomic import check_output_file
 
     _finite_positive("--amplitude-floor-db", amplitude_floor_db)
+    feed_phase = _feed_phase(feed_phase_rad)
     for option, target in (("--plot", plot), ("--strokes", strokes)):
         if target is not None:
             check_output_file(target, inputs=[beam_file], option=option)
     tel = load_telescope(telescope)
+    require_on_axis(tel)
     beam, record, truth = read_any_beam(beam_file)
     if record is not None and record.telescope != tel.name:
         raise InputError(
@@ -364,6 +407,7 @@ def invert_command(
         amplitude_floor_db=amplitude_floor_db,
         near_field_corrected=record is not None and record.near_field_corrected,
         near_field_correct=near_field_correct,
+        feed_phase_rad=feed_phase,
     )
     doc = {"telescope": tel.name, **res.summary()}
     if record is not None:
@@ -523,6 +567,7 @@ def oof_command(
         if target is not None:
             check_output_file(target, inputs=[in_focus, minus, plus], option=option)
     tel = load_telescope(telescope)
+    require_on_axis(tel)
     maps = _three_maps(minus, in_focus, plus, defocus_mm, frequency_ghz)
     fits = fit_oof(tel, maps, order=order, taper_db=taper_db, resample=resample,
                    rng=np.random.default_rng(0))  # fmt: skip
@@ -663,6 +708,7 @@ def retrieve_command(
     if strokes is not None:
         check_output_file(strokes, inputs=[in_focus, minus, plus], option="--strokes")
     tel = load_telescope(telescope)
+    require_on_axis(tel)
     maps = _three_maps(minus, in_focus, plus, defocus_mm, frequency_ghz)
     res = retrieve_phase(tel, maps, starts=starts, noise_draws=noise_draws,
                          taper_db="fit" if taper_db is None else taper_db)  # fmt: skip

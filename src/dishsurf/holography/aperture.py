@@ -12,7 +12,40 @@ import numpy as np
 
 from dishsurf.errors import InputError
 
-__all__ = ["aperture_axes", "aperture_mask", "defocus_axial", "open_aperture"]
+__all__ = [
+    "aperture_axes",
+    "aperture_mask",
+    "defocus_axial",
+    "open_aperture",
+    "require_on_axis",
+]
+
+
+def require_on_axis(tel):
+    """Refuse a description whose aperture is off the parent's axis, in one line.
+
+    The aperture grid is centred on the parent's axis, and the terms (focus, lateral
+    feed), the illumination and the normal-to-path factor ``sqrt(1 + r^2 / 4F^2)``
+    are those of an aperture about that axis; an off-axis section needs them about
+    its own centre, which is not modelled.
+
+    Parameters
+    ----------
+    tel : dishsurf.telescope.Telescope
+        The description.
+
+    Raises
+    ------
+    InputError
+        ``tel.off_axis``.
+    """
+    if getattr(tel, "off_axis", False):
+        cx, cy = (float(v) for v in tel.aperture_centre_m)
+        raise InputError(
+            f"{tel.name}: holography needs an aperture centred on the parent's axis, this "
+            f"one is centred at ({cx:g}, {cy:g}) m ([aperture] centre_m; off-axis "
+            "holography is not modelled)"
+        )
 
 
 def aperture_axes(n, du, wavelength_m):

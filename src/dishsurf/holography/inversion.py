@@ -50,7 +50,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dishsurf.errors import InputError
-from dishsurf.holography.aperture import aperture_axes, aperture_mask, defocus_axial
+from dishsurf.holography.aperture import (
+    aperture_axes,
+    aperture_mask,
+    defocus_axial,
+    require_on_axis,
+)
 from dishsurf.holography.beammap import BeamMap
 from dishsurf.holography.gridding import BeamSamples, grid_samples
 from dishsurf.surface.metrics import rms, ruze_efficiency
@@ -319,12 +324,14 @@ def invert(
     Raises
     ------
     InputError
-        A near-field source not corrected, a correction without a distance (or of a
+        A description off the parent's axis (:func:`.aperture.require_on_axis`), a
+        near-field source not corrected, a correction without a distance (or of a
         map already corrected), an aperture period that does not hold the dish,
         scattered samples that do not cover their raster.
     """
     if not isinstance(beam, BeamMap | BeamSamples):
         raise InputError(f"expected a BeamMap or BeamSamples, got {type(beam).__name__}")
+    require_on_axis(tel)
     d = tel.optics.diameter_m
     _check_near_field(beam, d, near_field_corrected, near_field_correct)
     gridding = None

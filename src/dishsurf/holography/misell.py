@@ -48,7 +48,7 @@ from scipy.sparse.linalg import lsqr
 from scipy.spatial import cKDTree
 
 from dishsurf.errors import InputError
-from dishsurf.holography.aperture import defocus_axial, open_aperture
+from dishsurf.holography.aperture import defocus_axial, open_aperture, require_on_axis
 from dishsurf.holography.beammap import C_M_PER_S
 from dishsurf.holography.oof import zernike_terms
 from dishsurf.structure.zernike import ZernikePattern
@@ -380,6 +380,8 @@ def retrieve_phase(
     MisellResult
     """
     from dishsurf.holography.blas_threads import one_blas_thread
+
+    require_on_axis(tel)
 
     if len(maps.defocus_m) < 2 or len(np.unique(maps.defocus_m)) < 2:
         raise InputError("Misell needs two or more maps at different defocus, got fewer")

@@ -41,6 +41,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from dishsurf.errors import InputError
+from dishsurf.holography.aperture import require_on_axis
 from dishsurf.holography.beammap import C_M_PER_S
 from dishsurf.holography.blas_threads import one_blas_thread
 from dishsurf.structure.zernike import ZernikePattern
@@ -442,6 +443,7 @@ def fit_oof(
     list of OofFit
         One per order, 1..``order``.
     """
+    require_on_axis(tel)
     with one_blas_thread():
         return _fit_orders(tel, maps, order, n_grid, taper_db, resample, block, rng, start,
                            resample_from, n_grid_check)  # fmt: skip

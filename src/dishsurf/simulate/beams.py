@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dishsurf.errors import InputError
-from dishsurf.holography.aperture import open_aperture
+from dishsurf.holography.aperture import open_aperture, require_on_axis
 from dishsurf.holography.beammap import C_M_PER_S, BeamMap
 from dishsurf.holography.gridding import BeamSamples
 
@@ -290,6 +290,7 @@ def simulate_beam_map(
     -------
     SimulatedBeam
     """
+    require_on_axis(tel)
     if n < 8 or n % 2:
         raise InputError(f"map size must be even and >= 8, got {n}")
     if oversample < 4:
