@@ -408,6 +408,7 @@ def test_stroke_table_and_csv(qtt, tmp_path):
         "deviation_mm",
         "sigma_mm",
         "stroke_mm",
+        "stroke_sigma_mm",
         "position_mm",
         "flags",
     ]
@@ -415,5 +416,7 @@ def test_stroke_table_and_csv(qtt, tmp_path):
     j = 1500
     assert rows[j]["id"] == table.ids[j] and int(rows[j]["ring"]) == layout.actuators.boundary[j]
     assert float(rows[j]["stroke_mm"]) == pytest.approx(s_true[j] * 1e3, abs=1e-4)
+    # Axes along the normals: the deviation's sigma is the stroke's.
     assert float(rows[j]["sigma_mm"]) == pytest.approx(sol.sigma_m[j] * 1e3, abs=1e-4)
+    assert float(rows[j]["stroke_sigma_mm"]) == float(rows[j]["sigma_mm"])
     assert float(rows[j]["radius_m"]) == pytest.approx(layout.actuators.radius_m[j])

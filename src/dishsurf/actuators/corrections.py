@@ -30,6 +30,8 @@ __all__ = [
 # |a . n| below this (axis ~89.94 deg from the normal): the axis cannot move the surface.
 _MIN_AXIS_FACTOR = 1e-3
 
+# sigma_mm is the deviation's (what a reference map's reader takes it for);
+# stroke_sigma_mm the stroke's, |a . n| times larger where axes leave the normals.
 CSV_COLUMNS = (
     "id",
     "ring",
@@ -38,6 +40,7 @@ CSV_COLUMNS = (
     "deviation_mm",
     "sigma_mm",
     "stroke_mm",
+    "stroke_sigma_mm",
     "position_mm",
     "flags",
 )
@@ -58,12 +61,16 @@ class StrokeTable:
         The normal deviation the solve saw at the actuator, the one its stroke
         cancels: ``-stroke * (a . n)`` (``-stroke`` for axes along the normals).
     sigma_mm : (A,) ndarray
-        Standard deviation of the stroke (NaN when not propagated).
+        Standard deviation of the stroke (NaN when not propagated); the CSV's
+        ``stroke_sigma_mm`` (its ``sigma_mm`` is :attr:`deviation_sigma_mm`).
     stroke_mm : (A,) ndarray
     position_mm : (A,) ndarray
         Current position plus the stroke, clipped to the limits.
     flags : tuple of str
         ``""`` or ``"clipped"``, ``"undetermined"`` joined by ``;``.
+    axis_factor : (A,) ndarray, optional
+        ``a . n`` at each actuator (the deviation per unit stroke, negated); None:
+        the axes lie along the normals (1).
     """
 
     ids: tuple
@@ -75,12 +82,22 @@ class StrokeTable:
     stroke_mm: np.ndarray
     position_mm: np.ndarray
     flags: tuple
+    axis_factor: np.ndarray | None = None
 
     def __len__(self):
         return len(self.ids)
 
+    @property
+    def deviation_sigma_mm(self):
+        """Standard deviation of the deviation the stroke cancels: the stroke's times
+        ``|a . n|`` (the CSV's ``sigma_mm``)."""
+        if self.axis_factor is None:
+            return np.asarray(self.sigma_mm, dtype=float)
+        return np.asarray(self.sigma_mm, dtype=float) * np.abs(self.axis_factor)
+
     def rows(self):
         """The table as a list of dicts keyed by the CSV column names."""
+        dev_sigma = self.deviation_sigma_mm
         return [
             {
                 "id": self.ids[i],
@@ -88,8 +105,9 @@ class StrokeTable:
                 "azimuth_deg": float(self.azimuth_deg[i]),
                 "radius_m": float(self.radius_m[i]),
                 "deviation_mm": float(self.deviation_mm[i]),
-                "sigma_mm": float(self.sigma_mm[i]),
+                "sigma_mm": float(dev_sigma[i]),
                 "stroke_mm": float(self.stroke_mm[i]),
+                "stroke_sigma_mm": float(self.sigma_mm[i]),
                 "position_mm": float(self.position_mm[i]),
                 "flags": self.flags[i],
             }
@@ -146,6 +164,7 @@ def stroke_table(layout, solution, *, actuators_now_m=None, limits_m):
         stroke_mm=s * 1e3,
         position_mm=position * 1e3,
         flags=flags,
+        axis_factor=np.broadcast_to(np.asarray(solution.axis_factor, dtype=float), (n_act,)),
     )
 
 
@@ -213,8 +232,10 @@ def stroke_csv_text(table, *, header=None, extra=None):
     -------
     str
         Columns ``id, ring, azimuth_deg, radius_m, deviation_mm, sigma_mm,
-        stroke_mm, position_mm, flags`` (then ``extra``); every number at full
-        precision, ``nan`` for an unknown sigma.
+        stroke_mm, stroke_sigma_mm, position_mm, flags`` (then ``extra``): ``sigma_mm``
+        is the deviation's, ``stroke_sigma_mm`` the stroke's (``|a . n|`` apart where
+        the axes leave the normals); every number at full precision, ``nan`` for an
+        unknown sigma.
     """
     extra = {
         k: np.broadcast_to(np.asarray(v, float), (len(table),)) for k, v in (extra or {}).items()
@@ -237,6 +258,7 @@ def stroke_csv_text(table, *, header=None, extra=None):
                 _cell(row["deviation_mm"]),
                 _cell(row["sigma_mm"]),
                 _cell(row["stroke_mm"]),
+                _cell(row["stroke_sigma_mm"]),
                 _cell(row["position_mm"]),
                 row["flags"],
                 *(_cell(v[i]) for v in extra.values()),

@@ -87,7 +87,7 @@ TARGET_COLUMNS = (
     "perp_px",
     "flags",
 )
-# The parts of actuators.csv's sigma_mm (a stroke's, like it): sigma_mm is their hypot.
+# The parts of actuators.csv's sigma_mm (the deviation's, like it): sigma_mm is their hypot.
 SIGMA_PART_COLUMNS = ("sigma_change_mm", "sigma_reference_map_mm")
 CAMERA_KEYS = (
     "id",
@@ -441,13 +441,12 @@ def write_measurement(out, tel, m, *, provenance, draw_figure=None, progress=Non
 
 def _sigma_parts(m):
     """:data:`SIGMA_PART_COLUMNS` of a measurement's stroke table (mm, ``nan``: not in it)."""
-    # The table's sigma is the stroke's (the deviation's over a . n): its parts alike.
-    to_stroke_mm = m.strokes.sigma_mm / m.sigma_m
+    # The file's sigma_mm is the deviation's (m.sigma_m): its parts alike.
     change = m.sigma_m if m.sigma_change_m is None else m.sigma_change_m
     ref = m.sigma_reference_map_m
     return {
-        "sigma_change_mm": change * to_stroke_mm,
-        "sigma_reference_map_mm": np.nan if ref is None else ref * to_stroke_mm,
+        "sigma_change_mm": np.asarray(change, dtype=float) * 1e3,
+        "sigma_reference_map_mm": np.nan if ref is None else np.asarray(ref, dtype=float) * 1e3,
     }
 
 

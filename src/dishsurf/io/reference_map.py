@@ -67,8 +67,39 @@ def _sigma_column(path):
     return not all(len(r) > cols[0] and r[cols[0]].lower() == "nan" for r in rows[1:])
 
 
+def _check_not_old_stroke_table(path):
+    """Refuse a stroke table written before ``stroke_sigma_mm`` on axes off the normals.
+
+    Its ``sigma_mm`` was the stroke's, ``1 / |a . n|`` times the deviation's; the
+    table itself tells ``a . n`` (``deviation = -stroke (a . n)``), and where that is 1
+    (axes along the normals) the two sigmas agree and the file is read as it is.
+    """
+    rows = _table(path)
+    head = rows[0] if rows else []
+    if not {"deviation_mm", "stroke_mm"} <= set(head) or "stroke_sigma_mm" in head:
+        return
+    i, j = head.index("deviation_mm"), head.index("stroke_mm")
+    for row in rows[1:]:
+        try:
+            dev, stroke = float(row[i]), float(row[j])
+        except (IndexError, ValueError):
+            continue  # the full read names the bad cell
+        if stroke != 0 and abs(-dev / stroke - 1.0) > 1e-9:
+            where = f" at {row[head.index('id')]}" if "id" in head else ""
+            raise InputError(
+                f"{Path(path).name}: a stroke table without stroke_sigma_mm, on axes off the "
+                f"normals (a . n = {-dev / stroke:.4f}{where}): its sigma_mm is the stroke's, "
+                "not the deviation's; write it again with this version"
+            )
+
+
 def read_map_sigma(path, ids, *, accept_units=False):
     """The ``sigma_mm`` (or ``_um``, ``_m``) column of a reference map, m; None without one.
+
+    A stroke table (``actuators.csv``, ``--strokes``) holds the deviation's sigma in
+    ``sigma_mm`` and the stroke's in ``stroke_sigma_mm``; one written before that
+    column, whose ``sigma_mm`` is the stroke's, is refused where the two differ (axes
+    off the normals) and read where they agree.
 
     Parameters
     ----------
@@ -87,10 +118,12 @@ def read_map_sigma(path, ids, *, accept_units=False):
     Raises
     ------
     InputError
-        A sigma that is not a finite number >= 0, or anything the reader refuses.
+        A sigma that is not a finite number >= 0, an old stroke table on axes off the
+        normals, or anything the reader refuses.
     """
     if not _sigma_column(path):
         return None
+    _check_not_old_stroke_table(path)
     sigma, _ = read_actuator_values(path, ids, column="sigma_mm", accept_units=accept_units)
     if np.any(sigma < 0):
         k = int(np.argmin(sigma))
