@@ -57,6 +57,9 @@ SCALE_HEIGHT_M = 50.0
 # changes the gradient by ~25 % between the hub and a target 27 m higher or lower).
 # 0: measured better (docs/field.md), the residual is correlated, not independent.
 GRADIENT_RELATIVE_SIGMA = 0.0
+# The motion prior's scale: "reml" estimates it from each epoch's offsets
+# (``measure_epoch(prior_scale="reml")``); None takes it as given (``--prior-scale``).
+PRIOR_SCALE = "reml"
 
 
 def up_at(elevation_deg):
@@ -176,7 +179,9 @@ def draw(tel, scenario, seed, conds, readings="simulated"):
             targets = simulate_targets(
                 tel, truth.displacement, rng=r, drift=drift, exposures=n, air=the_air
             )
-        m = measure_epoch(tel, None, None, targets=targets, solve_method="dense")
+        m = measure_epoch(
+            tel, None, None, targets=targets, solve_method="dense", prior_scale=PRIOR_SCALE
+        )
         err = m.deviation_m - fit.actuator_deviation_m
         du = np.array(
             [
@@ -185,7 +190,14 @@ def draw(tel, scenario, seed, conds, readings="simulated"):
                 if not r.flags and np.all(np.isfinite(r.offset_px))
             ]
         )
-        weather = dict(targets.weather, offset_rms_px=float(np.sqrt(np.mean(du**2))))
+        weather = dict(
+            targets.weather,
+            offset_rms_px=float(np.sqrt(np.mean(du**2))),
+            # The solve's own variance at the actuators (the averaging gain's
+            # prediction) and the prior's scale it chose.
+            sigma_ms_m2=float(np.mean(m.sigma_m**2)),
+            prior_scale=m.solution.prior_scale,
+        )
         out[name] = (float(np.sqrt(np.mean(err**2))), err / m.sigma_m, weather)
     return out
 
@@ -209,6 +221,8 @@ def summary(results, conds):
             "rms_error_over_sigma": float(np.sqrt(np.mean(z**2))),
             "turbulence_px_estimated_median": float(np.median(est)),
             "offset_error_rms_px": float(np.sqrt(np.mean(np.square(off)))),
+            "sigma_rms_mm": float(np.sqrt(np.mean([w["sigma_ms_m2"] for _, _, w in rows]))) * 1e3,
+            "prior_scale_median": float(np.median([w["prior_scale"] for _, _, w in rows])),
         }
     return table
 
@@ -233,8 +247,13 @@ def gains(table, results, rho):
             predicted = math.sqrt(
                 (ar1_variance_factor(rho, 4) / 4) / (ar1_variance_factor(rho, n) / n)
             )
+            # From the solve's own sigma: the turbulence's share of the actuators'
+            # variance at 4 exposures over that at n, each beyond the still air's.
+            s4 = _excess(results, base4, "still", key="sigma_ms_m2", squared=True)
+            sn = _excess(results, name, f"still_n{n}", key="sigma_ms_m2", squared=True)
             out[name] = {
                 "predicted_gain": predicted,
+                "predicted_gain_actuators_from_sigma": s4 / sn if sn > 0 else None,
                 "measured_gain_offsets": o4 / on if on > 0 else None,
                 "measured_gain_actuator_error": e4 / en if en > 0 else None,
                 "sqrt_n_ratio": math.sqrt(n / 4),
@@ -242,11 +261,13 @@ def gains(table, results, rho):
     return out
 
 
-def _excess(results, name, still, key=None):
-    """RMS over draws of a condition's error beyond the still air's, in quadrature."""
+def _excess(results, name, still, key=None, squared=False):
+    """RMS over draws of a condition's error beyond the still air's, in quadrature
+    (``squared``: the value is already a mean square)."""
 
     def value(r):
-        return r[0] if key is None else r[2][key]
+        v = r[0] if key is None else r[2][key]
+        return math.sqrt(v) if squared else v
 
     e = np.array([value(r[name]) for r in results])
     e0 = np.array([value(r[still]) for r in results])
@@ -281,8 +302,16 @@ def main():
         default=GRADIENT_RELATIVE_SIGMA,
         help="share of the predicted bend added to the sigmas, 1 (default 0)",
     )
+    p.add_argument(
+        "--prior-scale",
+        choices=("reml", "none"),
+        default="reml",
+        help="motion prior's scale: estimated from each epoch (reml) or as given (none); "
+        "default reml",
+    )
     args = p.parse_args()
     globals()["GRADIENT_RELATIVE_SIGMA"] = args.relative_floor
+    globals()["PRIOR_SCALE"] = None if args.prior_scale == "none" else "reml"
     tel = load_telescope("qtt-stereo")
     conds = conditions(args.study, tuple(args.levels))
     t0 = time.perf_counter()
@@ -314,6 +343,7 @@ def report(results, conds, t0, readings="simulated"):
         "correlation_angle_deg": math.degrees(Weather().correlation_angle_rad),
         "gradient_error_k_per_m": GRADIENT_ERROR_K_PER_M,
         "gradient_relative_sigma": GRADIENT_RELATIVE_SIGMA,
+        "prior_scale": PRIOR_SCALE or "none",
         "conditions": table,
         "averaging_gain": gains(table, results, rho),
         "seconds": time.perf_counter() - t0,

@@ -626,6 +626,7 @@ def measure_epoch(
     conditions=None,
     pose_uncertainty_deg=DEFAULT_POSE_UNCERTAINTY_DEG,
     centre_uncertainty_m=DEFAULT_CENTRE_UNCERTAINTY_M,
+    prior_scale=None,
 ):
     """Measure an epoch against its reference and compute the correcting strokes.
 
@@ -718,6 +719,10 @@ def measure_epoch(
         prior: ``{"epoch": {...}, "reference": {...}}`` with the keys of
         :func:`~dishsurf.surface.structure_prior.case_sigmas`; default: the epochs'
         ``elevation_deg`` (and their other keys of that list when they have them).
+    prior_scale : float, "reml" or None
+        Factor on the motion (and structure) prior's covariance, or ``"reml"`` to
+        estimate it from the epoch's offsets (:func:`~dishsurf.surface.image_solve.
+        solve_image_space`); None: the prior as given.
 
     Returns
     -------
@@ -777,6 +782,7 @@ def measure_epoch(
         motion_prior=motion,
         method=solve_method,
         structure_prior=shape_prior,
+        prior_scale=prior_scale if motion is not None else None,
     )
     if sol.degenerate:
         warnings.warn(

@@ -24,7 +24,7 @@ scaled coordinates); nearly degenerate pairs show as large correlations
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -42,6 +42,7 @@ from dishsurf.surface.modes import (
     rigid_modes,
     zernike_normal_modes,
 )
+from dishsurf.surface.prior_scale import fit_prior_scale, scaled_priors
 from dishsurf.surface.random_motion import KrigedNormal, MotionPrior, ReadingGains
 from dishsurf.surface.turbulence_errors import check_turbulence, turbulence_offset_covariance
 
@@ -320,6 +321,9 @@ class ImageSolution:
         covariance) and ``covariance`` accounts for the prior.
     method : str
         ``"dense"`` or ``"reduced"``: the path that solved.
+    prior_scale : float
+        The factor the priors' offset covariance was solved with (1: as given;
+        ``solve_image_space(prior_scale="reml")``: estimated from the offsets).
     """
 
     basis: ModalBasis
@@ -335,6 +339,7 @@ class ImageSolution:
     residuals_px: np.ndarray
     kriged: object = None
     method: str = "dense"
+    prior_scale: float = 1.0
 
     @property
     def degenerate(self):
@@ -545,6 +550,7 @@ def solve_image_space(
     drift_covariance=None,
     method="auto",
     structure_prior=None,
+    prior_scale=None,
 ):
     """Weighted least-squares modal coefficients from image offsets.
 
@@ -584,6 +590,14 @@ def solve_image_space(
         The structure file's shape errors beyond the span of ``basis``
         (:func:`~dishsurf.surface.structure_prior.structure_prior`): further normal
         motion beside the motion prior's, of low rank (needs a motion prior).
+    prior_scale : float or "reml", optional
+        Factor on the priors' (motion and structure) offset covariance. ``"reml"``:
+        estimated from the offsets by restricted maximum likelihood, the noise, drift
+        and turbulence covariance held (:func:`~dishsurf.surface.prior_scale.
+        fit_prior_scale`; one dense factorisation and eigendecomposition of the
+        offsets' covariance more, ~1 s at 1400 offset components): the sigmas then
+        carry as much unmodelled motion as the offsets show, not as the prior says.
+        None: the priors as given (1). Needs a motion prior.
 
     Returns
     -------
@@ -611,10 +625,27 @@ def solve_image_space(
     jac = reading_jacobians(readings.cameras, readings.xyz_m)
     a = _design(jac, readings.xyz_m, basis)
     b = np.asarray(readings.offset_px).reshape(-1)
+    scale = 1.0
+    if prior_scale is not None:
+        scale = _prior_scale(
+            prior_scale,
+            readings,
+            sig,
+            factors,
+            jac,
+            a,
+            b,
+            basis,
+            prior_sigma,
+            motion_prior,
+            structure_prior,
+        )
+        motion_prior, structure_prior = scaled_priors(motion_prior, structure_prior, scale)
     if method == "reduced":
-        return _solve_reduced(
+        sol = _solve_reduced(
             readings, sig, jac, a, basis, prior_sigma, motion_prior, factors, rc, structure_prior
         )
+        return replace(sol, prior_scale=scale)
     w = 1.0 / sig.reshape(-1)
     n_obs = b.size
     raw_a, raw_b, chol = a, b, None
@@ -664,7 +695,37 @@ def solve_image_space(
         residuals_px=_readonly(resid.reshape(-1, 2)),
         kriged=kriged,
         method="dense",
+        prior_scale=scale,
     )
+
+
+def _prior_scale(
+    choice, readings, sig, factors, jac, a, b, basis, prior_sigma, motion_prior, structure
+):
+    """The factor on the priors' covariance that ``prior_scale`` asks for."""
+    if motion_prior is None:
+        raise InputError("prior_scale scales the motion prior: give a motion_prior too")
+    if isinstance(choice, str):
+        if choice != "reml":
+            raise InputError(f"prior_scale must be a positive number or 'reml', got {choice!r}")
+    else:
+        t = float(choice)
+        if not (math.isfinite(t) and t > 0):
+            raise InputError(f"prior_scale must be a positive number or 'reml', got {choice!r}")
+        return t
+    fixed = np.diag(sig.reshape(-1) ** 2)
+    correlated = _correlated(readings, factors)
+    if correlated is not None:
+        fixed += correlated
+    gains = ReadingGains.from_jacobians(jac, readings.xyz_m, basis.focal_length_m, readings.target)
+    prior = gains.offset_covariance(motion_prior)
+    if structure is not None:
+        z = structure.offsets(gains)
+        prior += z @ z.T
+    precision = np.zeros(len(basis))
+    for name, s in (prior_sigma or {}).items():
+        precision[basis.index(name)] = 1.0 / float(s) ** 2
+    return fit_prior_scale(a, b, fixed, prior, precision)
 
 
 def _method(method, n_obs, motion_prior):
