@@ -5,14 +5,17 @@ in-surface motion, a true structure apart from the model, drift, a rigid shift) 
 simulated readings; the same truth, drift and seed are measured under every air
 condition below, so the conditions compare draw by draw. Solved dense (the
 turbulence's correlation between sight lines is carried; the reduced path carries
-the sigmas only). One JSON object on stdout:
+the sigmas only), the motion prior's scale estimated from each epoch's offsets by
+REML (``measure_epoch(prior_scale="reml")``; ``--prior-scale none``: the prior as
+given, as the study was first run). One JSON object on stdout:
 
 * ``turbulence``: jitter 0.025-0.4 px per exposure (cadence 0.5 s, correlation time
   1 s: rho = 0.61; correlation angle 3 deg), 4 exposures;
 * ``span``: 0.1 px over 4, 16 and 64 exposures (2, 8, 32 s) and 0.05 px over 64;
   the gain from averaging (the turbulence's part of the offsets' error, and of the
   actuators', beyond the still air's at the same exposures) against
-  ``sqrt((F(rho, 4) / 4) / (F(rho, n) / n))``;
+  ``sqrt((F(rho, 4) / 4) / (F(rho, n) / n))`` and, at the actuators, against the
+  solve's own sigma (its variance beyond the still air's, at 4 over n exposures);
 * ``gradient``: 0.05-0.2 K/m vertical (and half that radial) since a still, isothermal
   reference, recorded with a 0.01 K/m error per component, the truth's vertical
   gradient doubling over 50 m of height (which the correction does not know); and

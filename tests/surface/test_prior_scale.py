@@ -78,6 +78,12 @@ def _draw(q, seed, prior):
             readings, q["basis"], motion_prior=prior, method="dense", prior_scale=scale
         )
         out[key] = (*_z(q, truth, sol), sol.prior_scale)
+    if seed == SEEDS[0]:
+        # The reduced (mixed-model) path takes the same scale and the same sigmas.
+        sol = solve_image_space(
+            readings, q["basis"], motion_prior=prior, method="reduced", prior_scale="reml"
+        )
+        out["reduced"] = (*_z(q, truth, sol), sol.prior_scale)
     return out
 
 
@@ -101,6 +107,7 @@ def test_reml_scale_makes_an_understated_prior_honest(qtt):
     assert 0.8 <= z_reml <= 1.25
     assert all(6.25 / 2.5 < t < 6.25 * 2.5 for t in scales)
     assert all(d["given"][2] == 1.0 for d in draws)
+    assert draws[0]["reduced"] == pytest.approx(draws[0]["reml"], rel=1e-4)
     # The error is not made worse by the wider prior (it weights the data better).
     assert e_reml < 1.05 * e_given
 
