@@ -144,6 +144,9 @@ def test_prior_scale_checks(qtt):
     with pytest.raises(InputError, match="prior_scale"):
         solve_image_space(readings, qtt["basis"], prior_scale="reml")
     prior = MotionPrior(0.04 * MM, 10.0, 0.0, 10.0)
+    assert solve_image_space(
+        readings, qtt["basis"], motion_prior=prior, prior_scale=2.0
+    ).prior_scale == pytest.approx(2.0)
     for bad in ("ml", -1.0, float("nan")):
         with pytest.raises(InputError, match="prior_scale"):
             solve_image_space(readings, qtt["basis"], motion_prior=prior, prior_scale=bad)
@@ -151,3 +154,23 @@ def test_prior_scale_checks(qtt):
         fit_prior_scale(np.ones((3, 1)), np.ones(4), np.eye(4), np.eye(4))
     with pytest.raises(InputError, match="prior_covariance"):
         fit_prior_scale(np.ones((4, 1)), np.ones(4), np.eye(4), np.eye(3))
+
+
+def test_measure_epoch_passes_the_scale_through():
+    # The pipeline's option reaches the solve: a scale is estimated and recorded, and
+    # the prior as given stays the default.
+    from dishsurf.pipeline import measure_epoch
+    from dishsurf.simulate.readings import simulate_targets
+    from dishsurf.simulate.truth import scenario_truth
+
+    tel = load_telescope("generic-small")
+    truth = scenario_truth(tel, elevation_deg=60.0, rng=np.random.default_rng(3))
+    targets = simulate_targets(tel, truth.displacement, rng=4)
+    with one_blas_thread():
+        given = measure_epoch(tel, None, None, targets=targets, solve_method="dense")
+        reml = measure_epoch(
+            tel, None, None, targets=targets, solve_method="dense", prior_scale="reml"
+        )
+    assert given.solution.prior_scale == 1.0
+    assert reml.solution.prior_scale != 1.0
+    assert not np.allclose(given.sigma_m, reml.sigma_m)
