@@ -595,7 +595,7 @@ def solve_image_space(
         estimated from the offsets by restricted maximum likelihood, the noise, drift
         and turbulence covariance held (:func:`~dishsurf.surface.prior_scale.
         fit_prior_scale`; one dense factorisation and eigendecomposition of the
-        offsets' covariance more, ~1 s at 1400 offset components): the sigmas then
+        offsets' covariance more, 1.3 s at 1408 offset components): the sigmas then
         carry as much unmodelled motion as the offsets show, not as the prior says.
         None: the priors as given (1). Needs a motion prior.
 
