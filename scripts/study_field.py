@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dishsurf.design.accuracy import SCENARIOS
+from dishsurf.design.accuracy import SCENARIOS, scenario_truth_of
 from dishsurf.io.epoch import epoch_in_memory
 from dishsurf.photogrammetry.epoch import target_displacements
 from dishsurf.pipeline import measure_epoch, truth_best_fit
@@ -51,7 +51,7 @@ from dishsurf.simulate.atmosphere import Air, Weather, ar1_variance_factor
 from dishsurf.simulate.frames import render_epoch
 from dishsurf.simulate.readings import simulate_targets
 from dishsurf.simulate.scenarios import random_drift
-from dishsurf.simulate.truth import scenario_truth, true_structure
+from dishsurf.simulate.truth import true_structure
 from dishsurf.telescope import load_telescope
 
 GRADIENT_ERROR_K_PER_M = 0.01
@@ -156,15 +156,7 @@ def draw(tel, scenario, seed, conds, readings="simulated"):
     """Every condition measured on one truth: name -> (error_rms_m, z, weather)."""
     rng = np.random.default_rng(int(seed))
     structure = true_structure(tel, seed=1000 + int(seed), shape_error=0.3, shapes="true")
-    truth = scenario_truth(
-        tel,
-        elevation_deg=scenario.elevation_deg,
-        rng=rng,
-        structure=structure,
-        inplane_rms_m=scenario.inplane_rms_m,
-        random_normal_rms_m=scenario.random_normal_rms_m,
-        random_normal_length_m=scenario.random_normal_length_m,
-    )
+    truth = scenario_truth_of(tel, scenario, rng, structure)
     drift = random_drift(tel, rng)
     fit = truth_best_fit(tel, truth.displacement)
     up = up_at(scenario.elevation_deg)

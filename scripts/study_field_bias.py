@@ -22,11 +22,11 @@ import sys
 
 import numpy as np
 
-from dishsurf.design.accuracy import SCENARIOS
+from dishsurf.design.accuracy import SCENARIOS, scenario_truth_of
 from dishsurf.pipeline import default_motion_prior, measure_epoch, truth_best_fit
 from dishsurf.simulate.readings import simulate_targets
 from dishsurf.simulate.scenarios import random_drift
-from dishsurf.simulate.truth import scenario_truth, true_structure
+from dishsurf.simulate.truth import true_structure
 from dishsurf.surface.prior_scale import scaled_priors
 from dishsurf.telescope import load_telescope
 
@@ -40,15 +40,9 @@ def split(tel, seed, *, inplane=True, prior_factor=1.0, prior_scale=None, exposu
     sc = SCENARIOS[5]
     rng = np.random.default_rng(int(seed))
     structure = true_structure(tel, seed=1000 + int(seed), shape_error=0.3, shapes="true")
-    truth = scenario_truth(
-        tel,
-        elevation_deg=sc.elevation_deg,
-        rng=rng,
-        structure=structure,
-        inplane_rms_m=sc.inplane_rms_m if inplane else 0.0,
-        random_normal_rms_m=sc.random_normal_rms_m,
-        random_normal_length_m=sc.random_normal_length_m,
-    )
+    if not inplane:
+        sc = dataclasses.replace(sc, inplane_rms_m=0.0)
+    truth = scenario_truth_of(tel, sc, rng, structure)
     drift = random_drift(tel, rng)
     fit = truth_best_fit(tel, truth.displacement)
     ideal = simulate_targets(tel, truth.displacement, rng=0, drift=drift, centroid_sigma_px=1e-9)

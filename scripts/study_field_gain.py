@@ -25,12 +25,12 @@ import time
 
 import numpy as np
 
-from dishsurf.design.accuracy import SCENARIOS
+from dishsurf.design.accuracy import SCENARIOS, scenario_truth_of
 from dishsurf.pipeline import USABLE_FLAGS, measure_epoch
 from dishsurf.simulate.atmosphere import Air, Weather, ar1_variance_factor
 from dishsurf.simulate.readings import simulate_targets
 from dishsurf.simulate.scenarios import random_drift
-from dishsurf.simulate.truth import scenario_truth, true_structure
+from dishsurf.simulate.truth import true_structure
 from dishsurf.surface.turbulence_errors import turbulence_offset_covariance
 from dishsurf.telescope import load_telescope
 
@@ -66,15 +66,7 @@ def draw(tel, seed, samples):
     sc = SCENARIOS[5]
     rng = np.random.default_rng(int(seed))
     structure = true_structure(tel, seed=1000 + int(seed), shape_error=0.3, shapes="true")
-    truth = scenario_truth(
-        tel,
-        elevation_deg=sc.elevation_deg,
-        rng=rng,
-        structure=structure,
-        inplane_rms_m=sc.inplane_rms_m,
-        random_normal_rms_m=sc.random_normal_rms_m,
-        random_normal_length_m=sc.random_normal_length_m,
-    )
+    truth = scenario_truth_of(tel, sc, rng, structure)
     drift = random_drift(tel, rng)
     w = Weather(turbulence_px=LEVEL_PX, up=_up(sc.elevation_deg))
     out = {}
