@@ -190,6 +190,8 @@ class EpochMeasurement:
             "residual_half_path_rms_mm": self.residual_half_path_rms_m * 1e3,
             "efficiency_after": self.efficiency_after,
             "reduced_chi2": float(self.solution.reduced_chi2),
+            # The factor the motion prior's covariance was taken at (1: as stated).
+            "prior_scale": float(getattr(self.solution, "prior_scale", 1.0)),
             "zernike_order": max(
                 (int(n[1:].split(",")[0]) for n in self.solution.basis.names if n[0] == "Z"),
                 default=0,

@@ -160,6 +160,25 @@ def test_model_options(epochs, tmp_path):
     assert "Zernike to order 6; motion prior" in said
 
 
+def test_the_prior_scale_widens_the_sigmas_and_is_recorded(epochs, tmp_path):
+    """A factor on the motion prior's covariance reaches the solve (the summary's
+    factor is the solution's), is recorded in the products and widens the sigmas."""
+    ref, e1 = epochs / "ref", epochs / "e1"
+    got = {}
+    for name, extra in (("given", []), ("four", ["--prior-scale", "4"])):
+        code, stdout, err = run(
+            "measure", ref, e1, "--out", tmp_path / name, "--no-plot", "--json", *extra
+        )
+        assert code == 0, err
+        got[name] = json.loads(stdout)
+    assert got["given"]["prior_scale"] == 1.0 and got["four"]["prior_scale"] == 4.0
+    wide, narrow = (got[k]["actuator_sigma"]["sigma_change_rms_mm"] for k in ("four", "given"))
+    # generic-small's sigmas are mostly its readings' noise (2.16 mm): the prior's
+    # share is small there, but a larger prior can only widen them.
+    assert wide > (1 + 1e-4) * narrow
+    assert json.loads((tmp_path / "four" / "summary.json").read_text())["prior_scale"] == 4.0
+
+
 @pytest.mark.parametrize(
     ("option", "value", "message"),
     [
@@ -168,6 +187,8 @@ def test_model_options(epochs, tmp_path):
         ("--motion-prior", "-0.1,2,0.1,3", "NORMAL_MM = -0.1, expected a finite > 0"),
         ("--motion-prior", "0.1,2,0.1,nan", "INPLANE_M = nan, expected a finite > 0"),
         ("--motion-prior", "0.1,2,0.1,3,-1", "SETTING_MM = -1, expected a finite >= 0"),
+        ("--prior-scale", "0", "--prior-scale '0': expected 'given', 'reml' or a positive"),
+        ("--prior-scale", "lots", "--prior-scale 'lots': expected"),
         ("--zernike-order", "six", "--zernike-order 'six': expected an integer"),
         ("--zernike-order", "-1", "--zernike-order '-1'"),
     ],

@@ -205,6 +205,26 @@ def _motion_prior(text):
     )
 
 
+def _prior_scale(text):
+    """``--prior-scale``: None (as given), ``"reml"`` or a positive factor."""
+    from dishsurf.errors import InputError
+
+    t = text.strip().lower()
+    if t == "given":
+        return None
+    if t == "reml":
+        return "reml"
+    try:
+        v = float(t)
+    except ValueError:
+        v = float("nan")
+    if not (math.isfinite(v) and v > 0):
+        raise InputError(
+            f"--prior-scale {text!r}: expected 'given', 'reml' or a positive finite number"
+        )
+    return v
+
+
 @friendly
 def measure_command(
     reference_dir: Annotated[Path, typer.Argument(help="The reference epoch's folder.")],
@@ -225,6 +245,14 @@ def measure_command(
             "lengths)."
         ),
     ] = "default",
+    prior_scale: Annotated[
+        str,
+        typer.Option(
+            help="Factor on the motion prior's covariance: 'given' (as stated, factor 1), "
+            "'reml' (estimated from this epoch's offsets with the noise held, "
+            "docs/field.md), or a positive number (dimensionless)."
+        ),
+    ] = "given",
     free_focal: Annotated[
         bool, typer.Option("--free-focal", help="Remove the best-fit focal change too.")
     ] = False,
@@ -295,6 +323,7 @@ def measure_command(
         "telescope": telescope,
         "zernike_order": _zernike_order(zernike_order),
         "motion_prior": _motion_prior(motion_prior),
+        "prior_scale": _prior_scale(prior_scale),
         "free_focal": free_focal,
         "structure": structure if structure_path is None else structure_path,
         "structure_prior": structure_prior,
@@ -323,6 +352,7 @@ def _measure(
     telescope,
     zernike_order,
     motion_prior,
+    prior_scale,
     free_focal,
     structure,
     structure_prior,
@@ -372,6 +402,7 @@ def _measure(
                 bar.update,
                 zernike_order=zernike_order,
                 motion_prior=motion_prior,
+                prior_scale=prior_scale,
                 free_focal=free_focal,
                 structure=structure,
                 structure_prior=structure_prior,
@@ -388,6 +419,7 @@ def _measure(
             m,
             options={
                 "zernike_order": zernike_order,
+                "prior_scale": prior_scale,
                 "free_focal": free_focal,
                 "structure_prior": structure_prior,
                 "pose_uncertainty_deg": pose_uncertainty_deg,
