@@ -64,6 +64,7 @@ __all__ = [
     "flags_from_names",
     "measure_targets",
     "measure_windows",
+    "remeasure_targets",
 ]
 
 # Width of the window's outer ring that gives the background (px). Two pixels give
@@ -912,12 +913,7 @@ def measure_targets(source, uv_px, *, window_px, **options):
     if not isinstance(source, FrameSource):
         raise InputError(f"source: expected a FrameSource, got {type(source).__name__}")
     size = _window_px(window_px)
-    try:
-        uv = np.asarray(uv_px, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError("uv_px: expected a (K, 2) array of numbers") from None
-    if uv.ndim != 2 or uv.shape[1] != 2:
-        raise InputError(f"uv_px: expected shape (K, 2), got {uv.shape}")
+    uv = _uv_rows(uv_px, "uv_px")
     # Checked once, here, so that a bad option fails before any pixel is read.
     opts = _options(
         **{
@@ -936,15 +932,7 @@ def measure_targets(source, uv_px, *, window_px, **options):
     if k_count == 0:
         return result
 
-    finite = np.isfinite(uv).all(axis=1)
-    on_sensor = (
-        finite
-        & (uv[:, 0] >= -0.5)
-        & (uv[:, 0] <= width - 0.5)
-        & (uv[:, 1] >= -0.5)
-        & (uv[:, 1] <= height - 0.5)
-    )
-    centre = np.floor(np.where(on_sensor[:, None], uv, 0.0) + 0.5).astype(np.int64)
+    centre, on_sensor = _window_centres(uv, width, height)
     lo = centre - size // 2
     hi = lo + size
     lo_c = np.maximum(lo, 0)
@@ -988,6 +976,92 @@ def measure_targets(source, uv_px, *, window_px, **options):
     fields["flags"][edge_missing] |= int(TargetFlag.EDGE)
     fields["exposure_flags"][edge_missing] |= int(TargetFlag.EDGE)
     return CentroidResult(**fields)
+
+
+def _window_centres(uv, width, height):
+    """Centre pixel of each target's window (as :func:`measure_targets` cuts it), and
+    whether the target is on the sensor at all."""
+    finite = np.isfinite(uv).all(axis=1)
+    on_sensor = (
+        finite
+        & (uv[:, 0] >= -0.5)
+        & (uv[:, 0] <= width - 0.5)
+        & (uv[:, 1] >= -0.5)
+        & (uv[:, 1] <= height - 0.5)
+    )
+    centre = np.floor(np.where(on_sensor[:, None], uv, 0.0) + 0.5).astype(np.int64)
+    return centre, on_sensor
+
+
+def remeasure_targets(source, measured, measured_uv_px, uv_px, *, window_px, **options):
+    """Centroids at ``uv_px``, reusing those ``measured`` at ``measured_uv_px``.
+
+    A target whose window at ``uv_px`` is the one it was measured in (the same centre
+    pixel) keeps its result, which is the one :func:`measure_targets` would give; the
+    others are measured again. The reference epoch uses it when its targets were
+    found in their designed windows (most are within a fraction of a pixel).
+
+    Parameters
+    ----------
+    source : FrameSource
+        The frames ``measured`` was taken from.
+    measured : CentroidResult
+        :func:`measure_targets` of ``source`` at ``measured_uv_px``, with the same
+        ``window_px`` and options.
+    measured_uv_px, uv_px : (K, 2) array_like
+        Where each target was measured and where it is wanted, px.
+    window_px : int
+        Side of the windows, px.
+    **options
+        Keyword options of :func:`measure_windows`.
+
+    Returns
+    -------
+    CentroidResult
+        As ``measure_targets(source, uv_px, window_px=window_px, **options)``.
+
+    Examples
+    --------
+    >>> from dishsurf.photogrammetry.frames import ArrayFrames
+    >>> v, u = np.mgrid[0:64, 0:64]
+    >>> frame = 100.0 + 3000.0 * ((u - 30.2) ** 2 + (v - 33.6) ** 2 <= 16.0)
+    >>> src = ArrayFrames("c", frame.astype(np.uint16))
+    >>> first = measure_targets(src, [[31.0, 33.0]], window_px=24, saturation_dn=65535)
+    >>> again = remeasure_targets(src, first, [[31.0, 33.0]], first.uv_px,
+    ...                           window_px=24, saturation_dn=65535)
+    >>> bool(np.array_equal(again.uv_px, first.uv_px))
+    True
+    """
+    if not isinstance(source, FrameSource):
+        raise InputError(f"source: expected a FrameSource, got {type(source).__name__}")
+    old = _uv_rows(measured_uv_px, "measured_uv_px")
+    new = _uv_rows(uv_px, "uv_px")
+    if not (len(old) == len(new) == len(measured)):
+        raise InputError(
+            f"measured_uv_px ({len(old)}), uv_px ({len(new)}) and measured ({len(measured)}): "
+            "expected one row each per target"
+        )
+    _, height, width = source.shape
+    c_old, on_old = _window_centres(old, width, height)
+    c_new, on_new = _window_centres(new, width, height)
+    again = np.flatnonzero(~(on_old & on_new & (c_old == c_new).all(axis=1)))
+    if not again.size:
+        return measured
+    redone = measure_targets(source, new[again], window_px=window_px, **options)
+    fields = {name: getattr(measured, name).copy() for name in measured.__dataclass_fields__}
+    for name in fields:
+        fields[name][again] = getattr(redone, name)
+    return CentroidResult(**fields)
+
+
+def _uv_rows(value, name):
+    try:
+        uv = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a (K, 2) array of numbers") from None
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise InputError(f"{name}: expected shape (K, 2), got {uv.shape}")
+    return uv
 
 
 _OPTION_NAMES = (

@@ -29,7 +29,7 @@ import numpy as np
 
 from dishsurf.camera.defocus import blur_diameter_px
 from dishsurf.errors import DishsurfWarning, InputError
-from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
+from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets, remeasure_targets
 from dishsurf.photogrammetry.displacement import read_normal, solve_3d
 from dishsurf.photogrammetry.drift import (
     assumed_mount_shift_m,
@@ -41,6 +41,7 @@ from dishsurf.photogrammetry.find import (
     DEFAULT_CENTRE_UNCERTAINTY_M,
     DEFAULT_POSE_UNCERTAINTY_DEG,
     find_targets,
+    found_at_designed,
 )
 from dishsurf.photogrammetry.frames import MeanFrames
 from dishsurf.photogrammetry.integrity import compare_to_reference
@@ -295,23 +296,25 @@ def _window_px(tel, mc, rows, xyz, *, sizes_px=None):
     return int(max(16, 2 * np.ceil(size.max()) + 8)) if size.size else 16
 
 
-def _found(tel, mc, src, xyz, sizes, opts, pose_uncertainty_deg, centre_uncertainty_m):
+def _found(tel, mc, src, xyz, sizes, designed, pose_uncertainty_deg, centre_uncertainty_m):
     """The reference epoch's image of each target: searched, or the designed one.
 
-    Returns ``(uv, flags, unmatched, pose_error_deg)``; with no pose uncertainty the
-    designed images (no search, as before the search existed).
+    ``designed``: the centroids in windows at the designed images; when they hold
+    every target (:func:`~dishsurf.photogrammetry.find.found_at_designed`) the
+    search is not run. Returns ``(uv, flags, unmatched, pose_error_deg)``; with no
+    pose uncertainty the designed images (no search, as before the search existed).
     """
     cam = mc.camera
     if not pose_uncertainty_deg and not centre_uncertainty_m:
         return cam.project(xyz), np.zeros(len(xyz), dtype=int), (), np.nan
-    found = find_targets(
-        src,
-        cam,
-        xyz,
-        size_px=sizes,
-        pose_uncertainty_rad=np.radians(pose_uncertainty_deg),
-        centre_uncertainty_m=centre_uncertainty_m,
-    )
+    uncertainty = {
+        "size_px": sizes,
+        "pose_uncertainty_rad": np.radians(pose_uncertainty_deg),
+        "centre_uncertainty_m": centre_uncertainty_m,
+    }
+    found = found_at_designed(cam, xyz, designed, **uncertainty)
+    if found is None:
+        found = find_targets(src, cam, xyz, **uncertainty)
     flags = np.where(found.matched, 0, int(TargetFlag.UNMATCHED))
     rt = tel.reference_table
     names = [tel.target_table.ids[i] for i in mc.targets]
@@ -411,11 +414,17 @@ def _measure_camera(
     # pose is uncertain), matched, and measured where their blobs are.
     def measure_reference():
         t = time.perf_counter()
+        # The designed windows first: where they hold every target no search is
+        # needed, and a target found near its designed image keeps its centroid.
+        designed_uv = cam.project(xyz)
+        ref_opts = {"window_px": window, **_noise(opts, n_ref)}
+        designed = measure_targets(ref_src, designed_uv, **ref_opts)
+        t = clock("reference_centroids_s", t)
         found_uv, found_flags, unmatched, pose_deg = _found(
-            tel, mc, raw_ref, xyz, sizes, opts, pose_uncertainty_deg, centre_uncertainty_m
+            tel, mc, raw_ref, xyz, sizes, designed, pose_uncertainty_deg, centre_uncertainty_m
         )
         t = clock("reference_search_s", t)
-        ref = measure_targets(ref_src, found_uv, window_px=window, **_noise(opts, n_ref))
+        ref = remeasure_targets(ref_src, designed, designed_uv, found_uv, **ref_opts)
         clock("reference_centroids_s", t)
         return found_flags, unmatched, pose_deg, ref
 

@@ -27,6 +27,15 @@ A target without a unique blob in the last match is left unmatched with its
 reason (:class:`~.match.MatchStatus`), never guessed: a wrong id moves a point to
 another place on the dish.
 
+Most cameras stand where they were described to within a few pixels of image, and
+for them the search is not needed: :func:`found_at_designed` takes the centroids
+measured in windows at the designed images (which the reference epoch measures
+anyway) and accepts them when every designed image on the sensor holds one clean
+blob within the tight match distance. A pose error large enough to put one target's
+image on another's designed image empties the window of the target at the far end
+of the pattern (nothing moves onto it), so a wrong id cannot pass; any window that
+fails sends the camera to the search.
+
 Examples
 --------
 >>> from dishsurf.telescope import load_telescope
@@ -52,7 +61,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from dishsurf.errors import InputError
-from dishsurf.photogrammetry.centroid import BORDER_PX
+from dishsurf.photogrammetry.centroid import BORDER_PX, TargetFlag
 from dishsurf.photogrammetry.detect import detect_in_window
 from dishsurf.photogrammetry.frames import MissingWindow, RoiFrames
 from dishsurf.photogrammetry.match import MatchStatus, match_targets
@@ -62,6 +71,7 @@ __all__ = [
     "DEFAULT_POSE_UNCERTAINTY_DEG",
     "FoundTargets",
     "find_targets",
+    "found_at_designed",
     "search_radius_px",
 ]
 
@@ -79,6 +89,12 @@ _TIGHT_PX = 4.0
 _FIT_SIGMA_PX = 1.0
 # Blobs closer than this fraction of the smallest image are one blob found twice.
 _SAME_BLOB = 0.5
+# A designed window whose centroid has one of these has no clean blob of its own:
+# none, one cut by the window or the sensor, a second blob, or one too faint for the
+# search's threshold. Its camera is searched.
+_NOT_FOUND = TargetFlag.MISSING | TargetFlag.EDGE | TargetFlag.CONTAMINATED | TargetFlag.FAINT
+# Fewer matched images than this fix no pose, and prove nothing about the ids.
+_MIN_CONFIRMED = 3
 
 
 @dataclass(frozen=True)
@@ -273,6 +289,112 @@ def _fit_pose(camera, xyz, uv, prior_sigma, start, *, iterations=3):
     return params
 
 
+def _tight_px(size):
+    """Distance of the tight match, px: the prediction's error plus a quarter image."""
+    return _TIGHT_PX + 0.25 * float(np.nanmax(size, initial=0.0))
+
+
+def _prior(pose_uncertainty_rad, centre_uncertainty_m):
+    return np.r_[
+        np.full(3, max(pose_uncertainty_rad, 1e-9)), np.full(3, max(centre_uncertainty_m, 1e-6))
+    ]
+
+
+def found_at_designed(
+    camera,
+    xyz_m,
+    measured,
+    *,
+    size_px,
+    pose_uncertainty_rad=_DEFAULT_POSE_RAD,
+    centre_uncertainty_m=DEFAULT_CENTRE_UNCERTAINTY_M,
+):
+    """The targets as found at their designed images, or None when they must be searched.
+
+    Accepted when every target whose designed image lies on the sensor (or near
+    enough to reach onto it) has, in the
+    window centred there, a centroid without MISSING, EDGE, CONTAMINATED or FAINT
+    within the tight match distance (``4 px + size / 4``) of the designed image, no
+    two of them on one blob, and at least three of them. Then no search can do
+    better: each window holds one blob, the one nearest the target's designed image,
+    and a pose error large enough to give a target its neighbour's blob would leave
+    the window of the target at the pattern's far end empty. The pose is then one
+    linear least-squares step from the description (the images moved by a few px at
+    most), with the uncertainties as its prior.
+
+    Parameters
+    ----------
+    camera : Camera
+        The camera as described.
+    xyz_m : (K, 3) ndarray
+        Designed positions of its targets (reference targets included), m.
+    measured : CentroidResult
+        Centroids measured in windows centred on ``camera.project(xyz_m)``.
+    size_px : (K,) ndarray
+        Expected diameter of each image, px.
+    pose_uncertainty_rad, centre_uncertainty_m : float
+        The prior of the pose fit (as :func:`find_targets`).
+
+    Returns
+    -------
+    FoundTargets or None
+        None: some designed window failed, search (:func:`find_targets`).
+
+    Examples
+    --------
+    >>> from dishsurf.telescope import load_telescope
+    >>> from dishsurf.simulate.frames import render_epoch
+    >>> from dishsurf.photogrammetry.centroid import measure_targets
+    >>> from dishsurf.photogrammetry.frames import ArrayFrames
+    >>> tel = load_telescope("generic-small")
+    >>> mc = tel.camera("U01C1")
+    >>> out = render_epoch(tel, cameras=["U01C1"], exposures=1, rng=1)
+    >>> xyz = tel.target_table.xyz_m[mc.targets]
+    >>> src = ArrayFrames(mc.id, out.frames[mc.id])
+    >>> res = measure_targets(src, mc.camera.project(xyz), window_px=40, saturation_dn=4095)
+    >>> found = found_at_designed(mc.camera, xyz, res, size_px=np.full(len(xyz), 13.0))
+    >>> bool(found.matched.all())
+    True
+    """
+    _validated(pose_uncertainty_rad, centre_uncertainty_m)
+    xyz = np.asarray(xyz_m, dtype=float).reshape(-1, 3)
+    size = np.broadcast_to(np.asarray(size_px, dtype=float), (len(xyz),))
+    if len(measured) != len(xyz):
+        raise InputError(
+            f"measured: {len(measured)} centroids for {len(xyz)} targets; expected one each"
+        )
+    pred, jac = _project(camera, np.zeros(6), xyz)
+    tight = _tight_px(size)
+    # An image within this of the sensor may still reach onto it: it must be found
+    # (near the edge it is cut, EDGE, and the camera is searched).
+    seen = camera.in_sensor(pred, margin_px=-(tight + 0.5 * float(np.nanmax(size, initial=0.0))))
+    uv = measured.uv_px
+    clean = (np.asarray(measured.flags) & int(_NOT_FOUND)) == 0
+    with np.errstate(invalid="ignore"):
+        near = np.hypot(*(uv - pred).T) <= tight
+    if not np.all(clean[seen] & near[seen]) or seen.sum() < _MIN_CONFIRMED:
+        return None
+    merge = max(2.0, _SAME_BLOB * float(np.nanmin(size, initial=4.0)))
+    if cKDTree(uv[seen]).query_pairs(merge):
+        return None
+    # One linear step from the description: the images moved by a few px, so the
+    # step's second-order error is ~(1e-4 rad)^2 of the focal length, far below a px.
+    prior = _prior(pose_uncertainty_rad, centre_uncertainty_m)
+    a = np.vstack([jac[seen].reshape(-1, 6) / _FIT_SIGMA_PX, np.diag(1.0 / prior)])
+    r = np.concatenate([(uv[seen] - pred[seen]).ravel() / _FIT_SIGMA_PX, np.zeros(6)])
+    params = np.linalg.lstsq(a, r, rcond=None)[0]
+    status = np.where(seen, int(MatchStatus.MATCHED), int(MatchStatus.NO_CANDIDATE))
+    return FoundTargets(
+        uv_px=np.where(seen[:, None], uv, np.nan),
+        status=status.astype(np.int64),
+        predicted_uv_px=pred + jac @ params,
+        rotation_rad=params[:3].copy(),
+        centre_offset_m=params[3:].copy(),
+        shift_px=np.mean(uv[seen] - pred[seen], axis=0),
+        n_blobs=int(seen.sum()),
+    )
+
+
 def _validated(pose_uncertainty_rad, centre_uncertainty_m):
     for name, value in (
         ("pose_uncertainty", pose_uncertainty_rad),
@@ -359,13 +481,11 @@ def find_targets(
 
     shift = _common_shift(blobs, pred, reach, loose)
     first = match_targets(blobs, pred + shift, max_distance_px=loose)
-    prior = np.r_[
-        np.full(3, max(pose_uncertainty_rad, 1e-9)), np.full(3, max(centre_uncertainty_m, 1e-6))
-    ]
+    prior = _prior(pose_uncertainty_rad, centre_uncertainty_m)
     params = np.zeros(6)
     hit = first.index >= 0
     params = _fit_pose(camera, xyz[hit], blobs[first.index[hit]], prior, params)
-    tight = _TIGHT_PX + 0.25 * float(np.nanmax(size, initial=0.0))
+    tight = _tight_px(size)
     predicted = _project(camera, params, xyz)[0]
     final = match_targets(blobs, predicted, max_distance_px=tight)
     hit = final.index >= 0
