@@ -43,7 +43,9 @@ def test_glints_that_move_a_reading_are_caught(study):
     # Most glints move their reading beyond 3 sigma (the truth): a real test, not an
     # easy one.
     assert g.true_shift_over_3_sigma > 0.4 * g.n, _summary(study)
-    assert g.harmful <= 0.01 * g.n, (
+    # Limit 1 %; with the trefoil in the chi-square 0.3 % here (0.45-0.65 % over the
+    # study's 3 seeds x 2000): a margin, held at 0.6 %.
+    assert g.harmful <= 0.006 * g.n, (
         f"glints: {g.harmful} of {g.n} readings unflagged and > 3 sigma off their truth "
         f"({g.flagged} flagged, {g.by_integrity} by the integrity check); {_summary(study)}"
     )
@@ -70,9 +72,32 @@ def test_clean_readings_are_rarely_flagged(study):
 
 def test_propagated_noise_of_the_statistics_matches_their_scatter_on_clean_renders(study):
     rms = study.clean_rms
-    for key in ("flux", "trace", "shear", "peak"):
+    for key in ("flux", "trace", "shear", "trefoil", "peak"):
         assert 0.8 < rms[key] < 1.2, rms
-    assert 3.3 < rms["chi2_mean"] < 4.7, rms  # 4 for unit Gaussians
+    assert 5.0 < rms["chi2_mean"] < 7.0, rms  # 6 for unit Gaussians
+
+
+@pytest.mark.parametrize("radius_px", [5.0, 5.5, 6.0])
+def test_the_trefoil_sees_light_added_at_the_rim_beyond_the_shift_it_causes(radius_px):
+    # Light at the rim is half a shift of the disc, which no shape statistic sees, plus
+    # a trefoil: in noise units the trefoil moves more than the centroid (noiseless
+    # frames, sigmas propagated from their photon and read noise).
+    v, u = np.mgrid[0:36, 0:36]
+    sub = (np.arange(8) + 0.5) / 8 - 0.5
+    centre = np.array([17.3, 17.6])
+    du = u[..., None, None] + sub[None, None, None, :] - centre[0]
+    dv = v[..., None, None] + sub[None, None, :, None] - centre[1]
+    disc = ((du**2 + dv**2) <= 25.0).mean(axis=(2, 3))  # 10 px disc
+    at = centre + radius_px * np.array([np.cos(0.7), np.sin(0.7)])
+    spot = glint_spot((36, 36), at, peak=0.25, sigma_px=0.7)
+    opts = {"saturation_dn": 65535, "gain_e_per_dn": 1.0, "read_noise_e": 5.0}
+    ref = measure_windows((100 + 3000 * disc)[None, None], **opts)
+    ep = measure_windows((100 + 3000 * (disc + spot))[None, None], **opts)
+    shift_z = np.hypot(*(ep.uv_px - ref.uv_px)[0]) / np.hypot(ref.sigma_u_px, ep.sigma_u_px)[0]
+    assert shift_z > 3.0  # a shift that harms
+    check = compare_to_reference(ref, ep)
+    assert check.trefoil_z[0] > 1.1 * shift_z
+    assert check.flags[0] == TargetFlag.GLINT
 
 
 # ------------------------------------------------------------------------ the injections

@@ -94,8 +94,9 @@ class GlintStudy:
         :data:`~dishsurf.simulate.artefacts.KINDS`.
     clean_rms : dict
         RMS over the clean trials of each integrity statistic in its noise units
-        (``flux``, ``trace``, ``shear`` per component, ``peak``) and the mean ``chi2``
-        (4 for unit Gaussians): how the propagated noise matches the scatter.
+        (``flux``, ``trace``, ``shear`` and ``trefoil`` per component, ``peak``) and
+        the mean ``chi2`` (6 for unit Gaussians): how the propagated noise matches the
+        scatter.
     """
 
     counts: dict = field(default_factory=dict)
@@ -222,6 +223,7 @@ def run_glint_study(*, per_kind=250, clean=1000, seed=0, **limits):
         "flux": rms(check.flux_z),
         "trace": rms(check.trace_z),
         "shear": rms(check.shear_z) / np.sqrt(2.0),
+        "trefoil": rms(check.trefoil_z) / np.sqrt(2.0),
         "peak": rms(check.peak_z),
         "chi2_mean": float(np.nanmean(check.chi2[is_clean])),
     }

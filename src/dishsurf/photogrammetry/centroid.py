@@ -263,6 +263,13 @@ class CentroidResult:
     corr_flux_trace : ndarray
         Correlation of the errors of ``flux_dn`` and ``trace_px2`` (they share the
         pixels' noise and the background's error); mean over exposures.
+    trefoil_a_px3, trefoil_b_px3 : ndarray
+        The blob's three-fold third moment about its centroid, real and imaginary parts
+        of ``sum w (du + i dv)^3 / sum w``, px^3: 0 for a disc or an ellipse; light
+        added on one side (a glint) changes it; mean over exposures.
+    sigma_trefoil_a_px3, sigma_trefoil_b_px3 : ndarray
+        Their 1-sigma, propagated as the second moments' (the centroid's own error
+        included), of the mean.
     """
 
     u_px: np.ndarray
@@ -288,6 +295,10 @@ class CentroidResult:
     sigma_shear_b_px2: np.ndarray
     sigma_peak_dn: np.ndarray
     corr_flux_trace: np.ndarray
+    trefoil_a_px3: np.ndarray
+    trefoil_b_px3: np.ndarray
+    sigma_trefoil_a_px3: np.ndarray
+    sigma_trefoil_b_px3: np.ndarray
 
     def __len__(self):
         """Number of targets."""
@@ -591,9 +602,25 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.sqrt(pixel_var + level_var * common**2) / flux_w, dev, common
 
-    sigma_trace, dev_trace, common_trace = moment_sigma(trace, du_pix**2 + dv_pix**2)
+    r2_pix = du_pix**2 + dv_pix**2
+    sigma_trace, dev_trace, common_trace = moment_sigma(trace, r2_pix)
     sigma_shear_a = moment_sigma(shear_a, du_pix**2 - dv_pix**2)[0]
     sigma_shear_b = moment_sigma(shear_b, 2.0 * du_pix * dv_pix)[0]
+    # Trefoil: Re and Im of Z3 = sum w z^3 / W, z = du + i dv about the centroid c,
+    # 0 for a disc or an ellipse. Light added at the rim is, to first order, half a
+    # shift of the disc (which no shape statistic sees) plus a flux, shear and trefoil
+    # change; the trefoil's is ~sqrt(2) (R / a)^2 times the centroid shift in their
+    # noise units (a the radius, uniform disc), the largest of them. dZ3/dw_i holds
+    # z_i^3 and, through c (dc/dw_i = d_i / W), -3 <z^2> z_i.
+    w_pix = d_blob - cut[pv]
+    za3 = du_pix**3 - 3.0 * du_pix * dv_pix**2
+    zb3 = 3.0 * du_pix**2 * dv_pix - dv_pix**3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tre_a = np.bincount(pv, weights=w_pix * za3, minlength=p_count) / flux_w
+        tre_b = np.bincount(pv, weights=w_pix * zb3, minlength=p_count) / flux_w
+    sa, sb = shear_a[pv], shear_b[pv]
+    sigma_tre_a = moment_sigma(tre_a, za3 - 3.0 * (sa * du_pix - sb * dv_pix))[0]
+    sigma_tre_b = moment_sigma(tre_b, zb3 - 3.0 * (sa * dv_pix + sb * du_pix))[0]
     # The flux and the trace share the pixels' noise and the background's error.
     bg_level_var = 0.5 * np.pi * bg_var / n_ring
     sigma_flux = np.sqrt(var_sum + bg_level_var * main_area**2)
@@ -656,6 +683,10 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
         "sigma_shear_a": sigma_shear_a,
         "sigma_shear_b": sigma_shear_b,
         "sigma_peak": np.sqrt(bg_var + peak_photon_var),
+        "tre_a": tre_a,
+        "tre_b": tre_b,
+        "sigma_tre_a": sigma_tre_a,
+        "sigma_tre_b": sigma_tre_b,
     }
     for key, val in out.items():
         out[key] = np.where(missing, np.nan, val)
@@ -728,6 +759,10 @@ def _combine(per, k_count, n_exp):
         sigma_shear_b_px2=sigma_of_mean(shaped["sigma_shear_b"]),
         sigma_peak_dn=sigma_of_mean(shaped["sigma_peak"]),
         corr_flux_trace=mean(shaped["corr_flux_trace"]),
+        trefoil_a_px3=mean(shaped["tre_a"]),
+        trefoil_b_px3=mean(shaped["tre_b"]),
+        sigma_trefoil_a_px3=sigma_of_mean(shaped["sigma_tre_a"]),
+        sigma_trefoil_b_px3=sigma_of_mean(shaped["sigma_tre_b"]),
     )
 
 
@@ -735,7 +770,8 @@ def _combine(per, k_count, n_exp):
 _PER_PLANE_KEYS = (
     "u", "v", "sigma_u", "sigma_v", "flux", "peak", "snr", "size", "elongation",
     "sigma_flux", "trace", "shear_a", "shear_b", "sigma_trace", "sigma_shear_a",
-    "sigma_shear_b", "sigma_peak", "corr_flux_trace",
+    "sigma_shear_b", "sigma_peak", "corr_flux_trace", "tre_a", "tre_b", "sigma_tre_a",
+    "sigma_tre_b",
 )  # fmt: skip
 
 
@@ -851,6 +887,7 @@ def _window_px(value):
 _MOMENT_FIELDS = (
     "sigma_flux_dn", "trace_px2", "shear_a_px2", "shear_b_px2", "sigma_trace_px2",
     "sigma_shear_a_px2", "sigma_shear_b_px2", "sigma_peak_dn", "corr_flux_trace",
+    "trefoil_a_px3", "trefoil_b_px3", "sigma_trefoil_a_px3", "sigma_trefoil_b_px3",
 )  # fmt: skip
 
 

@@ -24,9 +24,17 @@ exceeds it, :data:`FLUX_NOISE_FACTOR` ...):
     ``z_P``: the relative change of peak / flux over the peak pixel's noise
     (:attr:`CentroidResult.sigma_peak_dn`): a glint on the disc's face raises the peak
     much more than the flux.
+``trefoil``
+    ``z_Ca, z_Cb`` of the changes of the three-fold third moment ``sum w (du + i
+    dv)^3 / W`` (:attr:`CentroidResult.trefoil_a_px3`); ``trefoil_z = sqrt(z_Ca^2 +
+    z_Cb^2)``. Light added at the rim is, to first order, half a shift of the disc
+    (which no statistic of the shape can see) plus changes of flux, shear and trefoil;
+    the trefoil's is ~1.4 times the centroid shift in their noise units, so a faint
+    glint just beyond the rim, which moves the centroid by 3-4 sigma and the flux and
+    second moments by 2-3 sigma each, moves it by more.
 
-The first four make ``chi2 = (z_F^2 - 2 rho z_F z_T + z_T^2) / (1 - rho^2) + z_A^2 +
-z_B^2`` (4 degrees of freedom; ``rho`` the flux-trace correlation,
+All but the peak make ``chi2 = (z_F^2 - 2 rho z_F z_T + z_T^2) / (1 - rho^2) + z_A^2 +
+z_B^2 + z_Ca^2 + z_Cb^2`` (6 degrees of freedom; ``rho`` the flux-trace correlation,
 :attr:`CentroidResult.corr_flux_trace`): a glint beside a disc moves all of them a
 little, more than any one alone shows. A target with ``chi2 >`` :data:`CHI2_LIMIT` or
 ``|z_P| >`` :data:`PEAK_LIMIT_SIGMA` is flagged GLINT when its flux rose and OCCLUDED
@@ -75,6 +83,7 @@ __all__ = [
     "SHEAR_NOISE_FACTOR",
     "TRACE_FLOOR",
     "TRACE_NOISE_FACTOR",
+    "TREFOIL_NOISE_FACTOR",
     "IntegrityCheck",
     "compare_to_reference",
     "flag_names",
@@ -91,10 +100,14 @@ FLUX_NOISE_FACTOR = 1.08
 TRACE_NOISE_FACTOR = 1.05
 SHEAR_NOISE_FACTOR = 1.0
 PEAK_NOISE_FACTOR = 0.47
+# The trefoil's clean scatter is its propagated sigma's: 0.99-1.05 over three seeds.
+TREFOIL_NOISE_FACTOR = 1.0
 
-# Limit of the chi-square (4 degrees of freedom): 0.47 % of unit Gaussians exceed 15;
-# on clean renders 0.45-0.55 % of readings are flagged by it and the peak test together.
-CHI2_LIMIT = 15.0
+# Limit of the chi-square (6 degrees of freedom): 0.62 % of unit Gaussians exceed 18;
+# on clean renders (3 seeds x 4000) 0.45-0.73 % of readings are flagged in all, the
+# centroid flags, this and the peak test together (dishsurf.design.glints' trade-off:
+# 17 flags 0.57-0.88 %, 20 flags 0.18-0.40 % and lets 0.85 % of glints through).
+CHI2_LIMIT = 18.0
 # Limit of |peak_z|: it adds ~0.1 % of clean readings.
 PEAK_LIMIT_SIGMA = 4.0
 
@@ -120,12 +133,13 @@ class IntegrityCheck:
     flags : (K,) int ndarray
         GLINT or OCCLUDED where a test failed, else 0 (also 0 where either epoch has no
         centroid: MISSING says it already).
-    flux_z, trace_z, shear_z, peak_z : (K,) ndarray
+    flux_z, trace_z, shear_z, peak_z, trefoil_z : (K,) ndarray
         The four statistics (module docstring) in units of their clean scatter; NaN
-        where not computed. ``shear_z`` is >= 0, the others signed (epoch minus
-        reference).
+        where not computed. ``shear_z`` and ``trefoil_z`` are >= 0, the others signed
+        (epoch minus reference).
     chi2 : (K,) ndarray
-        ``flux_z^2 + trace_z^2 + shear_z^2``, 4 degrees of freedom.
+        ``flux_z^2 + trace_z^2 + shear_z^2 + trefoil_z^2`` (flux and trace
+        decorrelated), 6 degrees of freedom.
     flux_scale : float
         The ratio ``s`` the fluxes were compared with.
     """
@@ -137,6 +151,7 @@ class IntegrityCheck:
     peak_z: np.ndarray
     chi2: np.ndarray
     flux_scale: float
+    trefoil_z: np.ndarray
 
 
 def _limit(value, name):
@@ -190,7 +205,7 @@ def compare_to_reference(
     reference, epoch : CentroidResult
         The same K targets measured in the reference epoch and in the epoch.
     chi2_limit : float, optional
-        Limit of ``z_F^2 + z_T^2 + z_A^2 + z_B^2`` (module docstring).
+        Limit of ``chi2`` (module docstring).
     peak_limit_sigma : float, optional
         Limit of ``|z_P|``.
     flux_floor, trace_floor : float, optional
@@ -250,16 +265,29 @@ def compare_to_reference(
         peak_z = ratio / (
             PEAK_NOISE_FACTOR * np.hypot(e.sigma_peak_dn / e.peak_dn, r.sigma_peak_dn / r.peak_dn)
         )
+    ca_z = _difference_z(
+        e.trefoil_a_px3, r.trefoil_a_px3, e.sigma_trefoil_a_px3, r.sigma_trefoil_a_px3,
+        TREFOIL_NOISE_FACTOR,
+    )  # fmt: skip
+    cb_z = _difference_z(
+        e.trefoil_b_px3, r.trefoil_b_px3, e.sigma_trefoil_b_px3, r.sigma_trefoil_b_px3,
+        TREFOIL_NOISE_FACTOR,
+    )  # fmt: skip
     nan = np.nan
     flux_z, trace_z, peak_z = (np.where(has, z, nan) for z in (flux_z, trace_z, peak_z))
     shear_z = np.where(has, np.hypot(a_z, b_z), nan)
+    trefoil_z = np.where(has, np.hypot(ca_z, cb_z), nan)
     # Flux and trace errors are correlated (~0.2 on 8-14 px discs): whitened.
     rho = np.clip(0.5 * (e.corr_flux_trace + r.corr_flux_trace), -0.95, 0.95)
-    chi2 = (flux_z**2 - 2 * rho * flux_z * trace_z + trace_z**2) / (1 - rho**2) + shear_z**2
+    chi2 = (
+        (flux_z**2 - 2 * rho * flux_z * trace_z + trace_z**2) / (1 - rho**2)
+        + shear_z**2
+        + trefoil_z**2
+    )
     with np.errstate(invalid="ignore"):
         failed = (chi2 > chi2_max) | (np.abs(peak_z) > peak_max)
         brighter = flux_z > 0
     flags = np.where(
         failed, np.where(brighter, int(TargetFlag.GLINT), int(TargetFlag.OCCLUDED)), 0
     ).astype(np.int64)
-    return IntegrityCheck(flags, flux_z, trace_z, shear_z, peak_z, chi2, s)
+    return IntegrityCheck(flags, flux_z, trace_z, shear_z, peak_z, chi2, s, trefoil_z)
