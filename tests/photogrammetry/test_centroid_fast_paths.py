@@ -8,7 +8,9 @@ from dishsurf.photogrammetry.centroid import (
     _PARTITION_FROM,
     _label_planes,
     _row_medians,
+    measure_targets,
     measure_windows,
+    remeasure_targets,
 )
 from dishsurf.photogrammetry.frames import ArrayFrames, MeanFrames
 
@@ -81,3 +83,25 @@ def test_blob_sums_give_the_centroid_of_a_disc_in_a_large_window():
     assert res.flags[0] == 0 and res.flags[1] != 0  # CONTAMINATED by the second blob
     assert res.peak_dn[0] == pytest.approx(3000.0)
     assert res.size_px[0] == pytest.approx(2 * 14, rel=0.05)
+
+
+def test_remeasured_targets_equal_a_fresh_measurement_where_their_windows_move():
+    rng = np.random.default_rng(5)
+    centres = [(20.3, 30.6), (60.7, 25.2), (95.1, 70.4), (30.0, 80.5)]
+    frame = sum(_disc(110, 130, u, v, 5.0, 2500.0, background=0.0) for u, v in centres)
+    frames = rng.poisson(100.0 + frame, size=(3, 110, 130)).astype(np.uint16)
+    src = MeanFrames("C", ArrayFrames("C", frames))
+    opts = {"window_px": 24, "saturation_dn": 65535, "gain_e_per_dn": 3.0}
+    designed = np.array(centres) + [[0.1, -0.1], [1.2, 0.0], [0.0, -0.8], [0.3, 0.2]]
+    first = measure_targets(src, designed, **opts)
+    # Two stay in their windows, one window moves, one target is lost (NaN).
+    wanted = first.uv_px.copy()
+    wanted[3] = np.nan
+    again = remeasure_targets(src, first, designed, wanted, **opts)
+    fresh = measure_targets(src, wanted, **opts)
+    # (equal to rounding: a window measured alone or beside others sums in another order)
+    for name in fresh.__dataclass_fields__:
+        a, b = getattr(again, name), getattr(fresh, name)
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True), name
+    # Nothing moved: the same result, not measured again.
+    assert remeasure_targets(src, first, designed, designed, **opts) is first

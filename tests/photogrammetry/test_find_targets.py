@@ -18,9 +18,10 @@ from dishsurf.camera.drift import ARCSEC, CameraDrift
 from dishsurf.camera.model import Camera, Pose
 from dishsurf.errors import InputError
 from dishsurf.io.epoch import epoch_in_memory
+from dishsurf.photogrammetry import epoch as epoch_module
 from dishsurf.photogrammetry.centroid import TargetFlag, measure_targets
 from dishsurf.photogrammetry.epoch import target_displacements
-from dishsurf.photogrammetry.find import find_targets
+from dishsurf.photogrammetry.find import find_targets, found_at_designed
 from dishsurf.photogrammetry.frames import RoiFrames
 from dishsurf.simulate.frames import SensorNoise, render_camera, render_epoch, render_targets
 from dishsurf.telescope import load_telescope
@@ -301,3 +302,88 @@ def test_a_negative_pose_uncertainty_is_refused(qtt, posed):
     xyz, _ = _camera_points(qtt, mc)
     with pytest.raises(InputError, match="expected a number >= 0"):
         find_targets(ref.frames[ids[0]], mc.camera, xyz, size_px=30.0, pose_uncertainty_rad=-1.0)
+
+
+# --------------------------------------------------------------------------------------
+# Cameras where described (to a few px of image): no search.
+
+SMALL_POSE_ERROR_DEG = 0.004  # ~2 px of image on the outer band's 90 mm lenses
+
+
+@pytest.fixture(scope="module")
+def near(qtt):
+    ids = [mc.id for mc in qtt.cameras_mounted if mc.id[3] == "C"][6:9]
+    rng = np.random.default_rng(11)
+    built = {}
+    for cid in ids:
+        cam = qtt.camera(cid).camera
+        axis = rng.normal(size=3)
+        turn = Rotation.from_rotvec(
+            axis / np.linalg.norm(axis) * math.radians(SMALL_POSE_ERROR_DEG)
+        )
+        built[cid] = Camera(cam.intrinsics, Pose(cam.pose.rotation * turn, cam.pose.centre_m))
+    ref = render_epoch(qtt, cameras=ids, exposures=2, as_built=built, roi=True, rng=3)
+    return ids, ref, built
+
+
+def _designed(tel, mc, src):
+    xyz, names = _camera_points(tel, mc)
+    # 64 px: twice these images and more, inside the 90 px readout windows.
+    res = measure_targets(
+        src, mc.camera.project(xyz), window_px=64, saturation_dn=2e4, gain_e_per_dn=0.5
+    )
+    return xyz, names, res
+
+
+def test_designed_windows_that_hold_every_target_need_no_search(qtt, near):
+    ids, ref, _ = near
+    n_visible = 0
+    for cid in ids:
+        mc = qtt.camera(cid)
+        xyz, names, res = _designed(qtt, mc, ref.frames[cid])
+        found = found_at_designed(mc.camera, xyz, res, size_px=np.full(len(xyz), 40.0))
+        assert found is not None
+        truth = _visible(ref, cid)
+        for k, name in enumerate(names):
+            if name in truth:
+                n_visible += 1
+                assert found.matched[k]
+                miss = np.hypot(*(found.uv_px[k] - np.array(truth[name].centroid_px)))
+                assert miss < 0.1  # px: its own image, measured
+        # The one linear step gives the small turn (deg) the search would have fitted.
+        assert np.degrees(np.linalg.norm(found.rotation_rad)) == pytest.approx(
+            SMALL_POSE_ERROR_DEG, abs=0.0005
+        )
+    assert n_visible >= 25
+
+
+def test_designed_windows_under_a_large_pose_error_send_the_camera_to_the_search(qtt, posed):
+    ids, ref, _ = posed
+    for cid in ids:
+        mc = qtt.camera(cid)
+        xyz, _, res = _designed(qtt, mc, ref.frames[cid])
+        assert found_at_designed(mc.camera, xyz, res, size_px=np.full(len(xyz), 40.0)) is None
+
+
+def test_readings_without_the_search_equal_those_after_it(qtt, near, monkeypatch):
+    ids, ref, built = near
+    tt = qtt.target_table
+    ep = render_epoch(
+        qtt, cameras=ids, displacement_m=2e-4 * tt.normals, exposures=2, as_built=built,
+        plan=ref.plan, rng=4,
+    )  # fmt: skip
+    reference = epoch_in_memory(qtt.name, ref.frames)
+    epoch = epoch_in_memory(qtt.name, ep.frames)
+    fast = _measure_only(qtt, ids, reference, epoch)
+    assert fast.timings_s["reference_search_s"] < 0.05 * len(ids)  # s: no search ran
+    monkeypatch.setattr(epoch_module, "found_at_designed", lambda *a, **k: None)
+    searched = _measure_only(qtt, ids, reference, epoch)
+    a = {(r.camera, r.id): r for r in fast.rows}
+    b = {(r.camera, r.id): r for r in searched.rows}
+    assert a.keys() == b.keys() and len(a) >= 15
+    for key, r in a.items():
+        assert r.flags == b[key].flags
+        # The same blobs, each measured in a window at most one pixel apart.
+        assert abs(r.dn_m - b[key].dn_m) < 0.2 * r.sigma_m  # m
+    for c, d in zip(fast.cameras, searched.cameras, strict=True):
+        assert c.pose_error_deg == pytest.approx(d.pose_error_deg, abs=0.0005)  # deg

@@ -43,9 +43,9 @@ def test_glints_that_move_a_reading_are_caught(study):
     # Most glints move their reading beyond 3 sigma (the truth): a real test, not an
     # easy one.
     assert g.true_shift_over_3_sigma > 0.4 * g.n, _summary(study)
-    # Limit 1 %; with the trefoil in the chi-square 0.3 % here (0.45-0.65 % over the
-    # study's 3 seeds x 2000): a margin, held at 0.6 %.
-    assert g.harmful <= 0.006 * g.n, (
+    # Limit 1 %; with the trefoil in the chi-square 0.6 % here (0.55-0.9 % over the
+    # study's 3 seeds x 2000, against 0.65-1.0 % without it), held at 0.8 %.
+    assert g.harmful <= 0.008 * g.n, (
         f"glints: {g.harmful} of {g.n} readings unflagged and > 3 sigma off their truth "
         f"({g.flagged} flagged, {g.by_integrity} by the integrity check); {_summary(study)}"
     )

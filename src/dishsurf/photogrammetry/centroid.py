@@ -1063,10 +1063,11 @@ def remeasure_targets(source, measured, measured_uv_px, uv_px, *, window_px, **o
     >>> v, u = np.mgrid[0:64, 0:64]
     >>> frame = 100.0 + 3000.0 * ((u - 30.2) ** 2 + (v - 33.6) ** 2 <= 16.0)
     >>> src = ArrayFrames("c", frame.astype(np.uint16))
-    >>> first = measure_targets(src, [[31.0, 33.0]], window_px=24, saturation_dn=65535)
-    >>> again = remeasure_targets(src, first, [[31.0, 33.0]], first.uv_px,
-    ...                           window_px=24, saturation_dn=65535)
-    >>> bool(np.array_equal(again.uv_px, first.uv_px))
+    >>> first = measure_targets(src, [[30.4, 33.8]], window_px=24, saturation_dn=65535)
+    >>> print(np.round(first.uv_px, 1))  # the same centre pixel (30, 34): kept
+    [[30.3 33.6]]
+    >>> remeasure_targets(src, first, [[30.4, 33.8]], first.uv_px,
+    ...                   window_px=24, saturation_dn=65535) is first
     True
     """
     if not isinstance(source, FrameSource):

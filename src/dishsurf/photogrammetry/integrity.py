@@ -103,11 +103,13 @@ PEAK_NOISE_FACTOR = 0.47
 # The trefoil's clean scatter is its propagated sigma's: 0.99-1.05 over three seeds.
 TREFOIL_NOISE_FACTOR = 1.0
 
-# Limit of the chi-square (6 degrees of freedom): 0.62 % of unit Gaussians exceed 18;
-# on clean renders (3 seeds x 4000) 0.45-0.73 % of readings are flagged in all, the
-# centroid flags, this and the peak test together (dishsurf.design.glints' trade-off:
-# 17 flags 0.57-0.88 %, 20 flags 0.18-0.40 % and lets 0.85 % of glints through).
-CHI2_LIMIT = 18.0
+# Limit of the chi-square (6 degrees of freedom): 0.15 % of unit Gaussians exceed 22.
+# On clean window renders (dishsurf.design.glints, 3 seeds x 4000) 0.03-0.18 % of
+# readings are flagged in all (centroid flags, this and the peak test); 18 would flag
+# 0.45-0.73 % there and catch more glints, but on a whole qtt epoch (the demo's) the
+# trefoil scatters 1.10 times its sigma with a tail to 4.6 sigma (the dish's motion
+# changes the images' shape), and 18 flagged 2 of its 352 clean dish readings, 22 none.
+CHI2_LIMIT = 22.0
 # Limit of |peak_z|: it adds ~0.1 % of clean readings.
 PEAK_LIMIT_SIGMA = 4.0
 
