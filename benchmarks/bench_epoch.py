@@ -9,7 +9,8 @@ readout windows, all exposures) into a folder, then times, with medians of repea
 * the whole ``dishsurf targets`` process.
 
 Goals on the 2-core machine (stated for 32 cameras' worth of targets): <= 0.5 s in
-process warm, <= 2 s whole process.
+process warm, <= 2 s whole process. The speed probe
+(:func:`timing.probe_seconds`) is printed from before and after the runs.
 
     .venv/bin/python benchmarks/bench_epoch.py [--dir DIR] [--exposures N] [--repeats N]
 """
@@ -34,7 +35,7 @@ from dishsurf.pipeline import measure_epoch
 from dishsurf.simulate.deformation import parse_deformation
 from dishsurf.simulate.frames import render_epoch
 from dishsurf.telescope import load_telescope
-from timing import median_time
+from timing import median_time, probe_seconds
 
 
 def _simulate(tel, folder, exposures):
@@ -84,6 +85,7 @@ def main():
     parser.add_argument("--exposures", type=int, default=None, help="default: the preset's")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
+    probe_before = probe_seconds()
     tel = load_telescope("qtt")
     exposures = args.exposures or tel.cameras_mounted[0].spec.exposures
     tmp = None
@@ -167,6 +169,9 @@ def main():
         "measure_epoch_per_32_cameras_warm_s": measure_warm * 32 / n_cam,
         "dishsurf_measure_process_s": {"median": statistics.median(measure_procs)},
         "measure_goals_s": {"in_process_warm_32_cameras": 0.5, "whole_process_with_figure": 3.0},
+        # The machine's speed at the start and the end (a 3-million-step Python loop, s):
+        # figures of runs whose probes differ much are not comparable.
+        "probe_s": {"before": probe_before, "after": probe_seconds()},
     }
     print(json.dumps(out, indent=2))
     if tmp is not None:
