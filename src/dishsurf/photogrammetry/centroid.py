@@ -64,6 +64,7 @@ __all__ = [
     "flags_from_names",
     "measure_targets",
     "measure_windows",
+    "remeasure_targets",
 ]
 
 # Width of the window's outer ring that gives the background (px). Two pixels give
@@ -262,6 +263,13 @@ class CentroidResult:
     corr_flux_trace : ndarray
         Correlation of the errors of ``flux_dn`` and ``trace_px2`` (they share the
         pixels' noise and the background's error); mean over exposures.
+    trefoil_a_px3, trefoil_b_px3 : ndarray
+        The blob's three-fold third moment about its centroid, real and imaginary parts
+        of ``sum w (du + i dv)^3 / sum w``, px^3: 0 for a disc or an ellipse; light
+        added on one side (a glint) changes it; mean over exposures.
+    sigma_trefoil_a_px3, sigma_trefoil_b_px3 : ndarray
+        Their 1-sigma, propagated as the second moments' (the centroid's own error
+        included), of the mean.
     """
 
     u_px: np.ndarray
@@ -287,6 +295,10 @@ class CentroidResult:
     sigma_shear_b_px2: np.ndarray
     sigma_peak_dn: np.ndarray
     corr_flux_trace: np.ndarray
+    trefoil_a_px3: np.ndarray
+    trefoil_b_px3: np.ndarray
+    sigma_trefoil_a_px3: np.ndarray
+    sigma_trefoil_b_px3: np.ndarray
 
     def __len__(self):
         """Number of targets."""
@@ -590,9 +602,25 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.sqrt(pixel_var + level_var * common**2) / flux_w, dev, common
 
-    sigma_trace, dev_trace, common_trace = moment_sigma(trace, du_pix**2 + dv_pix**2)
+    r2_pix = du_pix**2 + dv_pix**2
+    sigma_trace, dev_trace, common_trace = moment_sigma(trace, r2_pix)
     sigma_shear_a = moment_sigma(shear_a, du_pix**2 - dv_pix**2)[0]
     sigma_shear_b = moment_sigma(shear_b, 2.0 * du_pix * dv_pix)[0]
+    # Trefoil: Re and Im of Z3 = sum w z^3 / W, z = du + i dv about the centroid c,
+    # 0 for a disc or an ellipse. Light added at the rim is, to first order, half a
+    # shift of the disc (which no shape statistic sees) plus a flux, shear and trefoil
+    # change; the trefoil's is ~sqrt(2) (R / a)^2 times the centroid shift in their
+    # noise units (a the radius, uniform disc), the largest of them. dZ3/dw_i holds
+    # z_i^3 and, through c (dc/dw_i = d_i / W), -3 <z^2> z_i.
+    w_pix = d_blob - cut[pv]
+    za3 = du_pix**3 - 3.0 * du_pix * dv_pix**2
+    zb3 = 3.0 * du_pix**2 * dv_pix - dv_pix**3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tre_a = np.bincount(pv, weights=w_pix * za3, minlength=p_count) / flux_w
+        tre_b = np.bincount(pv, weights=w_pix * zb3, minlength=p_count) / flux_w
+    sa, sb = shear_a[pv], shear_b[pv]
+    sigma_tre_a = moment_sigma(tre_a, za3 - 3.0 * (sa * du_pix - sb * dv_pix))[0]
+    sigma_tre_b = moment_sigma(tre_b, zb3 - 3.0 * (sa * dv_pix + sb * du_pix))[0]
     # The flux and the trace share the pixels' noise and the background's error.
     bg_level_var = 0.5 * np.pi * bg_var / n_ring
     sigma_flux = np.sqrt(var_sum + bg_level_var * main_area**2)
@@ -655,6 +683,10 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
         "sigma_shear_a": sigma_shear_a,
         "sigma_shear_b": sigma_shear_b,
         "sigma_peak": np.sqrt(bg_var + peak_photon_var),
+        "tre_a": tre_a,
+        "tre_b": tre_b,
+        "sigma_tre_a": sigma_tre_a,
+        "sigma_tre_b": sigma_tre_b,
     }
     for key, val in out.items():
         out[key] = np.where(missing, np.nan, val)
@@ -727,6 +759,10 @@ def _combine(per, k_count, n_exp):
         sigma_shear_b_px2=sigma_of_mean(shaped["sigma_shear_b"]),
         sigma_peak_dn=sigma_of_mean(shaped["sigma_peak"]),
         corr_flux_trace=mean(shaped["corr_flux_trace"]),
+        trefoil_a_px3=mean(shaped["tre_a"]),
+        trefoil_b_px3=mean(shaped["tre_b"]),
+        sigma_trefoil_a_px3=sigma_of_mean(shaped["sigma_tre_a"]),
+        sigma_trefoil_b_px3=sigma_of_mean(shaped["sigma_tre_b"]),
     )
 
 
@@ -734,7 +770,8 @@ def _combine(per, k_count, n_exp):
 _PER_PLANE_KEYS = (
     "u", "v", "sigma_u", "sigma_v", "flux", "peak", "snr", "size", "elongation",
     "sigma_flux", "trace", "shear_a", "shear_b", "sigma_trace", "sigma_shear_a",
-    "sigma_shear_b", "sigma_peak", "corr_flux_trace",
+    "sigma_shear_b", "sigma_peak", "corr_flux_trace", "tre_a", "tre_b", "sigma_tre_a",
+    "sigma_tre_b",
 )  # fmt: skip
 
 
@@ -850,6 +887,7 @@ def _window_px(value):
 _MOMENT_FIELDS = (
     "sigma_flux_dn", "trace_px2", "shear_a_px2", "shear_b_px2", "sigma_trace_px2",
     "sigma_shear_a_px2", "sigma_shear_b_px2", "sigma_peak_dn", "corr_flux_trace",
+    "trefoil_a_px3", "trefoil_b_px3", "sigma_trefoil_a_px3", "sigma_trefoil_b_px3",
 )  # fmt: skip
 
 
@@ -912,12 +950,7 @@ def measure_targets(source, uv_px, *, window_px, **options):
     if not isinstance(source, FrameSource):
         raise InputError(f"source: expected a FrameSource, got {type(source).__name__}")
     size = _window_px(window_px)
-    try:
-        uv = np.asarray(uv_px, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError("uv_px: expected a (K, 2) array of numbers") from None
-    if uv.ndim != 2 or uv.shape[1] != 2:
-        raise InputError(f"uv_px: expected shape (K, 2), got {uv.shape}")
+    uv = _uv_rows(uv_px, "uv_px")
     # Checked once, here, so that a bad option fails before any pixel is read.
     opts = _options(
         **{
@@ -936,15 +969,7 @@ def measure_targets(source, uv_px, *, window_px, **options):
     if k_count == 0:
         return result
 
-    finite = np.isfinite(uv).all(axis=1)
-    on_sensor = (
-        finite
-        & (uv[:, 0] >= -0.5)
-        & (uv[:, 0] <= width - 0.5)
-        & (uv[:, 1] >= -0.5)
-        & (uv[:, 1] <= height - 0.5)
-    )
-    centre = np.floor(np.where(on_sensor[:, None], uv, 0.0) + 0.5).astype(np.int64)
+    centre, on_sensor = _window_centres(uv, width, height)
     lo = centre - size // 2
     hi = lo + size
     lo_c = np.maximum(lo, 0)
@@ -988,6 +1013,93 @@ def measure_targets(source, uv_px, *, window_px, **options):
     fields["flags"][edge_missing] |= int(TargetFlag.EDGE)
     fields["exposure_flags"][edge_missing] |= int(TargetFlag.EDGE)
     return CentroidResult(**fields)
+
+
+def _window_centres(uv, width, height):
+    """Centre pixel of each target's window (as :func:`measure_targets` cuts it), and
+    whether the target is on the sensor at all."""
+    finite = np.isfinite(uv).all(axis=1)
+    on_sensor = (
+        finite
+        & (uv[:, 0] >= -0.5)
+        & (uv[:, 0] <= width - 0.5)
+        & (uv[:, 1] >= -0.5)
+        & (uv[:, 1] <= height - 0.5)
+    )
+    centre = np.floor(np.where(on_sensor[:, None], uv, 0.0) + 0.5).astype(np.int64)
+    return centre, on_sensor
+
+
+def remeasure_targets(source, measured, measured_uv_px, uv_px, *, window_px, **options):
+    """Centroids at ``uv_px``, reusing those ``measured`` at ``measured_uv_px``.
+
+    A target whose window at ``uv_px`` is the one it was measured in (the same centre
+    pixel) keeps its result, which is the one :func:`measure_targets` would give; the
+    others are measured again. The reference epoch uses it when its targets were
+    found in their designed windows (most are within a fraction of a pixel).
+
+    Parameters
+    ----------
+    source : FrameSource
+        The frames ``measured`` was taken from.
+    measured : CentroidResult
+        :func:`measure_targets` of ``source`` at ``measured_uv_px``, with the same
+        ``window_px`` and options.
+    measured_uv_px, uv_px : (K, 2) array_like
+        Where each target was measured and where it is wanted, px.
+    window_px : int
+        Side of the windows, px.
+    **options
+        Keyword options of :func:`measure_windows`.
+
+    Returns
+    -------
+    CentroidResult
+        As ``measure_targets(source, uv_px, window_px=window_px, **options)``.
+
+    Examples
+    --------
+    >>> from dishsurf.photogrammetry.frames import ArrayFrames
+    >>> v, u = np.mgrid[0:64, 0:64]
+    >>> frame = 100.0 + 3000.0 * ((u - 30.2) ** 2 + (v - 33.6) ** 2 <= 16.0)
+    >>> src = ArrayFrames("c", frame.astype(np.uint16))
+    >>> first = measure_targets(src, [[30.4, 33.8]], window_px=24, saturation_dn=65535)
+    >>> print(np.round(first.uv_px, 1))  # the same centre pixel (30, 34): kept
+    [[30.3 33.6]]
+    >>> remeasure_targets(src, first, [[30.4, 33.8]], first.uv_px,
+    ...                   window_px=24, saturation_dn=65535) is first
+    True
+    """
+    if not isinstance(source, FrameSource):
+        raise InputError(f"source: expected a FrameSource, got {type(source).__name__}")
+    old = _uv_rows(measured_uv_px, "measured_uv_px")
+    new = _uv_rows(uv_px, "uv_px")
+    if not (len(old) == len(new) == len(measured)):
+        raise InputError(
+            f"measured_uv_px ({len(old)}), uv_px ({len(new)}) and measured ({len(measured)}): "
+            "expected one row each per target"
+        )
+    _, height, width = source.shape
+    c_old, on_old = _window_centres(old, width, height)
+    c_new, on_new = _window_centres(new, width, height)
+    again = np.flatnonzero(~(on_old & on_new & (c_old == c_new).all(axis=1)))
+    if not again.size:
+        return measured
+    redone = measure_targets(source, new[again], window_px=window_px, **options)
+    fields = {name: getattr(measured, name).copy() for name in measured.__dataclass_fields__}
+    for name in fields:
+        fields[name][again] = getattr(redone, name)
+    return CentroidResult(**fields)
+
+
+def _uv_rows(value, name):
+    try:
+        uv = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a (K, 2) array of numbers") from None
+    if uv.ndim != 2 or uv.shape[1] != 2:
+        raise InputError(f"{name}: expected shape (K, 2), got {uv.shape}")
+    return uv
 
 
 _OPTION_NAMES = (
