@@ -1,6 +1,8 @@
 """A stroke set proposed from an archived measurement's actuator table, through the API,
 then dry-run, applied and verified on the simulated controller."""
 
+import csv
+import io
 import json
 import math
 import warnings
@@ -29,6 +31,19 @@ POSITION_MM = {"A0": 0.25, "A1": -0.5, "A2": 1.5, "A3": float("nan")}
 FLAGS = {"A0": "", "A1": "", "A2": "clipped", "A3": "undetermined"}
 
 
+def _table_text(table_ids, positions_mm):
+    """An ``actuators.csv`` written by column name, so that it follows CSV_COLUMNS."""
+    out = io.StringIO()
+    out.write("# source=test\n")
+    writer = csv.DictWriter(out, fieldnames=CSV_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for i in table_ids:
+        row = {"id": i, "ring": 1, "azimuth_deg": 0.0, "radius_m": 5.0, "deviation_mm": 0.0}
+        row |= {"sigma_mm": 0.005, "stroke_mm": STROKE_MM[i], "stroke_sigma_mm": 0.005}
+        writer.writerow(row | {"position_mm": positions_mm[i], "flags": FLAGS[i]})
+    return out.getvalue()
+
+
 def _measure(table_ids=IDS, actuators_now=None, positions_mm=POSITION_MM):
     def measure(reference_dir, epoch_dir, out):
         out.mkdir(parents=True)
@@ -39,11 +54,7 @@ def _measure(table_ids=IDS, actuators_now=None, positions_mm=POSITION_MM):
             "provenance": {"actuators_now": actuators_now},
         }
         (out / "summary.json").write_text(json.dumps(summary))
-        lines = ["# source=test", ",".join(CSV_COLUMNS)]
-        for i in table_ids:
-            cells = [i, 1, 0.0, 5.0, 0.0, 0.005, STROKE_MM[i], positions_mm[i], FLAGS[i]]
-            lines.append(",".join(map(str, cells)))
-        (out / "actuators.csv").write_text("\n".join(lines) + "\n")
+        (out / "actuators.csv").write_text(_table_text(table_ids, positions_mm))
         return []
 
     return measure
