@@ -1,6 +1,8 @@
 """Revisions with rows present: 0003 rewrites times to their canonical UTC text, and
 0002's downgrade (a table copy) runs on the archive's own engine, foreign keys on."""
 
+import re
+
 import pytest
 import sqlalchemy as sa
 
@@ -173,4 +175,21 @@ def test_0003_stops_on_a_text_that_is_no_time(tmp_path):
         A.upgrade(engine)
     assert A.current_revision(engine) == "0002"
     assert sorted(_times(engine)) == [("a" * 64, "2026-01-01T00:00:00Z"), ("b" * 64, "T")]
+    engine.dispose()
+
+
+@pytest.mark.parametrize("text", ["0001-01-01T00:30:00+01:00", "9999-12-31T23:30:00-01:00"])
+def test_0003_stops_on_a_time_outside_the_years_of_utc(tmp_path, text):
+    # Valid ISO 8601, but in UTC before year 1 or after 9999: refused in one line,
+    # nothing rewritten, as for a text that is no time.
+    engine = _engine(None, tmp_path)
+    A.upgrade(engine, "0002")
+    with engine.begin() as conn:
+        conn.execute(
+            _epochs.insert(), [_row("a" * 64, "2026-01-01T00:00:00+02:00"), _row("b" * 64, text)]
+        )
+    with pytest.raises(InputError, match=re.escape(f"epoch {'b' * 64}: time_utc '{text}'")):
+        A.upgrade(engine)
+    assert A.current_revision(engine) == "0002"
+    assert sorted(_times(engine)) == [("a" * 64, "2026-01-01T00:00:00+02:00"), ("b" * 64, text)]
     engine.dispose()

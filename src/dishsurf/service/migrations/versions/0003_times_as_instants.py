@@ -34,11 +34,14 @@ def _canonical(cid, text):
     """The canonical text of a stored time (frozen here: revisions do not follow the code)."""
     try:
         t = datetime.fromisoformat(text)
-    except (TypeError, ValueError):
+        # Inside the try: an offset that carries the instant past year 1 or 9999
+        # (0001-01-01T00:30:00+01:00) overflows here.
+        t = t.replace(tzinfo=UTC) if t.utcoffset() is None else t.astimezone(UTC)
+    except (TypeError, ValueError, OverflowError):
         raise InputError(
-            f"epoch {cid}: time_utc {text!r} is not a time; expected ISO 8601 before 0003"
+            f"epoch {cid}: time_utc {text!r} is not a time in years 1 to 9999 UTC; "
+            "expected ISO 8601 before 0003"
         ) from None
-    t = t.replace(tzinfo=UTC) if t.utcoffset() is None else t.astimezone(UTC)
     return t.replace(tzinfo=None).isoformat(timespec="microseconds") + "Z"
 
 
