@@ -2,6 +2,7 @@
 0002's downgrade (a table copy) runs on the archive's own engine, foreign keys on."""
 
 import re
+import sqlite3
 
 import pytest
 import sqlalchemy as sa
@@ -146,6 +147,38 @@ def test_0002_downgrades_with_rows_referring_to_epochs_on_the_archive_engine(tmp
             )
     A.upgrade(engine)
     assert A.current_revision(engine) == "0003"
+    engine.dispose()
+
+
+def test_a_failed_0002_downgrade_leaves_no_table_copy_and_runs_once_the_row_is_fixed(tmp_path):
+    db = tmp_path / "a.sqlite"
+    engine = A.make_engine(f"sqlite:///{db}")
+    A.upgrade(engine)
+    _measured(engine)
+    # A measurement of no epoch, written with foreign keys off (by hand, or an old tool).
+    raw = sqlite3.connect(db)
+    raw.execute("PRAGMA foreign_keys=OFF")
+    raw.execute(
+        "INSERT INTO measurements (epoch_id, summary_json, product_folder, product_sha256, "
+        "created_utc) VALUES ('gone', '{}', 'p', 's', 't')"
+    )
+    raw.commit()
+    raw.close()
+    with pytest.raises(InputError, match="1 rows refer to nothing after the table copy"):
+        A.downgrade(engine, "0001")
+    tables = set(sa.inspect(engine).get_table_names())
+    assert "_alembic_tmp_epochs" not in tables and "epochs" in tables
+    assert "attempts" in {c["name"] for c in sa.inspect(engine).get_columns("epochs")}
+    assert A.current_revision(engine) == "0002"  # 0003's downgrade committed on its own
+    with engine.begin() as conn:
+        conn.execute(sa.text("DELETE FROM measurements WHERE epoch_id = 'gone'"))
+    A.downgrade(engine, "0001")
+    assert A.current_revision(engine) == "0001"
+    assert "_alembic_tmp_epochs" not in set(sa.inspect(engine).get_table_names())
+    with engine.connect() as conn:
+        assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+        assert conn.execute(sa.text("SELECT count(*) FROM epochs")).scalar() == 2
+        assert conn.execute(sa.text("SELECT count(*) FROM measurements")).scalar() == 1
     engine.dispose()
 
 

@@ -4,7 +4,8 @@ A batch operation on SQLite copies a table, drops the old one and renames the co
 With foreign keys on (the archive's engine turns them on), dropping a table that rows
 of another table refer to fails. SQLite takes ``PRAGMA foreign_keys`` only outside a
 transaction, which is why :func:`dishsurf.service.archive.upgrade` leaves alembic to
-commit each revision on its own on SQLite.
+commit each revision on its own on SQLite. The block then runs in one transaction of
+its own: a check that fails after the copy rolls the copy back with it.
 """
 
 import contextlib
@@ -34,6 +35,10 @@ def foreign_keys_off():
             "SQLite foreign keys cannot be turned off inside a transaction; expected this "
             "revision run through dishsurf.service.archive.upgrade or downgrade"
         )
+    # Python's sqlite3 opens its transaction at the first write of data, not at DDL:
+    # without this no-op write the copy's CREATE TABLE would commit on its own, and a
+    # failed check below would leave the copy behind for every later run to trip on.
+    bind.exec_driver_sql("UPDATE alembic_version SET version_num = version_num")
     yield
     broken = bind.exec_driver_sql("PRAGMA foreign_key_check").all()
     if broken:
