@@ -89,6 +89,48 @@ def test_a_kill_between_the_anchor_file_and_its_journal_line_is_no_replay(archiv
     assert log.verify().ok and log.newest_journaled().anchor_no == 4
 
 
+def test_two_torn_journal_appends_in_a_row_are_no_alarm_and_anchoring_goes_on(
+    archive, tmp_path, monkeypatch
+):
+    from dishsurf.service import audit as audit_module
+
+    a, _ = archive
+    log = AuditLog(a.engine, KEY, anchor_file=tmp_path / "audit.anchor")
+    _append(a, log, 2)
+    whole = audit_module._append_line
+    # Two kills in a row, each while appending a journal line: 40 bytes of each written.
+    monkeypatch.setattr(audit_module, "_append_line", lambda path, data: whole(path, data[:40]))
+    _append(a, log, 2)
+    monkeypatch.setattr(audit_module, "_append_line", whole)
+    check = log.verify()
+    assert check.ok, check.reason
+    assert check.anchor_no == 4 and check.anchored_seq == 4
+    assert log.newest_journaled().anchor_no == 2  # the torn lines left out
+    _append(a, log, 1)
+    check = log.verify()
+    assert check.ok and check.anchor_no == 5 and check.anchored_seq == 5
+    # The torn tail was cut before the line written: every line reads.
+    lines = log.journal_file.read_bytes().split(b"\n")
+    assert lines[-1] == b"" and [json.loads(x)["anchor_no"] for x in lines[:-1]] == [1, 2, 5]
+
+
+def test_an_append_only_journal_ends_a_torn_tail_instead(archive, tmp_path, monkeypatch):
+    from dishsurf.service import audit as audit_module
+
+    a, _ = archive
+    log = AuditLog(a.engine, KEY, anchor_file=tmp_path / "audit.anchor")
+    _append(a, log, 1)
+    log.journal_file.write_bytes(log.journal_file.read_bytes() + b'{"format":"dish')
+
+    def refused(fd, length):
+        raise PermissionError(1, "Operation not permitted")  # chattr +a
+
+    monkeypatch.setattr(audit_module.os, "ftruncate", refused)
+    _append(a, log, 1)
+    assert log.verify().ok and log.newest_journaled().anchor_no == 2
+    assert log.journal_file.read_bytes().split(b"\n")[1] == b'{"format":"dish'
+
+
 def test_an_anchor_of_the_first_format_is_read_and_moved_on(archive, tmp_path):
     import hashlib
     import hmac

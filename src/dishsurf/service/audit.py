@@ -132,16 +132,36 @@ def _file_lock(path):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+def _after_last_newline(fh):
+    """The offset just past the file's last newline (0 without one)."""
+    end = fh.seek(0, 2)
+    while end > 0:
+        start = max(0, end - 4096)
+        fh.seek(start)
+        at = fh.read(end - start).rfind(b"\n")
+        if at >= 0:
+            return start + at + 1
+        end = start
+    return 0
+
+
 def _append_line(path, data):
-    """Append one line to ``path`` and fsync it (and the folder, for a new file)."""
+    """Append one line to ``path`` and fsync it (and the folder, for a new file).
+
+    A tail torn by a kill while appending (bytes after the last newline) is cut off
+    first. The caller holds the file lock, so the tail is no other writer's line.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     new = not path.exists()
     with open(path, "ab+") as fh:
-        # A line torn by a kill while appending: ended first, so that it stays a line
-        # of its own (unread) instead of spoiling the one written now.
-        if fh.seek(0, 2) > 0:
-            fh.seek(-1, 2)
-            if fh.read(1) != b"\n":
+        size = fh.seek(0, 2)
+        whole = _after_last_newline(fh) if size else 0
+        if whole < size:
+            try:
+                os.ftruncate(fh.fileno(), whole)
+            except OSError:
+                # An append-only journal (chattr +a) cannot be cut: the torn tail is
+                # ended instead, a line of its own that a later line then hides.
                 data = b"\n" + data
         fh.write(data)
         fh.flush()
