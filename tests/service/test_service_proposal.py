@@ -6,7 +6,7 @@ import io
 import json
 import math
 import warnings
-from datetime import datetime
+from datetime import UTC, datetime, timedelta
 
 import numpy as np
 import pytest
@@ -17,6 +17,7 @@ from dishsurf.service.api import create_app
 from dishsurf.service.archive import stroke_sets
 from dishsurf.service.handoff import CheckLimits, Handoff
 from dishsurf.service.ingest import Inbox, Worker
+from dishsurf.service.proposal import CLOCK_SKEW_S, move_since
 from dishsurf.service.settings import HandoffSettings, Settings
 from dishsurf.service.sim_controller import SimulatedController
 from dishsurf.service.tokens import Tokens, new_token
@@ -79,7 +80,7 @@ def service(archive, tmp_path):
     return TestClient(app), auth, ctl, a, log
 
 
-def _archive_one(a, log, tmp_path, measure, name="e"):
+def _archive_one(a, log, tmp_path, measure, name="e", time_utc=None):
     """A reference and one epoch at 40 deg, 7.5 C, measured by ``measure``; its id."""
     inbox = Inbox(a, log, tmp_path / "inbox")
     if a.epochs() == []:
@@ -87,7 +88,8 @@ def _archive_one(a, log, tmp_path, measure, name="e"):
         drop(ref, inbox.inbox)
     n = len(a.epochs())
     e = fake_epoch(tmp_path / name, "x", seed=n + 1)
-    cid = retime(e, f"2026-01-01T0{n + 1}:00:00Z", elevation_deg=40.0, temperature_c=7.5)
+    t = time_utc or f"2026-01-01T0{n + 1}:00:00Z"
+    cid = retime(e, t, elevation_deg=40.0, temperature_c=7.5)
     drop(e, inbox.inbox)
     inbox.scan()
     worker = Worker(a, log, measure=measure)
@@ -132,11 +134,65 @@ def test_a_set_from_a_measurement_is_proposed_dry_run_applied_and_verified(servi
     assert r.json() == {"applied": True}
     assert c.post(f"/stroke-sets/{sha}/verify", headers=auth["operator"]).json()["verified"]
     np.testing.assert_allclose(ctl.indicated_m()[:3], [0.25e-3, -0.5e-3, 1.5e-3], atol=1e-12)
-    # A second set from the same measurement, after the surface moved: proposed from
-    # mid-range, so its dry run finds it stale rather than moving the surface again.
-    sha2 = c.post(route, headers=auth["engineer"]).json()["sha256"]
-    dry = c.post(f"/stroke-sets/{sha2}/dry-run", headers=auth["operator"]).json()
+    # A second set from the same measurement, after the surface moved: refused, the
+    # move named, rather than moving the surface again.
+    r = c.post(route, headers=auth["engineer"])
+    assert r.status_code == 409 and f"epoch {cid[:12]} was taken at" in r.json()["detail"]
+    assert f"records strokes-applied {sha[:12]}" in r.json()["detail"]
+
+
+def test_a_set_measured_on_a_moved_surface_is_stale_and_refused_after_a_rollback(
+    service, tmp_path, monkeypatch
+):
+    # The surface corrected by S1, measured there (E2), then rolled back to zero. E2's
+    # table is solved from zero, so its positions are strokes from S1: commanded on a
+    # surface at zero they would leave it at E2's strokes, not S1's plus them.
+    monkeypatch.setattr("dishsurf.service.proposal.CLOCK_SKEW_S", 0.0)  # no wait in a test
+    c, auth, ctl, a, log = service
+    first = _archive_one(a, log, tmp_path, _measure(), name="e1")
+    sha1 = c.post(f"/measurements/{first}/stroke-set", headers=auth["engineer"]).json()["sha256"]
+    assert c.post(f"/stroke-sets/{sha1}/dry-run", headers=auth["operator"]).json()["passed"]
+    c.post(f"/stroke-sets/{sha1}/apply", json={"elevation_deg": 40.0}, headers=auth["operator"])
+    assert c.post(f"/stroke-sets/{sha1}/verify", headers=auth["operator"]).json()["verified"]
+    assert c.delete("/control/lock", headers=auth["operator"]).json()["released"]
+    s1 = ctl.indicated_m().copy()
+    np.testing.assert_allclose(s1[:3], [0.25e-3, -0.5e-3, 1.5e-3], atol=1e-12)
+    after = datetime.now(UTC).isoformat(timespec="microseconds").replace("+00:00", "Z")
+    second = _archive_one(a, log, tmp_path, _measure(), name="e2", time_utc=after)
+    route = f"/measurements/{second}/stroke-set"
+    # Measured on S1, proposed from zero: stale while the surface is still at S1.
+    r = c.post(route, headers=auth["engineer"])
+    assert r.status_code == 200, r.text
+    dry = c.post(f"/stroke-sets/{r.json()['sha256']}/dry-run", headers=auth["operator"]).json()
     assert not dry["passed"] and {v["kind"] for v in dry["violations"]} == {"stale"}
+    # Rolled back to zero: the stale check would pass; the move since E2 refuses it.
+    r = c.post("/rollback", json={"to": "zero"}, headers=auth["engineer"])
+    assert r.status_code == 200, r.text
+    np.testing.assert_allclose(ctl.indicated_m(), 0.0, atol=1e-12)
+    r = c.post(route, headers=auth["engineer"])
+    assert r.status_code == 409, r.text
+    detail = r.json()["detail"]
+    assert f"epoch {second[:12]} was taken at {after}" in detail
+    assert "records strokes-rolled-back" in detail
+    np.testing.assert_allclose(ctl.indicated_m(), 0.0, atol=1e-12)  # nothing moved
+
+
+def test_a_move_within_the_clock_skew_before_the_epoch_counts(archive):
+    a, log = archive
+    with a.engine.begin() as conn:
+        seq = log.append(conn, actor="t", action="strokes-applied", subject="ab" * 32)
+    moved = log.entries()[-1]["time_utc"]
+    t = datetime.fromisoformat(moved.replace("Z", "+00:00"))
+
+    def at(dt_s):
+        return (t + timedelta(seconds=dt_s)).isoformat().replace("+00:00", "Z")
+
+    assert move_since(a.engine, at(CLOCK_SKEW_S - 1.0))["seq"] == seq
+    assert move_since(a.engine, at(CLOCK_SKEW_S + 1.0)) is None
+    assert move_since(a.engine, at(1.0), skew_s=0.5) is None
+    with a.engine.begin() as conn:  # not a move: no refusal
+        log.append(conn, actor="t", action="strokes-proposed", subject="cd" * 32)
+    assert move_since(a.engine, at(CLOCK_SKEW_S + 1.0)) is None
 
 
 def test_a_measurement_that_makes_no_set_for_the_controller_is_refused(service, tmp_path):

@@ -535,6 +535,7 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
                 ids=h.controller.ids,
                 limits=h.limits,
                 expiry_s=settings.handoff.expiry_s,
+                engine=archive.engine,
             )
             return {"sha256": h.propose(ss, actor=who)}
         except InputError as exc:

@@ -10,7 +10,12 @@ operator would post one:
 * they are proposed from the positions the measurement was solved from: mid-range
   (zero) when its provenance names no actuator positions, as the service measures;
   the dry run's stale check then compares those with the controller's, so a surface
-  moved since the measurement is not moved again by its strokes;
+  that stood elsewhere when the epoch was taken is not moved by its strokes;
+* a set is refused when the audit log records a move of the surface (an apply, a
+  rollback, a controller's acknowledgement) newer than the epoch's time less
+  :data:`CLOCK_SKEW_S`: the surface may then have been elsewhere when the epoch was
+  taken, and be back at zero now, which the stale check cannot tell (moved, measured,
+  rolled back: the strokes measured from the moved surface would be applied to zero);
 * an actuator the solve did not determine, or with no finite position, is left where
   it is: stroke 0 and disabled;
 * the elevation and temperature are its epoch's, the limits and expiry the hand-off's.
@@ -22,14 +27,29 @@ import csv
 import io
 import json
 import math
+from datetime import datetime, timedelta
 
 import numpy as np
+import sqlalchemy as sa
 
 from dishsurf.errors import InputError
 from dishsurf.io.products import ACTUATORS_CSV
+from dishsurf.service.archive import audit
 from dishsurf.service.handoff import StrokeSet
 
-__all__ = ["read_actuator_table", "stroke_set_from_measurement"]
+__all__ = [
+    "CLOCK_SKEW_S",
+    "MOVES",
+    "move_since",
+    "read_actuator_table",
+    "stroke_set_from_measurement",
+]
+
+# The audit actions after which the surface may stand elsewhere than before.
+MOVES = ("strokes-applied", "strokes-rolled-back", "strokes-acknowledged")
+# The epoch's time is the acquisition computer's clock, the audit's the service's: a
+# move up to this much before the epoch's time is taken as after it, s.
+CLOCK_SKEW_S = 60.0
 
 
 def _float(text, where):
@@ -77,7 +97,44 @@ def read_actuator_table(path):
     return out
 
 
-def stroke_set_from_measurement(folder, epoch, *, ids, limits, expiry_s, now=None):
+def _utc(text):
+    return datetime.fromisoformat(text.replace("Z", "+00:00"))
+
+
+def move_since(engine, time_utc, *, skew_s=None):
+    """The newest audit entry of a surface move after ``time_utc - skew_s``, or None.
+
+    Parameters
+    ----------
+    engine : sqlalchemy.engine.Engine
+        The archive's (its ``audit`` table).
+    time_utc : str
+        An epoch's time, ISO 8601.
+    skew_s : float, optional
+        The clocks' allowance, s (default :data:`CLOCK_SKEW_S`).
+
+    Returns
+    -------
+    dict or None
+        ``seq``, ``time_utc``, ``action``, ``subject`` of the entry.
+    """
+    skew = CLOCK_SKEW_S if skew_s is None else skew_s
+    since = _utc(time_utc) - timedelta(seconds=skew)
+    q = (
+        sa.select(audit.c.seq, audit.c.time_utc, audit.c.action, audit.c.subject)
+        .where(audit.c.action.in_(MOVES))
+        .order_by(audit.c.seq.desc())
+        .limit(1)
+    )
+    with engine.connect() as conn:
+        row = conn.execute(q).mappings().first()
+    # Entries are appended one at a time, so the newest by number is the newest in time.
+    return None if row is None or _utc(row["time_utc"]) < since else dict(row)
+
+
+def stroke_set_from_measurement(
+    folder, epoch, *, ids, limits, expiry_s, engine=None, skew_s=None, now=None
+):
     """The stroke set of an archived measurement (see the module docstring).
 
     Parameters
@@ -85,13 +142,19 @@ def stroke_set_from_measurement(folder, epoch, *, ids, limits, expiry_s, now=Non
     folder : Path
         The measurement's product folder (``summary.json``, ``actuators.csv``).
     epoch : dict
-        Its epoch's row: ``content_id``, ``elevation_deg``, ``temperature_c``.
+        Its epoch's row: ``content_id``, ``time_utc``, ``elevation_deg``,
+        ``temperature_c``.
     ids : sequence of str
         The controller's actuators, in its order.
     limits : dishsurf.service.handoff.CheckLimits
         The limits its dry run applies.
     expiry_s : float
         The set's lifetime, s.
+    engine : sqlalchemy.engine.Engine, optional
+        The archive's, whose audit log is searched for a move since the epoch
+        (:func:`move_since`); None: not searched (the caller has).
+    skew_s : float, optional
+        The clocks' allowance, s (default :data:`CLOCK_SKEW_S`).
     now : datetime, optional
         Its creation time (default now, UTC).
 
@@ -104,9 +167,20 @@ def stroke_set_from_measurement(folder, epoch, *, ids, limits, expiry_s, now=Non
     InputError
         No summary or actuator table that reads, a table without an actuator of the
         controller or with a position that differs from its stroke without being
-        clipped, an epoch without elevation, or a measurement solved from named
-        actuator positions.
+        clipped, an epoch without elevation, a measurement solved from named
+        actuator positions, or a move of the surface recorded since the epoch.
     """
+    if engine is not None:
+        moved = move_since(engine, epoch["time_utc"], skew_s=skew_s)
+        if moved is not None:
+            skew = CLOCK_SKEW_S if skew_s is None else skew_s
+            raise InputError(
+                f"epoch {epoch['content_id'][:12]} was taken at {epoch['time_utc']}, and the "
+                f"audit log records {moved['action']} {moved['subject'][:12]} at "
+                f"{moved['time_utc']} (entry {moved['seq']}; moves up to {skew:g} s before "
+                "the epoch count): the surface may have stood elsewhere when it was taken; "
+                "expected a measurement taken after the surface's last move"
+            )
     try:
         summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
         named = (summary.get("provenance") or {}).get("actuators_now")
