@@ -15,9 +15,9 @@ import sqlalchemy as sa
 from dishsurf.actuators.corrections import CSV_COLUMNS
 from dishsurf.service.api import create_app
 from dishsurf.service.archive import stroke_sets
-from dishsurf.service.handoff import CheckLimits, Handoff
+from dishsurf.service.handoff import CheckLimits, Handoff, StrokeSet
 from dishsurf.service.ingest import Inbox, Worker
-from dishsurf.service.proposal import CLOCK_SKEW_S, move_since
+from dishsurf.service.proposal import CLOCK_SKEW_S, move_since, surface_at
 from dishsurf.service.settings import HandoffSettings, Settings
 from dishsurf.service.sim_controller import SimulatedController
 from dishsurf.service.tokens import Tokens, new_token
@@ -141,40 +141,115 @@ def test_a_set_from_a_measurement_is_proposed_dry_run_applied_and_verified(servi
     assert f"records strokes-applied {sha[:12]}" in r.json()["detail"]
 
 
-def test_a_set_measured_on_a_moved_surface_is_stale_and_refused_after_a_rollback(
+def _now_utc():
+    return datetime.now(UTC).isoformat(timespec="microseconds").replace("+00:00", "Z")
+
+
+def test_a_set_measured_on_a_corrected_surface_adds_to_it_and_not_after_a_rollback(
     service, tmp_path, monkeypatch
 ):
     # The surface corrected by S1, measured there (E2), then rolled back to zero. E2's
-    # table is solved from zero, so its positions are strokes from S1: commanded on a
-    # surface at zero they would leave it at E2's strokes, not S1's plus them.
+    # table is solved from zero: its strokes are moves from S1, its positions right
+    # only for a surface that was at zero.
     monkeypatch.setattr("dishsurf.service.proposal.CLOCK_SKEW_S", 0.0)  # no wait in a test
     c, auth, ctl, a, log = service
+    op, eng = auth["operator"], auth["engineer"]
     first = _archive_one(a, log, tmp_path, _measure(), name="e1")
-    sha1 = c.post(f"/measurements/{first}/stroke-set", headers=auth["engineer"]).json()["sha256"]
-    assert c.post(f"/stroke-sets/{sha1}/dry-run", headers=auth["operator"]).json()["passed"]
-    c.post(f"/stroke-sets/{sha1}/apply", json={"elevation_deg": 40.0}, headers=auth["operator"])
-    assert c.post(f"/stroke-sets/{sha1}/verify", headers=auth["operator"]).json()["verified"]
-    assert c.delete("/control/lock", headers=auth["operator"]).json()["released"]
-    s1 = ctl.indicated_m().copy()
-    np.testing.assert_allclose(s1[:3], [0.25e-3, -0.5e-3, 1.5e-3], atol=1e-12)
-    after = datetime.now(UTC).isoformat(timespec="microseconds").replace("+00:00", "Z")
+    sha1 = c.post(f"/measurements/{first}/stroke-set", headers=eng).json()["sha256"]
+    assert c.post(f"/stroke-sets/{sha1}/dry-run", headers=op).json()["passed"]
+    c.post(f"/stroke-sets/{sha1}/apply", json={"elevation_deg": 40.0}, headers=op)
+    assert c.post(f"/stroke-sets/{sha1}/verify", headers=op).json()["verified"]
+    s1 = np.array([0.25e-3, -0.5e-3, 1.5e-3, 0.0])
+    np.testing.assert_allclose(ctl.indicated_m(), s1, atol=1e-12)
+    after = _now_utc()
     second = _archive_one(a, log, tmp_path, _measure(), name="e2", time_utc=after)
     route = f"/measurements/{second}/stroke-set"
-    # Measured on S1, proposed from zero: stale while the surface is still at S1.
-    r = c.post(route, headers=auth["engineer"])
+    # Proposed from S1: S1 plus the table's strokes; A2 stays at the 1.5 mm it was
+    # clipped to (the travel's end), A3 (undetermined) where it is.
+    right = np.array([0.5e-3, -1.0e-3, 1.5e-3, 0.0])
+    r = c.post(route, headers=eng)
     assert r.status_code == 200, r.text
-    dry = c.post(f"/stroke-sets/{r.json()['sha256']}/dry-run", headers=auth["operator"]).json()
+    doc = json.loads(c.get(f"/stroke-sets/{r.json()['sha256']}", headers=op).json()["content_json"])
+    np.testing.assert_allclose(doc["positions_m"], right, atol=1e-15)
+    np.testing.assert_allclose(doc["strokes_m"], right - s1, atol=1e-15)
+    # The surface moved at the controller, not through the service: stale.
+    ctl.command(np.zeros(4))
+    sha_moved = c.post(route, headers=eng).json()["sha256"]
+    dry = c.post(f"/stroke-sets/{sha_moved}/dry-run", headers=op).json()
     assert not dry["passed"] and {v["kind"] for v in dry["violations"]} == {"stale"}
-    # Rolled back to zero: the stale check would pass; the move since E2 refuses it.
-    r = c.post("/rollback", json={"to": "zero"}, headers=auth["engineer"])
+    ctl.command(s1)  # and back
+    sha2 = r.json()["sha256"]
+    assert c.post(f"/stroke-sets/{sha2}/dry-run", headers=op).json()["passed"]
+    c.post(f"/stroke-sets/{sha2}/apply", json={"elevation_deg": 40.0}, headers=op)
+    assert c.post(f"/stroke-sets/{sha2}/verify", headers=op).json()["verified"]
+    np.testing.assert_allclose(ctl.indicated_m(), right, atol=1e-12)
+    assert c.delete("/control/lock", headers=op).json()["released"]
+    # Rolled back to zero: the stale check would pass a set from zero; the move since
+    # E2 refuses any.
+    r = c.post("/rollback", json={"to": "zero"}, headers=eng)
     assert r.status_code == 200, r.text
-    np.testing.assert_allclose(ctl.indicated_m(), 0.0, atol=1e-12)
-    r = c.post(route, headers=auth["engineer"])
+    r = c.post(route, headers=eng)
     assert r.status_code == 409, r.text
     detail = r.json()["detail"]
     assert f"epoch {second[:12]} was taken at {after}" in detail
     assert "records strokes-rolled-back" in detail
     np.testing.assert_allclose(ctl.indicated_m(), 0.0, atol=1e-12)  # nothing moved
+    # Measured after the rollback: from zero, the table's own positions.
+    third = _archive_one(a, log, tmp_path, _measure(), name="e3", time_utc=_now_utc())
+    r = c.post(f"/measurements/{third}/stroke-set", headers=eng)
+    assert r.status_code == 200, r.text
+    doc = json.loads(c.get(f"/stroke-sets/{r.json()['sha256']}", headers=op).json()["content_json"])
+    np.testing.assert_allclose(doc["positions_m"], s1, atol=1e-15)
+
+
+def test_the_surface_after_a_rollback_to_a_verified_set_is_that_set(archive):
+    a, log = archive
+    ctl = SimulatedController(IDS)
+    h = Handoff(a, log, ctl, limits=LIMITS, neighbours=[[0, 1]])
+    el = math.radians(40.0)
+    shas = []
+    for strokes in ([0.2e-3, 0.1e-3, 0.0, 0.0], [0.1e-3, 0.1e-3, 0.1e-3, 0.0]):
+        ss = StrokeSet.make(
+            epoch_id="e" * 64,
+            elevation_rad=el,
+            from_positions_m=ctl.indicated_m(),
+            strokes_m=strokes,
+            ids=IDS,
+            limits=LIMITS,
+        )
+        shas.append(h.propose(ss, actor="t"))
+        assert h.dry_run(shas[-1], actor="t").passed
+        h.apply(shas[-1], actor="t", elevation_rad=el)
+        assert h.verify(shas[-1], actor="t") == []
+    np.testing.assert_allclose(
+        surface_at(a.engine, _now_utc(), IDS, skew_s=0.0), [0.3e-3, 0.2e-3, 0.1e-3, 0.0]
+    )
+    assert h.rollback(actor="t") == shas[0]
+    np.testing.assert_allclose(
+        surface_at(a.engine, _now_utc(), IDS, skew_s=0.0), [0.2e-3, 0.1e-3, 0.0, 0.0]
+    )
+    assert surface_at(a.engine, "2026-01-01T00:00:00Z", IDS).tolist() == [0.0] * 4
+
+
+def test_a_surface_applied_but_not_verified_before_the_epoch_is_not_known(
+    service, tmp_path, monkeypatch
+):
+    monkeypatch.setattr("dishsurf.service.proposal.CLOCK_SKEW_S", 0.0)
+    c, auth, _, a, log = service
+    op, eng = auth["operator"], auth["engineer"]
+    first = _archive_one(a, log, tmp_path, _measure(), name="e1")
+    sha1 = c.post(f"/measurements/{first}/stroke-set", headers=eng).json()["sha256"]
+    assert c.post(f"/stroke-sets/{sha1}/dry-run", headers=op).json()["passed"]
+    c.post(f"/stroke-sets/{sha1}/apply", json={"elevation_deg": 40.0}, headers=op)
+    second = _archive_one(a, log, tmp_path, _measure(), name="e2", time_utc=_now_utc())
+    r = c.post(f"/measurements/{second}/stroke-set", headers=eng)
+    assert r.status_code == 409, r.text
+    assert f"stroke set {sha1[:12]}, applied at" in r.json()["detail"]
+    assert "was not verified" in r.json()["detail"]
+    # Verified after the epoch: still not known to have stood there when it was taken.
+    assert c.post(f"/stroke-sets/{sha1}/verify", headers=op).json()["verified"]
+    r = c.post(f"/measurements/{second}/stroke-set", headers=eng)
+    assert r.status_code == 409 and "was not verified" in r.json()["detail"]
 
 
 def test_a_move_within_the_clock_skew_before_the_epoch_counts(archive):
