@@ -183,6 +183,9 @@ def test_a_set_measured_on_a_corrected_surface_adds_to_it_and_not_after_a_rollba
     c.post(f"/stroke-sets/{sha2}/apply", json={"elevation_deg": 40.0}, headers=op)
     assert c.post(f"/stroke-sets/{sha2}/verify", headers=op).json()["verified"]
     np.testing.assert_allclose(ctl.indicated_m(), right, atol=1e-12)
+    # The lock is the operator's: the engineer's rollback is refused (409, no traceback).
+    r = c.post("/rollback", json={"to": "zero"}, headers=eng)
+    assert r.status_code == 409 and "the control lock is held by" in r.json()["detail"]
     assert c.delete("/control/lock", headers=op).json()["released"]
     # Rolled back to zero: the stale check would pass a set from zero; the move since
     # E2 refuses any.

@@ -571,7 +571,7 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
     def rollback(who: engineer, doc: Annotated[_RollbackIn | None, Body()] = None):
         try:
             to = need_handoff().rollback(actor=who, to=(doc or _RollbackIn()).to)
-        except InputError as exc:
+        except (InputError, HandoffRefused) as exc:  # the lock held, not in remote mode
             raise refused(exc) from None
         return {"restored": to}
 
