@@ -13,11 +13,17 @@ import pytest
 import sqlalchemy as sa
 
 from dishsurf.actuators.corrections import CSV_COLUMNS
+from dishsurf.errors import InputError
 from dishsurf.service.api import create_app
 from dishsurf.service.archive import stroke_sets
 from dishsurf.service.handoff import CheckLimits, Handoff, StrokeSet
 from dishsurf.service.ingest import Inbox, Worker
-from dishsurf.service.proposal import CLOCK_SKEW_S, move_since, surface_at
+from dishsurf.service.proposal import (
+    CLOCK_SKEW_S,
+    move_since,
+    stroke_set_from_measurement,
+    surface_at,
+)
 from dishsurf.service.settings import HandoffSettings, Settings
 from dishsurf.service.sim_controller import SimulatedController
 from dishsurf.service.tokens import Tokens, new_token
@@ -32,7 +38,7 @@ POSITION_MM = {"A0": 0.25, "A1": -0.5, "A2": 1.5, "A3": float("nan")}
 FLAGS = {"A0": "", "A1": "", "A2": "clipped", "A3": "undetermined"}
 
 
-def _table_text(table_ids, positions_mm):
+def _table_text(table_ids, positions_mm, strokes_mm=STROKE_MM, flags=FLAGS):
     """An ``actuators.csv`` written by column name, so that it follows CSV_COLUMNS."""
     out = io.StringIO()
     out.write("# source=test\n")
@@ -40,8 +46,8 @@ def _table_text(table_ids, positions_mm):
     writer.writeheader()
     for i in table_ids:
         row = {"id": i, "ring": 1, "azimuth_deg": 0.0, "radius_m": 5.0, "deviation_mm": 0.0}
-        row |= {"sigma_mm": 0.005, "stroke_mm": STROKE_MM[i], "stroke_sigma_mm": 0.005}
-        writer.writerow(row | {"position_mm": positions_mm[i], "flags": FLAGS[i]})
+        row |= {"sigma_mm": 0.005, "stroke_mm": strokes_mm[i], "stroke_sigma_mm": 0.005}
+        writer.writerow(row | {"position_mm": positions_mm[i], "flags": flags[i]})
     return out.getvalue()
 
 
@@ -296,3 +302,35 @@ def test_a_measurement_that_makes_no_set_for_the_controller_is_refused(service, 
     )
     with a.engine.connect() as conn:  # nothing proposed
         assert conn.execute(sa.select(sa.func.count()).select_from(stroke_sets)).scalar() == 0
+
+
+def _folder(tmp_path, table_ids=IDS, positions_mm=POSITION_MM, **more):
+    folder = tmp_path / "m"
+    folder.mkdir()
+    (folder / "summary.json").write_text(json.dumps({"provenance": {"actuators_now": None}}))
+    (folder / "actuators.csv").write_text(_table_text(table_ids, positions_mm, **more))
+    return folder
+
+
+def _propose(folder):
+    epoch = {"content_id": "e" * 64, "time_utc": "2026-01-01T00:00:00Z", "elevation_deg": 40.0}
+    return stroke_set_from_measurement(folder, epoch, ids=IDS, limits=LIMITS, expiry_s=60.0)
+
+
+def test_an_infinite_position_is_refused_on_its_line_of_the_file(tmp_path):
+    # Line 1 the comment, 2 the column names, 3 A0, 4 A1: the line an editor shows.
+    folder = _folder(tmp_path, positions_mm=POSITION_MM | {"A1": float("inf")})
+    with pytest.raises(InputError, match=r"actuators.csv line 4: 'inf' is infinite"):
+        _propose(folder)
+
+
+def test_a_table_naming_actuators_the_controller_does_not_have_is_refused(tmp_path):
+    folder = _folder(
+        tmp_path,
+        table_ids=[*IDS, "B9"],
+        positions_mm=POSITION_MM | {"B9": 0.1},
+        strokes_mm=STROKE_MM | {"B9": 0.1},
+        flags=FLAGS | {"B9": ""},
+    )
+    with pytest.raises(InputError, match="names B9, which the controller does not have"):
+        _propose(folder)

@@ -61,9 +61,12 @@ CLOCK_SKEW_S = 60.0
 
 def _float(text, where):
     try:
-        return float(text)
+        value = float(text)
     except (TypeError, ValueError):
         raise InputError(f"{where}: {text!r} is not a number; expected mm") from None
+    if math.isinf(value):  # NaN says "not determined"; an infinity is no position
+        raise InputError(f"{where}: {text!r} is infinite; expected mm, or nan")
+    return value
 
 
 def read_actuator_table(path):
@@ -82,20 +85,23 @@ def read_actuator_table(path):
     Raises
     ------
     InputError
-        No such file, a column missing, a value that is no number, an id twice.
+        No such file, a column missing, a value that is no number or infinite, an id
+        twice.
     """
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: no actuator table ({exc.__class__.__name__})") from None
-    body = "".join(line for line in io.StringIO(text) if not line.startswith("#"))
-    reader = csv.DictReader(io.StringIO(body))
+    lines = list(io.StringIO(text))
+    kept = [n for n, line in enumerate(lines, start=1) if not line.startswith("#")]
+    reader = csv.DictReader(io.StringIO("".join(lines[n - 1] for n in kept)))
     need = {"id", "stroke_mm", "position_mm", "flags"}
     if not need <= set(reader.fieldnames or ()):
         raise InputError(f"{path}: expected the columns {sorted(need)}")
     out = {}
-    for n, row in enumerate(reader, start=2):
-        where = f"{path} row {n}"
+    for row in reader:
+        # The file's own line number, its comment lines counted.
+        where = f"{path} line {kept[reader.line_num - 1]}"
         if row["id"] in out:
             raise InputError(f"{where}: actuator {row['id']} twice")
         stroke = _float(row["stroke_mm"], where) * 1e-3
@@ -318,6 +324,14 @@ def stroke_set_from_measurement(
         raise InputError(
             f"the measurement's actuator table has no {', '.join(missing[:5])}"
             f"{' ...' if len(missing) > 5 else ''}; expected every actuator of the controller"
+        )
+    # A table of other actuators as well is of another layout, or of another telescope.
+    extra = [i for i in table if i not in set(ids)]
+    if extra:
+        raise InputError(
+            f"the measurement's actuator table names {', '.join(extra[:5])}"
+            f"{' ...' if len(extra) > 5 else ''}, which the controller does not have; "
+            "expected the controller's actuators only"
         )
     el = epoch.get("elevation_deg")
     if el is None or not math.isfinite(el):
