@@ -75,6 +75,20 @@ def test_a_journal_line_altered_is_reported(archive, tmp_path):
     assert not check.ok and "journal" in check.reason and "HMAC does not hold" in check.reason
 
 
+def test_an_unreadable_journal_keeps_the_chains_own_findings(archive, tmp_path):
+    a, _ = archive
+    log = AuditLog(a.engine, KEY, anchor_file=tmp_path / "audit.anchor")
+    _append(a, log, 4)
+    log.journal_file.write_bytes(log.journal_file.read_bytes() + b"not json\n")
+    with a.engine.begin() as conn:  # and entry 2 altered
+        conn.execute(sa.update(audit).where(audit.c.seq == 2).values(actor="someone"))
+    check = log.verify()
+    assert not check.ok and check.n_entries == 2 and check.first_bad_seq == 2
+    assert check.anchored_seq == 4 and check.anchor_no == 4
+    assert "journal" in check.reason and "unreadable" in check.reason
+    assert "MAC does not match the entry" in check.reason
+
+
 def test_a_kill_between_the_anchor_file_and_its_journal_line_is_no_replay(archive, tmp_path):
     a, _ = archive
     log = AuditLog(a.engine, KEY, anchor_file=tmp_path / "audit.anchor")

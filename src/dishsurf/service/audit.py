@@ -482,17 +482,23 @@ class AuditLog:
         -------
         ChainCheck
         """
+        # The journal first: a writer writes the file, then the journal line, so an
+        # anchor written meanwhile can only make the file newer, never older.
+        problems, journaled, anchored = [], None, None
         try:
-            # The journal first: a writer writes the file, then the journal line, so an
-            # anchor written meanwhile can only make the file newer, never older.
             journaled = self.newest_journaled()
+        except InputError as exc:
+            problems.append(str(exc))
+        try:
             anchored = self.read_anchor_file()
         except InputError as exc:
-            return ChainCheck(False, 0, None, str(exc))
+            problems.append(str(exc))
+        # The chain checked whatever the anchor's evidence says: its findings are kept.
         check = self._check(anchored)
-        why = self._replayed(anchored, journaled)
-        if why:  # the chain's own findings kept, the replay first
-            reason = why if check.ok else f"{why}; {check.reason}"
+        if not problems:  # a replay is judged from a readable file and journal only
+            problems = [why] if (why := self._replayed(anchored, journaled)) else []
+        if problems:  # the anchor's problems first
+            reason = "; ".join(problems + ([] if check.ok else [check.reason]))
             return dataclasses.replace(check, ok=False, reason=reason)
         return check
 
