@@ -38,7 +38,12 @@ def test_an_older_anchor_put_back_after_a_cut_off_is_detected(archive, tmp_path)
     # anchor agree; only the journal knows of anchor 7.
     _cut(a, 3)
     shutil.copy(tmp_path / "old.anchor", path)
-    assert AuditLog(a.engine, KEY, anchor_file=path, journal_file=tmp_path / "none").verify().ok
+    (tmp_path / "emptied.journal").touch()  # the journal's evidence gone, not the file
+    assert (
+        AuditLog(a.engine, KEY, anchor_file=path, journal_file=tmp_path / "emptied.journal")
+        .verify()
+        .ok
+    )
     check = log.verify()
     assert not check.ok and check.anchor_no == 3 and check.anchored_seq == 3
     assert check.n_entries == 3  # the chain itself checked, and sound
@@ -61,6 +66,42 @@ def test_a_replay_alone_and_a_deleted_anchor_file_are_reported(archive, tmp_path
     path.unlink()
     check = log.verify()
     assert not check.ok and "no anchor file" in check.reason
+
+
+def test_a_deleted_journal_is_reported_and_anchoring_holds(archive, tmp_path):
+    a, _ = archive
+    log = AuditLog(a.engine, KEY, anchor_file=tmp_path / "audit.anchor")
+    assert log.journal_file.exists() is False
+    _append(a, log, 2)
+    log.journal_file.unlink()
+    check = log.verify()
+    assert not check.ok and check.n_entries == 2 and check.anchor_no == 2
+    assert f"the journal {log.journal_file} is missing (deleted?)" in check.reason
+    _append(a, log, 1)  # the evidence stays: no new journal, no anchor moved
+    assert not log.journal_file.exists() and log.read_anchor() == (2, log.entries()[1]["mac"])
+    assert not log.verify().ok
+
+
+def test_a_kill_before_the_first_journal_line_is_no_deleted_journal(archive, tmp_path, monkeypatch):
+    from dishsurf.service import audit as audit_module
+
+    a, _ = archive
+    log = AuditLog(a.engine, KEY, anchor_file=tmp_path / "audit.anchor")
+    whole = audit_module._append_line
+
+    def killed(path, data):  # the journal made; killed before its first line
+        if data:
+            raise KeyboardInterrupt("killed")
+        whole(path, data)
+
+    monkeypatch.setattr(audit_module, "_append_line", killed)
+    with pytest.raises(KeyboardInterrupt):
+        _append(a, log, 1)
+    monkeypatch.setattr(audit_module, "_append_line", whole)
+    check = log.verify()
+    assert check.ok and check.anchor_no == 1 and log.journal_file.read_bytes() == b""
+    _append(a, log, 1)
+    assert log.verify().ok and log.newest_journaled().anchor_no == 2
 
 
 def test_a_journal_line_altered_is_reported(archive, tmp_path):

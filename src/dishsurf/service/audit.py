@@ -22,8 +22,10 @@ whose HMAC holds) would make the chain cut back to it verify. Each anchor theref
 carries its number (``anchor_no``, one more at every write) and the chain's length, and
 each anchor written is also appended to the **anchor journal** (``NAME.journal`` beside
 the anchor file unless given; each line under the same HMAC). :meth:`AuditLog.verify`
-reports an anchor file older than the journal's newest line, or differing from it,
-and :meth:`AuditLog.anchor` does not move forward from one (the evidence stays). The
+reports an anchor file older than the journal's newest line, or differing from it, or
+a numbered anchor file without its journal (deleted: the journal is made before the
+first numbered file), and :meth:`AuditLog.anchor` does not move forward from one (the
+evidence stays). The
 anchor file is written before its journal line: a kill between the two leaves the file
 one anchor ahead of the journal, which is no replay. What is not detected: the anchor
 file and the journal put back together (keep the journal where whoever can replace the
@@ -381,10 +383,17 @@ class AuditLog:
             raise InputError(f"{where}: unreadable (not a JSON object)")
         return self._parse_anchor(doc, where)
 
-    @staticmethod
-    def _replayed(in_file, journaled):
+    def _replayed(self, in_file, journaled):
         """Why the anchor file is not the journal's newest anchor, or "" when it is."""
         if journaled is None:
+            # The journal is made before the first numbered anchor file is written, so
+            # one of those without it means the journal was deleted (the evidence).
+            gone = self.journal_file is not None and not self.journal_file.exists()
+            if gone and in_file is not None and in_file.anchor_no >= 1:
+                return (
+                    f"the anchor file is anchor {in_file.anchor_no} but the journal "
+                    f"{self.journal_file} is missing (deleted?)"
+                )
             return ""
         if in_file is None or in_file.anchor_no < journaled.anchor_no:
             have = "no anchor file" if in_file is None else f"anchor {in_file.anchor_no}"
@@ -469,6 +478,10 @@ class AuditLog:
             "hmac": self._anchor_mac(ANCHOR_FORMAT, fields),
         }
         line = json.dumps(doc, separators=(",", ":")) + "\n"
+        if not self.journal_file.exists():
+            # Made before the file: an anchor file numbered without a journal is then
+            # a journal deleted, not a kill before its first line.
+            _append_line(self.journal_file, b"")
         write_bytes(self.anchor_file, line.encode())
         # After the file: a kill in between leaves the journal one anchor behind it,
         # which verify takes for what it is (no replay), never ahead of it.
