@@ -1,5 +1,7 @@
 """The API's read routes: Prometheus metrics, time series, paged epochs, health."""
 
+import csv
+import io
 import json
 import math
 import warnings
@@ -131,12 +133,18 @@ def _with_actuators(reference_dir, epoch_dir, out):
     the actuator's number, sigma 0.005 mm, stroke minus the deviation; A2 unknown."""
     notes = stub_measure(reference_dir, epoch_dir, out)
     el = json.loads((Path(epoch_dir) / "epoch.json").read_text())["elevation_deg"]
-    lines = [f"# elevation_deg={el}", "# source=stub", ",".join(CSV_COLUMNS)]
+    text = io.StringIO(f"# elevation_deg={el}\n# source=stub\n")
+    # By column name: the table follows CSV_COLUMNS as it grows.
+    writer = csv.DictWriter(text, fieldnames=CSV_COLUMNS, lineterminator="\n")
+    writer.writeheader()
     for i in range(3):
         dev = "nan" if i == 2 else repr(0.01 * el * (i + 1))
         stroke = "nan" if i == 2 else repr(-0.01 * el * (i + 1))
-        lines.append(f"A{i},1,{120.0 * i},5.0,{dev},0.005,{stroke},0.0,{'' if i < 2 else 'nodata'}")
-    (out / "actuators.csv").write_text("\n".join(lines) + "\n")
+        row = {"id": f"A{i}", "ring": 1, "azimuth_deg": 120.0 * i, "radius_m": 5.0}
+        row |= {"deviation_mm": dev, "sigma_mm": 0.005, "stroke_mm": stroke}
+        row |= {"stroke_sigma_mm": 0.005, "position_mm": 0.0, "flags": "" if i < 2 else "nodata"}
+        writer.writerow(row)
+    (out / "actuators.csv").write_text(text.getvalue())
     return notes
 
 
