@@ -314,7 +314,9 @@ def _folder(tmp_path, table_ids=IDS, positions_mm=POSITION_MM, **more):
 
 def _propose(folder):
     epoch = {"content_id": "e" * 64, "time_utc": "2026-01-01T00:00:00Z", "elevation_deg": 40.0}
-    return stroke_set_from_measurement(folder, epoch, ids=IDS, limits=LIMITS, expiry_s=60.0)
+    return stroke_set_from_measurement(
+        folder, epoch, ids=IDS, limits=LIMITS, expiry_s=60.0, engine=None
+    )
 
 
 def test_an_infinite_position_is_refused_on_its_line_of_the_file(tmp_path):

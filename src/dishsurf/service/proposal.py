@@ -266,7 +266,7 @@ def _commanded(table, ids, from_m):
 
 
 def stroke_set_from_measurement(
-    folder, epoch, *, ids, limits, expiry_s, engine=None, skew_s=None, now=None
+    folder, epoch, *, ids, limits, expiry_s, engine, skew_s=None, now=None
 ):
     """The stroke set of an archived measurement (see the module docstring).
 
@@ -283,10 +283,11 @@ def stroke_set_from_measurement(
         The limits its dry run applies.
     expiry_s : float
         The set's lifetime, s.
-    engine : sqlalchemy.engine.Engine, optional
+    engine : sqlalchemy.engine.Engine or None
         The archive's: its audit log tells where the surface stood at the epoch
-        (:func:`surface_at`) and whether it moved since (:func:`move_since`). None:
-        the table's own positions, proposed from zero.
+        (:func:`surface_at`) and whether it moved since (:func:`move_since`). None
+        (given, not by default): the table's own positions, proposed from zero, for
+        a surface known to have been at zero and to be there still.
     skew_s : float, optional
         The clocks' allowance, s (default :data:`CLOCK_SKEW_S`).
     now : datetime, optional
