@@ -22,8 +22,10 @@ whose HMAC holds) would make the chain cut back to it verify. Each anchor theref
 carries its number (``anchor_no``, one more at every write) and the chain's length, and
 each anchor written is also appended to the **anchor journal** (``NAME.journal`` beside
 the anchor file unless given; each line under the same HMAC). :meth:`AuditLog.verify`
-reports an anchor file older than the journal's newest line, or differing from it,
-and :meth:`AuditLog.anchor` does not move forward from one (the evidence stays). The
+reports an anchor file older than the journal's newest line, or differing from it, or
+a numbered anchor file without its journal (deleted: the journal is made before the
+first numbered file), and :meth:`AuditLog.anchor` does not move forward from one (the
+evidence stays). The
 anchor file is written before its journal line: a kill between the two leaves the file
 one anchor ahead of the journal, which is no replay. What is not detected: the anchor
 file and the journal put back together (keep the journal where whoever can replace the
@@ -132,16 +134,36 @@ def _file_lock(path):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+def _after_last_newline(fh):
+    """The offset just past the file's last newline (0 without one)."""
+    end = fh.seek(0, 2)
+    while end > 0:
+        start = max(0, end - 4096)
+        fh.seek(start)
+        at = fh.read(end - start).rfind(b"\n")
+        if at >= 0:
+            return start + at + 1
+        end = start
+    return 0
+
+
 def _append_line(path, data):
-    """Append one line to ``path`` and fsync it (and the folder, for a new file)."""
+    """Append one line to ``path`` and fsync it (and the folder, for a new file).
+
+    A tail torn by a kill while appending (bytes after the last newline) is cut off
+    first. The caller holds the file lock, so the tail is no other writer's line.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     new = not path.exists()
     with open(path, "ab+") as fh:
-        # A line torn by a kill while appending: ended first, so that it stays a line
-        # of its own (unread) instead of spoiling the one written now.
-        if fh.seek(0, 2) > 0:
-            fh.seek(-1, 2)
-            if fh.read(1) != b"\n":
+        size = fh.seek(0, 2)
+        whole = _after_last_newline(fh) if size else 0
+        if whole < size:
+            try:
+                os.ftruncate(fh.fileno(), whole)
+            except OSError:
+                # An append-only journal (chattr +a) cannot be cut: the torn tail is
+                # ended instead, a line of its own that a later line then hides.
                 data = b"\n" + data
         fh.write(data)
         fh.flush()
@@ -361,10 +383,17 @@ class AuditLog:
             raise InputError(f"{where}: unreadable (not a JSON object)")
         return self._parse_anchor(doc, where)
 
-    @staticmethod
-    def _replayed(in_file, journaled):
+    def _replayed(self, in_file, journaled):
         """Why the anchor file is not the journal's newest anchor, or "" when it is."""
         if journaled is None:
+            # The journal is made before the first numbered anchor file is written, so
+            # one of those without it means the journal was deleted (the evidence).
+            gone = self.journal_file is not None and not self.journal_file.exists()
+            if gone and in_file is not None and in_file.anchor_no >= 1:
+                return (
+                    f"the anchor file is anchor {in_file.anchor_no} but the journal "
+                    f"{self.journal_file} is missing (deleted?)"
+                )
             return ""
         if in_file is None or in_file.anchor_no < journaled.anchor_no:
             have = "no anchor file" if in_file is None else f"anchor {in_file.anchor_no}"
@@ -449,6 +478,10 @@ class AuditLog:
             "hmac": self._anchor_mac(ANCHOR_FORMAT, fields),
         }
         line = json.dumps(doc, separators=(",", ":")) + "\n"
+        if not self.journal_file.exists():
+            # Made before the file: an anchor file numbered without a journal is then
+            # a journal deleted, not a kill before its first line.
+            _append_line(self.journal_file, b"")
         write_bytes(self.anchor_file, line.encode())
         # After the file: a kill in between leaves the journal one anchor behind it,
         # which verify takes for what it is (no replay), never ahead of it.
@@ -462,17 +495,23 @@ class AuditLog:
         -------
         ChainCheck
         """
+        # The journal first: a writer writes the file, then the journal line, so an
+        # anchor written meanwhile can only make the file newer, never older.
+        problems, journaled, anchored = [], None, None
         try:
-            # The journal first: a writer writes the file, then the journal line, so an
-            # anchor written meanwhile can only make the file newer, never older.
             journaled = self.newest_journaled()
+        except InputError as exc:
+            problems.append(str(exc))
+        try:
             anchored = self.read_anchor_file()
         except InputError as exc:
-            return ChainCheck(False, 0, None, str(exc))
+            problems.append(str(exc))
+        # The chain checked whatever the anchor's evidence says: its findings are kept.
         check = self._check(anchored)
-        why = self._replayed(anchored, journaled)
-        if why:  # the chain's own findings kept, the replay first
-            reason = why if check.ok else f"{why}; {check.reason}"
+        if not problems:  # a replay is judged from a readable file and journal only
+            problems = [why] if (why := self._replayed(anchored, journaled)) else []
+        if problems:  # the anchor's problems first
+            reason = "; ".join(problems + ([] if check.ok else [check.reason]))
             return dataclasses.replace(check, ok=False, reason=reason)
         return check
 
