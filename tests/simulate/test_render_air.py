@@ -92,3 +92,33 @@ def test_still_air_renders_bit_for_bit(small):
     a = render_epoch(small, cameras=[mc.id], exposures=2, rng=3)
     b = render_epoch(small, cameras=[mc.id], exposures=2, rng=3, air=None)
     assert np.array_equal(a.frames[mc.id], b.frames[mc.id])
+
+
+def test_a_scenario_epoch_records_the_sensors_reading(small):
+    # The epoch of a rendered scenario pair is drawn in the true air and records
+    # what its sensors read (with their sigma), not the truth; its frames are those
+    # the bare truth would render.
+    from dishsurf.design.accuracy import _render_pair_in
+    from dishsurf.simulate.atmosphere import Air
+    from dishsurf.simulate.scenarios import random_drift
+
+    class _Still:
+        def displacement(self, xyz):
+            return np.zeros_like(xyz)
+
+    air = Air(
+        now=Weather(vertical_gradient_k_per_m=0.3),
+        recorded_now=Weather(vertical_gradient_k_per_m=0.25),
+        recorded_reference=Weather(radial_gradient_k_per_m=0.01),
+        gradient_sigma_k_per_m=0.05,
+    )
+    cams = [small.cameras_mounted[0].id]
+    drift = random_drift(small, np.random.default_rng(1))
+    ref, ep = _render_pair_in(small, _Still(), air, exposures=1, rng=np.random.default_rng(2),
+                              drift=drift)  # fmt: skip
+    assert ep.weather["vertical_gradient_k_per_m"] == 0.25  # K/m, recorded, not 0.3
+    assert ep.weather["gradient_sigma_k_per_m"] == 0.05
+    assert ref.weather["radial_gradient_k_per_m"] == 0.01
+    bare = render_epoch(small, cameras=cams, plan=ref.plan, exposures=1, rng=0, air=air.now)
+    whole = render_epoch(small, cameras=cams, plan=ref.plan, exposures=1, rng=0, air=air)
+    assert np.array_equal(bare.frames[cams[0]], whole.frames[cams[0]])

@@ -510,7 +510,7 @@ def _render_pair_in(tel, field, air, *, exposures, rng, drift):
         plan=ref.plan,
         exposures=exposures,
         rng=rng,
-        air=air.now,
+        air=air,  # drawn in air.now, recorded as air.recorded_now with its sigma
     )
     return ref, ep
 
