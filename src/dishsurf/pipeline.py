@@ -53,6 +53,7 @@ from dishsurf.surface.modes import (
     zernike_normal_modes,
     zernike_tangential_modes,
 )
+from dishsurf.surface.prior_scale import prior_scale_note
 from dishsurf.surface.random_motion import MotionPrior, ReadingGains, fit_motion_prior
 
 __all__ = [
@@ -774,6 +775,9 @@ def measure_epoch(
     basis = built.basis
     priors = _priors(built, prior_mm)
     motion = _motion_prior(tel, motion_prior, readings, basis, priors)
+    if prior_scale is not None and motion is None:
+        # As solve_image_space says it, before the structure prior's work.
+        raise InputError("prior_scale scales the motion prior: give a motion_prior too")
     shape_prior, shape_note, observing = None, None, None
     if structure_prior:
         observing = _observing(conditions, reference, epoch)
@@ -787,7 +791,7 @@ def measure_epoch(
         motion_prior=motion,
         method=solve_method,
         structure_prior=shape_prior,
-        prior_scale=prior_scale if motion is not None else None,
+        prior_scale=prior_scale,
     )
     if sol.degenerate:
         warnings.warn(
@@ -878,7 +882,8 @@ def measure_epoch(
         notes=_notes(tel, built, asked_prior)
         + _air_note(targets)
         + ((shape_note,) if shape_note else ())
-        + _map_note(reference_map, map_sigma),
+        + _map_note(reference_map, map_sigma)
+        + _prior_scale_note(prior_scale, sol),
         beam=corr.beam,
         structure_prior=_shape_record(shape_prior, observing),
         sigma_change_m=sig_change,
@@ -1029,6 +1034,14 @@ def _notes(tel, built, motion_prior):
         if note:
             out.append(note)
     return tuple(out)
+
+
+def _prior_scale_note(prior_scale, sol):
+    """The note of a REML prior scale on its search bound (none otherwise)."""
+    if prior_scale != "reml":
+        return ()
+    note = prior_scale_note(sol.prior_scale)
+    return (note,) if note else ()
 
 
 def _air_note(targets):

@@ -174,3 +174,33 @@ def test_measure_epoch_passes_the_scale_through():
     assert given.solution.prior_scale == 1.0
     assert reml.solution.prior_scale != 1.0
     assert not np.allclose(given.sigma_m, reml.sigma_m)
+
+
+def test_measure_epoch_refuses_a_scale_without_a_motion_prior():
+    from dishsurf.pipeline import measure_epoch
+    from dishsurf.simulate.readings import simulate_targets
+
+    tel = load_telescope("generic-small")
+    targets = simulate_targets(tel, lambda xyz: np.zeros_like(xyz), rng=4)
+    with pytest.raises(InputError, match="prior_scale scales the motion prior"):
+        measure_epoch(tel, None, None, targets=targets, motion_prior=None, prior_scale="reml")
+    with pytest.raises(InputError, match="prior_scale scales the motion prior"):
+        measure_epoch(tel, None, None, targets=targets, motion_prior=None, prior_scale=2.0)
+
+
+def test_a_scale_on_its_bound_is_noted():
+    # Offsets that are noise alone (their covariance exactly the fixed one): the
+    # REML optimum lies below the low bound, and the note says the factor is the bound.
+    from dishsurf.surface.prior_scale import PRIOR_SCALE_BOUNDS, prior_scale_note
+
+    rng = np.random.default_rng(8)
+    n = 300
+    x = np.linspace(0.0, 1.0, n)
+    p = np.exp(-((x[:, None] - x[None, :]) ** 2) / (2 * 0.05**2))
+    a = np.column_stack([np.ones(n), x])
+    with one_blas_thread():
+        t = fit_prior_scale(a, 0.01 * rng.normal(size=n), 1e-4 * np.eye(n), p)
+    assert t == pytest.approx(PRIOR_SCALE_BOUNDS[0], rel=0.01)
+    assert "low bound" in prior_scale_note(t)
+    assert "high bound" in prior_scale_note(PRIOR_SCALE_BOUNDS[1] * 0.999)
+    assert prior_scale_note(0.5) is None and prior_scale_note(1.2e-3) is None

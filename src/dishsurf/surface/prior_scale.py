@@ -30,7 +30,7 @@ from scipy.optimize import minimize_scalar
 from dishsurf.blas_threads import one_blas_thread
 from dishsurf.errors import InputError
 
-__all__ = ["PRIOR_SCALE_BOUNDS", "fit_prior_scale", "scaled_priors"]
+__all__ = ["PRIOR_SCALE_BOUNDS", "fit_prior_scale", "prior_scale_note", "scaled_priors"]
 
 # The scale is searched within these (a factor 30 on the prior's RMS either way):
 # beyond them the prior is not a statement the data can correct but a wrong one.
@@ -124,6 +124,40 @@ def fit_prior_scale(design, offsets_px, fixed_covariance, prior_covariance, prec
         options={"xatol": 1e-3},
     )
     return float(math.exp(res.x))
+
+
+def prior_scale_note(t):
+    """The note of a REML scale that sits on a bound of :data:`PRIOR_SCALE_BOUNDS`, or None.
+
+    On a bound the optimum lies beyond it (the offsets show no motion the prior
+    describes, or far more): the factor is the bound's, not an estimate.
+
+    Parameters
+    ----------
+    t : float
+        The factor :func:`fit_prior_scale` returned.
+
+    Returns
+    -------
+    str or None
+
+    Examples
+    --------
+    >>> prior_scale_note(2.0) is None, prior_scale_note(1e-3)[:33]
+    (True, 'prior scale 0.001 sits on its low')
+    """
+    lo, hi = PRIOR_SCALE_BOUNDS
+    # The bounded search stops within xatol = 1e-3 of log t: 1 % covers it.
+    for bound, side, meaning in (
+        (lo, "low", "the offsets show less motion than the prior describes"),
+        (hi, "high", "the offsets show far more motion than the prior describes"),
+    ):
+        if abs(math.log(float(t) / bound)) < 0.01:
+            return (
+                f"prior scale {bound:g} sits on its {side} bound ({meaning}): "
+                "the factor is the bound's, not an estimate"
+            )
+    return None
 
 
 def scaled_priors(motion_prior, structure_prior, t):
