@@ -1054,10 +1054,17 @@ def _air_note(targets):
         return f"{w[name + '_now']:.3g} / {w[name + '_reference']:.3g}"
 
     text = (
-        "refraction corrected from the recorded temperature gradients (now / reference: "
-        f"vertical {pair('vertical_gradient_k_per_m')} K/m, radial "
-        f"{pair('radial_gradient_k_per_m')} K/m)"
+        "refraction corrected from the recorded temperature gradients and the pressure's "
+        "fall with height (now / reference: vertical "
+        f"{pair('vertical_gradient_k_per_m')} K/m, radial "
+        f"{pair('radial_gradient_k_per_m')} K/m, elevation {pair('elevation_deg')} deg)"
     )
+    missing = [n for n in ("now", "reference") if w.get(f"gradients_recorded_{n}") is False]
+    if missing:
+        text += (
+            f"; the {' and '.join('epoch' if n == 'now' else n for n in missing)} "
+            "recorded no gradients: not recorded, taken as isothermal air"
+        )
     if "refraction_offset_rms_px" in w:
         text += (
             f": offsets moved by {w['refraction_offset_rms_px']:.3g} px RMS "

@@ -146,10 +146,13 @@ def test_the_pair_records_what_was_applied(small, epochs):
         "vertical_gradient_k_per_m": recorded.vertical_gradient_k_per_m,
         "radial_gradient_k_per_m": recorded.radial_gradient_k_per_m,
         "gradient_sigma_k_per_m": SENSOR,
+        "temperature_c": 15.0,
+        "pressure_hpa": 1013.25,
     }
     w = targets["sensor"].weather
     assert w["vertical_gradient_k_per_m_now"] == recorded.vertical_gradient_k_per_m
-    assert w["vertical_gradient_k_per_m_reference"] == 0.0  # no fields: still air
+    assert w["vertical_gradient_k_per_m_reference"] == 0.0  # no fields: isothermal air
+    assert w["gradients_recorded_reference"] is False and w["gradients_recorded_now"]
     assert w["gradient_sigma_k_per_m_now"] == SENSOR
     assert w["refraction_offset_rms_px"] > 0.05  # px
     assert targets["exact"].weather["refraction_sigma_rms_px"] == 0.0
@@ -157,7 +160,8 @@ def test_the_pair_records_what_was_applied(small, epochs):
     assert targets["still"].weather == {} and targets["uncorrected"].weather == {}
     m = measure_epoch(small, None, None, targets=targets["sensor"], **SOLVE)
     assert m.summary()["air"]["gradient_sigma_k_per_m_now"] == SENSOR
-    assert any(n.startswith("refraction corrected") for n in m.notes)
+    assert any(n.startswith("refraction corrected") and "reference recorded no gradients: "
+               "not recorded" in n for n in m.notes)  # fmt: skip
     still = measure_epoch(small, None, None, targets=targets["still"], **SOLVE)
     assert still.summary()["air"] is None
     assert not any("refraction" in n for n in still.notes)
@@ -179,9 +183,14 @@ def test_recorded_weather_refuses_bad_fields():
         recorded_weather(
             {"elevation_deg": 45.0, "radial_gradient_k_per_m": 0.1, "gradient_sigma_k_per_m": -1}
         )
-    # A radial gradient needs no vertical.
-    w, s = recorded_weather({"radial_gradient_k_per_m": 0.05})
-    assert (w.radial_gradient_k_per_m, s) == (0.05, 0.0)
+    # Any gradient or its sigma needs the vertical (the hydrostatic term lies along it).
+    with pytest.raises(InputError, match="radial_gradient_k_per_m but no elevation_deg"):
+        recorded_weather({"radial_gradient_k_per_m": 0.05})
+    with pytest.raises(InputError, match="gradient_sigma_k_per_m but no elevation_deg"):
+        recorded_weather({"gradient_sigma_k_per_m": 0.01})
+    # A sigma without gradients is kept: isothermal air recorded with that error.
+    w, s = recorded_weather({"elevation_deg": 30.0, "gradient_sigma_k_per_m": 0.01})
+    assert (w.vertical_gradient_k_per_m, s, w.up) == (0.0, 0.01, local_up(30.0))
 
 
 def test_simulate_epoch_writes_the_recorded_gradients(tmp_path):

@@ -19,7 +19,7 @@ from dishsurf.simulate.atmosphere import (
 
 def test_bend_of_48_m_line_at_0p1_k_per_m_matches_closed_form():
     # A horizontal line (along x) across a vertical gradient (up = z): uniform.
-    w = Weather(vertical_gradient_k_per_m=0.1)
+    w = Weather(vertical_gradient_k_per_m=0.1, hydrostatic_k_per_m=0.0)
     origin = np.array([0.0, 0.0, 5.0])
     target = np.array([[48.0, 0.0, 5.0]])
     shift = apparent_shift_m(w, origin, target)[0]
@@ -38,7 +38,7 @@ def test_bend_grows_with_height_where_the_gradient_does():
     # g(h) = g0 (1 + h / H) along a vertical-climbing line: the closed form of
     # -int (L - s) k(s) ds with k linear in s is g0 (L^2/2 + L^3/(6 H') ...); check
     # against a fine trapezoid of the same integral instead of the Gauss rule.
-    w = Weather(vertical_gradient_k_per_m=0.1, vertical_scale_height_m=20.0)
+    w = Weather(vertical_gradient_k_per_m=0.1, vertical_scale_height_m=20.0, hydrostatic_k_per_m=0)
     origin = np.zeros(3)
     target = np.array([[30.0, 0.0, 10.0]])
     got = apparent_shift_m(w, origin, target)[0]

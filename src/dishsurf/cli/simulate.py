@@ -448,16 +448,17 @@ def epoch(
 
 
 def _air(tel, elevation_deg, gradients_k_per_m, error_k_per_m, rng):
-    """The air an epoch is drawn in and as its sensors record it, or None (still air).
+    """The air an epoch is drawn in and as its sensors record it.
 
     The vertical gradient lies along the local vertical at ``elevation_deg``
     (:func:`~dishsurf.photogrammetry.refraction.local_up`), where the measurement
     takes it; the recorded gradients are the true ones plus ``N(0, error_k_per_m)``.
+    Without gradients the air is isothermal, not absent: the pressure's fall with
+    height bends the sight lines at every elevation (recorded as 0 K/m, so that the
+    measurement corrects the change between two epochs' elevations).
     """
     from dishsurf.simulate.atmosphere import Air, Weather, local_up
 
-    if not any(gradients_k_per_m) and not error_k_per_m:
-        return None
     up = local_up(elevation_deg, x_axis_raises_elevation=tel.frame.x_axis_raises_elevation)
     vertical, radial = (float(g) for g in gradients_k_per_m)
     e = rng.normal(0.0, error_k_per_m, 2) if error_k_per_m else np.zeros(2)

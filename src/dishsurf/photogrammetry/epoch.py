@@ -21,6 +21,7 @@ used.
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -46,7 +47,12 @@ from dishsurf.photogrammetry.find import (
 )
 from dishsurf.photogrammetry.frames import MeanFrames
 from dishsurf.photogrammetry.integrity import compare_to_reference
-from dishsurf.photogrammetry.refraction import Weather, recorded_weather, refraction_correction
+from dishsurf.photogrammetry.refraction import (
+    Weather,
+    epoch_air,
+    recorded_weather,
+    refraction_correction,
+)
 from dishsurf.photogrammetry.turbulence import exposure_series, pooled_turbulence
 
 __all__ = [
@@ -372,19 +378,33 @@ def _turbulence(tel, reference, epoch, drift, angle_rad, options):
 
 
 def _recorded_air(tel, reference, epoch):
-    """Both epochs' recorded gradients: ``(now, reference, sigma_now, sigma_reference)``.
+    """Both epochs' recorded air: ``(now, reference, sigma_now, sigma_reference,
+    unrecorded)``, ``unrecorded`` the names ("now", "reference") of those that record
+    no gradient, taken as isothermal air at their elevation.
 
-    None when neither records any; one without reads as still, isothermal air.
+    None when neither records any (no correction: such epochs' air is unknown).
     """
     raises = tel.frame.x_axis_raises_elevation
-    got = [
-        recorded_weather(getattr(e, "meta", None) or {}, x_axis_raises_elevation=raises)
-        for e in (epoch, reference)
-    ]
+    metas = [getattr(e, "meta", None) or {} for e in (epoch, reference)]
+    got = [recorded_weather(m, x_axis_raises_elevation=raises) for m in metas]
     if all(g is None for g in got):
         return None
-    (now, s_now), (ref, s_ref) = (g or (Weather(), 0.0) for g in got)
-    return now, ref, s_now, s_ref
+    out, unrecorded = [], []
+    for name, meta, g in zip(("now", "reference"), metas, got, strict=True):
+        if g is None:
+            # The pressure still falls with height: isothermal air at its elevation.
+            elevation = meta.get("elevation_deg")
+            if isinstance(elevation, bool) or not isinstance(elevation, int | float):
+                raise InputError(
+                    f"epoch.json of the {'epoch' if name == 'now' else name} records no "
+                    "elevation_deg: its refraction (the pressure's fall along the local "
+                    "vertical) is unknown"
+                )
+            g = (Weather(**epoch_air(meta, elevation, raises)), 0.0)
+            unrecorded.append(name)
+        out.append(g)
+    (now, s_now), (ref, s_ref) = out
+    return now, ref, s_now, s_ref, tuple(unrecorded)
 
 
 def _refraction(tel, mc, drift, air):
@@ -392,7 +412,7 @@ def _refraction(tel, mc, drift, air):
     the references it fits its drift to (:func:`_camera_setup`'s points)."""
     refs = tel.references_seen(mc) if drift else np.zeros(0, dtype=int)
     xyz = np.vstack([tel.target_table.xyz_m[mc.targets], tel.reference_table.xyz_m[refs]])
-    now, ref, s_now, s_ref = air
+    now, ref, s_now, s_ref, _ = air
     return refraction_correction(
         mc.camera, xyz, now, ref, sigma_now_k_per_m=s_now, sigma_reference_k_per_m=s_ref
     )
@@ -401,12 +421,16 @@ def _refraction(tel, mc, drift, air):
 def _refraction_record(air, corrections):
     """What the pair recorded of its gradients and what the correction did, for
     ``EpochTargets.weather`` (the targets' offsets; px RMS over the image axes)."""
-    now, ref, s_now, s_ref = air
+    now, ref, s_now, s_ref, unrecorded = air
     record = {}
     for name, w, s in (("now", now, s_now), ("reference", ref, s_ref)):
         record[f"vertical_gradient_k_per_m_{name}"] = w.vertical_gradient_k_per_m
         record[f"radial_gradient_k_per_m_{name}"] = w.radial_gradient_k_per_m
         record[f"gradient_sigma_k_per_m_{name}"] = s
+        record[f"temperature_c_{name}"] = w.temperature_c
+        record[f"pressure_hpa_{name}"] = w.pressure_hpa
+        record[f"elevation_deg_{name}"] = math.degrees(math.asin(min(1.0, w.up[2])))
+        record[f"gradients_recorded_{name}"] = name not in unrecorded
     shift = np.vstack([c[0] for c in corrections] or [np.zeros((0, 2))])
     floor = np.vstack([c[1] for c in corrections] or [np.zeros((0, 2))])
     if len(shift):

@@ -7,7 +7,10 @@ The model and its correction live with the measurement, which corrects by it
 the colder air, and the camera sees a target displaced across its chord by
 ``delta = - int_0^L (L - s) k_perp(s) ds`` (``|dn/dT| G L^2 / 2`` across a uniform
 gradient ``G``: 0.11 mm for 48 m at 0.1 K/m) in the field ``grad T = g_v (1 + h / H)
-up + g_r r_hat`` (:class:`Weather`). Only the change since the reference epoch
+up + g_r r_hat`` (:class:`Weather`), plus the pressure's fall with height, equivalent
+to a permanent ``g M / R = 0.0342 K/m`` along ``up`` even in isothermal air: give
+the reference its own elevation's ``up``, or its bend at the epoch's elevation
+is drawn as a change. Only the change since the reference epoch
 reaches the offsets; left uncorrected, the drift fit, on 3-4 m lines, takes out as a
 turn the share ``L_ref / L`` of the targets' angle its references see (~10 % on
 qtt-stereo).
@@ -189,6 +192,5 @@ def weather_from_meta(meta, **settings):
     from dishsurf.io.epoch import epoch_weather
 
     kw = epoch_weather(meta)
-    kw.pop("temperature_c", None)
     kw.pop("gradient_sigma_k_per_m", None)  # the sensors' error, not the air's
     return Weather(**kw, **settings)

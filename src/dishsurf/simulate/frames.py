@@ -1424,6 +1424,8 @@ def recorded_weather_fields(air):
         "vertical_gradient_k_per_m": float(recorded.vertical_gradient_k_per_m),
         "radial_gradient_k_per_m": float(recorded.radial_gradient_k_per_m),
         "gradient_sigma_k_per_m": float(sigma),
+        "temperature_c": float(recorded.temperature_c),
+        "pressure_hpa": float(recorded.pressure_hpa),
     }
 
 
