@@ -39,6 +39,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +48,7 @@ from dishsurf.design.accuracy import SCENARIOS, scenario_truth_of
 from dishsurf.io.epoch import epoch_in_memory
 from dishsurf.photogrammetry.epoch import target_displacements
 from dishsurf.pipeline import measure_epoch, truth_best_fit
-from dishsurf.simulate.atmosphere import Air, Weather, ar1_variance_factor
+from dishsurf.simulate.atmosphere import Air, Weather, ar1_variance_factor, local_up
 from dishsurf.simulate.frames import render_epoch
 from dishsurf.simulate.readings import simulate_targets
 from dishsurf.simulate.scenarios import random_drift
@@ -65,10 +66,9 @@ GRADIENT_RELATIVE_SIGMA = 0.0
 PRIOR_SCALE = "reml"
 
 
-def up_at(elevation_deg):
-    """Local vertical in the dish frame at an elevation (+y taken toward the zenith)."""
-    el = math.radians(elevation_deg)
-    return (0.0, math.cos(el), math.sin(el))
+def up_at(tel, elevation_deg):
+    """Local vertical in the dish frame at an elevation (DESIGN s3: ``local_up``)."""
+    return local_up(elevation_deg, x_axis_raises_elevation=tel.frame.x_axis_raises_elevation)
 
 
 LEVELS_PX = (0.025, 0.05, 0.1, 0.2, 0.4)
@@ -97,31 +97,36 @@ def conditions(study, levels=LEVELS_PX):
 
 
 def _turbulent(level):
-    def air(rng, up):
+    def air(rng, up, up_reference):
         w = Weather(turbulence_px=level, up=up)
-        return Air(now=w, reference=w)
+        return Air(now=w, reference=replace(w, up=up_reference))
 
     return air
 
 
 def _gradient(g, corrected=True):
-    def air(rng, up):
+    def air(rng, up, up_reference):
         true = Weather(
             vertical_gradient_k_per_m=g,
             radial_gradient_k_per_m=g / 2,
             up=up,
             vertical_scale_height_m=SCALE_HEIGHT_M,
         )
+        # The reference isothermal (the pressure's fall with height still bends it).
+        still = Weather(up=up_reference)
         if not corrected:
-            return Air(now=true, recorded_now=Weather(up=up))
+            return Air(now=true, reference=still, recorded_now=Weather(up=up))
         e = rng.normal(0.0, GRADIENT_ERROR_K_PER_M, 4)
         recorded = Weather(
             vertical_gradient_k_per_m=g + e[0], radial_gradient_k_per_m=g / 2 + e[1], up=up
         )
         # The isothermal reference recorded with its own sensor error.
-        rec_ref = Weather(vertical_gradient_k_per_m=e[2], radial_gradient_k_per_m=e[3], up=up)
+        rec_ref = Weather(
+            vertical_gradient_k_per_m=e[2], radial_gradient_k_per_m=e[3], up=up_reference
+        )
         return Air(
             now=true,
+            reference=still,
             recorded_now=recorded,
             recorded_reference=rec_ref,
             gradient_sigma_k_per_m=GRADIENT_ERROR_K_PER_M,
@@ -132,9 +137,13 @@ def _gradient(g, corrected=True):
 
 
 def _rendered_targets(tel, truth, drift, n, air, rng):
-    """Both epochs rendered in their air and measured from the frames (the jitter
-    estimated from the exposures' scatter when there is turbulence)."""
-    ref = render_epoch(tel, exposures=n, rng=rng, air=None if air is None else air.reference)
+    """Both epochs rendered in their air, recorded as their sensors read it, and
+    measured from the frames (the jitter estimated from the exposures' scatter when
+    there is turbulence)."""
+    at_reference = None
+    if air is not None:
+        at_reference = replace(air, now=air.reference, recorded_now=air.recorded_reference)
+    ref = render_epoch(tel, exposures=n, rng=rng, air=at_reference)
     ep = render_epoch(
         tel,
         displacement_m=truth.displacement(tel.target_table.xyz_m),
@@ -142,10 +151,10 @@ def _rendered_targets(tel, truth, drift, n, air, rng):
         plan=ref.plan,
         exposures=n,
         rng=rng,
-        air=None if air is None else air.now,
+        air=air,
     )
     reference, epoch = (
-        epoch_in_memory(tel.name, e.frames, meta={"elevation_deg": el})
+        epoch_in_memory(tel.name, e.frames, meta={"elevation_deg": el, **e.weather})
         for e, el in ((ref, tel.frame.rigging_elevation_deg), (ep, SCENARIOS[5].elevation_deg))
     )
     angle = None if air is None else air.now.correlation_angle_rad
@@ -159,7 +168,8 @@ def draw(tel, scenario, seed, conds, readings="simulated"):
     truth = scenario_truth_of(tel, scenario, rng, structure)
     drift = random_drift(tel, rng)
     fit = truth_best_fit(tel, truth.displacement)
-    up = up_at(scenario.elevation_deg)
+    up = up_at(tel, scenario.elevation_deg)
+    up_reference = up_at(tel, tel.frame.rigging_elevation_deg)
     # Noiseless, still-air offsets after a perfect drift removal: what each
     # condition's offsets scatter about.
     ideal = simulate_targets(tel, truth.displacement, rng=0, drift=drift, centroid_sigma_px=1e-9)
@@ -167,7 +177,7 @@ def draw(tel, scenario, seed, conds, readings="simulated"):
     out = {}
     for k, (name, (n, air)) in enumerate(conds.items()):
         r = np.random.default_rng([int(seed), k])
-        the_air = None if air is None else air(r, up)
+        the_air = None if air is None else air(r, up, up_reference)
         if readings == "rendered":
             targets = _rendered_targets(tel, truth, drift, n, the_air, r)
         else:

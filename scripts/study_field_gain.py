@@ -27,7 +27,7 @@ import numpy as np
 
 from dishsurf.design.accuracy import SCENARIOS, scenario_truth_of
 from dishsurf.pipeline import USABLE_FLAGS, measure_epoch
-from dishsurf.simulate.atmosphere import Air, Weather, ar1_variance_factor
+from dishsurf.simulate.atmosphere import Air, Weather, ar1_variance_factor, local_up
 from dishsurf.simulate.readings import simulate_targets
 from dishsurf.simulate.scenarios import random_drift
 from dishsurf.simulate.truth import true_structure
@@ -36,11 +36,6 @@ from dishsurf.telescope import load_telescope
 
 EXPOSURES = (4, 16, 64)
 LEVEL_PX = 0.1
-
-
-def _up(elevation_deg):
-    el = math.radians(elevation_deg)
-    return (0.0, math.cos(el), math.sin(el))
 
 
 def _turbulence_sample(tel, targets, rng):
@@ -68,12 +63,24 @@ def draw(tel, seed, samples):
     structure = true_structure(tel, seed=1000 + int(seed), shape_error=0.3, shapes="true")
     truth = scenario_truth_of(tel, sc, rng, structure)
     drift = random_drift(tel, rng)
-    w = Weather(turbulence_px=LEVEL_PX, up=_up(sc.elevation_deg))
+    raises = tel.frame.x_axis_raises_elevation
+    w = Weather(
+        turbulence_px=LEVEL_PX, up=local_up(sc.elevation_deg, x_axis_raises_elevation=raises)
+    )
+    # The reference at its own elevation (the pressure's fall bends both epochs).
+    w_ref = dataclasses.replace(
+        w, up=local_up(tel.frame.rigging_elevation_deg, x_axis_raises_elevation=raises)
+    )
     out = {}
     for n in EXPOSURES:
         r = np.random.default_rng([int(seed), 100 + n])
         targets = simulate_targets(
-            tel, truth.displacement, rng=r, drift=drift, exposures=n, air=Air(now=w, reference=w)
+            tel,
+            truth.displacement,
+            rng=r,
+            drift=drift,
+            exposures=n,
+            air=Air(now=w, reference=w_ref),
         )
         m = measure_epoch(
             tel, None, None, targets=targets, solve_method="dense", prior_scale="reml"
