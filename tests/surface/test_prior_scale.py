@@ -204,3 +204,19 @@ def test_a_scale_on_its_bound_is_noted():
     assert "low bound" in prior_scale_note(t)
     assert "high bound" in prior_scale_note(PRIOR_SCALE_BOUNDS[1] * 0.999)
     assert prior_scale_note(0.5) is None and prior_scale_note(1.2e-3) is None
+
+
+def test_measure_epoch_notes_a_scale_on_its_bound():
+    # A motion prior of 1 m RMS against an undeformed dish: the scale wants ~1e-10,
+    # the search stops at 1e-3, and the measurement says so.
+    from dishsurf.pipeline import measure_epoch
+    from dishsurf.simulate.readings import simulate_targets
+
+    tel = load_telescope("generic-small")
+    targets = simulate_targets(tel, None, rng=4)
+    prior = MotionPrior(1.0, 4.0, 0.0, 4.0)
+    with one_blas_thread():
+        m = measure_epoch(tel, None, None, targets=targets, solve_method="dense",
+                          prior_scale="reml", motion_prior=prior, structure="none")  # fmt: skip
+    assert m.solution.prior_scale == pytest.approx(1e-3, rel=0.01)
+    assert any(n.startswith("prior scale 0.001 sits on its low bound") for n in m.notes)
