@@ -72,7 +72,9 @@ class Air:
     Parameters
     ----------
     now, reference : Weather
-        The truth of each epoch.
+        The truth of each epoch, each with its own elevation's ``up``: the
+        hydrostatic term bends both, and the default ``up`` is the dish axis
+        (zenith).
     recorded_now, recorded_reference : Weather, optional
         The gradients the epochs recorded (default: the truth); the readings are
         corrected by the refraction these predict.

@@ -1290,8 +1290,9 @@ def render_epoch(
         reference targets included, stay where the description puts them. Default:
         the description's camera.
     air : dishsurf.simulate.atmosphere.Weather or Air, optional
-        The air of this epoch (an ``Air``: its ``now``); default none (still,
-        isothermal air, and frames bit for bit as without the option). Refraction
+        The air of this epoch (an ``Air``: its ``now``); default none (no
+        refraction at all, not even the pressure's fall with height that any
+        ``Weather`` holds, and frames bit for bit as without the option). Refraction
         draws every disc (targets and reference targets) where the camera sees it
         (:func:`~dishsurf.simulate.atmosphere.apparent_shift_m`); turbulence moves
         every image in every exposure by the jitter of simulated readings
@@ -1397,7 +1398,9 @@ def recorded_weather_fields(air):
     (:func:`~dishsurf.photogrammetry.refraction.recorded_weather`, which takes the
     local vertical from the epoch's ``elevation_deg``: draw a vertical gradient along
     :func:`~dishsurf.photogrammetry.refraction.local_up` of it). The turbulence is
-    not recorded: the measurement estimates it from the exposures.
+    not recorded: the measurement estimates it from the exposures. The recorded air's
+    ``temperature_c`` and ``pressure_hpa`` go with them (``dn/dT`` scales as
+    ``P / T^2``).
 
     Parameters
     ----------
