@@ -211,6 +211,26 @@ def test_simulate_epoch_writes_the_recorded_gradients(tmp_path):
     got = np.array([meta["vertical_gradient_k_per_m"], meta["radial_gradient_k_per_m"]])
     assert np.all(np.abs(got - [30.0, 15.0]) < 4 * 3.0) and np.all(got != [30.0, 15.0])
     assert meta["gradient_sigma_k_per_m"] == 3.0
+    # Without gradients: isothermal air, recorded as such (the pressure's fall with
+    # height bends it too, and a pair at two elevations is corrected for it).
+    cli("simulate", "epoch", *tel, "--reference", "--seed", "4", "--out", tmp_path / "ref")
+    ref = read_epoch(tmp_path / "ref").meta
+    assert (ref["vertical_gradient_k_per_m"], ref["gradient_sigma_k_per_m"]) == (0.0, 0.0)
     args = ["simulate", "epoch", *tel, "--reference", "--gradient-error-k-per-m", "-1"]
     bad = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "x")])
     assert bad.exit_code != 0 and "K/m" in bad.output
+
+
+def test_a_pair_needs_both_elevations_once_one_records_air():
+    # The reference records nothing and no elevation: its hydrostatic bend is unknown.
+    from types import SimpleNamespace
+
+    from dishsurf.photogrammetry.epoch import _recorded_air
+
+    tel = load_telescope("generic-small")
+    now = SimpleNamespace(meta={"elevation_deg": 30.0, "vertical_gradient_k_per_m": 0.1})
+    with pytest.raises(InputError, match="reference records no elevation_deg"):
+        _recorded_air(tel, SimpleNamespace(meta={}), now)
+    got = _recorded_air(tel, SimpleNamespace(meta={"elevation_deg": 60.0}), now)
+    assert got[1].up == local_up(60.0) and got[4] == ("reference",)
+    assert _recorded_air(tel, SimpleNamespace(meta={}), SimpleNamespace(meta={})) is None
