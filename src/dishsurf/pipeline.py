@@ -53,6 +53,7 @@ from dishsurf.surface.modes import (
     zernike_normal_modes,
     zernike_tangential_modes,
 )
+from dishsurf.surface.prior_scale import prior_scale_note
 from dishsurf.surface.random_motion import MotionPrior, ReadingGains, fit_motion_prior
 
 __all__ = [
@@ -774,6 +775,9 @@ def measure_epoch(
     basis = built.basis
     priors = _priors(built, prior_mm)
     motion = _motion_prior(tel, motion_prior, readings, basis, priors)
+    if prior_scale is not None and motion is None:
+        # As solve_image_space says it, before the structure prior's work.
+        raise InputError("prior_scale scales the motion prior: give a motion_prior too")
     shape_prior, shape_note, observing = None, None, None
     if structure_prior:
         observing = _observing(conditions, reference, epoch)
@@ -787,7 +791,7 @@ def measure_epoch(
         motion_prior=motion,
         method=solve_method,
         structure_prior=shape_prior,
-        prior_scale=prior_scale if motion is not None else None,
+        prior_scale=prior_scale,
     )
     if sol.degenerate:
         warnings.warn(
@@ -878,7 +882,8 @@ def measure_epoch(
         notes=_notes(tel, built, asked_prior)
         + _air_note(targets)
         + ((shape_note,) if shape_note else ())
-        + _map_note(reference_map, map_sigma),
+        + _map_note(reference_map, map_sigma)
+        + _prior_scale_note(prior_scale, sol),
         beam=corr.beam,
         structure_prior=_shape_record(shape_prior, observing),
         sigma_change_m=sig_change,
@@ -1031,6 +1036,14 @@ def _notes(tel, built, motion_prior):
     return tuple(out)
 
 
+def _prior_scale_note(prior_scale, sol):
+    """The note of a REML prior scale on its search bound (none otherwise)."""
+    if prior_scale != "reml":
+        return ()
+    note = prior_scale_note(sol.prior_scale)
+    return (note,) if note else ()
+
+
 def _air_note(targets):
     """The note of a refraction correction from recorded gradients (none without)."""
     w = getattr(targets, "weather", None) or {}
@@ -1041,10 +1054,17 @@ def _air_note(targets):
         return f"{w[name + '_now']:.3g} / {w[name + '_reference']:.3g}"
 
     text = (
-        "refraction corrected from the recorded temperature gradients (now / reference: "
-        f"vertical {pair('vertical_gradient_k_per_m')} K/m, radial "
-        f"{pair('radial_gradient_k_per_m')} K/m)"
+        "refraction corrected from the recorded temperature gradients and the pressure's "
+        "fall with height (now / reference: vertical "
+        f"{pair('vertical_gradient_k_per_m')} K/m, radial "
+        f"{pair('radial_gradient_k_per_m')} K/m, elevation {pair('elevation_deg')} deg)"
     )
+    missing = [n for n in ("now", "reference") if w.get(f"gradients_recorded_{n}") is False]
+    if missing:
+        text += (
+            f"; the {' and '.join('epoch' if n == 'now' else n for n in missing)} "
+            "recorded no gradients: not recorded, taken as isothermal air"
+        )
     if "refraction_offset_rms_px" in w:
         text += (
             f": offsets moved by {w['refraction_offset_rms_px']:.3g} px RMS "
