@@ -205,6 +205,45 @@ def test_rollback_restores_the_last_verified_set_then_zero(archive, tel):
     np.testing.assert_allclose(ctl.indicated_m(), 0.0, atol=1e-12)  # m
 
 
+def test_a_set_whose_dry_run_passed_before_a_rollback_is_not_applied_after_it(archive, tel):
+    _, log = archive
+    h, ctl, ids = _handoff(archive, tel)
+    first = _smooth_strokes(tel, amplitude_m=1.5e-3)
+    a = h.propose(_set(h, ctl, ids, first), actor="op")
+    h.dry_run(a, actor="op")
+    h.apply(a, actor="op", elevation_rad=EL)
+    # Proposed from the first set's positions, 1.5 mm from zero at the rim: each
+    # step within 2 mm of them, up to 3 mm from zero.
+    b = h.propose(_set(h, ctl, ids, _smooth_strokes(tel, amplitude_m=1.5e-3)), actor="op")
+    assert h.dry_run(b, actor="op").passed
+    assert h.rollback(actor="op") is None  # to zero: nothing verified before
+    n = ctl.commands
+    with pytest.raises(HandoffRefused, match=r"moved since its dry run.*stale") as err:
+        h.apply(b, actor="op", elevation_rad=EL)
+    assert "\n" not in str(err.value)
+    assert ctl.commands == n and h.row(b)["state"] == "dry-run-passed"
+    np.testing.assert_allclose(ctl.indicated_m(), 0.0, atol=1e-12)  # m: nothing moved
+    refused = [e for e in log.entries() if e["action"] == "strokes-apply-refused"]
+    assert refused and refused[-1]["subject"] == b
+
+
+def test_a_move_at_the_controller_after_the_dry_run_refuses_apply_a_jitter_does_not(archive, tel):
+    h, ctl, ids = _handoff(archive, tel)
+    s = _smooth_strokes(tel)
+    sha = h.propose(_set(h, ctl, ids, s), actor="op")
+    assert h.dry_run(sha, actor="op").passed
+    ctl.command(np.full(len(ids), 0.1e-3))  # someone moves the surface by 0.1 mm
+    with pytest.raises(HandoffRefused, match="moved since its dry run"):
+        h.apply(sha, actor="op", elevation_rad=EL)
+    assert ctl.commands == 1
+    # Back within the stale tolerance (20 um) of where the dry run found it: applied.
+    ctl.command(np.full(len(ids), 5e-6))
+    assert h.apply(sha, actor="op", elevation_rad=EL) is True
+    assert h.apply(sha, actor="op", elevation_rad=EL) is False  # still applied once
+    assert ctl.commands == 3
+    np.testing.assert_allclose(ctl.indicated_m(), s, atol=1e-12)  # m
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_the_audit_chain_verifies_and_a_tampered_entry_is_detected(archive, tel):
     a, log = archive

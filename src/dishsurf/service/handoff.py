@@ -13,8 +13,10 @@ is its identity. :class:`Handoff` keeps the rules:
    further apart than ``max_neighbour_difference_m``, and a set proposed from other
    positions than the controller's (stale). ``dry-run-passed`` or ``dry-run-failed``;
 3. **apply**: only a set whose own hash passed its dry run, before its expiry, within
-   its elevation window; a second apply of the same set does nothing; an automatic
-   apply is refused while an alarm is active;
+   its elevation window, and still passing the dry run's limits against the
+   controller's positions now (a rollback or a move at the controller since the dry run
+   leaves it stale: refused); a second apply of the same set does nothing; an
+   automatic apply is refused while an alarm is active;
 4. **verify**: the controller's indicated positions against the commanded ones
    (``verify_tolerance_m``, enabled actuators; one not reported fails, and the alarm
    names it); a failure raises an alarm, which halts
@@ -561,8 +563,9 @@ class Handoff:
         Raises
         ------
         HandoffRefused
-            No passed dry run of this hash, expired, outside the elevation window, or
-            automatic while halted.
+            No passed dry run of this hash, expired, outside the elevation window,
+            automatic while halted, or the surface moved since the dry run (its limits
+            broken against the controller's positions now).
         """
         r = self._need(sha)
         if r["state"] in ("applied", "verified", "verify-failed"):
@@ -583,7 +586,9 @@ class Handoff:
         elif automatic and self.halted():
             why = f"automatic apply is halted by an alarm: {self.halted()[0]}"
         else:
-            why = self._may_command(actor)
+            # The lock first: once held, no other actor moves the surface between the
+            # re-check and the command.
+            why = self._may_command(actor) or self._moved_since_dry_run(ss)
         if why is not None:
             with self._tx() as conn:
                 self.log.append(
@@ -612,6 +617,27 @@ class Handoff:
             return False
         self.controller.command(ss.positions_m, stroke_set=ss)
         return True
+
+    def _moved_since_dry_run(self, stroke_set):
+        """Why the surface is no longer where the set's dry run found it, or None.
+
+        The dry run's limits again, against the controller's indicated positions now: a
+        rollback or a move at the controller since the dry run makes the set stale (its
+        from-positions more than ``stale_tolerance_m`` from the positions now) and its
+        steps ones the dry run never checked.
+        """
+        result = check_strokes(
+            stroke_set, self.limits, self.controller.indicated_m(), self.neighbours
+        )
+        if result.passed:
+            return None
+        v = next((v for v in result.violations if v.kind == "stale"), result.violations[0])
+        return (
+            f"the surface moved since its dry run: {len(result.violations)} limits "
+            f"({', '.join(result.kinds())}) broken against the controller's positions now, "
+            f"e.g. {v.actuator} {v.kind} {v.value_m * 1e3:.4f} mm > {v.limit_m * 1e3:.4f} mm; "
+            "propose a set from the positions now"
+        )
 
     def verify(self, sha, *, actor, timeout_s=0.0, poll_s=0.02):
         """Compare the controller's indicated positions with a set's commanded ones.
