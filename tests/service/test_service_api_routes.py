@@ -176,3 +176,51 @@ def test_health_is_the_latest_measurements(client, tmp_path):
     np.testing.assert_allclose(got["A1"]["stroke_mm"], -0.4)
     assert got["A0"]["sigma_mm"] == 0.005
     assert got["A2"]["deviation_mm"] is None and got["A2"]["flags"] == "nodata"
+    assert acts["malformed"] == []
+
+
+def _malformed_actuators(reference_dir, epoch_dir, out):
+    """The stub's products and an actuator table with a good row (A0), an empty
+    position cell (A1), a short row (A2), a text deviation (A3) and a good row (A4)."""
+    notes = stub_measure(reference_dir, epoch_dir, out)
+    text = io.StringIO()
+    text.write("# source=stub\n")  # written: StringIO's initial text is overwritten
+    writer = csv.DictWriter(text, fieldnames=CSV_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for i in range(5):
+        row = {k: 0.0 for k in CSV_COLUMNS} | {"id": f"A{i}", "flags": ""}
+        row |= {"deviation_mm": 0.1 * (i + 1), "position_mm": "" if i == 1 else 0.5}
+        row |= {"deviation_mm": "high"} if i == 3 else {}
+        line = io.StringIO()
+        csv.DictWriter(line, fieldnames=CSV_COLUMNS, lineterminator="\n").writerow(row)
+        text.write(line.getvalue() if i != 2 else "A2,1\n")
+    (out / "actuators.csv").write_text(text.getvalue())
+    return notes
+
+
+def test_a_malformed_actuator_table_names_its_bad_rows_not_500(client, tmp_path):
+    c, auth, a, log = client
+    inbox = Inbox(a, log, tmp_path / "inbox")
+    worker = Worker(a, log, measure=_malformed_actuators)
+    drop_epochs(inbox, tmp_path / "made", [40.0])
+    inbox.scan()
+    while worker.process_one() is not None:
+        pass
+    r = c.get("/actuators/health", headers=auth)
+    assert r.status_code == 200, r.text
+    acts = r.json()
+    assert [x["id"] for x in acts["actuators"]] == ["A0", "A4"]
+    np.testing.assert_allclose([x["deviation_mm"] for x in acts["actuators"]], [0.1, 0.5])
+    bad = {m["id"]: m for m in acts["malformed"]}
+    assert sorted(bad) == ["A1", "A2", "A3"]
+    # Lines of the file: the comment is line 1, the header 2, A0 3.
+    assert [bad[k]["line"] for k in ("A1", "A2", "A3")] == [4, 5, 6]
+    assert "position_mm" in bad["A1"]["reason"] and "fewer cells" in bad["A2"]["reason"]
+    assert "deviation_mm 'high'" in bad["A3"]["reason"]
+    # A table without a column health reports: 409 in one line, not 500.
+    row = a.engine.connect().execute(sa.text("select product_folder from measurements")).one()
+    path = a.root / row[0] / "actuators.csv"
+    path.write_text("id,deviation_mm\nA0,0.1\n")
+    r = c.get("/actuators/health", headers=auth)
+    assert r.status_code == 409 and "no column sigma_mm" in r.json()["detail"]
+    assert "\n" not in r.json()["detail"]

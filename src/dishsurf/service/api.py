@@ -251,12 +251,20 @@ class _ActuatorOut(BaseModel):
     flags: str
 
 
+class _MalformedRow(BaseModel):
+    line: int
+    id: str | None
+    reason: str
+
+
 class _ActuatorsOut(BaseModel):
-    """The actuators as the latest measurement saw them (lengths mm, None: unknown)."""
+    """The actuators as the latest measurement saw them (lengths mm, None: unknown);
+    the rows of its table that do not read, named in ``malformed``."""
 
     epoch_id: str
     time_utc: str
     actuators: list[_ActuatorOut]
+    malformed: list[_MalformedRow]
 
 
 _METRICS = {
@@ -468,9 +476,16 @@ def create_app(settings, archive, log, *, handoff=None, tokens=None, outbox=None
             raise HTTPException(404, "no measurement archived yet")
         return got
 
-    @app.get("/actuators/health", response_model=_ActuatorsOut, responses=_r(404))
+    @app.get(
+        "/actuators/health",
+        response_model=_ActuatorsOut,
+        responses=_r(404) | {409: _error("the latest actuator table does not read")},
+    )
     def actuators_health(who: viewer):
-        got = latest.actuator_health(archive)
+        try:
+            got = latest.actuator_health(archive)
+        except InputError as exc:
+            raise HTTPException(409, f"the latest measurement's {exc}") from None
         if got is None:
             raise HTTPException(404, "no measurement with an actuator table archived yet")
         return got

@@ -4,7 +4,9 @@ The latest measurement is that of the measured epoch acquired last (times compar
 parsed, as :func:`dishsurf.service.export.series` does). Cameras come from the archive's
 camera health table; actuators from the measurement's ``actuators.csv``
 (:data:`dishsurf.actuators.corrections.CSV_COLUMNS`: deviation, sigma, stroke and
-position in mm), a value the table writes ``nan`` given as None.
+position in mm), a value the table writes ``nan`` given as None; a row that does not
+read is named, not answered, and a table that does not read at all is an
+:class:`~dishsurf.errors.InputError`.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import math
 
 import sqlalchemy as sa
 
+from dishsurf.errors import InputError
 from dishsurf.io.products import ACTUATORS_CSV
 from dishsurf.service.archive import camera_health, epochs, measurements
 from dishsurf.service.export import parse_utc
@@ -59,19 +62,78 @@ def camera_status(archive):
 
 
 def _mm(text):
-    v = float(text)
+    """A length cell, mm: None for ``nan``; InputError for a cell that is no number."""
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        raise InputError(f"{text!r} is not a number") from None
     return v if math.isfinite(v) else None
+
+
+def _actuator(r):
+    """One row read: ``(actuator, None)``, or ``(None, why it does not read)``."""
+    if None in r:
+        return None, f"{len(r[None])} cells more than the header's"
+    if None in r.values():
+        return None, "fewer cells than the header's"
+    if not r["id"]:
+        return None, "no id"
+    out = {"id": r["id"], "flags": r["flags"]}
+    for k in _MM:
+        try:
+            out[k] = _mm(r[k])
+        except InputError as exc:
+            return None, f"{k} {exc}; expected a length in mm or nan"
+    return out, None
+
+
+def _read_table(path):
+    """The rows of an actuator table, by column name, and their line numbers.
+
+    Raises
+    ------
+    InputError
+        A table that does not read as text CSV or lacks a column health reports.
+    """
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path.name} is not UTF-8 text ({exc.reason})") from None
+    kept = [(n, line) for n, line in enumerate(io.StringIO(text), 1) if not line.startswith("#")]
+    reader = csv.DictReader(io.StringIO("".join(line for _, line in kept)))
+    try:
+        # The file's line number of each row's last line (the reader counts the body's).
+        rows = [(kept[reader.line_num - 1][0], r) for r in reader]
+    except csv.Error as exc:
+        raise InputError(f"{path.name} does not read as CSV: {exc}") from None
+    missing = [k for k in ("id", *_MM, "flags") if k not in (reader.fieldnames or ())]
+    if missing:
+        raise InputError(
+            f"{path.name} has no column {', '.join(missing)}; expected the columns of "
+            "dishsurf.actuators.corrections.CSV_COLUMNS"
+        )
+    return rows
 
 
 def actuator_health(archive):
     """The latest measurement's actuators, or None (no measurement, or no actuator table).
 
+    A row that does not read (a length cell neither a number nor ``nan``, a row
+    shorter or longer than the header, no id) is named in ``malformed`` and the others
+    are answered.
+
     Returns
     -------
     dict or None
-        ``{"epoch_id", "time_utc", "actuators"}``; ``actuators``: ``{"id",
+        ``{"epoch_id", "time_utc", "actuators", "malformed"}``; ``actuators``: ``{"id",
         "deviation_mm", "sigma_mm", "stroke_mm", "position_mm", "flags"}`` each, in
-        the table's order.
+        the table's order; ``malformed``: ``{"line", "id", "reason"}`` each (``line``
+        the file's, from 1; ``id`` None when the row has none).
+
+    Raises
+    ------
+    InputError
+        The table as a whole does not read (not UTF-8 CSV, a column missing).
     """
     row = latest_measurement(archive)
     if row is None:
@@ -79,10 +141,11 @@ def actuator_health(archive):
     path = archive.root / row[3] / ACTUATORS_CSV
     if not path.is_file():
         return None
-    text = path.read_text(encoding="utf-8")
-    body = "".join(line for line in io.StringIO(text) if not line.startswith("#"))
-    acts = [
-        {"id": r["id"], **{k: _mm(r[k]) for k in _MM}, "flags": r["flags"]}
-        for r in csv.DictReader(io.StringIO(body))
-    ]
-    return _head(row) | {"actuators": acts}
+    acts, malformed = [], []
+    for line, r in _read_table(path):
+        got, why = _actuator(r)
+        if got is not None:
+            acts.append(got)
+        else:
+            malformed.append({"line": line, "id": r.get("id") or None, "reason": why})
+    return _head(row) | {"actuators": acts, "malformed": malformed}
