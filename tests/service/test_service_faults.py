@@ -65,7 +65,8 @@ def _files(folder):
 def service(archive, tmp_path):
     """Two epochs (a reference and one to measure) in the inbox, and a loop to start."""
     a, log = archive
-    inbox = Inbox(a, log, tmp_path / "inbox")
+    # Copied as from another file system (the rename path: test_service_inbox_rename.py).
+    inbox = Inbox(a, log, tmp_path / "inbox", rename=False)
     drop(fake_epoch(tmp_path / "r", "2026-01-01T00:00:00Z", reference=True), inbox.inbox)
     drop(fake_epoch(tmp_path / "e", "2026-01-01T00:01:00Z"), inbox.inbox)
     worker = Worker(a, log, measure=_measure, max_attempts=3)

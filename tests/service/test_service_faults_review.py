@@ -31,32 +31,53 @@ def test_a_database_bug_is_not_waited_out_as_an_outage():
 
 
 class _Inbox:
-    def scan(self):
+    def __init__(self, archive, log):
+        self.archive, self.log, self.scans = archive, log, 0
+
+    def scan(self, on_taken=None):
+        self.scans += 1
         raise OSError(errno.ENOSPC, "No space left on device", "/srv/inbox/e9/C1.tif")
 
 
 class _Worker:
-    def __init__(self):
+    def __init__(self, archive, log):
+        self.archive, self.log = archive, log
         self.queue, self.retained = [1, 2], False
 
-    def process_one(self):
+    def recover(self):
+        return 0
+
+    def process_one(self, gate=None):
         return self.queue.pop() if self.queue else None
 
     def retain(self):
         self.retained = True
 
 
-def test_a_drop_that_cannot_be_taken_does_not_hold_up_the_queue_or_retention():
-    worker = _Worker()
+def test_a_drop_that_cannot_be_taken_does_not_hold_up_the_queue_or_retention(archive):
     import threading
+    import time
 
+    a, log = archive
+    inbox, worker, stop = _Inbox(a, log), _Worker(a, log), threading.Event()
+    loop = threading.Thread(
+        target=ingest.run_loop,
+        args=(inbox, worker, stop),
+        kwargs={"poll_interval_s": 0.01, "max_backoff_s": 0.02},
+    )
+    loop.start()
     try:
-        ingest._one_pass(_Inbox(), worker, threading.Event())
-    except OSError as exc:
-        assert exc.errno == errno.ENOSPC  # the fault still raised, for the alarm
-    else:
-        raise AssertionError("the fault was swallowed")
-    assert worker.queue == [] and worker.retained
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 5.0 and not (worker.retained and inbox.scans >= 3):
+            time.sleep(0.01)
+        # The fault still raised, for the alarm; the queue worked and retention run.
+        assert worker.queue == [] and worker.retained and inbox.scans >= 3
+        assert [x["kind"] for x in service_alarms(a).active()] == ["disk-full"]
+        assert loop.is_alive()
+    finally:
+        stop.set()
+        loop.join()
+        service_alarms(a).clear(a, log)
 
 
 def test_health_and_metrics_show_the_loop_without_its_messages(archive):

@@ -250,10 +250,11 @@ def _at_once(inboxes, folders, monkeypatch):
     waited = set()
 
     def store_then_wait(self, folder, meta):
-        store(self, folder, meta)
+        moved = store(self, folder, meta)
         if threading.get_ident() not in waited:  # the first pass only, not a retry
             waited.add(threading.get_ident())
             gate.wait()  # every thread has looked the epoch up and found nothing
+        return moved
 
     monkeypatch.setattr(Inbox, "_store", store_then_wait)
     out = [None] * len(inboxes)

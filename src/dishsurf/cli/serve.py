@@ -40,7 +40,8 @@ def serve_command(
     archive = open_archive(s)
     log = AuditLog(archive.engine, s.audit_key(), anchor_file=s.audit_anchor_file)
     log.anchor()
-    inbox = Inbox(archive, log, s.inbox, settle_s=s.settle_s)
+    # A folder still being written is hashed again once per poll, not per look.
+    inbox = Inbox(archive, log, s.inbox, settle_s=s.settle_s, recheck_s=s.poll_interval_s)
     worker = Worker(archive, log, max_attempts=s.max_attempts, raw_cap_bytes=s.raw_cap_bytes)
     # Without a controller (settings: controller = "none") the hand-off routes answer 503.
     handoff, outbox = connect(s, archive, log)

@@ -35,16 +35,19 @@ through clears the alarms and audits each (``service-alarm-cleared``).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import json
 import logging
 import os
 import shutil
+import stat
 import threading
 import time
 import warnings
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,9 +63,11 @@ __all__ = [
     "ServiceAlarms",
     "Taken",
     "Worker",
+    "adopt_stored",
     "backoff_s",
     "fault_kind",
     "run_loop",
+    "same_file_system",
     "service_alarms",
     "verify_epoch_folder",
 ]
@@ -130,14 +135,29 @@ class ServiceAlarms:
     (it cannot record its own absence), and an ``alarms`` row would halt the hand-off's
     automatic apply, which a full inbox disk has no bearing on. Each is audited when
     it clears, the database being reachable then.
+
+    The loop's two threads (the inbox watcher and the worker) raise them as two
+    sources: an alarm clears once every source that met it went through a pass (a
+    worker with nothing to do does not clear the watcher's full disk).
     """
 
     def __init__(self):
         self._active = {}
+        self._sources = {}
         self._lock = threading.Lock()
+        self._clearing = threading.Lock()
 
-    def raise_alarm(self, kind, message):
+    def raise_alarm(self, kind, message, *, source=None):
         """Record one more failure of ``kind``; the first one raises the alarm.
+
+        Parameters
+        ----------
+        kind : str
+            ``"disk-full"`` or ``"database-unreachable"`` (:func:`fault_kind`).
+        message : str
+            The last failure, one line.
+        source : str, optional
+            Who met the condition (``"watcher"``, ``"worker"``).
 
         Returns
         -------
@@ -145,6 +165,7 @@ class ServiceAlarms:
             True when the alarm was raised now (not active before).
         """
         with self._lock:
+            self._sources.setdefault(kind, set()).add(source)
             alarm = self._active.get(kind)
             if alarm is None:
                 self._active[kind] = {
@@ -162,31 +183,53 @@ class ServiceAlarms:
         with self._lock:
             return [dict(a) for a in self._active.values()]
 
-    def clear(self, archive, log):
-        """Audit and clear every active alarm (the condition is gone).
+    def clear(self, archive, log, *, source=None):
+        """Audit and clear the alarms whose conditions are gone.
+
+        Parameters
+        ----------
+        archive : dishsurf.service.archive.Archive
+            Where the clearing is audited.
+        log : dishsurf.service.audit.AuditLog
+            Its audit log.
+        source : str, optional
+            The source that went through a pass: the alarms no other source still
+            meets are cleared. None: every alarm.
 
         Returns
         -------
         int
             Alarms cleared.
         """
-        alarms = self.active()
-        if not alarms:
-            return 0
-        with archive.engine.begin() as conn:
-            for a in alarms:
-                detail = {**a, "cleared_utc": utc_now()}
-                log.append(
-                    conn,
-                    actor="ingest",
-                    action="service-alarm-cleared",
-                    subject=a["kind"],
-                    detail=detail,
-                )
-        with self._lock:
-            for a in alarms:
-                self._active.pop(a["kind"], None)
-        return len(alarms)
+        # One clearing at a time (two threads): each alarm audited once, and active
+        # until its entry is committed (a reader that sees it gone finds the entry).
+        with self._clearing:
+            with self._lock:
+                for kind in self._active:
+                    sources = self._sources.setdefault(kind, set())
+                    if source is None:
+                        sources.clear()
+                    else:
+                        sources.discard(source)
+                gone = [dict(a) for k, a in self._active.items() if not self._sources[k]]
+            if not gone:
+                return 0
+            with archive.engine.begin() as conn:
+                for a in gone:
+                    detail = {**a, "cleared_utc": utc_now()}
+                    log.append(
+                        conn,
+                        actor="ingest",
+                        action="service-alarm-cleared",
+                        subject=a["kind"],
+                        detail=detail,
+                    )
+            with self._lock:
+                for a in gone:
+                    if not self._sources.get(a["kind"]):  # not met again meanwhile
+                        self._active.pop(a["kind"], None)
+                        self._sources.pop(a["kind"], None)
+        return len(gone)
 
 
 _ALARMS = weakref.WeakKeyDictionary()
@@ -209,21 +252,34 @@ def backoff_s(failures, poll_interval_s, most_s):
     return min(most_s, poll_interval_s * 2.0 ** min(failures - 1, 30))
 
 
+#: Threads that hash an epoch's files (hashlib releases the GIL on large buffers, so
+#: two files are hashed at once; more would contend with the worker for two cores).
+HASH_THREADS = 2
+
+
 def _sha256(path):
-    h = hashlib.sha256()
     with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+        return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
-def verify_epoch_folder(folder):
+def _in_threads(fn, items, threads):
+    """``[fn(x) for x in items]``, in ``threads`` threads (in order; one: here)."""
+    items = list(items)
+    if threads <= 1 or len(items) <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="dishsurf-hash") as pool:
+        return list(pool.map(fn, items))
+
+
+def verify_epoch_folder(folder, *, threads=HASH_THREADS):
     """The manifest of a complete epoch folder, every file checked by size and SHA-256.
 
     Parameters
     ----------
     folder : Path
         The epoch folder.
+    threads : int
+        Files hashed at once, count (default :data:`HASH_THREADS`).
 
     Returns
     -------
@@ -255,11 +311,16 @@ def verify_epoch_folder(folder):
             raise InputError(
                 f"{folder}: epoch.json {key} is {got}; expected a string of at most {most}"
             )
+    # Every name and size first: a folder still being written fails here, unhashed.
     for name, rec in files.items():
         path = folder / name
         if Path(name).is_absolute() or ".." in Path(name).parts or not path.is_file():
             raise InputError(f"{folder}: {name} listed in the manifest is missing")
-        if path.stat().st_size != rec["bytes"] or _sha256(path) != rec["sha256"]:
+        if path.stat().st_size != rec["bytes"]:
+            raise InputError(f"{folder}: {name} does not match its size and SHA-256")
+    digests = _in_threads(_sha256, [folder / name for name in files], threads)
+    for (name, rec), digest in zip(files.items(), digests, strict=True):
+        if digest != rec["sha256"]:
             raise InputError(f"{folder}: {name} does not match its size and SHA-256")
     return meta
 
@@ -292,6 +353,132 @@ def _fsync(path):
         os.close(fd)
 
 
+def same_file_system(a, b):
+    """Whether two existing folders are on one file system (``st_dev``): a rename moves."""
+    return os.stat(a).st_dev == os.stat(b).st_dev
+
+
+def _movable(folder, meta):
+    """Whether a verified folder may itself become the stored copy (renamed, not copied).
+
+    Only when it holds the manifest's files and nothing else, each a plain file of one
+    link: a stray file would be kept with the epoch, a symbolic link would store a
+    path instead of bytes, and a second hard link would let a writer outside the inbox
+    change the stored bytes. Anything else is copied (the listed files only).
+    """
+    listed = {Path(name) for name in meta["files"]} | {Path(EPOCH_JSON)}
+    dirs = {p for name in listed for p in name.parents} - {Path(".")}
+    for p in folder.rglob("*"):
+        rel = p.relative_to(folder)
+        st = p.lstat()
+        if stat.S_ISDIR(st.st_mode) and rel in dirs:
+            continue
+        if not stat.S_ISREG(st.st_mode) or rel not in listed or st.st_nlink != 1:
+            return False
+    return True
+
+
+def _insert_received(conn, log, meta, **detail):
+    """Insert an epoch's ``received`` row and audit it (in the caller's transaction)."""
+    cid, now = meta["content_id"], utc_now()
+    conn.execute(
+        sa.insert(epochs).values(
+            content_id=cid,
+            telescope=meta["telescope"],
+            time_utc=meta["time_utc"],
+            elevation_deg=meta.get("elevation_deg"),
+            temperature_c=meta.get("temperature_c"),
+            is_reference=bool(meta.get("reference", False)),
+            state="received",
+            folder=f"epochs/{cid}",
+            received_utc=now,
+            updated_utc=now,
+        )
+    )
+    log.append(
+        conn,
+        actor="ingest",
+        action="epoch-received",
+        subject=cid,
+        detail={"telescope": meta["telescope"], "time_utc": meta["time_utc"], **detail},
+    )
+
+
+def _holder(archive, meta):
+    """The content id holding an epoch's natural key, or None."""
+    with archive.engine.connect() as conn:
+        return conn.execute(
+            sa.select(epochs.c.content_id).where(
+                epochs.c.telescope == meta["telescope"], epochs.c.time_utc == meta["time_utc"]
+            )
+        ).scalar()
+
+
+def _conflict(meta, other):
+    return (
+        f"telescope {meta['telescope']!r} at {meta['time_utc']} is epoch "
+        f"{other[:12]} already; this one has other content ({meta['content_id'][:12]})"
+    )
+
+
+def _refuse(archive, log, folder, cid, reason, *, name=None, **detail):
+    """Move a folder to ``ROOT/refused/`` and audit it; the folder it became."""
+    aside = archive.root / "refused" / f"{name or folder.name}-{utc_now().replace(':', '')}"
+    os.replace(folder, aside)
+    with archive.engine.begin() as conn:
+        log.append(
+            conn,
+            actor="ingest",
+            action="epoch-refused",
+            subject=cid or folder.name,
+            detail={"reason": reason, "kept_as": aside.name, **detail},
+        )
+    return aside
+
+
+def adopt_stored(archive, log):
+    """Record the epochs stored in ``ROOT/epochs/`` without a row; refuse what fails.
+
+    An inbox folder renamed into the store is gone from the inbox: a kill between the
+    rename and its row leaves the stored folder alone. Each such folder is checked
+    again (manifest, sizes, SHA-256, named by its content id) and recorded ``received``
+    (audited ``epoch-received`` with ``adopted: true``); one that does not check, or
+    whose natural key another epoch holds, is refused (moved to ``ROOT/refused/``).
+
+    Returns
+    -------
+    int
+        Epochs recorded.
+    """
+    with archive.engine.connect() as conn:
+        known = set(conn.scalars(sa.select(epochs.c.content_id)))
+    adopted = 0
+    for folder in sorted((archive.root / "epochs").iterdir()):
+        if folder.name in known or not folder.is_dir():
+            continue
+        try:
+            meta = verify_epoch_folder(folder)
+            if meta["content_id"] != folder.name:
+                raise InputError(
+                    f"{folder}: holds epoch {meta['content_id'][:12]}; expected its own"
+                )
+        except InputError as exc:
+            _refuse(archive, log, folder, folder.name, str(exc), name=f"stored-{folder.name}")
+            continue
+        try:
+            with archive.engine.begin() as conn:
+                _insert_received(conn, log, meta, adopted=True)
+        except sa.exc.IntegrityError:
+            if archive.epoch(folder.name) is not None:
+                continue  # another process recorded it meanwhile
+            reason = _conflict(meta, _holder(archive, meta))
+            _refuse(archive, log, folder, folder.name, reason, name=f"stored-{folder.name}")
+            continue
+        _log.warning("epoch %s stored without its row: recorded", folder.name)
+        adopted += 1
+    return adopted
+
+
 class Inbox:
     """The inbox watcher.
 
@@ -305,33 +492,84 @@ class Inbox:
         How long a folder whose files do not check is waited for before it is refused.
     clock : callable
         Seconds, monotonic (tests pass their own).
+    rename : bool, optional
+        Store a verified folder by renaming it into ``ROOT/epochs/`` (its files and
+        folders fsynced first) rather than copying it; default: when the inbox and
+        ``ROOT/epochs/`` are on one file system. A folder holding more than the
+        manifest's files is copied whatever this says (see :func:`_movable`).
+    recheck_s : float
+        Least time between two checks of a folder whose files did not check, s
+        (0: every scan; a folder still being written is hashed once per this).
     """
 
-    def __init__(self, archive, log, inbox, *, settle_s=60.0, clock=time.monotonic):
+    def __init__(
+        self,
+        archive,
+        log,
+        inbox,
+        *,
+        settle_s=60.0,
+        clock=time.monotonic,
+        rename=None,
+        recheck_s=0.0,
+    ):
         self.archive, self.log = archive, log
         self.inbox = Path(inbox)
         self.inbox.mkdir(parents=True, exist_ok=True)
         self.settle_s = settle_s
+        self.recheck_s = recheck_s
         self._clock = clock
         self._first_bad = {}
+        self._last_bad = {}
+        if rename is None:
+            rename = same_file_system(self.inbox, archive.root / "epochs")
+        self.rename = bool(rename)
+        # Held while folders are taken (see scan); a worker claims under it.
+        self.taking = threading.Lock()
+        # Renamed into the store, their rows not committed (a host condition): retried
+        # by the next scan. A kill meanwhile leaves them to :func:`adopt_stored`.
+        self._unrecorded = {}
 
-    def scan(self):
+    def scan(self, on_taken=None):
         """One pass over the inbox: every subfolder, oldest name first.
+
+        Parameters
+        ----------
+        on_taken : callable, optional
+            Called with each :class:`Taken` at the pass's end (the worker is woken).
 
         Returns
         -------
         list of Taken
-            One per subfolder with a manifest (folders without one are skipped).
+            One per subfolder with a manifest (folders without one are skipped), after
+            one per stored epoch whose row a host condition held back.
         """
+        ready = [f for f in sorted(self.inbox.iterdir()) if self._ready(f)]
         out = []
-        for folder in sorted(p for p in self.inbox.iterdir() if p.is_dir()):
-            # Hidden folders are a writer's staging (dishsurf's own ``.tmp-``).
-            if folder.name.startswith(".") or ".tmp-" in folder.name or ".old-" in folder.name:
-                continue
-            if not (folder / EPOCH_JSON).is_file():
-                continue
-            out.append(self.take(folder))
+        if not ready and not self._unrecorded:
+            return out
+        # Held through the pass: a worker claims once every drop seen is in the queue,
+        # so that it takes the oldest, and a reference dropped with its epochs first.
+        with self.taking:
+            for folder, meta in list(self._unrecorded.values()):
+                out.append(self._record(folder, meta, moved=True))
+            out.extend(self.take(folder) for folder in ready)
+        if on_taken is not None:
+            for taken in out:
+                on_taken(taken)
         return out
+
+    def _ready(self, folder):
+        """Whether a folder of the inbox is to be taken now (it has a manifest)."""
+        # Hidden folders are a writer's staging (dishsurf's own ``.tmp-``).
+        name = folder.name
+        if name.startswith(".") or ".tmp-" in name or ".old-" in name or not folder.is_dir():
+            return False
+        return (folder / EPOCH_JSON).is_file() and not self._too_soon(folder)
+
+    def _too_soon(self, folder):
+        last = self._last_bad.get(folder)
+        return last is not None and self._clock() - last < self.recheck_s
 
     def take(self, folder):
         """Take one folder of the inbox (see the module docstring).
@@ -349,66 +587,105 @@ class Inbox:
         try:
             meta = verify_epoch_folder(folder)
         except InputError as exc:
-            first = self._first_bad.setdefault(folder, self._clock())
-            if self._clock() - first < self.settle_s:
+            now = self._clock()
+            first = self._first_bad.setdefault(folder, now)
+            self._last_bad[folder] = now
+            if now - first < self.settle_s:
                 return Taken(folder, "waiting", reason=str(exc))
-            self._first_bad.pop(folder, None)
+            self._forget(folder)
             return self._refuse(folder, None, str(exc))
-        self._first_bad.pop(folder, None)
+        self._forget(folder)
         cid = meta["content_id"]
         known = self.archive.epoch(cid)
         if known is not None:
             shutil.rmtree(folder)
             return Taken(folder, "same", cid)
-        with self.archive.engine.connect() as conn:
-            other = conn.execute(
-                sa.select(epochs.c.content_id).where(
-                    epochs.c.telescope == meta["telescope"], epochs.c.time_utc == meta["time_utc"]
-                )
-            ).scalar()
+        other = _holder(self.archive, meta)
         if other is not None:
-            reason = (
-                f"telescope {meta['telescope']!r} at {meta['time_utc']} is epoch "
-                f"{other[:12]} already; this one has other content ({cid[:12]})"
-            )
-            return self._refuse(folder, cid, reason, conflict_with=other)
-        self._store(folder, meta)
-        now = utc_now()
+            return self._refuse(folder, cid, _conflict(meta, other), conflict_with=other)
+        moved = self._store(folder, meta)
+        return self._record(folder, meta, moved=moved)
+
+    def _forget(self, folder):
+        self._first_bad.pop(folder, None)
+        self._last_bad.pop(folder, None)
+
+    def _record(self, folder, meta, *, moved):
+        """Commit the row of an epoch stored; the inbox folder removed if it was copied."""
+        cid = meta["content_id"]
         try:
             with self.archive.engine.begin() as conn:
-                conn.execute(
-                    sa.insert(epochs).values(
-                        content_id=cid,
-                        telescope=meta["telescope"],
-                        time_utc=meta["time_utc"],
-                        elevation_deg=meta.get("elevation_deg"),
-                        temperature_c=meta.get("temperature_c"),
-                        is_reference=bool(meta.get("reference", False)),
-                        state="received",
-                        folder=f"epochs/{cid}",
-                        received_utc=now,
-                        updated_utc=now,
-                    )
-                )
-                self.log.append(
-                    conn,
-                    actor="ingest",
-                    action="epoch-received",
-                    subject=cid,
-                    detail={"telescope": meta["telescope"], "time_utc": meta["time_utc"]},
-                )
+                _insert_received(conn, self.log, meta)
         except sa.exc.IntegrityError:
-            # Another process took it between the look-up and the insert: look again.
-            return self.take(folder)
-        shutil.rmtree(folder)
+            # Another process took it between the look-up and the insert.
+            self._unrecorded.pop(cid, None)
+            if not moved:
+                return self.take(folder)  # look again: the same, or refused
+            return self._lost_race(folder, meta)
+        except Exception:
+            if moved:
+                self._unrecorded[cid] = (folder, meta)
+            raise
+        self._unrecorded.pop(cid, None)
+        if not moved:
+            shutil.rmtree(folder)
         return Taken(folder, "received", cid)
 
+    def _lost_race(self, folder, meta):
+        """A renamed folder whose insert failed on a key: the same epoch, or refused."""
+        cid = meta["content_id"]
+        if self.archive.epoch(cid) is not None:
+            return Taken(folder, "same", cid)  # the stored folder is that row's
+        other = _holder(self.archive, meta)
+        reason = _conflict(meta, other)
+        stored = self.archive.epoch_folder(cid)
+        _refuse(self.archive, self.log, stored, cid, reason, name=folder.name, conflict_with=other)
+        return Taken(folder, "refused", cid, reason)
+
     def _store(self, folder, meta):
-        """Copy the manifest's files, then the manifest, aside; rename into place."""
+        """Put a verified folder's files at ``ROOT/epochs/<cid>``; True if it was renamed.
+
+        Renamed (same file system, :func:`_movable`): its files and folders fsynced,
+        the folder renamed, both parents fsynced. Else copied: the manifest's files,
+        then the manifest, aside (each fsynced), the copy renamed into place.
+        """
         cid = meta["content_id"]
         dest = self.archive.epoch_folder(cid)
         if dest.exists():
-            return  # an earlier run stored it and died before its row: complete (renamed)
+            return False  # an earlier run stored it and died before its row: complete
+        if self.rename and _movable(folder, meta):
+            try:
+                return self._move(folder, meta, dest)
+            except OSError as exc:
+                if exc.errno != errno.EXDEV:
+                    raise
+                # One file system seen through two mounts: rename cannot cross them.
+                self.rename = False
+        self._copy(folder, meta, dest)
+        return False
+
+    def _move(self, folder, meta, dest):
+        """Rename a verified folder into the store, durably; True, or False if taken."""
+        names = [*meta["files"], EPOCH_JSON]
+        # The camera system may not have synced its files: on disk before the row.
+        _in_threads(_fsync, [folder / name for name in names], HASH_THREADS)
+        subdirs = {folder / p for name in names for p in Path(name).parents} - {folder / "."}
+        for d in sorted(subdirs, key=lambda p: len(p.parts), reverse=True):
+            _fsync(d)
+        _fsync(folder)
+        try:
+            os.rename(folder, dest)
+        except OSError as exc:
+            if exc.errno == errno.EXDEV or not (dest / EPOCH_JSON).is_file():
+                raise
+            return False  # another watcher stored the same content first: keep that one
+        _fsync(dest.parent)
+        _fsync(folder.parent)
+        return True
+
+    def _copy(self, folder, meta, dest):
+        """Copy the manifest's files, then the manifest, aside; rename into place."""
+        cid = meta["content_id"]
         # Named by process and thread: two watchers may copy the same epoch at once.
         stage = self.archive.staging_folder(f"epoch-{cid}-{os.getpid()}-{threading.get_ident()}")
         shutil.rmtree(stage, ignore_errors=True)
@@ -435,16 +712,7 @@ class Inbox:
         _fsync(dest.parent)
 
     def _refuse(self, folder, cid, reason, **detail):
-        aside = self.archive.root / "refused" / f"{folder.name}-{utc_now().replace(':', '')}"
-        os.replace(folder, aside)
-        with self.archive.engine.begin() as conn:
-            self.log.append(
-                conn,
-                actor="ingest",
-                action="epoch-refused",
-                subject=cid or folder.name,
-                detail={"reason": reason, "kept_as": aside.name, **detail},
-            )
+        _refuse(self.archive, self.log, folder, cid, reason, **detail)
         return Taken(folder, "refused", cid, reason)
 
 
@@ -561,10 +829,13 @@ class Worker:
     def recover(self):
         """Put what a killed worker left back in the queue; sweep its folders.
 
+        Also records the epochs a killed watcher stored without their rows
+        (:func:`adopt_stored`).
+
         Returns
         -------
         int
-            Epochs put back.
+            Epochs put back (``processing`` to ``received``, or recorded).
         """
         with self.archive.engine.begin() as conn:
             stuck = conn.execute(
@@ -582,8 +853,9 @@ class Worker:
                         .values(state="received", updated_utc=utc_now())
                     )
                     self.log.append(conn, actor="worker", action="epoch-requeued", subject=cid)
+        adopted = adopt_stored(self.archive, self.log)
         self.archive.sweep()
-        return len(stuck)
+        return len(stuck) + adopted
 
     def _finish(self, conn, cid, state, reason=None):
         conn.execute(
@@ -650,8 +922,14 @@ class Worker:
             )
         self._held = None
 
-    def process_one(self):
+    def process_one(self, gate=None):
         """Claim and process one epoch.
+
+        Parameters
+        ----------
+        gate : context manager, optional
+            Held while claiming (the inbox's ``taking`` lock: the drops being taken
+            are in the queue before the oldest is claimed).
 
         Returns
         -------
@@ -665,7 +943,8 @@ class Worker:
             ``received`` (now, or by the next call if the database is away).
         """
         self.release()
-        row = self.claim()
+        with gate or contextlib.nullcontext():
+            row = self.claim()
         if row is None:
             return None
         self._held = row["content_id"]
@@ -786,27 +1065,100 @@ class Worker:
                 )
 
 
-def _one_pass(inbox, worker, stop):
-    try:
-        inbox.scan()
-    except Exception as exc:
-        if fault_kind(exc) is None:
-            raise
-        # A drop that cannot be taken (a full disk) must not stop the epochs already
-        # taken, nor the retention that may free the space: then the fault again.
-        while not stop.is_set() and worker.process_one() is not None:
-            pass
-        worker.retain()
-        raise
-    while not stop.is_set() and worker.process_one() is not None:
-        # New drops are taken between epochs, so the queue's order stays by time.
-        inbox.scan()
+def _worker_pass(worker, stop, gate):
+    """Work the queue until it is empty (or ``stop``), then enforce the retention."""
+    while not stop.is_set() and worker.process_one(gate) is not None:
+        pass
     # Once the queue is empty: the frames of epochs just measured count too.
     worker.retain()
 
 
-def run_loop(inbox, worker, stop, *, poll_interval_s=1.0, max_backoff_s=60.0):
+def _wait_out(exc, alarms, source, failures, stop, poll_interval_s, max_backoff_s):
+    """Raise the alarm of a host condition and pause; re-raise anything else.
+
+    Returns
+    -------
+    int
+        Failed passes in a row, this one counted.
+    """
+    kind = fault_kind(exc)
+    if kind is None:
+        raise exc
+    message = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    if alarms.raise_alarm(kind, message, source=source):
+        _log.error("service alarm %s: %s (retrying)", kind, message)
+    failures += 1
+    stop.wait(backoff_s(failures, poll_interval_s, max_backoff_s))
+    return failures
+
+
+class _Watcher(threading.Thread):
+    """Takes the inbox's drops while the worker measures; wakes it on each received.
+
+    The queue's order stays by epoch time: the worker claims the oldest ``received``
+    row whenever it is free, whatever the order the drops were taken in.
+    """
+
+    def __init__(self, inbox, wake, alarms, outer, *, interval_s, poll_interval_s, max_backoff_s):
+        super().__init__(name="dishsurf-inbox", daemon=True)
+        self.inbox, self.wake, self.alarms, self.outer = inbox, wake, alarms, outer
+        self.interval_s, self.poll_interval_s = interval_s, poll_interval_s
+        self.max_backoff_s = max_backoff_s
+        self.stop = threading.Event()
+        self.error = None  # a failure not of the host: re-raised by the worker's loop
+
+    def _taken(self, taken):
+        if taken.outcome == "received":
+            self.wake.set()
+
+    def run(self):
+        try:
+            self._watch()
+        finally:
+            self.wake.set()  # the worker's loop sees a stop or an error at once
+
+    def _watch(self):
+        failures = 0
+        while not (self.stop.is_set() or self.outer.is_set()):
+            try:
+                self.inbox.scan(on_taken=self._taken)
+                self.alarms.clear(self.inbox.archive, self.inbox.log, source="watcher")
+            except Exception as exc:
+                try:
+                    failures = _wait_out(
+                        exc,
+                        self.alarms,
+                        "watcher",
+                        failures,
+                        self.stop,
+                        self.poll_interval_s,
+                        self.max_backoff_s,
+                    )
+                except Exception as bug:
+                    self.error = bug
+                    return
+                continue
+            failures = 0
+            # Woken by the worker's loop ending (its ``finally``), or by the outer stop
+            # within one interval.
+            self.stop.wait(self.interval_s)
+
+
+#: Longest pause between two looks at the inbox, s (a look at names costs little;
+#: a folder whose files do not check is hashed again only after ``Inbox.recheck_s``).
+WATCH_INTERVAL_S = 0.2
+
+
+def run_loop(
+    inbox, worker, stop, *, poll_interval_s=1.0, max_backoff_s=60.0, watch_interval_s=None
+):
     """Watch and work until ``stop`` is set; wait out a full disk or a database away.
+
+    The worker's queue is worked in this thread; the inbox is watched in another
+    (:class:`_Watcher`), started once :meth:`Worker.recover` went through, so that a
+    drop is taken while an epoch is measured. Each raises and clears its own alarms
+    (the ``source`` of :meth:`ServiceAlarms.raise_alarm`): an alarm clears once every
+    side that met the condition went through a pass.
 
     Parameters
     ----------
@@ -817,32 +1169,66 @@ def run_loop(inbox, worker, stop, *, poll_interval_s=1.0, max_backoff_s=60.0):
     stop : threading.Event
         Set to end the loop (after the epoch at hand).
     poll_interval_s : float
-        Pause between passes when nothing was waiting, s.
+        Pause of the worker when nothing was waiting (it is woken sooner by a drop
+        taken), s.
     max_backoff_s : float
         Longest pause between passes failing on a host condition, s (the pause starts
         at ``poll_interval_s`` and doubles per failed pass, :func:`backoff_s`).
+    watch_interval_s : float, optional
+        Pause between two looks at the inbox, s; default the smaller of
+        ``poll_interval_s`` and :data:`WATCH_INTERVAL_S`.
+
+    Raises
+    ------
+    Exception
+        A failure not of the host, in either thread (the loop stops: ``/health``
+        reports it).
     """
     alarms = service_alarms(worker.archive)
-    recovered, failures = False, 0
+    failures = 0
     while not stop.is_set():
         try:
-            if not recovered:
-                worker.recover()
-                recovered = True
-            _one_pass(inbox, worker, stop)
-            alarms.clear(worker.archive, worker.log)
+            # Before the watcher starts: the sweep removes every staging folder.
+            worker.recover()
+            break
         except Exception as exc:
-            kind = fault_kind(exc)
-            if kind is None:
-                raise
-            message = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-            if alarms.raise_alarm(kind, message):
-                _log.error("service alarm %s: %s (retrying)", kind, message)
-            failures += 1
-            stop.wait(backoff_s(failures, poll_interval_s, max_backoff_s))
-            continue
+            failures = _wait_out(
+                exc, alarms, "worker", failures, stop, poll_interval_s, max_backoff_s
+            )
+    if stop.is_set():
+        return
+    wake = threading.Event()
+    if watch_interval_s is None:
+        watch_interval_s = min(poll_interval_s, WATCH_INTERVAL_S)
+    watcher = _Watcher(
+        inbox,
+        wake,
+        alarms,
+        stop,
+        interval_s=watch_interval_s,
+        poll_interval_s=poll_interval_s,
+        max_backoff_s=max_backoff_s,
+    )
+    watcher.start()
+    try:
         failures = 0
-        stop.wait(poll_interval_s)
+        while not stop.is_set() and watcher.error is None:
+            try:
+                _worker_pass(worker, stop, getattr(inbox, "taking", None))
+                alarms.clear(worker.archive, worker.log, source="worker")
+            except Exception as exc:
+                failures = _wait_out(
+                    exc, alarms, "worker", failures, stop, poll_interval_s, max_backoff_s
+                )
+                continue
+            failures = 0
+            wake.wait(poll_interval_s)
+            wake.clear()
+        if watcher.error is not None:
+            raise watcher.error
+    finally:
+        watcher.stop.set()
+        watcher.join()
 
 
 def start_background(inbox, worker, *, poll_interval_s=1.0, max_backoff_s=60.0):
