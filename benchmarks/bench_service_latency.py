@@ -56,6 +56,7 @@ sys.path.insert(0, str(SRC))
 
 from dishsurf.cli.main import main as dishsurf_main  # noqa: E402
 from dishsurf.io.epoch import EPOCH_JSON, content_id  # noqa: E402
+from dishsurf.service.ingest import same_file_system  # noqa: E402
 from dishsurf.service.tokens import new_token  # noqa: E402
 
 
@@ -368,6 +369,8 @@ def run(args):
         "render_templates_s": render_s,
         "make_epoch_median_s": statistics.median(make_s) if make_s else None,
         "epochs_made_ahead": bool(args.premake),
+        # One file system: the service renames a drop into its store instead of copying.
+        "inbox_renamed": same_file_system(run_dir / "root" / "inbox", run_dir / "root" / "epochs"),
         "drop_late_s_max": max(lateness, default=None),
         "health": health,
         "speed_probe_s": {"start": probe_start, "end": speed_probe()},
