@@ -4,9 +4,11 @@
 ``epoch.json`` is there and every file the manifest lists has its size and SHA-256.
 Its content id (the manifest's hash) names it:
 
-* a new content id under a new natural key (telescope, ``time_utc``) is copied to
-  ``ROOT/epochs/<content id>`` (aside, then renamed), recorded ``received`` and
-  audited, then removed from the inbox;
+* a new content id under a new natural key (telescope, ``time_utc``) is stored as
+  ``ROOT/epochs/<content id>``, recorded ``received`` and audited: on the archive's
+  file system the inbox folder itself is renamed there (its files and folders
+  fsynced first; the inbox folder is the stored copy), else its files are copied
+  aside, renamed into place, and the inbox folder removed after the row;
 * the same content id again (a re-drop) is removed from the inbox, and nothing else;
 * another content id under a natural key already taken is refused: moved to
   ``ROOT/refused/`` and audited;
@@ -20,10 +22,16 @@ products to their content address and, in one transaction, records the measureme
 its camera health and timings, marks the epoch ``archived`` and audits it. A
 reference epoch is archived without a measurement.
 
+:func:`run_loop` runs the watcher in a thread of its own beside the worker, so that
+a drop is taken while an epoch is measured; the worker claims only once the drops of
+the watcher's pass are all in the queue (the oldest first, a reference with its
+epochs before them).
+
 Killed anywhere, nothing is half done: the rows of one step commit together or not
 at all, and on its start the worker puts ``processing`` epochs back to ``received``
-(rejecting one that was taken ``max_attempts`` times: it kills the worker) and
-removes staging folders and product folders no row names.
+(rejecting one that was taken ``max_attempts`` times: it kills the worker), records
+the epochs renamed into the store whose rows a kill prevented (:func:`adopt_stored`)
+and removes staging folders and product folders no row names.
 
 A full disk or an unreachable database (:func:`fault_kind`) is a condition of the
 host, not of the epoch: the step at hand is undone (its staging folder removed, the
