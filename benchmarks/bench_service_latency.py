@@ -19,7 +19,9 @@ it became ``archived`` (the server's clock; the same machine), read through the 
 reference read, centroids cached) and at the end. A speed probe (a 3 million step
 Python loop, seconds) tells how loaded the machine was.
 
-Prints one JSON object (and writes it to ``--out`` when given).
+Prints one JSON object (and writes it to ``--out`` when given). With ``--time-take``,
+no server: the parts of taking the template epoch from an inbox, timed alone
+(:func:`time_take`).
 
 Usage (from the repository root)::
 
@@ -380,6 +382,55 @@ def run(args):
     return out
 
 
+def time_take(template, work, repeats=3):
+    """Seconds of each part of taking one epoch from the inbox, the machine as it is.
+
+    The template epoch is copied into an inbox beside a fresh archive (one file
+    system) ``repeats`` times; each time its files are hashed in one thread and in
+    :data:`~dishsurf.service.ingest.HASH_THREADS`, then stored by a copy (with an fsync
+    per file) and, copied anew, by the rename (files and folders fsynced). Medians.
+    """
+    from dishsurf.service.archive import Archive
+    from dishsurf.service.audit import AuditLog
+    from dishsurf.service.ingest import HASH_THREADS, Inbox, verify_epoch_folder
+
+    root = Path(tempfile.mkdtemp(prefix="take-", dir=work))
+    archive = Archive(root / "root")
+    inbox = Inbox(archive, AuditLog(archive.engine, b"k" * 32), root / "inbox")
+    meta = json.loads((Path(template) / EPOCH_JSON).read_text())
+    parts = {"hash_1_thread_s": [], f"hash_{HASH_THREADS}_threads_s": []}
+    parts |= {"store_copy_s": [], "store_rename_s": []}
+    try:
+        for k in range(repeats):
+            for how, rename in (("copy", False), ("rename", True)):
+                folder = inbox.inbox / f"e{k}-{how}"
+                shutil.copytree(template, folder)
+                os.sync()  # the drop's own writes out of the way of the figures
+                if how == "copy":
+                    for threads, key in ((1, "hash_1_thread_s"), (HASH_THREADS, None)):
+                        t = time.perf_counter()
+                        verify_epoch_folder(folder, threads=threads)
+                        parts[key or f"hash_{HASH_THREADS}_threads_s"].append(
+                            time.perf_counter() - t
+                        )
+                inbox.rename = rename
+                t = time.perf_counter()
+                moved = inbox._store(folder, meta)
+                parts[f"store_{how}_s"].append(time.perf_counter() - t)
+                assert moved == rename
+                shutil.rmtree(archive.epoch_folder(meta["content_id"]))
+                shutil.rmtree(folder, ignore_errors=True)
+    finally:
+        archive.close()
+        shutil.rmtree(root, ignore_errors=True)
+    return {
+        "epoch_bytes": sum(f["bytes"] for f in meta["files"].values()),
+        "epoch_files": len(meta["files"]),
+        **{k: statistics.median(v) for k, v in parts.items()},
+        "load_average": os.getloadavg(),
+    }
+
+
 def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--minutes", type=float, default=10.0, help="feed length, min (default 10)")
@@ -410,6 +461,11 @@ def parse(argv=None):
     p.add_argument("--workdir", default=None, help="work folder (default: a new temp folder)")
     p.add_argument("--templates", default=None, help="folder of ref/ and template/ to reuse")
     p.add_argument("--out", default=None, help="JSON file to write (default: print only)")
+    p.add_argument(
+        "--time-take",
+        action="store_true",
+        help="time only the parts of taking the template epoch (hash, copy, rename); no server",
+    )
     return p.parse_args(argv)
 
 
@@ -428,7 +484,13 @@ def run_on_a_cluster(args):
 
 if __name__ == "__main__":
     args = parse()
-    result = run_on_a_cluster(args) if args.postgresql else run(args)
+    if args.time_take:
+        work = Path(args.workdir or tempfile.mkdtemp(prefix="dishsurf-svcbench-"))
+        work.mkdir(parents=True, exist_ok=True)
+        _, tpl = render_templates(Path(args.templates or work / "templates"), args.telescope)
+        result = time_take(tpl, work)
+    else:
+        result = run_on_a_cluster(args) if args.postgresql else run(args)
     text = json.dumps(result, indent=1)
     print(text)
     if args.out:
