@@ -388,7 +388,10 @@ def time_take(template, work, repeats=3):
     The template epoch is copied into an inbox beside a fresh archive (one file
     system) ``repeats`` times; each time its files are hashed in one thread and in
     :data:`~dishsurf.service.ingest.HASH_THREADS`, then stored by a copy (with an fsync
-    per file) and, copied anew, by the rename (files and folders fsynced). Medians.
+    per file) and, copied anew, by the rename (files and folders fsynced): once with
+    the drop's files on disk already (``os.sync`` before), once just written (the
+    fsync writes them, as when a camera system did not sync); and, copied anew,
+    taken as the watcher does (hashed and synced at once, then renamed). Medians.
     """
     from dishsurf.service.archive import Archive
     from dishsurf.service.audit import AuditLog
@@ -399,13 +402,25 @@ def time_take(template, work, repeats=3):
     inbox = Inbox(archive, AuditLog(archive.engine, b"k" * 32), root / "inbox")
     meta = json.loads((Path(template) / EPOCH_JSON).read_text())
     parts = {"hash_1_thread_s": [], f"hash_{HASH_THREADS}_threads_s": []}
-    parts |= {"store_copy_s": [], "store_rename_s": []}
+    parts |= {"store_copy_s": [], "store_rename_s": [], "store_rename_unsynced_s": []}
+    parts |= {"take_rename_unsynced_s": []}
     try:
         for k in range(repeats):
-            for how, rename in (("copy", False), ("rename", True)):
+            how_rename = [("copy", False), ("rename", True), ("rename_unsynced", True)]
+            for how, rename in [*how_rename, ("take", True)]:
                 folder = inbox.inbox / f"e{k}-{how}"
                 shutil.copytree(template, folder)
-                os.sync()  # the drop's own writes out of the way of the figures
+                if how not in ("rename_unsynced", "take"):
+                    os.sync()  # the drop's own writes out of the way of the figures
+                if how == "take":
+                    # As the watcher takes it: synced while hashed, then renamed.
+                    t = time.perf_counter()
+                    verify_epoch_folder(folder, sync=True)
+                    inbox.rename = True
+                    assert inbox._store(folder, meta)
+                    parts["take_rename_unsynced_s"].append(time.perf_counter() - t)
+                    shutil.rmtree(archive.epoch_folder(meta["content_id"]))
+                    continue
                 if how == "copy":
                     for threads, key in ((1, "hash_1_thread_s"), (HASH_THREADS, None)):
                         t = time.perf_counter()

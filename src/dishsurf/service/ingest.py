@@ -279,7 +279,7 @@ def _in_threads(fn, items, threads):
         return list(pool.map(fn, items))
 
 
-def verify_epoch_folder(folder, *, threads=HASH_THREADS):
+def verify_epoch_folder(folder, *, threads=HASH_THREADS, sync=False):
     """The manifest of a complete epoch folder, every file checked by size and SHA-256.
 
     Parameters
@@ -288,6 +288,10 @@ def verify_epoch_folder(folder, *, threads=HASH_THREADS):
         The epoch folder.
     threads : int
         Files hashed at once, count (default :data:`HASH_THREADS`).
+    sync : bool
+        Also fsync each listed file, in as many threads again beside the hashing (the
+        disk writes while the cores hash): a folder to be renamed into the store must
+        be on disk, and a camera system may not have synced it. Default False.
 
     Returns
     -------
@@ -326,7 +330,15 @@ def verify_epoch_folder(folder, *, threads=HASH_THREADS):
             raise InputError(f"{folder}: {name} listed in the manifest is missing")
         if path.stat().st_size != rec["bytes"]:
             raise InputError(f"{folder}: {name} does not match its size and SHA-256")
-    digests = _in_threads(_sha256, [folder / name for name in files], threads)
+    paths = [folder / name for name in files]
+    if sync:
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="dishsurf-sync") as pool:
+            synced = [pool.submit(_fsync, p) for p in paths]
+            digests = _in_threads(_sha256, paths, threads)
+            for done in synced:
+                done.result()
+    else:
+        digests = _in_threads(_sha256, paths, threads)
     for (name, rec), digest in zip(files.items(), digests, strict=True):
         if digest != rec["sha256"]:
             raise InputError(f"{folder}: {name} does not match its size and SHA-256")
@@ -593,7 +605,8 @@ class Inbox:
         """
         folder = Path(folder)
         try:
-            meta = verify_epoch_folder(folder)
+            # Renamed, the folder is the stored copy: synced while it is hashed.
+            meta = verify_epoch_folder(folder, sync=self.rename)
         except InputError as exc:
             now = self._clock()
             first = self._first_bad.setdefault(folder, now)
@@ -675,7 +688,8 @@ class Inbox:
     def _move(self, folder, meta, dest):
         """Rename a verified folder into the store, durably; True, or False if taken."""
         names = [*meta["files"], EPOCH_JSON]
-        # The camera system may not have synced its files: on disk before the row.
+        # The camera system may not have synced its files: on disk before the row
+        # (most were synced during the hashing: little left to write here).
         _in_threads(_fsync, [folder / name for name in names], HASH_THREADS)
         subdirs = {folder / p for name in names for p in Path(name).parents} - {folder / "."}
         for d in sorted(subdirs, key=lambda p: len(p.parts), reverse=True):
