@@ -273,3 +273,39 @@ def test_an_alarm_clears_once_every_thread_that_met_it_went_through(archive):
     assert [(e["subject"], json.loads(e["detail_json"])["failures"]) for e in cleared] == [
         ("disk-full", 2)
     ]
+
+
+def test_drops_waiting_at_a_start_are_queued_before_the_worker_claims(archive, tmp_path):
+    # A reference and a later epoch queued already, an earlier epoch in the inbox when
+    # the loop starts: the earlier one is measured before the later one.
+    a, log = archive
+    inbox = Inbox(a, log, tmp_path / "inbox")
+    drop(fake_epoch(tmp_path / "r", "2026-01-01T00:00:00Z", reference=True), inbox.inbox)
+    drop(fake_epoch(tmp_path / "e2", "2026-01-01T00:02:00Z", seed=2), inbox.inbox)
+    inbox.scan()
+    drop(fake_epoch(tmp_path / "e1", "2026-01-01T00:01:00Z", seed=1), inbox.inbox)
+    ready, looked = inbox._ready, []
+
+    def slow_first_look(folder):
+        if not looked:
+            time.sleep(0.3)  # a slow inbox listing, on a busy disk
+        looked.append(folder)
+        return ready(folder)
+
+    inbox._ready = slow_first_look
+    worker = Worker(a, log, measure=_measure)
+    stop = threading.Event()
+    loop = threading.Thread(
+        target=run_loop, args=(inbox, worker, stop), kwargs={"poll_interval_s": 0.02}
+    )
+    loop.start()
+    try:
+        t0 = time.monotonic()
+        while a.counts()["archived"] < 3 and time.monotonic() - t0 < 10.0:
+            time.sleep(0.02)
+    finally:
+        stop.set()
+        loop.join()
+    by_time = [r["content_id"] for r in sorted(a.epochs(), key=lambda r: r["time_utc"])]
+    archived = [e["subject"] for e in log.entries() if e["action"] == "epoch-archived"]
+    assert archived == by_time

@@ -1128,6 +1128,9 @@ class _Watcher(threading.Thread):
         self.max_backoff_s = max_backoff_s
         self.stop = threading.Event()
         self.error = None  # a failure not of the host: re-raised by the worker's loop
+        # Set after the first pass (through or not): the worker starts then, so that
+        # the drops waiting at a start are queued before it claims (the oldest first).
+        self.first_pass = threading.Event()
 
     def _taken(self, taken):
         if taken.outcome == "received":
@@ -1137,13 +1140,17 @@ class _Watcher(threading.Thread):
         try:
             self._watch()
         finally:
+            self.first_pass.set()
             self.wake.set()  # the worker's loop sees a stop or an error at once
 
     def _watch(self):
         failures = 0
         while not (self.stop.is_set() or self.outer.is_set()):
             try:
-                self.inbox.scan(on_taken=self._taken)
+                try:
+                    self.inbox.scan(on_taken=self._taken)
+                finally:
+                    self.first_pass.set()
                 self.alarms.clear(self.inbox.archive, self.inbox.log, source="watcher")
             except Exception as exc:
                 try:
@@ -1233,6 +1240,8 @@ def run_loop(
     )
     watcher.start()
     try:
+        while not (watcher.first_pass.wait(poll_interval_s) or stop.is_set()):
+            pass
         failures = 0
         while not stop.is_set() and watcher.error is None:
             try:
