@@ -829,7 +829,7 @@ class Worker:
         enforce_retention`, run by :meth:`retain`); None: no cap.
     """
 
-    def __init__(self, archive, log, *, measure=None, max_attempts=3, raw_cap_bytes=None):
+    def __init__(self, archive, log, *, measure=None, max_attempts=5, raw_cap_bytes=None):
         self.archive, self.log = archive, log
         self.measure = measure or Measurer(cache_folder=archive.root / "cache")
         self.max_attempts = max_attempts

@@ -10,7 +10,7 @@ Example (every key but ``root`` has a default)::
     poll_interval_s = 1.0
     settle_s = 60.0                      # a folder whose files do not check is refused
                                          # once it stayed so this long
-    max_attempts = 3                     # a worker that dies this often on an epoch
+    max_attempts = 5                     # a worker that dies this often on an epoch
                                          # rejects it
     host = "127.0.0.1"
     port = 8750
@@ -124,7 +124,7 @@ class Settings:
     tokens_file: Path
     poll_interval_s: float = 1.0
     settle_s: float = 60.0
-    max_attempts: int = 3
+    max_attempts: int = 5
     host: str = "127.0.0.1"
     port: int = 8750
     max_body_bytes: int = 1 << 20
