@@ -458,13 +458,15 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
     of ``I - threshold``; kept only so that the tests can show that it biases more.
     """
     p_count, h, w = planes.shape
-    data = planes.astype(np.float64, copy=False)
+    # Pixels stay in their own type (uint16 from a camera) until subtracted from the
+    # background: a float64 copy of every plane first cost a pass over them.
+    data = np.asarray(planes)
     ring = _ring_mask(h, w)
     u_axis = np.arange(w, dtype=np.float64)
     v_axis = np.arange(h, dtype=np.float64)
 
     # 1. Background and its noise from the ring.
-    ring_values = data.reshape(p_count, h * w)[:, np.flatnonzero(ring)]
+    ring_values = data.reshape(p_count, h * w)[:, np.flatnonzero(ring)].astype(np.float64)
     bg = _row_medians(ring_values)
     mad = _row_medians(np.abs(ring_values - bg[:, None]))
     bg_var = (_MAD_TO_SIGMA * mad) ** 2
@@ -475,7 +477,7 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
     bg_sigma = np.sqrt(bg_var)
 
     # 2. Threshold and connected blobs.
-    d = data - bg[:, None, None]
+    d = np.subtract(data, bg[:, None, None], dtype=np.float64)
     thr = opts["threshold_sigma"] * bg_sigma
     above = d > thr[:, None, None]
     labels, n_labels = _label_planes(above)
@@ -597,15 +599,16 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
 
     def moment_sigma(value, per_pixel):
         dev = per_pixel - value[pv]
-        pixel_var = np.bincount(pv, weights=var_pix * dev**2, minlength=p_count)
+        pixel_var = np.bincount(pv, weights=var_pix * dev * dev, minlength=p_count)
         common = np.bincount(pv, weights=dev, minlength=p_count)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.sqrt(pixel_var + level_var * common**2) / flux_w, dev, common
 
-    r2_pix = du_pix**2 + dv_pix**2
-    sigma_trace, dev_trace, common_trace = moment_sigma(trace, r2_pix)
-    sigma_shear_a = moment_sigma(shear_a, du_pix**2 - dv_pix**2)[0]
-    sigma_shear_b = moment_sigma(shear_b, 2.0 * du_pix * dv_pix)[0]
+    # Products, not powers: x**3 goes through pow(), several times slower.
+    du2_pix, dv2_pix, duv_pix = du_pix * du_pix, dv_pix * dv_pix, du_pix * dv_pix
+    sigma_trace, dev_trace, common_trace = moment_sigma(trace, du2_pix + dv2_pix)
+    sigma_shear_a = moment_sigma(shear_a, du2_pix - dv2_pix)[0]
+    sigma_shear_b = moment_sigma(shear_b, 2.0 * duv_pix)[0]
     # Trefoil: Re and Im of Z3 = sum w z^3 / W, z = du + i dv about the centroid c,
     # 0 for a disc or an ellipse. Light added at the rim is, to first order, half a
     # shift of the disc (which no shape statistic sees) plus a flux, shear and trefoil
@@ -613,8 +616,8 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
     # noise units (a the radius, uniform disc), the largest of them. dZ3/dw_i holds
     # z_i^3 and, through c (dc/dw_i = d_i / W), -3 <z^2> z_i.
     w_pix = d_blob - cut[pv]
-    za3 = du_pix**3 - 3.0 * du_pix * dv_pix**2
-    zb3 = 3.0 * du_pix**2 * dv_pix - dv_pix**3
+    za3 = du_pix * (du2_pix - 3.0 * dv2_pix)
+    zb3 = dv_pix * (3.0 * du2_pix - dv2_pix)
     with np.errstate(invalid="ignore", divide="ignore"):
         tre_a = np.bincount(pv, weights=w_pix * za3, minlength=p_count) / flux_w
         tre_b = np.bincount(pv, weights=w_pix * zb3, minlength=p_count) / flux_w
@@ -688,8 +691,9 @@ def _measure_planes(planes, opts, *, subtract_threshold=True):
         "sigma_tre_a": sigma_tre_a,
         "sigma_tre_b": sigma_tre_b,
     }
-    for key, val in out.items():
-        out[key] = np.where(missing, np.nan, val)
+    if missing.any():
+        for key, val in out.items():
+            out[key] = np.where(missing, np.nan, val)
     out["flags"] = flags
     return out
 

@@ -91,7 +91,7 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy import ndimage, signal, special, stats
+from scipy import ndimage, special, stats
 
 from dishsurf.camera.defocus import blur_diameter_m
 from dishsurf.errors import InputError
@@ -559,6 +559,10 @@ def _render_disc(camera, centre, normal, radius, *, sigma, supersample, blur_px=
             )
             cov[iv, iu] = _quad_disc_fraction(quads, radius).reshape(iv.size, -1).mean(axis=1)
     if defocus:
+        # Imported here: scipy.signal costs ~0.1 s of cpu to load, and only a
+        # defocused camera needs it.
+        from scipy import signal
+
         # An odd, centred kernel with "same": the image does not move.
         cov = np.clip(
             signal.fftconvolve(cov, _defocus_kernel(float(blur_px)), mode="same"), 0, None
