@@ -105,3 +105,37 @@ def test_remeasured_targets_equal_a_fresh_measurement_where_their_windows_move()
         assert np.allclose(a, b, rtol=1e-12, atol=1e-12, equal_nan=True), name
     # Nothing moved: the same result, not measured again.
     assert remeasure_targets(src, first, designed, designed, **opts) is first
+
+
+def _trefoil_blob(h, w):
+    """Three overlapping discs at 120 deg about (u, v) = (31.4, 29.8): a trefoil shape."""
+    angles = np.radians([90.0, 210.0, 330.0])
+    return sum(
+        _disc(h, w, 31.4 + 4.0 * np.cos(a), 29.8 + 4.0 * np.sin(a), 4.5, 1.0, background=0.0)
+        for a in angles
+    )
+
+
+def test_integer_pixels_give_the_float_pixels_results_bit_for_bit():
+    rng = np.random.default_rng(11)
+    blob = _trefoil_blob(64, 64) > 0
+    stack = rng.poisson(100.0 + 2500.0 * blob, size=(2, 3, 64, 64)).astype(np.uint16)
+    opts = {"saturation_dn": 65535, "gain_e_per_dn": 3.0}
+    ints = measure_windows(stack, **opts)
+    floats = measure_windows(stack.astype(np.float64), **opts)
+    for name in ints.__dataclass_fields__:
+        a, b = np.asarray(getattr(ints, name)), np.asarray(getattr(floats, name))
+        assert np.array_equal(a, b, equal_nan=True), name
+
+
+def test_trefoil_is_the_mean_cube_of_the_offsets_on_a_flat_blob():
+    # Noise-free and flat: every blob pixel weighs the same, so Z3 = mean z^3 with
+    # z = (u - u_c) + i (v - v_c), computed here with complex powers.
+    blob = _trefoil_blob(64, 64) > 0
+    res = measure_windows((100.0 + 2000.0 * blob)[None, None], saturation_dn=65535)
+    v, u = np.mgrid[0:64, 0:64]
+    z = (u[blob] - u[blob].mean()) + 1j * (v[blob] - v[blob].mean())
+    z3 = np.mean(z**3)
+    assert abs(z3) > 10.0  # px^3: a shape the trefoil sees
+    assert res.trefoil_a_px3[0] == pytest.approx(z3.real, abs=1e-9)
+    assert res.trefoil_b_px3[0] == pytest.approx(z3.imag, abs=1e-9)
