@@ -26,7 +26,7 @@ import numpy as np
 
 from dishsurf.camera.calibration import calibrate_camera
 from dishsurf.errors import InputError
-from dishsurf.photogrammetry.centroid import measure_targets
+from dishsurf.photogrammetry.centroid import measure_targets, remeasure_targets
 from dishsurf.photogrammetry.epoch import _found, _image_px, _noise, _window_px
 from dishsurf.photogrammetry.frames import MeanFrames
 from dishsurf.surface.datum import realise_datum
@@ -165,9 +165,14 @@ def _camera(tel, mc, source, index, xyz_dish, cov_dish, datum, *, intrinsics, po
         "gain_e_per_dn": mc.spec.gain_e_per_dn,
         "read_noise_e": mc.spec.read_noise_e,
     }
-    uv, flags, unmatched, _ = _found(tel, mc, source, xyz, sizes, opts, pose_deg, centre_m)
     mean = MeanFrames(mc.id, source)
-    got = measure_targets(mean, uv, window_px=window, **_noise(opts, source.n_exposures))
+    noise = {"window_px": window, **_noise(opts, source.n_exposures)}
+    # As the reference step of measure: the designed windows first, searched only
+    # when they do not hold every target.
+    designed_uv = mc.camera.project(xyz)
+    designed = measure_targets(mean, designed_uv, **noise)
+    uv, flags, unmatched, _ = _found(tel, mc, source, xyz, sizes, designed, pose_deg, centre_m)
+    got = remeasure_targets(mean, designed, designed_uv, uv, **noise)
     ok = (flags == 0) & (np.asarray(got.flags) == 0)
     uv_px = np.column_stack([got.u_px, got.v_px])
     sig = np.column_stack([got.sigma_u_px, got.sigma_v_px])
