@@ -101,6 +101,20 @@ def test_the_preset_has_the_public_panel_count_and_an_off_axis_circle(offaxis):
     assert 0.94 < area.sum() / (np.pi * RADIUS_M**2) < 1.0
 
 
+def test_the_circle_is_the_published_100_by_110_m_surface(offaxis):
+    # The GBT's "100 m x 110 m" is the size of the surface, not of its aperture: the
+    # 100 m circle seen along the parent's axis, lifted onto the paraboloid, spans
+    # 100 m across and ~110 m along the plane of symmetry (the chord from the low
+    # edge to the high one). So a circular outline is the right one, not an ellipse.
+    f_m = offaxis.optics.focal_length_m
+    half = offaxis.optics.diameter_m / 2.0
+    low, high = CENTRE_M[0] - half, CENTRE_M[0] + half
+    along = np.hypot(high - low, sag(high, 0.0, f_m) - sag(low, 0.0, f_m))
+    across = np.hypot(2.0 * half, sag(low + half, half, f_m) - sag(low + half, -half, f_m))
+    assert across == pytest.approx(100.0)
+    assert along == pytest.approx(110.0, abs=0.5)
+
+
 def test_metrics_are_about_the_aperture_centre(offaxis):
     xy = np.array([[54.0, 0.0], [104.0, 0.0], [54.0, -50.0]])
     assert offaxis.aperture_radius_m(xy) == pytest.approx([0.0, 50.0, 50.0], abs=1e-12)
