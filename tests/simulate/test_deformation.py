@@ -331,3 +331,23 @@ def test_parse_rejects_bare_string():
 def test_from_description_rejects_unknown_kind():
     with pytest.raises(InputError, match="accepted"):
         from_description({"kind": "warp", "parameters": {}})
+
+
+def test_random_pattern_values_are_the_formula_whatever_was_asked_before():
+    # The cosine sums are remembered by a digest of modes and points: asking for other
+    # points of the same count, other modes on the same points, or the first again
+    # must each give the formula's values (and what is handed back is the caller's).
+    rng = np.random.default_rng(21)
+    p = RandomSmoothPattern.draw(rng, correlation_length_m=3.0, radius_m=R)
+    q = RandomSmoothPattern(p.wavevectors_per_m, p.phases_rad + 0.5, p.scale, 3.0)
+    a, b = surface_points(1500, seed=2)[:, :2], surface_points(1500, seed=3)[:, :2]
+
+    def formula(pattern, xy):
+        arg = xy @ pattern.wavevectors_per_m.T + pattern.phases_rad
+        return pattern.scale * np.sqrt(2.0 / len(pattern.phases_rad)) * np.cos(arg).sum(axis=1)
+
+    for pattern, xy in ((p, a), (p, b), (q, a), (p, a), (q, b)):
+        got = pattern.values(xy[:, 0], xy[:, 1])
+        np.testing.assert_allclose(got, formula(pattern, xy), rtol=0, atol=1e-12)
+        got[:] = 0.0  # the caller's own array: the next call must not see this
+    np.testing.assert_allclose(p.values(a[:, 0], a[:, 1]), formula(p, a), rtol=0, atol=1e-12)

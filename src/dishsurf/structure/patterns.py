@@ -12,7 +12,10 @@ Random patterns are normalised on a fixed sample of the aperture,
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -32,8 +35,17 @@ __all__ = [
 # Size of the fixed aperture sample the random fields are normalised on: dense enough
 # that the RMS on a fresh sample agrees to well under 1 % for L >= radius / 20.
 _NORMALISATION_POINTS = 20_000
-# Rows evaluated at once by the random pattern, to bound the (rows, modes) temporary.
-_CHUNK = 16_384
+# Rows evaluated at once by the random pattern: the (rows, modes) buffer stays in cache.
+_CHUNK = 1024
+# The cosines are most of what a scenario's truth costs, and it asks for the same ones
+# more than once: a random response is normalised on the aperture sample and its RMS
+# is then taken there again, and every load case visits the targets and actuators.
+# The last few sums are kept, keyed by a digest of the modes and the points; larger
+# inputs than this are not.
+_MEMO_POINTS = 100_000
+_MEMO_ENTRIES = 16
+_memo: OrderedDict[bytes, np.ndarray] = OrderedDict()
+_memo_lock = threading.Lock()
 
 
 @runtime_checkable
@@ -213,12 +225,41 @@ class RandomSmoothPattern:
             The random function there.
         """
         x, y = np.broadcast_arrays(np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float))
-        xf, yf = x.ravel(), y.ravel()
-        out = np.empty(xf.shape)
-        kx, ky = self.wavevectors_per_m[:, 0], self.wavevectors_per_m[:, 1]
+        sums = _cosine_sums(self.wavevectors_per_m, self.phases_rad, x.ravel(), y.ravel())
         factor = self.scale * math.sqrt(2.0 / self.phases_rad.size)
-        for start in range(0, xf.size, _CHUNK):
-            sl = slice(start, start + _CHUNK)
-            arg = np.outer(xf[sl], kx) + np.outer(yf[sl], ky) + self.phases_rad
-            out[sl] = factor * np.cos(arg).sum(axis=1)
-        return out.reshape(x.shape)
+        return (factor * sums).reshape(x.shape)
+
+
+def _cosine_sums(wavevectors, phases, x, y):
+    """``sum_j cos(k_j . (x, y) + phi_j)`` at each point (flat ``x, y``), remembered."""
+    key = None
+    if x.size <= _MEMO_POINTS:
+        digest = hashlib.blake2b(digest_size=20)
+        digest.update(np.array([len(phases), x.size], dtype=np.int64).tobytes())
+        for part in (wavevectors, phases, x, y):
+            digest.update(np.ascontiguousarray(part).tobytes())
+        key = digest.digest()
+        with _memo_lock:
+            if key in _memo:
+                _memo.move_to_end(key)
+                return _memo[key]
+    kx, ky = wavevectors[:, 0], wavevectors[:, 1]
+    sums = np.empty(x.shape)
+    arg = np.empty((min(_CHUNK, x.size), len(phases)))
+    term = np.empty_like(arg)
+    for start in range(0, x.size, _CHUNK):
+        sl = slice(start, start + _CHUNK)
+        a, t = arg[: len(x[sl])], term[: len(x[sl])]
+        np.multiply(x[sl, None], kx, out=a)
+        np.multiply(y[sl, None], ky, out=t)
+        a += t
+        a += phases
+        np.cos(a, out=a)
+        a.sum(axis=1, out=sums[sl])
+    if key is not None:
+        sums.flags.writeable = False
+        with _memo_lock:
+            _memo[key] = sums
+            while len(_memo) > _MEMO_ENTRIES:
+                _memo.popitem(last=False)
+    return sums
