@@ -476,3 +476,20 @@ def test_a_real_ctrl_c_is_interrupted_and_130(tmp_path, delay_s):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert (proc.returncode, err) == (130, "interrupted\n")
+
+
+def test_the_demo_refuses_a_used_out_folder_before_simulating(capsys, tmp_path, monkeypatch):
+    # The refusal used to come after the ~15 s simulation and measurement.
+    import dishsurf.simulate.scenarios as scenarios
+
+    def never(*args, **kwargs):
+        raise AssertionError("simulated before checking --out")
+
+    monkeypatch.setattr(scenarios, "demo_epochs", never)
+    (tmp_path / "mine.txt").write_text("a user's file")
+    code, out, err = run(capsys, "demo", "--out", tmp_path)
+    assert code == 2 and out == ""
+    assert err == [
+        f"error: --out {tmp_path}: exists and is not empty; pass --force to replace it whole"
+    ]
+    assert (tmp_path / "mine.txt").read_text() == "a user's file"

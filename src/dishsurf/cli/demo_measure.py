@@ -34,10 +34,18 @@ def demo_measure(
     out: Annotated[
         str | None, typer.Option(help="Also write the results here (default: print only).")
     ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace a non-empty --out folder whole.")
+    ] = False,
 ):
     """Simulate a reference and a deformed QTT epoch, measure, and compare with the truth."""
+    from dishsurf.io.atomic import check_output_folder
     from dishsurf.pipeline import USABLE_FLAGS, measure_epoch, truth_after_best_fit
     from dishsurf.telescope import load_telescope
+
+    if out is not None:
+        # Before the work, not after it: a refusal should not cost the simulation.
+        check_output_folder(out, force=force, option="--out")
 
     console = Console(width=max(Console().width, 100))
     tel = load_telescope("qtt")
@@ -131,10 +139,8 @@ def demo_measure(
     )
     if out is not None:
         from dishsurf.cli.measure import write_measurement
-        from dishsurf.io.atomic import check_output_folder
         from dishsurf.io.products import measurement_provenance
 
-        check_output_folder(out, option="--out")
         provenance = measurement_provenance(tel, reference, epoch, m, options={})
         write_measurement(out, tel, m, provenance=provenance)
         console.print(

@@ -74,12 +74,17 @@ def _demo(
         str | None,
         typer.Option(help="Also write the results to this folder (default: print only)."),
     ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace a non-empty --out folder whole.")
+    ] = False,
 ):
     """The main job: simulate a reference and a deformed QTT epoch and measure it."""
     if ctx.invoked_subcommand is None:
         from dishsurf.cli.demo_measure import demo_measure
 
-        demo_measure(elevation_deg=elevation_deg, exposures=exposures, seed=seed, out=out)
+        demo_measure(
+            elevation_deg=elevation_deg, exposures=exposures, seed=seed, out=out, force=force
+        )
 
 
 app.add_typer(demo, name="demo")
