@@ -35,8 +35,11 @@ __all__ = [
 # Size of the fixed aperture sample the random fields are normalised on: dense enough
 # that the RMS on a fresh sample agrees to well under 1 % for L >= radius / 20.
 _NORMALISATION_POINTS = 20_000
-# Rows evaluated at once by the random pattern: the (rows, modes) buffer stays in cache.
-_CHUNK = 1024
+# Rows evaluated at once by the random pattern, to bound its (rows, modes) buffers
+# (26 MB at 200 modes). Not smaller: freeing buffers that size raises glibc's mmap
+# threshold, so the renderer's MB-sized temporaries then come from the heap; with
+# 1024 rows the demo's background draw took 1.6x as long, in page faults.
+_CHUNK = 16_384
 # The cosines are most of what a scenario's truth costs, and it asks for the same ones
 # more than once: a random response is normalised on the aperture sample and its RMS
 # is then taken there again, and every load case visits the targets and actuators.
