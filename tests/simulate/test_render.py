@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+import dishsurf.simulate.frames as frames_module
 from dishsurf.camera.drift import ARCSEC, CameraDrift
 from dishsurf.camera.model import Camera, Intrinsics, pose_from_aim
 from dishsurf.errors import InputError
@@ -168,6 +169,21 @@ def test_background_noise_matches_read_and_photon_noise(small, small_epoch):
     expected = math.sqrt(spec.read_noise_e**2 + 100.0 * spec.gain_e_per_dn) / spec.gain_e_per_dn
     assert bg.std() == pytest.approx(expected, rel=0.05)
     assert bg.mean() == pytest.approx(100.0, abs=0.2)
+
+
+@pytest.mark.parametrize(
+    ("lam_e", "read_e", "gain"), [(100.0, 5.0, 1.0), (3.0, 0.0, 0.5), (40_000.0, 12.0, 2.0)]
+)
+def test_the_background_draw_is_the_inverse_cdf_of_its_table(lam_e, read_e, gain):
+    # The guide's shortcut (walk only in bins a bound falls in) must give exactly the
+    # inverse CDF of the uniforms it draws, on the same stream.
+    noise = SensorNoise(gain_e_per_dn=gain, read_noise_e=read_e, full_well_e=60_000.0)
+    got = frames_module._draw_background((3, 50, 70), lam_e, noise, np.random.default_rng(4))
+    d0, bounds, _, unsure = frames_module._background_table(lam_e, read_e, gain, 60_000.0)
+    u = np.random.default_rng(4).integers(0, 2**32, size=got.size, dtype=np.uint32)
+    want = d0 + np.searchsorted(bounds, u.astype(np.uint64), side="right")
+    assert got.dtype == np.uint16 and np.array_equal(got.ravel(), want)
+    assert 0 < unsure.sum() < 0.02 * unsure.size
 
 
 def test_noise_under_a_target_is_poisson_plus_read_noise():

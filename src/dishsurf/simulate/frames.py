@@ -250,9 +250,10 @@ def _electrons_to_dn(e, noise):
 def _background_table(lam_e, read_e, gain, full_well_e):
     """Inverse-CDF tables of the final DN of a pixel with mean ``lam_e`` electrons.
 
-    Returns ``(d0, bounds, guide)``: value ``d0 + i`` is drawn for a 32-bit uniform
-    ``u`` with ``bounds[i-1] <= u < bounds[i]``; ``guide[u >> 16]`` is the first
-    candidate ``i``.
+    Returns ``(d0, bounds, guide, unsure)``: value ``d0 + i`` is drawn for a 32-bit
+    uniform ``u`` with ``bounds[i-1] <= u < bounds[i]``; ``guide[u >> 16]`` is the
+    first candidate value ``d0 + i``, the drawn one unless ``unsure[u >> 16]`` (a
+    bound falls inside that 2**16-wide bin: a few hundred bins of 65536).
     """
     noise = SensorNoise(gain, read_e, full_well_e)
     d_sat = saturation_dn(noise)
@@ -280,23 +281,27 @@ def _background_table(lam_e, read_e, gain, full_well_e):
     bounds = np.minimum(np.floor(np.maximum.accumulate(cdf) * 2.0**32), 2.0**32)
     bounds = bounds.astype(np.uint64)
     bounds[-1] = 2**32
-    guide = np.searchsorted(bounds, np.arange(65536, dtype=np.uint64) << np.uint64(16), "right")
-    return d_lo, bounds, guide.astype(np.intp)
+    bins = np.arange(65536, dtype=np.uint64) << np.uint64(16)
+    first = np.searchsorted(bounds, bins, "right")
+    unsure = bounds[first] <= bins + np.uint64(65535)
+    return d_lo, bounds, (first + d_lo).astype(np.uint16), unsure
 
 
 def _draw_background(shape, lam_e, noise, rng):
     """Final uint16 values of pixels with ``lam_e`` mean electrons and no target."""
-    d0, bounds, guide = _background_table(
+    d0, bounds, guide, unsure = _background_table(
         float(lam_e), noise.read_noise_e, noise.gain_e_per_dn, noise.full_well_e
     )
     u = rng.integers(0, 2**32, size=int(np.prod(shape)), dtype=np.uint32)
-    idx = guide[u >> np.uint32(16)]
-    # Walk up past the bounds inside the guide's bin (rarely more than one step).
-    todo = np.flatnonzero(bounds[idx] <= u)
+    high = u >> np.uint32(16)
+    dn = guide[high]
+    # Only where a bound falls inside the guide's bin (~0.1 % of pixels) can the
+    # value be higher: walk up past the bounds there (rarely more than one step).
+    todo = np.flatnonzero(unsure[high])
     while todo.size:
-        idx[todo] += 1
-        todo = todo[bounds[idx[todo]] <= u[todo]]
-    return (idx + d0).astype(np.uint16).reshape(shape)
+        todo = todo[bounds[dn[todo] - d0] <= u[todo]]
+        dn[todo] += 1
+    return dn.reshape(shape)
 
 
 def expose(signal_dn, *, exposures, background_dn, noise, rng):
