@@ -123,3 +123,19 @@ def test_a_changed_input_is_refused_when_solving_again(measured, tmp_path):
 def test_incomplete_folder_is_not_read(measured, tmp_path):
     with pytest.raises(InputError, match=r"not a complete measurement \(no summary.json\)"):
         read_measurement(tmp_path)
+
+
+@pytest.mark.parametrize("scale", ["4", "reml"])
+def test_a_scaled_prior_is_solved_again_the_same(epochs, tmp_path, scale):
+    # The motion prior recorded is the one the solve used (after the scale); solved
+    # again it needs no scale of its own.
+    out = tmp_path / "scaled"
+    ok(cli("measure", epochs / "ref", epochs / "e2", "--out", out, "--no-plot",
+           "--prior-scale", scale))  # fmt: skip
+    products = read_measurement(out)
+    tel = load_telescope("generic-small")
+    again = solve_again(products, tel)
+    ids = actuator_ids(tel.layout)
+    written, _ = read_actuator_values(out / "actuators.csv", ids, column="stroke_mm")
+    np.testing.assert_allclose(again.strokes.stroke_mm * 1e-3, written, rtol=0, atol=1e-12)
+    assert again.summary()["prior_scale"] == 1.0
