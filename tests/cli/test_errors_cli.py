@@ -168,6 +168,27 @@ def test_pipeline_count_refuses_before_simulating(capsys, args, line):
             "error: Invalid value for '--seed': Input should be greater than or equal to 0; "
             "see 'dishsurf simulate epoch --help'",
         ),
+        (
+            ["measure", "ref", "e1", "--out", "x", "--turbulence-angle-deg", "0"],
+            "error: Invalid value for '--turbulence-angle-deg': got 0, expected a finite "
+            "number > 0 and <= 90 (deg); see 'dishsurf measure --help'",
+        ),
+        (
+            [
+                "simulate",
+                "epoch",
+                "-t",
+                "generic-small",
+                "--elevation-deg",
+                "50",
+                "--out",
+                "x",
+                "--turbulence-px",
+                "nan",
+            ],
+            "error: Invalid value for '--turbulence-px': got nan, expected a finite number 0 "
+            "to 50 (px); see 'dishsurf simulate epoch --help'",
+        ),
     ],
 )
 def test_bad_values_name_the_option_typed_in_its_units(capsys, tmp_path, monkeypatch, args, line):

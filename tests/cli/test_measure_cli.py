@@ -222,3 +222,48 @@ def test_the_reference_search_can_be_turned_off(epochs, tmp_path):
     assert out["off"] == pytest.approx(out["on"], rel=0.02)
     prov = json.loads((tmp_path / "off" / "summary.json").read_text())["provenance"]
     assert prov["options"]["pose_uncertainty_deg"] == 0.0
+
+
+def test_the_air_jitter_is_measured_carried_and_solved_again(epochs, tmp_path):
+    """An epoch rendered in 0.1 px of jitter per exposure: with --turbulence-angle-deg
+    the jitter is read from the 4 exposures' scatter, recorded, carried as correlated
+    noise (the solve is then nearer the truth and its sigmas honest, where without it
+    the reduced chi-square inflates them), and the products solve again the same."""
+    from dishsurf.actuators.corrections import actuator_ids
+    from dishsurf.io.actuator_maps import read_actuator_values
+    from dishsurf.io.products import read_measurement, solve_again
+    from dishsurf.telescope import load_telescope
+
+    common = ["simulate", "epoch", "--telescope", "generic-small", "--elevation-deg", "50"]
+    code, _, err = run(*common, "--seed", "2", "--deformation", "normal:rms_mm=0.5,corr_m=3",
+                       "--reference-dir", epochs / "ref", "--turbulence-px", "0.1",
+                       "--out", tmp_path / "air")  # fmt: skip
+    assert code == 0, err
+    truth = json.loads((tmp_path / "air" / "truth.json").read_text())
+    assert truth["air"]["turbulence_px"] == 0.1
+    got = {}
+    for name, extra in (("carried", ["--turbulence-angle-deg", "3"]), ("not", [])):
+        code, stdout, err = run("measure", epochs / "ref", tmp_path / "air", "--out",
+                                tmp_path / name, "--no-plot", "--json", *extra)  # fmt: skip
+        got[name] = (code, json.loads(stdout), err)
+    assert got["carried"][0] == 0, got["carried"][2]
+    # Without it the readings scatter beyond their sigmas: done, but look (exit 4).
+    assert got["not"][0] == 4 and "reduced chi-square" in got["not"][2]
+    got = {name: doc for name, (_, doc, _) in got.items()}
+    air = got["carried"]["air"]
+    assert air["correlation_angle_rad"] == pytest.approx(np.radians(3.0))
+    # Estimated from 4 exposures of 120 targets: 0.126 px on this draw.
+    assert 0.06 < air["turbulence_px_now"] < 0.15 and air["turbulence_px_reference"] < 0.03
+    assert "turbulence_px_now" not in (got["not"]["air"] or {})
+    # 0.88 mm against 2.16 mm RMS at the actuators (the truth is 0.5 mm RMS of normal
+    # motion); sigmas 3.3 mm against 14.8 mm.
+    carried, ignored = got["carried"], got["not"]
+    assert carried["rms_normal_actuators_mm"] < 0.6 * ignored["rms_normal_actuators_mm"]
+    sig = [g["actuator_sigma"]["sigma_change_rms_mm"] for g in (carried, ignored)]
+    assert sig[0] < 0.5 * sig[1]
+    tel = load_telescope("generic-small")
+    again = solve_again(read_measurement(tmp_path / "carried"), tel)
+    written, _ = read_actuator_values(
+        tmp_path / "carried" / "actuators.csv", actuator_ids(tel.layout), column="stroke_mm"
+    )
+    np.testing.assert_allclose(again.strokes.stroke_mm * 1e-3, written, rtol=0, atol=1e-12)

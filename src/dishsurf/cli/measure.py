@@ -13,7 +13,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from dishsurf.cli.checks import CENTRE_UNCERTAINTY_MM, POSE_UNCERTAINTY_DEG
+from dishsurf.cli.checks import CENTRE_UNCERTAINTY_MM, POSE_UNCERTAINTY_DEG, in_range
 from dishsurf.cli.errors import friendly, look_if, misfit_reason
 
 __all__ = ["measure_command", "measure_with_progress", "write_measurement"]
@@ -66,9 +66,8 @@ def measure_with_progress(tel, reference, epoch, report, **options):
 
     report("measuring targets", 0.0)
     t0 = time.perf_counter()
-    search = {
-        k: options.pop(k) for k in ("pose_uncertainty_deg", "centre_uncertainty_m") if k in options
-    }
+    reading = ("pose_uncertainty_deg", "centre_uncertainty_m", "turbulence_angle_rad")
+    search = {k: options.pop(k) for k in reading if k in options}
     targets = target_displacements(tel, reference, epoch, progress=camera, **search)
     t_targets = time.perf_counter() - t0
     report("solving the surface", _TARGETS_DONE)
@@ -274,6 +273,16 @@ def measure_command(
     ] = False,
     pose_uncertainty_deg: POSE_UNCERTAINTY_DEG = 0.2,
     centre_uncertainty_mm: CENTRE_UNCERTAINTY_MM = 10.0,
+    turbulence_angle_deg: Annotated[
+        float | None,
+        typer.Option(
+            callback=in_range(unit="deg", low=0.0, high=90.0, low_open=True),
+            help="Measure the air's image jitter from the exposures' scatter (3 or more "
+            "exposures per epoch) and carry it in the solve as noise correlated between "
+            "a camera's sight lines over this angle, deg (3 for the simulated air, "
+            "docs/field.md; default: not measured).",
+        ),
+    ] = None,
     reference_map: Annotated[
         Path | None,
         typer.Option(
@@ -329,6 +338,9 @@ def measure_command(
         "structure_prior": structure_prior,
         "pose_uncertainty_deg": pose_uncertainty_deg,
         "centre_uncertainty_m": centre_uncertainty_mm * 1e-3,
+        "turbulence_angle_rad": (
+            None if turbulence_angle_deg is None else math.radians(turbulence_angle_deg)
+        ),
         "reference_map": reference_map,
         "actuators_now": actuators_now,
         "as_json": as_json,
@@ -358,6 +370,7 @@ def _measure(
     structure_prior,
     pose_uncertainty_deg,
     centre_uncertainty_m,
+    turbulence_angle_rad,
     reference_map,
     actuators_now,
     figure,
@@ -408,6 +421,7 @@ def _measure(
                 structure_prior=structure_prior,
                 pose_uncertainty_deg=pose_uncertainty_deg,
                 centre_uncertainty_m=centre_uncertainty_m,
+                turbulence_angle_rad=turbulence_angle_rad,
                 reference_map=given.reference_map_m,
                 reference_map_sigma_m=given.reference_map_sigma_m,
                 actuators_now_m=given.actuators_now_m,

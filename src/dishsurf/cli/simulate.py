@@ -291,6 +291,16 @@ def epoch(
             "sigma; the true gradients go to truth.json.",
         ),
     ] = 0.0,
+    turbulence_px: Annotated[
+        float,
+        typer.Option(
+            callback=in_range(unit="px", low=0.0, high=50.0),
+            help="The air's image jitter, 1-sigma per image axis of one exposure, px "
+            "(default 0: still air): an AR(1) series over the exposures (0.5 s apart, "
+            "correlation time 1 s) correlated between a camera's sight lines over 3 deg "
+            "(docs/field.md).",
+        ),
+    ] = 0.0,
     force: Annotated[
         bool,
         typer.Option("--force", help="Replace a non-empty --out folder whole (never an input)."),
@@ -372,6 +382,7 @@ def epoch(
         (vertical_gradient_k_per_m, radial_gradient_k_per_m),
         gradient_error_k_per_m,
         np.random.default_rng(air_ss),
+        turbulence_px=turbulence_px,
     )
     render = sim.render_epoch(
         tel,
@@ -426,6 +437,7 @@ def epoch(
             "vertical_gradient_k_per_m": air.now.vertical_gradient_k_per_m,
             "radial_gradient_k_per_m": air.now.radial_gradient_k_per_m,
             "up": list(air.now.up),
+            "turbulence_px": air.now.turbulence_px,
         }
     camera_meta = {
         cam: {"exposure_scale_dn_m2": p.exposure_scale_dn_m2} for cam, p in render.plan.items()
@@ -447,7 +459,7 @@ def epoch(
     )
 
 
-def _air(tel, elevation_deg, gradients_k_per_m, error_k_per_m, rng):
+def _air(tel, elevation_deg, gradients_k_per_m, error_k_per_m, rng, *, turbulence_px=0.0):
     """The air an epoch is drawn in and as its sensors record it.
 
     The vertical gradient lies along the local vertical at ``elevation_deg``
@@ -455,14 +467,20 @@ def _air(tel, elevation_deg, gradients_k_per_m, error_k_per_m, rng):
     takes it; the recorded gradients are the true ones plus ``N(0, error_k_per_m)``.
     Without gradients the air is isothermal, not absent: the pressure's fall with
     height bends the sight lines at every elevation (recorded as 0 K/m, so that the
-    measurement corrects the change between two epochs' elevations).
+    measurement corrects the change between two epochs' elevations). ``turbulence_px``
+    jitters the true air's images (the measurement estimates it from the exposures).
     """
     from dishsurf.simulate.atmosphere import Air, Weather, local_up
 
     up = local_up(elevation_deg, x_axis_raises_elevation=tel.frame.x_axis_raises_elevation)
     vertical, radial = (float(g) for g in gradients_k_per_m)
     e = rng.normal(0.0, error_k_per_m, 2) if error_k_per_m else np.zeros(2)
-    true = Weather(vertical_gradient_k_per_m=vertical, radial_gradient_k_per_m=radial, up=up)
+    true = Weather(
+        vertical_gradient_k_per_m=vertical,
+        radial_gradient_k_per_m=radial,
+        up=up,
+        turbulence_px=float(turbulence_px),
+    )
     recorded = Weather(
         vertical_gradient_k_per_m=vertical + float(e[0]),
         radial_gradient_k_per_m=radial + float(e[1]),

@@ -35,7 +35,7 @@ import io
 import json
 import math
 import platform
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -492,7 +492,12 @@ def read_measurement(folder):
         got = doc.get("format") if isinstance(doc, dict) else None
         raise InputError(f"{path}: format is {got!r}, expected {MEASUREMENT_FORMAT!r}")
     targets = read_targets_csv(folder / TARGETS_CSV, cameras=doc.get("cameras", ()))
-    return MeasurementProducts(folder, doc, targets)
+    air = doc.get("air")
+    if air is not None and not isinstance(air, dict):
+        raise InputError(f"{path}: air is {type(air).__name__}, expected an object or null")
+    # What the readings took of the air (the turbulence's correlation above all) is
+    # part of the solve: a repeat from the products needs it.
+    return MeasurementProducts(folder, doc, replace(targets, weather=dict(air or {})))
 
 
 def _input_again(record, what):
