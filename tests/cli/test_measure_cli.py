@@ -255,8 +255,8 @@ def test_the_air_jitter_is_measured_carried_and_solved_again(epochs, tmp_path):
     # Estimated from 4 exposures of 120 targets: 0.126 px on this draw.
     assert 0.06 < air["turbulence_px_now"] < 0.15 and air["turbulence_px_reference"] < 0.03
     assert "turbulence_px_now" not in (got["not"]["air"] or {})
-    # 0.88 mm against 2.16 mm RMS at the actuators (the truth is 0.5 mm RMS of normal
-    # motion); sigmas 3.3 mm against 14.8 mm.
+    # Measured 0.88 mm against 2.16 mm RMS at the actuators (the truth's motion is
+    # 0.5 mm RMS before the best fit); sigmas 3.3 mm against 14.8 mm.
     carried, ignored = got["carried"], got["not"]
     assert carried["rms_normal_actuators_mm"] < 0.6 * ignored["rms_normal_actuators_mm"]
     sig = [g["actuator_sigma"]["sigma_change_rms_mm"] for g in (carried, ignored)]
