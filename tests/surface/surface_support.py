@@ -15,6 +15,32 @@ def qtt_readings(tel):
     return tuple(cams), np.array(xyz), np.array(target)
 
 
+def qtt_scene():
+    """The qtt preset's readings with its paraboloid and order-6 basis, as a dict.
+
+    Keys ``tel, f, radius, cams, xyz, paraboloid, basis, actuators``.
+    """
+    from dishsurf.surface.modes import combine, focal_mode, rigid_modes, zernike_normal_modes
+    from dishsurf.telescope import load_telescope
+
+    tel = load_telescope("qtt")
+    f = tel.focal_length_m
+    cams, xyz, _ = qtt_readings(tel)
+    paraboloid = combine(rigid_modes(focal_length_m=f), focal_mode(f))
+    radius = tel.optics.diameter_m / 2
+    basis = combine(paraboloid, zernike_normal_modes(radius, 6, focal_length_m=f))
+    return {
+        "tel": tel,
+        "f": f,
+        "radius": radius,
+        "cams": cams,
+        "xyz": xyz,
+        "paraboloid": paraboloid,
+        "basis": basis,
+        "actuators": tel.layout.actuators.xyz(f),
+    }
+
+
 def image_offsets(cams, xyz, field, *, rng=None, sigma_px=0.01):
     """Nonlinear offsets ``project(P + d) - project(P)`` of every reading, (K, 2) px.
 

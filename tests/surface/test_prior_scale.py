@@ -9,18 +9,14 @@ paraboloid.
 
 import numpy as np
 import pytest
-from surface_support import image_offsets, qtt_readings
+from surface_support import image_offsets, qtt_scene
 
 from dishsurf.blas_threads import one_blas_thread
 from dishsurf.errors import InputError
 from dishsurf.simulate.deformation import normal_component, random_smooth_field
 from dishsurf.surface.image_solve import Readings, solve_image_space
 from dishsurf.surface.modes import (
-    combine,
-    focal_mode,
     remove_modes,
-    rigid_modes,
-    zernike_normal_modes,
 )
 from dishsurf.surface.prior_scale import fit_prior_scale, scaled_priors
 from dishsurf.surface.random_motion import MotionPrior
@@ -33,21 +29,7 @@ SEEDS = (21, 22)  # a field per seed: RMS(error / sigma) of one draw spreads (1.
 
 @pytest.fixture(scope="module")
 def qtt():
-    tel = load_telescope("qtt")
-    f = tel.focal_length_m
-    cams, xyz, _ = qtt_readings(tel)
-    paraboloid = combine(rigid_modes(focal_length_m=f), focal_mode(f))
-    radius = tel.optics.diameter_m / 2
-    basis = combine(paraboloid, zernike_normal_modes(radius, 6, focal_length_m=f))
-    return {
-        "f": f,
-        "radius": radius,
-        "cams": cams,
-        "xyz": xyz,
-        "paraboloid": paraboloid,
-        "basis": basis,
-        "actuators": tel.layout.actuators.xyz(f),
-    }
+    return qtt_scene()
 
 
 def _z(q, truth, sol):

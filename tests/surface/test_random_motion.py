@@ -8,7 +8,7 @@ paraboloid is removed from truth and solution alike.
 
 import numpy as np
 import pytest
-from surface_support import image_offsets, qtt_readings
+from surface_support import image_offsets, qtt_scene
 
 from dishsurf.errors import InputError
 from dishsurf.geometry.paraboloid import normals
@@ -27,13 +27,10 @@ from dishsurf.surface.image_solve import (
 )
 from dishsurf.surface.modes import (
     combine,
-    focal_mode,
     remove_modes,
-    rigid_modes,
     zernike_normal_modes,
 )
 from dishsurf.surface.random_motion import MotionPrior, ReadingGains, fit_motion_prior
-from dishsurf.telescope import load_telescope
 
 MM = 1e-3
 SIGMA_PX = 0.01
@@ -41,22 +38,7 @@ SIGMA_PX = 0.01
 
 @pytest.fixture(scope="module")
 def qtt():
-    tel = load_telescope("qtt")
-    f = tel.focal_length_m
-    cams, xyz, _ = qtt_readings(tel)
-    paraboloid = combine(rigid_modes(focal_length_m=f), focal_mode(f))
-    radius = tel.optics.diameter_m / 2
-    basis = combine(paraboloid, zernike_normal_modes(radius, 6, focal_length_m=f))
-    return {
-        "tel": tel,
-        "f": f,
-        "radius": radius,
-        "cams": cams,
-        "xyz": xyz,
-        "paraboloid": paraboloid,
-        "basis": basis,
-        "actuators": tel.layout.actuators.xyz(f),
-    }
+    return qtt_scene()
 
 
 def _readings(q, field, rng):
